@@ -1,0 +1,47 @@
+"""Real-time factor of the plant in-process (issue 2 target: >= 50).
+
+Default scenario (single pendulum, sensor noise on, physics 1 kHz, controllers at their rates),
+flying takeoff and velocity steps under the autopilot for 200 s of vehicle time. The numba
+kernels are compiled (or loaded from cache) before timing. Repeats 5 times; prints each run,
+the median, and as the last line ``real-time factor: X`` (the median).
+"""
+
+from __future__ import annotations
+
+import statistics
+import sys
+import time
+from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
+
+from sim.params import Scenario  # noqa: E402
+from sim.plant import Plant  # noqa: E402
+from sim.scripted import fly_velocity_steps  # noqa: E402
+
+VEHICLE_TIME_S = 200.0
+
+
+def one_run() -> float:
+    plant = Plant(Scenario())
+    steps = [(1.0, 10.0), (0.0, 10.0), (-1.0, 10.0), (0.0, 10.0)] * 4
+    t0 = time.perf_counter()
+    fly_velocity_steps(plant, steps)
+    plant.advance_to(VEHICLE_TIME_S)
+    wall = time.perf_counter() - t0
+    return plant.time_s / wall
+
+
+def main() -> None:
+    Plant(Scenario()).advance(1.0)  # JIT warm-up
+    runs = []
+    for i in range(5):
+        rtf = one_run()
+        runs.append(rtf)
+        print(f"run {i + 1}: {VEHICLE_TIME_S:.0f} s of vehicle time at {rtf:.1f}x real time", flush=True)
+    print(f"median over {len(runs)} runs, min {min(runs):.1f}, max {max(runs):.1f}")
+    print(f"real-time factor: {statistics.median(runs):.1f}")
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,124 @@
+"""Plain-data parameters of the plant: vehicle, payload, wind, sensor noise, initial state.
+
+Every field carries its unit in its name or comment. Frames: NED for the world, FRD for the
+body. Defaults are the thesis multirotor "Honeybee" (DESIGN.md section 5).
+"""
+
+from __future__ import annotations
+
+import enum
+import math
+from dataclasses import dataclass, field
+
+GRAVITY_MPS2 = 9.80665  # standard gravity (PX4's CONSTANTS_ONE_G)
+
+
+class PayloadKind(enum.IntEnum):
+    """Which payload hangs under the vehicle."""
+
+    NONE = 0
+    SINGLE = 1  # point mass on one rigid cable
+    DOUBLE = 2  # two point masses on two rigid links (an elongated payload)
+
+
+@dataclass(frozen=True)
+class VehicleParams:
+    """Quadrotor airframe (X configuration, PX4 motor numbering)."""
+
+    mass_kg: float = 0.796
+    inertia_kgm2: tuple[float, float, float] = (9.305e-4, 1.326e-3, 1.95e-3)  # diag, FRD
+    arm_length_m: float = 0.11  # centre to each motor
+    motor_time_constant_s: float = 0.015  # first-order thrust lag
+    max_thrust_per_motor_n: float = 6.85
+    yaw_moment_per_thrust_m: float = 0.016  # reaction torque (N m) per N of rotor thrust
+    drag_area_m2: tuple[float, float, float] = (0.8 * 0.12, 0.8 * 0.12, 0.8 * 0.32)  # C_D*A, FRD
+    air_density_kgpm3: float = 1.225
+
+
+@dataclass(frozen=True)
+class PayloadParams:
+    """Suspended payload. For DOUBLE, link 1 (mass_kg, cable_length_m) hangs from the vehicle
+    and link 2 (mass2_kg, length2_m) hangs from the first mass."""
+
+    kind: PayloadKind = PayloadKind.SINGLE
+    mass_kg: float = 0.2
+    cable_length_m: float = 1.0
+    cable_damping_nms: float = 0.001  # torque per cable angular rate, N m s/rad
+    drag_area_m2: float = 0.01  # C_D*A of each payload mass
+    mass2_kg: float = 0.1
+    length2_m: float = 0.6
+    damping2_nms: float = 0.001
+
+    @property
+    def total_mass_kg(self) -> float:
+        if self.kind == PayloadKind.NONE:
+            return 0.0
+        if self.kind == PayloadKind.SINGLE:
+            return self.mass_kg
+        return self.mass_kg + self.mass2_kg
+
+
+@dataclass(frozen=True)
+class WindStep:
+    """At vehicle time t_s the mean wind becomes velocity_mps (NED, air velocity over ground)."""
+
+    t_s: float
+    velocity_mps: tuple[float, float, float]
+
+
+@dataclass(frozen=True)
+class WindParams:
+    """Mean wind (constant, then steps) plus first-order Gauss-Markov turbulence per axis."""
+
+    constant_mps: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    steps: tuple[WindStep, ...] = ()
+    turbulence_mps: float = 0.0  # RMS of the turbulent component, each axis
+    turbulence_length_m: float = 50.0  # correlation length; time constant = L / max(|mean|, 1 m/s)
+
+
+@dataclass(frozen=True)
+class NoiseParams:
+    """White Gaussian noise (1 sigma) on the estimates the autopilot uses and streams."""
+
+    enabled: bool = True
+    position_m: float = 0.02
+    velocity_mps: float = 0.02
+    attitude_rad: float = math.radians(0.2)
+    gyro_radps: float = 0.003
+    accel_mps2: float = 0.05
+    payload_angle_rad: float = math.radians(0.2)
+    payload_angle_bias_rad: tuple[float, float] = (0.0, 0.0)  # constant sensor bias (N, E)
+
+
+@dataclass(frozen=True)
+class InitialState:
+    position_m: tuple[float, float, float] = (0.0, 0.0, 0.0)  # NED from home; D=0 is the ground
+    velocity_mps: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    yaw_rad: float = 0.0
+    payload_angles_rad: tuple[float, float] = (0.0, 0.0)  # projected (theta_N, theta_E), link 1
+    payload_angles2_rad: tuple[float, float] = (0.0, 0.0)  # link 2 (double pendulum)
+
+
+@dataclass(frozen=True)
+class HomeParams:
+    """Geodetic home used for GLOBAL_POSITION_INT and HOME_POSITION (PX4 SITL's default)."""
+
+    lat_deg: float = 47.397742
+    lon_deg: float = 8.545594
+    alt_m: float = 488.0
+
+
+@dataclass(frozen=True)
+class Scenario:
+    """Everything the plant needs to start. `px4` overrides PX4 parameter defaults by name."""
+
+    vehicle: VehicleParams = field(default_factory=VehicleParams)
+    payload: PayloadParams = field(default_factory=PayloadParams)
+    wind: WindParams = field(default_factory=WindParams)
+    noise: NoiseParams = field(default_factory=NoiseParams)
+    initial: InitialState = field(default_factory=InitialState)
+    home: HomeParams = field(default_factory=HomeParams)
+    px4: tuple[tuple[str, float], ...] = ()
+    seed: int = 0
+    physics_rate_hz: int = 1000
+    name: str = "default"

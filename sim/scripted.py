@@ -1,0 +1,104 @@
+"""A scripted flight of the plant in-process: takeoff, velocity steps under the autopilot's own
+PID (OFFBOARD N/E velocity + D position setpoints, as the identification flight flies), land.
+
+Used by the benchmark and, until the companion flies over MAVLink, by ``swingdamp demo``.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from typing import Callable
+
+from sim.autopilot import LandedState, NavState, PositionTarget
+from sim.plant import Plant
+
+NAN = float("nan")
+SETPOINT_PERIOD_S = 0.02  # 50 Hz offboard stream
+
+
+@dataclass
+class FlightRecord:
+    """Samples every ``ts`` s of vehicle time: t, v_N (m/s), theta_N (rad, measured), a_N setpoint."""
+
+    ts: float
+    t: list[float] = field(default_factory=list)
+    v_n: list[float] = field(default_factory=list)
+    theta_n: list[float] = field(default_factory=list)
+    a_n_sp: list[float] = field(default_factory=list)
+    v_n_sp: list[float] = field(default_factory=list)
+
+
+def fly_velocity_steps(plant: Plant, steps: list[tuple[float, float]], altitude_m: float = 2.5,
+                       ts: float = 0.03, progress: Callable[[str], None] | None = None) -> FlightRecord:
+    """Arm, take off, fly North velocity ``steps`` [(v_N m/s, dwell s), ...], land and disarm."""
+    ap = plant.autopilot
+    say = progress or (lambda _msg: None)
+    plant.advance_to(max(plant.time_s, 2.5))
+    res = ap.arm()
+    if not res.ok:
+        raise RuntimeError(f"arming refused: {res.text}")
+    ap.takeoff(altitude_m)
+    say(f"t={plant.time_s:5.1f} s  armed, taking off to {altitude_m} m")
+    deadline = plant.time_s + 30.0
+    while ap.nav_state != NavState.AUTO_LOITER or ap.landed_state != LandedState.IN_AIR:
+        plant.advance(0.1)
+        if plant.time_s > deadline:
+            raise RuntimeError("takeoff did not complete within 30 s")
+    plant.advance(2.0)
+    z_hold = plant.telemetry().position_m[2]
+    rec = FlightRecord(ts=ts)
+    target = PositionTarget(pos=(NAN, NAN, z_hold), vel=(0.0, 0.0, NAN))
+
+    def stream(duration: float, record: bool) -> None:
+        end = plant.time_s + duration
+        next_sp = plant.time_s
+        next_rec = plant.time_s
+        while plant.time_s < end - 1e-9:
+            if plant.time_s >= next_sp - 1e-9:
+                ap.set_position_target(target)
+                next_sp += SETPOINT_PERIOD_S
+            if record and plant.time_s >= next_rec - 1e-9:
+                tm = plant.telemetry()
+                rec.t.append(plant.time_s)
+                rec.v_n.append(tm.velocity_mps[0])
+                rec.theta_n.append(tm.payload_angles_rad[0])
+                rec.a_n_sp.append(tm.acceleration_sp_mps2[0])
+                rec.v_n_sp.append(target.vel[0])
+                next_rec += ts
+            plant.step()
+
+    stream(1.0, record=False)  # proof of life before switching (PX4 needs a live stream)
+    res = ap.request_nav(NavState.OFFBOARD)
+    if not res.ok:
+        raise RuntimeError(f"offboard refused: {res.text}")
+    for k, (v_n, dwell) in enumerate(steps, 1):
+        target = PositionTarget(pos=(NAN, NAN, z_hold), vel=(v_n, 0.0, NAN))
+        say(f"t={plant.time_s:5.1f} s  step {k}/{len(steps)}: v_N = {v_n:+.2f} m/s for {dwell:.1f} s")
+        stream(dwell, record=True)
+    ap.land()
+    say(f"t={plant.time_s:5.1f} s  landing")
+    deadline = plant.time_s + 60.0
+    while ap.armed:
+        plant.advance(0.1)
+        if plant.time_s > deadline:
+            raise RuntimeError("vehicle did not land and disarm within 60 s")
+    say(f"t={plant.time_s:5.1f} s  landed and disarmed")
+    return rec
+
+
+def swing_settling_time(t: list[float], theta: list[float], t0: float, threshold_rad: float,
+                        tail_s: float = 2.0) -> float:
+    """Seconds after t0 until |theta - theta_ss| stays below threshold (theta_ss: mean of the
+    last ``tail_s``); inf if it never does."""
+    ss_vals = [th for tt, th in zip(t, theta) if tt >= t[-1] - tail_s]
+    ss = sum(ss_vals) / len(ss_vals)
+    last_out = None
+    for tt, th in zip(t, theta):
+        if tt >= t0 and abs(th - ss) >= threshold_rad:
+            last_out = tt
+    if last_out is None:
+        return 0.0
+    if last_out >= t[-1] - tail_s:
+        return math.inf
+    return last_out - t0

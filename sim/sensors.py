@@ -1,0 +1,27 @@
+"""Sensor noise: seeded white Gaussian noise drawn in blocks (scalar draws are slow)."""
+
+from __future__ import annotations
+
+import numpy as np
+
+
+class NoiseSource:
+    """Standard-normal numbers from a seeded generator, handed out in fixed-size vectors."""
+
+    def __init__(self, rng: np.random.Generator, enabled: bool = True, block: int = 8192):
+        self._rng = rng
+        self._enabled = enabled
+        self._block = block
+        self._buf = rng.standard_normal(block) if enabled else np.zeros(block)
+        self._i = 0
+
+    def take(self, n: int) -> np.ndarray:
+        """n standard-normal samples (zeros when noise is disabled)."""
+        if not self._enabled:
+            return self._buf[:n]
+        if self._i + n > self._block:
+            self._buf = self._rng.standard_normal(self._block)
+            self._i = 0
+        out = self._buf[self._i:self._i + n]
+        self._i += n
+        return out
