@@ -181,6 +181,7 @@ class Autopilot:
         self.mixer = Mixer(vehicle.arm_length_m, vehicle.yaw_moment_per_thrust_m,
                            vehicle.max_thrust_per_motor_n)
         self.events: deque[tuple[float, int, str]] = deque(maxlen=100)  # (t_s, MAV_SEVERITY, text)
+        self.events_total = 0  # ever queued; the deque keeps the last 100
         self.mode_changes: list[tuple[float, NavState]] = []
         self.t_s = 0.0
         self.armed = False
@@ -221,6 +222,7 @@ class Autopilot:
     # ------------------------------------------------------------------ events
     def _event(self, severity: int, text: str) -> None:
         self.events.append((self.t_s, severity, text))
+        self.events_total += 1
 
     def _set_nav(self, state: NavState) -> None:
         if state == self.nav_state:
@@ -247,19 +249,23 @@ class Autopilot:
     def offboard_signal(self) -> bool:
         return self.t_s - self.last_setpoint_s <= self.params["COM_OF_LOSS_T"]
 
+    def arming_refusal(self) -> str | None:
+        """Why arming would be refused now (PX4's pre-arm checks), or None if armable."""
+        if self.t_s < ESTIMATOR_READY_S:
+            return "Preflight Fail: ekf2 not ready"
+        if self.nav_state in _NOT_ARMABLE:
+            return f"Arming denied: not possible in {self.nav_state.label} mode"
+        if self.nav_state == NavState.OFFBOARD and not self.offboard_signal:
+            return "Arming denied: no offboard signal"
+        if self.landed_state != LandedState.ON_GROUND:
+            return "Arming denied: not landed"
+        return None
+
     def arm(self, force: bool = False) -> CommandOutcome:
         if self.armed:
             return CommandOutcome(Result.ACCEPTED, "already armed")
         if not force:
-            reason = None
-            if self.t_s < ESTIMATOR_READY_S:
-                reason = "Preflight Fail: ekf2 not ready"
-            elif self.nav_state in _NOT_ARMABLE:
-                reason = f"Arming denied: not possible in {self.nav_state.label} mode"
-            elif self.nav_state == NavState.OFFBOARD and not self.offboard_signal:
-                reason = "Arming denied: no offboard signal"
-            elif self.landed_state != LandedState.ON_GROUND:
-                reason = "Arming denied: not landed"
+            reason = self.arming_refusal()
             if reason:
                 self._event(4, reason)
                 return CommandOutcome(Result.TEMPORARILY_REJECTED, reason)

@@ -1,0 +1,5 @@
+import sys
+
+from sim.serve import main
+
+sys.exit(main())

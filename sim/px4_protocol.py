@@ -1,0 +1,473 @@
+"""PX4's MAVLink behaviour for the plant, without sockets (h11-style).
+
+:class:`Px4Protocol` is fed datagrams (:meth:`receive_datagram`) and the passage of vehicle time
+(:meth:`poll`), and hands back encoded MAVLink 2 frames to send. It reproduces what a PX4
+autopilot does on its onboard (offboard-API) link, as DESIGN.md section 4 lists: heartbeat with
+PX4's custom_mode encoding, the default onboard stream rates and SET_MESSAGE_INTERVAL,
+COMMAND_LONG with COMMAND_ACK, SET_MODE, the parameter protocol (INT32 encoded bytewise as PX4
+does), SET_POSITION_TARGET_LOCAL_NED / SET_ATTITUDE_TARGET with PX4's acceptance rules,
+TIMESYNC, STATUSTEXT for refusals and events, and DEBUG_VECT "PAYLOAD" with the swing angles.
+
+Bad input never raises: malformed frames are dropped, and refused messages are counted in
+:attr:`Px4Protocol.stats` and logged (rate-limited).
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+import struct
+import time
+from collections import Counter
+from dataclasses import dataclass
+
+import numpy as np
+from pymavlink.dialects.v20 import development as mavlink
+
+from sim import px4_params
+from sim.autopilot import AttitudeTarget, NavState, PositionTarget, Result
+from sim.cascade import quat_to_euler
+from sim.params import GRAVITY_MPS2, HomeParams
+from sim.plant import Plant
+
+log = logging.getLogger("sim.mavlink")
+
+SYSID, COMPID = 1, 1
+NAN = float("nan")
+EARTH_RADIUS_M = 6_371_000.0
+FORCE_DISARM_MAGIC = 21196.0
+
+M = mavlink
+
+# PX4's default rates on an onboard link (Hz), DESIGN.md section 4.
+DEFAULT_RATES_HZ: dict[int, float] = {
+    M.MAVLINK_MSG_ID_HEARTBEAT: 1.0,
+    M.MAVLINK_MSG_ID_SYS_STATUS: 5.0,
+    M.MAVLINK_MSG_ID_EXTENDED_SYS_STATE: 5.0,
+    M.MAVLINK_MSG_ID_LOCAL_POSITION_NED: 30.0,
+    M.MAVLINK_MSG_ID_ATTITUDE: 100.0,
+    M.MAVLINK_MSG_ID_ATTITUDE_QUATERNION: 50.0,
+    M.MAVLINK_MSG_ID_ATTITUDE_TARGET: 10.0,
+    M.MAVLINK_MSG_ID_POSITION_TARGET_LOCAL_NED: 10.0,
+    M.MAVLINK_MSG_ID_HIGHRES_IMU: 50.0,
+    M.MAVLINK_MSG_ID_TIMESYNC: 10.0,
+    M.MAVLINK_MSG_ID_SYSTEM_TIME: 1.0,
+    M.MAVLINK_MSG_ID_HOME_POSITION: 0.5,
+    M.MAVLINK_MSG_ID_GLOBAL_POSITION_INT: 50.0,
+    M.MAVLINK_MSG_ID_DEBUG_VECT: 10.0,
+}
+# Messages that can be requested once with REQUEST_MESSAGE besides the streams.
+ON_REQUEST = {M.MAVLINK_MSG_ID_AUTOPILOT_VERSION, M.MAVLINK_MSG_ID_CURRENT_MODE}
+
+SENSORS = (M.MAV_SYS_STATUS_SENSOR_3D_GYRO | M.MAV_SYS_STATUS_SENSOR_3D_ACCEL | M.MAV_SYS_STATUS_SENSOR_3D_MAG
+           | M.MAV_SYS_STATUS_SENSOR_ABSOLUTE_PRESSURE | M.MAV_SYS_STATUS_SENSOR_GPS
+           | M.MAV_SYS_STATUS_SENSOR_ANGULAR_RATE_CONTROL | M.MAV_SYS_STATUS_SENSOR_ATTITUDE_STABILIZATION
+           | M.MAV_SYS_STATUS_SENSOR_YAW_POSITION | M.MAV_SYS_STATUS_SENSOR_Z_ALTITUDE_CONTROL
+           | M.MAV_SYS_STATUS_SENSOR_XY_POSITION_CONTROL | M.MAV_SYS_STATUS_SENSOR_MOTOR_OUTPUTS
+           | M.MAV_SYS_STATUS_AHRS)
+
+# SET_POSITION_TARGET_LOCAL_NED type_mask bits
+_IGN_POS = (1, 2, 4)
+_IGN_VEL = (8, 16, 32)
+_IGN_ACC = (64, 128, 256)
+_FORCE, _IGN_YAW, _IGN_YAW_RATE = 512, 1024, 2048
+
+# The standard modes PX4 reports in CURRENT_MODE.
+_STANDARD_MODE = {NavState.POSCTL: M.MAV_STANDARD_MODE_POSITION_HOLD, NavState.AUTO_LOITER:
+                  M.MAV_STANDARD_MODE_POSITION_HOLD, NavState.AUTO_TAKEOFF: M.MAV_STANDARD_MODE_TAKEOFF,
+                  NavState.AUTO_LAND: M.MAV_STANDARD_MODE_LAND, NavState.AUTO_RTL: M.MAV_STANDARD_MODE_SAFE_RECOVERY,
+                  NavState.OFFBOARD: M.MAV_STANDARD_MODE_NON_STANDARD}
+
+
+def _finite(v: float) -> bool:
+    return v == v and abs(v) != math.inf
+
+
+def _int32_as_float(v: int) -> float:
+    """PX4 sends INT32 parameters bytewise: the float field holds the integer's bytes."""
+    return struct.unpack("<f", struct.pack("<i", int(v)))[0]
+
+
+def _float_as_int32(f: float) -> int:
+    return struct.unpack("<i", struct.pack("<f", f))[0]
+
+
+@dataclass
+class _Stream:
+    interval_us: int  # 0: disabled
+    next_us: int
+
+
+class Px4Protocol:
+    """PX4's side of one MAVLink link to the plant.
+
+    Parameters
+    ----------
+    plant : the plant whose autopilot answers.
+    home : geodetic home for GLOBAL_POSITION_INT and HOME_POSITION.
+    payload_vector_name : DEBUG_VECT name carrying (theta_N, theta_E, tension).
+    """
+
+    def __init__(self, plant: Plant, home: HomeParams | None = None, payload_vector_name: str = "PAYLOAD"):
+        self.plant = plant
+        self.home = home or plant.scenario.home
+        self.payload_name = payload_vector_name.encode()[:10]
+        self._mav = mavlink.MAVLink(None, srcSystem=SYSID, srcComponent=COMPID)
+        self._mav.robust_parsing = True
+        self.stats: Counter[str] = Counter()
+        now = plant.time_us
+        self._streams = {mid: _Stream(int(round(1e6 / hz)), now) for mid, hz in DEFAULT_RATES_HZ.items()}
+        self._events_seen = plant.autopilot.events_total
+        self._mode_seen = plant.autopilot.nav_state
+        self._param_names = list(px4_params.PARAMS)
+        self._log_budget: Counter[str] = Counter()
+
+    # ------------------------------------------------------------------ input
+    def receive_datagram(self, data: bytes) -> list[bytes]:
+        """Handle one datagram from the companion; returns frames to send back."""
+        parser = mavlink.MAVLink(None, srcSystem=SYSID, srcComponent=COMPID)
+        parser.robust_parsing = True
+        out: list[bytes] = []
+        try:
+            msgs = parser.parse_buffer(data) or []
+        except Exception as exc:  # pymavlink raises on some malformed frames even when robust
+            self._refuse("undecodable", f"dropped undecodable datagram: {exc}")
+            return out
+        if not msgs:
+            self.stats["incomplete"] += 1
+        for msg in msgs:
+            if msg.get_type() == "BAD_DATA":
+                self.stats["bad_data"] += 1
+                continue
+            self.stats["received"] += 1
+            try:
+                out.extend(self._handle(msg))
+            except (ValueError, TypeError, OverflowError, struct.error) as exc:
+                self._refuse("bad_message", f"refused {msg.get_type()}: {exc}")
+        return out
+
+    def _refuse(self, kind: str, text: str) -> None:
+        self.stats[kind] += 1
+        self._log_budget[kind] += 1
+        n = self._log_budget[kind]
+        if n <= 5 or n % 1000 == 0:
+            log.info("%s (%s #%d)", text, kind, n)
+
+    def _for_us(self, target_system: int, target_component: int | None = None) -> bool:
+        if target_system not in (0, SYSID):
+            self._refuse("other_system", f"ignored a message for system {target_system}")
+            return False
+        if target_component is not None and target_component not in (0, COMPID):
+            self._refuse("other_component", f"ignored a message for component {target_component}")
+            return False
+        return True
+
+    def _handle(self, msg) -> list[bytes]:
+        t = msg.get_type()
+        if t == "COMMAND_LONG":
+            if not self._for_us(msg.target_system, msg.target_component):
+                return []
+            return self._command(msg)
+        if t == "SET_POSITION_TARGET_LOCAL_NED":
+            if self._for_us(msg.target_system, msg.target_component):
+                self._position_target(msg)
+            return []
+        if t == "SET_ATTITUDE_TARGET":
+            if self._for_us(msg.target_system, msg.target_component):
+                self._attitude_target(msg)
+            return []
+        if t == "SET_MODE":
+            if not self._for_us(msg.target_system):
+                return []
+            main, sub = (msg.custom_mode >> 16) & 0xFF, (msg.custom_mode >> 24) & 0xFF
+            res = self.plant.autopilot.set_mode(main, sub)
+            return [self._ack(M.MAV_CMD_DO_SET_MODE, res.result, msg)]
+        if t == "PARAM_REQUEST_LIST":
+            if not self._for_us(msg.target_system, msg.target_component):
+                return []
+            return [self._param_value(i) for i in range(len(self._param_names))]
+        if t == "PARAM_REQUEST_READ":
+            if not self._for_us(msg.target_system, msg.target_component):
+                return []
+            return self._param_read(msg)
+        if t == "PARAM_SET":
+            if not self._for_us(msg.target_system, msg.target_component):
+                return []
+            return self._param_set(msg)
+        if t == "TIMESYNC":
+            if msg.tc1 == 0:
+                return [self._pack(M.MAVLink_timesync_message(self.plant.time_us * 1000, msg.ts1))]
+            return []
+        if t in ("HEARTBEAT", "SYSTEM_TIME", "PING"):
+            return []
+        self._refuse("unhandled", f"ignored {t}")
+        return []
+
+    # ------------------------------------------------------------------ commands
+    def _ack(self, command: int, result: int, msg) -> bytes:
+        return self._pack(M.MAVLink_command_ack_message(
+            command, int(result), 0, 0, msg.get_srcSystem(), msg.get_srcComponent()))
+
+    def _command(self, msg) -> list[bytes]:
+        ap = self.plant.autopilot
+        cmd = msg.command
+        p = (msg.param1, msg.param2, msg.param3, msg.param4, msg.param5, msg.param6, msg.param7)
+        extra: list[bytes] = []
+        if cmd == M.MAV_CMD_COMPONENT_ARM_DISARM:
+            force = p[1] == FORCE_DISARM_MAGIC
+            if p[0] == 1.0:
+                res = ap.arm(force=force).result
+            elif p[0] == 0.0:
+                res = ap.disarm(force=force).result
+            else:
+                res = Result.DENIED
+        elif cmd == M.MAV_CMD_DO_SET_MODE:
+            if not _finite(p[0]) or not int(p[0]) & M.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED:
+                res = Result.DENIED
+            elif not (_finite(p[1]) and _finite(p[2])):
+                res = Result.DENIED
+            else:
+                res = ap.set_mode(int(p[1]), int(p[2])).result
+        elif cmd == M.MAV_CMD_NAV_TAKEOFF:
+            alt = p[6] - self.home.alt_m if _finite(p[6]) else NAN
+            res = ap.takeoff(alt).result
+        elif cmd == M.MAV_CMD_NAV_LAND:
+            res = ap.land().result
+        elif cmd == M.MAV_CMD_NAV_RETURN_TO_LAUNCH:
+            res = ap.request_nav(NavState.AUTO_RTL).result
+        elif cmd == M.MAV_CMD_SET_MESSAGE_INTERVAL:
+            res = self._set_interval(p[0], p[1])
+        elif cmd == M.MAV_CMD_REQUEST_MESSAGE:
+            frame = self._build(int(p[0])) if _finite(p[0]) and 0 <= p[0] < 1 << 24 else None
+            if frame is None:
+                res = Result.DENIED
+            else:
+                res = Result.ACCEPTED
+                extra.append(frame)
+        elif cmd == M.MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES:
+            res = Result.ACCEPTED
+            extra.append(self._build(M.MAVLINK_MSG_ID_AUTOPILOT_VERSION))
+        else:
+            self._refuse("unsupported_command", f"unsupported command {cmd}")
+            res = Result.UNSUPPORTED
+        return [self._ack(cmd, res, msg)] + extra
+
+    def _set_interval(self, msg_id: float, interval_us: float) -> Result:
+        if not (_finite(msg_id) and _finite(interval_us)):
+            return Result.DENIED
+        mid = int(msg_id)
+        if mid not in DEFAULT_RATES_HZ:
+            return Result.DENIED
+        s = self._streams[mid]
+        if interval_us == 0:
+            s.interval_us = int(round(1e6 / DEFAULT_RATES_HZ[mid]))
+        elif interval_us < 0:
+            s.interval_us = 0
+        else:
+            s.interval_us = max(int(interval_us), 1000)  # PX4 caps streams at the loop rate
+        s.next_us = self.plant.time_us
+        return Result.ACCEPTED
+
+    # ------------------------------------------------------------------ setpoints
+    def _position_target(self, msg) -> None:
+        mask = msg.type_mask
+        frame = msg.coordinate_frame
+        if mask & _FORCE:
+            self._refuse("setpoint", "SET_POSITION_TARGET_LOCAL_NED: force setpoints not supported")
+            return
+        pos = tuple(NAN if mask & b else v for b, v in zip(_IGN_POS, (msg.x, msg.y, msg.z)))
+        vel = tuple(NAN if mask & b else v for b, v in zip(_IGN_VEL, (msg.vx, msg.vy, msg.vz)))
+        acc = tuple(NAN if mask & b else v for b, v in zip(_IGN_ACC, (msg.afx, msg.afy, msg.afz)))
+        if frame == M.MAV_FRAME_BODY_NED:
+            if any(_finite(v) for v in pos):
+                self._refuse("setpoint", "SET_POSITION_TARGET_LOCAL_NED: BODY_NED position not supported")
+                return
+            yaw = quat_to_euler(self.plant.estimate.q)[2]
+            c, s = math.cos(yaw), math.sin(yaw)
+            vel = (c * vel[0] - s * vel[1], s * vel[0] + c * vel[1], vel[2])
+            acc = (c * acc[0] - s * acc[1], s * acc[0] + c * acc[1], acc[2])
+        elif frame != M.MAV_FRAME_LOCAL_NED:
+            self._refuse("setpoint", f"SET_POSITION_TARGET_LOCAL_NED: frame {frame} not supported")
+            return
+        target = PositionTarget(pos=pos, vel=vel, acc=acc,
+                                yaw=NAN if mask & _IGN_YAW else msg.yaw,
+                                yaw_rate=NAN if mask & _IGN_YAW_RATE else msg.yaw_rate)
+        if not self.plant.autopilot.set_position_target(target):
+            self._refuse("setpoint", f"refused setpoint (type_mask {mask}): invalid or out of range")
+
+    def _attitude_target(self, msg) -> None:
+        mask = msg.type_mask
+        ignore_att = bool(mask & 128)
+        rates = tuple(0.0 if mask & b else v for b, v in zip((1, 2, 4), (msg.body_roll_rate, msg.body_pitch_rate,
+                                                                         msg.body_yaw_rate)))
+        q = None if ignore_att else tuple(msg.q)
+        ok = all(_finite(v) for v in rates) and _finite(msg.thrust) and (
+            q is None or (all(_finite(v) for v in q) and abs(sum(v * v for v in q) - 1.0) < 1e-2))
+        if not ok or not self.plant.autopilot.set_attitude_target(AttitudeTarget(q=q, rates=rates, thrust=msg.thrust)):
+            self._refuse("setpoint", "refused SET_ATTITUDE_TARGET: invalid values")
+
+    # ------------------------------------------------------------------ parameters
+    def _param_value(self, index: int) -> bytes:
+        name = self._param_names[index]
+        spec = px4_params.PARAMS[name]
+        value = self.plant.autopilot.params[name]
+        if spec.is_int:
+            f, ptype = _int32_as_float(int(value)), M.MAV_PARAM_TYPE_INT32
+        else:
+            f, ptype = float(value), M.MAV_PARAM_TYPE_REAL32
+        return self._pack(M.MAVLink_param_value_message(name.encode(), f, ptype, len(self._param_names), index))
+
+    def _param_index(self, raw_id) -> int | None:
+        name = raw_id.decode(errors="replace") if isinstance(raw_id, bytes) else str(raw_id)
+        name = name.split("\x00")[0]
+        return self._param_names.index(name) if name in px4_params.PARAMS else None
+
+    def _param_read(self, msg) -> list[bytes]:
+        idx = msg.param_index if msg.param_index >= 0 else self._param_index(msg.param_id)
+        if idx is None or not 0 <= idx < len(self._param_names):
+            self._refuse("param", f"PARAM_REQUEST_READ for unknown parameter {msg.param_id!r}")
+            return []
+        return [self._param_value(idx)]
+
+    def _param_set(self, msg) -> list[bytes]:
+        idx = self._param_index(msg.param_id)
+        if idx is None:
+            self._refuse("param", f"PARAM_SET of unknown parameter {msg.param_id!r}")
+            return []
+        name = self._param_names[idx]
+        value = _float_as_int32(msg.param_value) if msg.param_type == M.MAV_PARAM_TYPE_INT32 else msg.param_value
+        try:
+            self.plant.autopilot.set_param(name, value)
+        except ValueError as exc:
+            self._refuse("param", f"PARAM_SET {name} refused: {exc}")
+        return [self._param_value(idx)]  # the value now in force, changed or not
+
+    # ------------------------------------------------------------------ output
+    def _pack(self, msg) -> bytes:
+        return msg.pack(self._mav)
+
+    def poll(self) -> list[bytes]:
+        """Frames due at the plant's current vehicle time: streams, mode changes, events."""
+        now = self.plant.time_us
+        out: list[bytes] = []
+        ap = self.plant.autopilot
+        if ap.nav_state != self._mode_seen:
+            self._mode_seen = ap.nav_state
+            out.append(self._build(M.MAVLINK_MSG_ID_CURRENT_MODE))
+            out.append(self._build(M.MAVLINK_MSG_ID_HEARTBEAT))
+        events = ap.events
+        n_new = ap.events_total - self._events_seen
+        if n_new > 0:
+            for _, severity, text in list(events)[-min(n_new, len(events)):]:
+                out.append(self._pack(M.MAVLink_statustext_message(severity, text.encode()[:50])))
+            self._events_seen += n_new
+        for mid, s in self._streams.items():
+            if s.interval_us and now >= s.next_us:
+                frame = self._build(mid)
+                if frame is not None:
+                    out.append(frame)
+                s.next_us += s.interval_us
+                if s.next_us <= now:  # fell behind (e.g. rate raised): don't burst
+                    s.next_us = now + s.interval_us
+        return out
+
+    def pending(self) -> bool:
+        """True when :meth:`poll` has something to send at the current vehicle time."""
+        ap = self.plant.autopilot
+        return (self.plant.time_us >= self.next_due_us() or ap.events_total != self._events_seen
+                or ap.nav_state != self._mode_seen)
+
+    def next_due_us(self) -> int:
+        return min((s.next_us for s in self._streams.values() if s.interval_us), default=self.plant.time_us + 1_000_000)
+
+    def stream_interval_us(self, msg_id: int) -> int:
+        return self._streams[msg_id].interval_us
+
+    def _build(self, mid: int) -> bytes | None:
+        """Encode message ``mid`` from the current telemetry, or None if not producible."""
+        p = self.plant
+        tm = p.telemetry()
+        ap = p.autopilot
+        ms = tm.time_us // 1000
+        if mid == M.MAVLINK_MSG_ID_HEARTBEAT:
+            base = M.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED | M.MAV_MODE_FLAG_STABILIZE_ENABLED \
+                | M.MAV_MODE_FLAG_GUIDED_ENABLED | (M.MAV_MODE_FLAG_SAFETY_ARMED if ap.armed else 0)
+            if ap.nav_state in (NavState.AUTO_TAKEOFF, NavState.AUTO_LOITER, NavState.AUTO_LAND, NavState.AUTO_RTL):
+                base |= M.MAV_MODE_FLAG_AUTO_ENABLED
+            status = M.MAV_STATE_ACTIVE if ap.armed else M.MAV_STATE_STANDBY
+            if ap.failsafe and ap.armed:
+                status = M.MAV_STATE_CRITICAL
+            msg = M.MAVLink_heartbeat_message(M.MAV_TYPE_QUADROTOR, M.MAV_AUTOPILOT_PX4, base, ap.custom_mode,
+                                              status, 3)
+        elif mid == M.MAVLINK_MSG_ID_SYS_STATUS:
+            health = SENSORS | (M.MAV_SYS_STATUS_PREARM_CHECK if self._armable() else 0)
+            msg = M.MAVLink_sys_status_message(SENSORS, SENSORS, health, 250, 16000, 500, 90, 0, 0, 0, 0, 0, 0)
+        elif mid == M.MAVLINK_MSG_ID_EXTENDED_SYS_STATE:
+            msg = M.MAVLink_extended_sys_state_message(M.MAV_VTOL_STATE_UNDEFINED, int(tm.landed_state))
+        elif mid == M.MAVLINK_MSG_ID_LOCAL_POSITION_NED:
+            msg = M.MAVLink_local_position_ned_message(ms, *tm.position_m, *tm.velocity_mps)
+        elif mid == M.MAVLINK_MSG_ID_ATTITUDE:
+            msg = M.MAVLink_attitude_message(ms, *tm.euler_rad, *tm.body_rates_radps)
+        elif mid == M.MAVLINK_MSG_ID_ATTITUDE_QUATERNION:
+            msg = M.MAVLink_attitude_quaternion_message(ms, *tm.attitude_q, *tm.body_rates_radps)
+        elif mid == M.MAVLINK_MSG_ID_ATTITUDE_TARGET:
+            msg = M.MAVLink_attitude_target_message(ms, 0, tm.attitude_sp_q, *tm.body_rates_sp_radps, tm.thrust_sp)
+        elif mid == M.MAVLINK_MSG_ID_POSITION_TARGET_LOCAL_NED:
+            t = ap.position_target
+            vsp = tm.velocity_sp_mps
+            msg = M.MAVLink_position_target_local_ned_message(
+                ms, M.MAV_FRAME_LOCAL_NED, 0, *t.pos, *vsp, *tm.acceleration_sp_mps2,
+                quat_to_euler(tm.attitude_sp_q)[2], NAN)
+        elif mid == M.MAVLINK_MSG_ID_HIGHRES_IMU:
+            acc = tm.acceleration_mps2
+            w, x, y, z = tm.attitude_q
+            R = np.array([[1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)],
+                          [2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)],
+                          [2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)]])
+            f = R.T @ np.array([acc[0], acc[1], acc[2] - GRAVITY_MPS2])  # specific force, body FRD
+            alt = self.home.alt_m - tm.position_m[2]
+            msg = M.MAVLink_highres_imu_message(tm.time_us, f[0], f[1], f[2], *tm.body_rates_radps,
+                                                0.2, 0.0, 0.4, 1013.25 * math.exp(-alt / 8434.0), 0.0, alt, 25.0,
+                                                0x1FFF, 0)
+        elif mid == M.MAVLINK_MSG_ID_TIMESYNC:
+            msg = M.MAVLink_timesync_message(0, tm.time_us * 1000)
+        elif mid == M.MAVLINK_MSG_ID_SYSTEM_TIME:
+            msg = M.MAVLink_system_time_message(int(time.time() * 1e6), ms)
+        elif mid == M.MAVLINK_MSG_ID_HOME_POSITION:
+            h = self.home
+            hp = ap.home
+            msg = M.MAVLink_home_position_message(int(h.lat_deg * 1e7), int(h.lon_deg * 1e7), int(h.alt_m * 1000),
+                                                  hp[0], hp[1], hp[2], (1.0, 0.0, 0.0, 0.0), 0.0, 0.0, 0.0,
+                                                  tm.time_us)
+        elif mid == M.MAVLINK_MSG_ID_GLOBAL_POSITION_INT:
+            lat, lon, alt = self.geodetic(tm.position_m)
+            v = tm.velocity_mps
+            hdg = int(round(math.degrees(tm.euler_rad[2]) % 360.0 * 100)) % 36000
+            msg = M.MAVLink_global_position_int_message(ms, int(round(lat * 1e7)), int(round(lon * 1e7)),
+                                                        int(round(alt * 1000)),
+                                                        int(round((ap.home[2] - tm.position_m[2]) * 1000)),
+                                                        *(int(round(c * 100)) for c in v), hdg)
+        elif mid == M.MAVLINK_MSG_ID_DEBUG_VECT:
+            th = tm.payload_angles_rad
+            msg = M.MAVLink_debug_vect_message(self.payload_name, tm.time_us, th[0], th[1], tm.cable_tension_n)
+        elif mid == M.MAVLINK_MSG_ID_CURRENT_MODE:
+            msg = M.MAVLink_current_mode_message(_STANDARD_MODE[ap.nav_state], ap.custom_mode, ap.custom_mode)
+        elif mid == M.MAVLINK_MSG_ID_AUTOPILOT_VERSION:
+            caps = (M.MAV_PROTOCOL_CAPABILITY_MAVLINK2 | M.MAV_PROTOCOL_CAPABILITY_PARAM_ENCODE_BYTEWISE
+                    | M.MAV_PROTOCOL_CAPABILITY_SET_POSITION_TARGET_LOCAL_NED
+                    | M.MAV_PROTOCOL_CAPABILITY_SET_ATTITUDE_TARGET)
+            version = (1 << 24) | (15 << 16) | (0 << 8) | 255  # reports 1.15.0 release
+            msg = M.MAVLink_autopilot_version_message(caps, version, 0, 0, 0, [0] * 8, [0] * 8, [0] * 8, 0, 0, 1)
+        else:
+            return None
+        return self._pack(msg)
+
+    def _armable(self) -> bool:
+        return self.plant.autopilot.arming_refusal() is None
+
+    def geodetic(self, ned) -> tuple[float, float, float]:
+        """(lat deg, lon deg, alt m AMSL) of a local NED position (flat earth about home)."""
+        h = self.home
+        lat = h.lat_deg + math.degrees(ned[0] / EARTH_RADIUS_M)
+        lon = h.lon_deg + math.degrees(ned[1] / (EARTH_RADIUS_M * math.cos(math.radians(h.lat_deg))))
+        return lat, lon, h.alt_m - ned[2]

@@ -1,0 +1,81 @@
+"""``python -m sim`` / ``swingdamp sim``: serve the plant over MAVLink/UDP like PX4 SITL."""
+
+from __future__ import annotations
+
+import argparse
+import asyncio
+import logging
+import signal
+import sys
+
+from sim.endpoint import DEFAULT_BIND, DEFAULT_TARGET, SimEndpoint, parse_hostport
+from sim.params import Scenario
+from sim.plant import Plant
+from sim.scenario import ScenarioError, load_scenario, with_overrides
+
+
+def build_parser(prog: str = "python -m sim") -> argparse.ArgumentParser:
+    ap = argparse.ArgumentParser(prog=prog, description=__doc__)
+    ap.add_argument("--scenario", help="scenario TOML file (default: built-in defaults)")
+    ap.add_argument("--payload-mass", type=float, metavar="KG", help="override the payload mass")
+    ap.add_argument("--cable-length", type=float, metavar="M", help="override the cable length")
+    ap.add_argument("--wind", metavar="N,E,D", help="constant wind (m/s, NED), e.g. 2,0,0")
+    ap.add_argument("--seed", type=int, help="override the scenario's seed")
+    ap.add_argument("--speed", type=float, default=1.0, help="vehicle time per wall time (default 1)")
+    ap.add_argument("--bind", default=f"{DEFAULT_BIND[0]}:{DEFAULT_BIND[1]}", help="UDP address to listen on")
+    ap.add_argument("--target", default=f"{DEFAULT_TARGET[0]}:{DEFAULT_TARGET[1]}",
+                    help="where to send until a peer talks to us")
+    ap.add_argument("--duration", type=float, metavar="S", help="stop after this much vehicle time")
+    ap.add_argument("-v", "--verbose", action="count", default=0, help="log more (-v info, -vv debug)")
+    return ap
+
+
+def _scenario(args) -> Scenario:
+    s = load_scenario(args.scenario) if args.scenario else Scenario()
+    wind = None
+    if args.wind:
+        parts = args.wind.split(",")
+        if len(parts) != 3:
+            raise ScenarioError(f"--wind: expected N,E,D in m/s, got {args.wind!r}")
+        try:
+            wind = tuple(float(v) for v in parts)
+        except ValueError:
+            raise ScenarioError(f"--wind: expected three numbers, got {args.wind!r}") from None
+    return with_overrides(s, payload_mass_kg=args.payload_mass, cable_length_m=args.cable_length,
+                          wind_mps=wind, seed=args.seed)
+
+
+async def _serve(endpoint: SimEndpoint, duration: float | None) -> None:
+    loop = asyncio.get_running_loop()
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        loop.add_signal_handler(sig, endpoint.stop)
+    await endpoint.run(duration)
+
+
+def main(argv: list[str] | None = None, prog: str = "python -m sim") -> int:
+    args = build_parser(prog).parse_args(argv)
+    logging.basicConfig(level=[logging.WARNING, logging.INFO, logging.DEBUG][min(args.verbose, 2)],
+                        format="%(asctime)s %(name)s %(levelname)s: %(message)s", stream=sys.stderr)
+    try:
+        scenario = _scenario(args)
+        bind = parse_hostport(args.bind, "--bind")
+        target = parse_hostport(args.target, "--target")
+        if not args.speed > 0:
+            raise ValueError(f"--speed: must be > 0, got {args.speed}")
+    except (ScenarioError, ValueError) as exc:
+        print(f"{prog}: {exc}", file=sys.stderr)
+        return 2
+    try:
+        endpoint = SimEndpoint(Plant(scenario), bind=bind, target=target, speed=args.speed)
+    except OSError as exc:
+        print(f"{prog}: cannot listen on {args.bind}: {exc.strerror}", file=sys.stderr)
+        return 1
+    print(endpoint.banner(), flush=True)
+    try:
+        asyncio.run(_serve(endpoint, args.duration))
+    finally:
+        endpoint.close()
+    st = endpoint.stats
+    print(f"swingdamp sim: stopped at vehicle time {endpoint.plant.time_s:.2f} s "
+          f"({st.datagrams_in} datagrams in, {st.datagrams_out} out, max lag {st.max_lag_s:.3f} s)", flush=True)
+    return 0

@@ -1,0 +1,160 @@
+"""Start ``python -m sim`` as a real process on free loopback ports, and a small pymavlink
+client for it (pymavlink's codec on a plain UDP socket)."""
+
+from __future__ import annotations
+
+import math
+import os
+import signal
+import socket
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+from pymavlink.dialects.v20 import development as mavlink
+
+ROOT = Path(__file__).resolve().parent.parent
+NAN = math.nan
+M = mavlink
+
+
+def free_udp_port() -> int:
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+class SimProcess:
+    """``python -m sim`` on 127.0.0.1:<free port>, sending to the given client port."""
+
+    def __init__(self, client_port: int, *args: str, speed: float = 10.0):
+        self.port = free_udp_port()
+        cmd = [sys.executable, "-m", "sim", "--speed", str(speed), "--bind", f"127.0.0.1:{self.port}",
+               "--target", f"127.0.0.1:{client_port}", *args]
+        self.proc = subprocess.Popen(cmd, cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                                     env={**os.environ, "PYTHONPATH": str(ROOT)})
+        self.banner = self.proc.stdout.readline()
+        if "listening on udp" not in self.banner:
+            err = self.proc.stderr.read()
+            raise RuntimeError(f"sim did not start: {self.banner!r} {err}")
+
+    def stop(self) -> tuple[int, str]:
+        if self.proc.poll() is None:
+            self.proc.send_signal(signal.SIGTERM)
+        try:
+            out, err = self.proc.communicate(timeout=10)
+        except subprocess.TimeoutExpired:
+            self.proc.kill()
+            out, err = self.proc.communicate()
+        return self.proc.returncode, out + err
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc):
+        self.stop()
+
+
+class MavClient:
+    """A synchronous MAVLink 2 client on a UDP socket (sysid 255, compid 190, like a GCS/companion)."""
+
+    def __init__(self, port: int | None = None):
+        self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        self.sock.bind(("127.0.0.1", port or 0))
+        self.port = self.sock.getsockname()[1]
+        self.sock.settimeout(0.05)
+        self.mav = mavlink.MAVLink(None, srcSystem=255, srcComponent=190)
+        self.mav.robust_parsing = True
+        self.peer = None
+        self.time_s = 0.0  # latest vehicle time seen in telemetry
+        self.latest: dict[str, object] = {}
+        self.log: list = []
+        self.keep_log = False
+
+    def close(self):
+        self.sock.close()
+
+    def send(self, msg) -> None:
+        assert self.peer is not None, "no peer yet"
+        self.sock.sendto(msg.pack(self.mav), self.peer)
+
+    def send_raw(self, data: bytes) -> None:
+        self.sock.sendto(data, self.peer)
+
+    def pump(self, duration: float = 0.0) -> list:
+        """Receive for ``duration`` s wall time (at least one read); returns messages."""
+        out = []
+        end = time.monotonic() + duration
+        while True:
+            try:
+                data, addr = self.sock.recvfrom(4096)
+            except socket.timeout:
+                data = None
+            if data:
+                self.peer = addr
+                for msg in self.mav.parse_buffer(data) or []:
+                    t = msg.get_type()
+                    self.latest[t] = msg
+                    if t == "LOCAL_POSITION_NED":
+                        self.time_s = msg.time_boot_ms / 1000.0
+                    out.append(msg)
+                    if self.keep_log:
+                        self.log.append((self.time_s, msg))
+            if time.monotonic() >= end:
+                return out
+
+    def wait(self, predicate, timeout: float = 10.0, what: str = "condition"):
+        end = time.monotonic() + timeout
+        while time.monotonic() < end:
+            for msg in self.pump(0.0):
+                if predicate(msg):
+                    return msg
+        raise AssertionError(f"timed out waiting for {what}")
+
+    def wait_vehicle_time(self, seconds: float, while_doing=None, period_s: float = 0.02, timeout: float = 120.0):
+        """Pump until vehicle time advanced by ``seconds``; call while_doing() every ``period_s`` vehicle s."""
+        end = self.time_s + seconds
+        next_call = self.time_s
+        wall_end = time.monotonic() + timeout
+        while self.time_s < end:
+            if while_doing is not None and self.time_s >= next_call:
+                while_doing()
+                next_call = self.time_s + period_s
+            self.pump(0.0)
+            if time.monotonic() > wall_end:
+                raise AssertionError("vehicle time stopped advancing")
+
+    def command(self, cmd: int, *params: float, timeout: float = 5.0, target=(1, 1)):
+        p = list(params) + [0.0] * (7 - len(params))
+        self.send(M.MAVLink_command_long_message(target[0], target[1], cmd, 0, *p))
+        return self.wait(lambda m: m.get_type() == "COMMAND_ACK" and m.command == cmd, timeout, f"ACK of {cmd}").result
+
+    def set_mode(self, main: int, sub: int = 0) -> int:
+        return self.command(M.MAV_CMD_DO_SET_MODE, M.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, main, sub)
+
+    def custom_mode(self) -> tuple[int, int]:
+        hb = self.latest["HEARTBEAT"]
+        return (hb.custom_mode >> 16) & 0xFF, (hb.custom_mode >> 24) & 0xFF
+
+    def wait_mode(self, main: int, sub: int = 0, timeout: float = 30.0):
+        return self.wait(lambda m: m.get_type() == "HEARTBEAT" and ((m.custom_mode >> 16) & 0xFF, (m.custom_mode >> 24) & 0xFF) == (main, sub),
+                         timeout, f"mode {main}/{sub}")
+
+    def setpoint(self, type_mask: int, pos=(NAN, NAN, NAN), vel=(NAN, NAN, NAN), acc=(NAN, NAN, NAN),
+                 frame: int = M.MAV_FRAME_LOCAL_NED, target=(1, 1)) -> None:
+        self.send(M.MAVLink_set_position_target_local_ned_message(
+            int(self.time_s * 1000), target[0], target[1], frame, type_mask, *pos, *vel, *acc, 0.0, 0.0))
+
+    def param_set(self, name: str, value: float, is_int: bool = False) -> float:
+        import struct
+        if is_int:
+            raw = struct.unpack("<f", struct.pack("<i", int(value)))[0]
+            ptype = M.MAV_PARAM_TYPE_INT32
+        else:
+            raw, ptype = float(value), M.MAV_PARAM_TYPE_REAL32
+        self.send(M.MAVLink_param_set_message(1, 1, name.encode(), raw, ptype))
+        pv = self.wait(lambda m: m.get_type() == "PARAM_VALUE" and m.param_id == name, 5.0, f"PARAM_VALUE {name}")
+        if pv.param_type == M.MAV_PARAM_TYPE_INT32:
+            return struct.unpack("<i", struct.pack("<f", pv.param_value))[0]
+        return pv.param_value
