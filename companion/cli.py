@@ -48,6 +48,12 @@ def _cmd_demo(args: argparse.Namespace) -> int:
     return 0
 
 
+def _cmd_sim(args: argparse.Namespace) -> int:
+    from sim.serve import main as serve
+
+    return serve(args.sim_args, prog="swingdamp sim")
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="swingdamp", description=__doc__)
     sub = parser.add_subparsers(dest="command", required=True)
@@ -57,6 +63,10 @@ def build_parser() -> argparse.ArgumentParser:
     demo.add_argument("--cable-length", type=float, help="cable length override (m)")
     demo.add_argument("--json", action="store_true", help="print one JSON summary as the last line")
     demo.set_defaults(func=_cmd_demo)
+    sim = sub.add_parser("sim", help="serve the built-in plant over MAVLink/UDP like PX4 SITL",
+                         add_help=False, prefix_chars="\0")
+    sim.add_argument("sim_args", nargs=argparse.REMAINDER, help="see `swingdamp sim --help`")
+    sim.set_defaults(func=_cmd_sim)
     return parser
 
 

@@ -182,6 +182,7 @@ class Autopilot:
                            vehicle.max_thrust_per_motor_n)
         self.events: deque[tuple[float, int, str]] = deque(maxlen=100)  # (t_s, MAV_SEVERITY, text)
         self.events_total = 0  # ever queued; the deque keeps the last 100
+        self._event_last: dict[str, float] = {}
         self.mode_changes: list[tuple[float, NavState]] = []
         self.t_s = 0.0
         self.armed = False
@@ -220,7 +221,13 @@ class Autopilot:
         return v
 
     # ------------------------------------------------------------------ events
-    def _event(self, severity: int, text: str) -> None:
+    def _event(self, severity: int, text: str, throttle_s: float = 0.0) -> None:
+        """Queue a STATUSTEXT; with throttle_s, repeats of the same text are dropped for that long."""
+        if throttle_s > 0.0:
+            last = self._event_last.get(text)
+            if last is not None and self.t_s - last < throttle_s:
+                return
+            self._event_last[text] = self.t_s
         self.events.append((self.t_s, severity, text))
         self.events_total += 1
 
@@ -328,11 +335,11 @@ class Autopilot:
         """Take an offboard position/velocity/acceleration setpoint. Invalid mixes are ignored
         (returns False), as PX4's position controller refuses them."""
         if not target.valid():
-            self._event(4, "Offboard setpoint ignored: invalid per-axis mix")
+            self._event(4, "Offboard setpoint ignored: invalid per-axis mix", throttle_s=5.0)
             return False
         for v in (*target.pos, *target.vel, *target.acc):
             if _finite(v) and abs(v) > 1e4:
-                self._event(4, "Offboard setpoint ignored: out of range")
+                self._event(4, "Offboard setpoint ignored: out of range", throttle_s=5.0)
                 return False
         self.position_target = target
         self.attitude_target = None

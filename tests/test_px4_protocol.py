@@ -1,0 +1,198 @@
+"""PX4's MAVLink behaviour, driven in-process through the pure protocol object (no sockets)."""
+
+import math
+import random
+import struct
+
+import numpy as np
+import pytest
+from hypothesis import given, settings, strategies as st
+
+from sim.params import Scenario
+from sim.plant import Plant
+from sim.px4_protocol import DEFAULT_RATES_HZ, M, Px4Protocol
+from tests.test_endpoint_udp import ACC_NE_POS_D, VEL_NE_POS_D, hostile_messages, malformed
+
+NAN = math.nan
+GCS = M.MAVLink(None, srcSystem=255, srcComponent=190)
+
+
+def decode(frames):
+    p = M.MAVLink(None, 255, 190)
+    out = []
+    for f in frames:
+        out.extend(p.parse_buffer(f) or [])
+    return out
+
+
+def command(proto, cmd, *params, target=(1, 1)):
+    p = list(params) + [0.0] * (7 - len(params))
+    frames = proto.receive_datagram(M.MAVLink_command_long_message(*target, cmd, 0, *p).pack(GCS))
+    return decode(frames)
+
+
+def ack(proto, cmd, *params, **kw):
+    msgs = [m for m in command(proto, cmd, *params, **kw) if m.get_type() == "COMMAND_ACK"]
+    assert len(msgs) == 1 and msgs[0].command == cmd
+    assert msgs[0].target_system == 255 and msgs[0].target_component == 190
+    return msgs[0].result
+
+
+def setpoint(proto, mask, pos=(NAN,) * 3, vel=(NAN,) * 3, acc=(NAN,) * 3, frame=M.MAV_FRAME_LOCAL_NED, target=(1, 1)):
+    return proto.receive_datagram(M.MAVLink_set_position_target_local_ned_message(
+        0, *target, frame, mask, *pos, *vel, *acc, 0.0, 0.0).pack(GCS))
+
+
+@pytest.fixture
+def proto():
+    plant = Plant(Scenario())
+    plant.advance_to(2.5)
+    return Px4Protocol(plant)
+
+
+def test_unknown_commands_are_unsupported_and_other_systems_ignored(proto):
+    assert ack(proto, M.MAV_CMD_DO_CHANGE_SPEED, 1, 5) == M.MAV_RESULT_UNSUPPORTED
+    assert command(proto, M.MAV_CMD_COMPONENT_ARM_DISARM, 1, target=(42, 1)) == []
+    assert command(proto, M.MAV_CMD_COMPONENT_ARM_DISARM, 1, target=(1, 99)) == []
+    assert not proto.plant.autopilot.armed
+    assert ack(proto, M.MAV_CMD_COMPONENT_ARM_DISARM, 1, target=(0, 0)) == M.MAV_RESULT_ACCEPTED  # broadcast
+
+
+def test_do_set_mode_needs_the_custom_mode_flag(proto):
+    assert ack(proto, M.MAV_CMD_DO_SET_MODE, 0, 4, 6) == M.MAV_RESULT_DENIED
+    assert ack(proto, M.MAV_CMD_DO_SET_MODE, 1, 4, 6) == M.MAV_RESULT_ACCEPTED
+    assert proto.plant.autopilot.nav_state.value == (4, 6)
+    assert ack(proto, M.MAV_CMD_DO_SET_MODE, 1, 1, 0) == M.MAV_RESULT_TEMPORARILY_REJECTED  # manual: no RC
+    frames = proto.receive_datagram(M.MAVLink_set_mode_message(1, 1, (4 << 16) | (3 << 24)).pack(GCS))
+    assert [m.result for m in decode(frames) if m.get_type() == "COMMAND_ACK"] == [0]
+    assert proto.plant.autopilot.nav_state.value == (4, 3)
+
+
+def test_mode_change_sends_current_mode_and_heartbeat(proto):
+    proto.poll()
+    ack(proto, M.MAV_CMD_DO_SET_MODE, 1, 4, 6)
+    msgs = decode(proto.poll())
+    cm = [m for m in msgs if m.get_type() == "CURRENT_MODE"]
+    assert len(cm) == 1 and cm[0].custom_mode == (4 << 16) | (6 << 24)
+    assert cm[0].standard_mode == M.MAV_STANDARD_MODE_LAND
+    assert any(m.get_type() == "HEARTBEAT" for m in msgs)
+
+
+def test_setpoint_rules_follow_px4(proto):
+    ap = proto.plant.autopilot
+    setpoint(proto, VEL_NE_POS_D, pos=(0, 0, -2.0), vel=(1.0, 0.5, 0.0))
+    assert ap.position_target.vel[:2] == (1.0, 0.5) and math.isnan(ap.position_target.vel[2])
+    assert ap.position_target.pos[2] == -2.0 and math.isnan(ap.position_target.pos[0])
+    setpoint(proto, ACC_NE_POS_D, pos=(0, 0, -3.0), acc=(0.4, -0.2, 9.0))
+    assert ap.position_target.acc[:2] == pytest.approx((0.4, -0.2)) and math.isnan(ap.position_target.acc[2])
+    accepted = ap.last_setpoint_s
+    for bad in [
+        dict(mask=0, pos=(1, 1, -2), frame=M.MAV_FRAME_BODY_NED),  # BODY_NED position
+        dict(mask=VEL_NE_POS_D, pos=(0, 0, -2), vel=(1, 0, 0), frame=M.MAV_FRAME_GLOBAL_INT),  # other frame
+        dict(mask=VEL_NE_POS_D | 512, pos=(0, 0, -2), vel=(1, 0, 0)),  # force
+        dict(mask=0b110111111011, vel=(1.0, 0, 0)),  # only v_N: E and D uncontrolled
+        dict(mask=VEL_NE_POS_D, pos=(0, 0, -2), vel=(1e9, 0, 0)),  # absurd
+        dict(mask=VEL_NE_POS_D, pos=(0, 0, NAN), vel=(1, 0, 0)),  # NaN where used
+    ]:
+        before = ap.position_target
+        setpoint(proto, bad.pop("mask"), **bad)
+        assert ap.position_target is before
+    assert proto.stats["setpoint"] == 6
+    # BODY_NED velocity is rotated by the heading
+    setpoint(proto, 0b110111000111, vel=(1.0, 0.0, 0.0), frame=M.MAV_FRAME_BODY_NED)
+    assert ap.last_setpoint_s >= accepted
+
+
+def test_parameter_protocol_with_bytewise_int32(proto):
+    msgs = decode(proto.receive_datagram(M.MAVLink_param_request_list_message(1, 1).pack(GCS)))
+    assert {m.param_id for m in msgs} >= {"MPC_XY_VEL_P_ACC", "COM_OBL_RC_ACT", "MIS_TAKEOFF_ALT", "COM_OF_LOSS_T"}
+    assert all(m.param_count == len(msgs) for m in msgs)
+    rc = [m for m in msgs if m.param_id == "COM_OBL_RC_ACT"][0]
+    assert rc.param_type == M.MAV_PARAM_TYPE_INT32 and struct.unpack("<i", struct.pack("<f", rc.param_value))[0] == 0
+    raw5 = struct.unpack("<f", struct.pack("<i", 5))[0]
+    (pv,) = decode(proto.receive_datagram(M.MAVLink_param_set_message(1, 1, b"COM_OBL_RC_ACT", raw5,
+                                                                      M.MAV_PARAM_TYPE_INT32).pack(GCS)))
+    assert proto.plant.autopilot.params["COM_OBL_RC_ACT"] == 5
+    (pv,) = decode(proto.receive_datagram(M.MAVLink_param_set_message(1, 1, b"MPC_XY_VEL_P_ACC", 1.2,
+                                                                      M.MAV_PARAM_TYPE_REAL32).pack(GCS)))
+    assert pv.param_value == pytest.approx(1.2) and proto.plant.autopilot.pos_ctl.kp_vel[0] == pytest.approx(1.2)
+    (pv,) = decode(proto.receive_datagram(M.MAVLink_param_set_message(1, 1, b"MPC_XY_VEL_P_ACC", 99.0,
+                                                                      M.MAV_PARAM_TYPE_REAL32).pack(GCS)))
+    assert pv.param_value == pytest.approx(1.2)  # refused: the value in force is echoed
+    (pv,) = decode(proto.receive_datagram(M.MAVLink_param_request_read_message(1, 1, b"MPC_XY_P", -1).pack(GCS)))
+    assert pv.param_value == pytest.approx(0.95)
+
+
+def test_request_message_and_timesync(proto):
+    msgs = command(proto, M.MAV_CMD_REQUEST_MESSAGE, M.MAVLINK_MSG_ID_AUTOPILOT_VERSION)
+    assert [m.get_type() for m in msgs] == ["COMMAND_ACK", "AUTOPILOT_VERSION"]
+    assert msgs[1].capabilities & M.MAV_PROTOCOL_CAPABILITY_MAVLINK2
+    msgs = command(proto, M.MAV_CMD_REQUEST_MESSAGE, M.MAVLINK_MSG_ID_HOME_POSITION)
+    assert msgs[1].get_type() == "HOME_POSITION" and msgs[1].latitude == int(47.397742e7)
+    assert ack(proto, M.MAV_CMD_REQUEST_MESSAGE, 12345) == M.MAV_RESULT_DENIED
+    (ts,) = decode(proto.receive_datagram(M.MAVLink_timesync_message(0, 777).pack(GCS)))
+    assert ts.ts1 == 777 and ts.tc1 == proto.plant.time_us * 1000
+
+
+def test_default_stream_rates_and_intervals(proto):
+    plant = proto.plant
+    counts = {}
+    t0 = plant.time_s
+    while plant.time_s < t0 + 10.0:
+        plant.step()
+        if proto.pending():
+            for m in decode(proto.poll()):
+                counts[m.get_type()] = counts.get(m.get_type(), 0) + 1
+    for mid, hz in DEFAULT_RATES_HZ.items():
+        name = M.mavlink_map[mid].msgname
+        assert counts.get(name, 0) == pytest.approx(10.0 * hz, abs=1.0), name
+    assert ack(proto, M.MAV_CMD_SET_MESSAGE_INTERVAL, M.MAVLINK_MSG_ID_ATTITUDE, -1) == 0
+    assert proto.stream_interval_us(M.MAVLINK_MSG_ID_ATTITUDE) == 0
+    assert ack(proto, M.MAV_CMD_SET_MESSAGE_INTERVAL, M.MAVLINK_MSG_ID_ATTITUDE, 0) == 0
+    assert proto.stream_interval_us(M.MAVLINK_MSG_ID_ATTITUDE) == 10000
+
+
+def fly(fuzz_seed):
+    """A scripted offboard flight through the protocol; optionally fuzzed between setpoints."""
+    plant = Plant(Scenario(seed=3))
+    proto = Px4Protocol(plant)
+    rng = random.Random(fuzz_seed)
+    good = [M.MAVLink_command_long_message(1, 1, 400, 0, 0, 21196, 0, 0, 0, 0, 0).pack(GCS),
+            M.MAVLink_set_position_target_local_ned_message(0, 1, 1, 1, VEL_NE_POS_D, 0, 0, -9, 3, 0, 0, 0, 0, 0, 0,
+                                                            0).pack(GCS)]
+    harmless = M.MAVLink_heartbeat_message(M.MAV_TYPE_GCS, 0, 0, 0, 0, 3).pack(GCS)
+    plant.advance_to(2.5)
+    command(proto, M.MAV_CMD_COMPONENT_ARM_DISARM, 1)
+    command(proto, M.MAV_CMD_NAV_TAKEOFF, NAN, 0, 0, NAN, NAN, NAN, NAN)
+    plant.advance_to(10.0)
+    sent = 0
+    while plant.time_s < 20.0:
+        setpoint(proto, VEL_NE_POS_D, pos=(0, 0, -2.5), vel=(1.0 if plant.time_s > 12 else 0.0, 0.0, 0.0))
+        if plant.time_s > 11.0 and plant.autopilot.nav_state.value != (6, 0):
+            command(proto, M.MAV_CMD_DO_SET_MODE, 1, 6, 0)
+        if fuzz_seed is not None:
+            for _ in range(40):
+                proto.receive_datagram(malformed(rng, good, harmless))
+            for f in hostile_messages(GCS, rng):
+                proto.receive_datagram(f)
+            sent += 40 + 8
+        plant.advance(0.03)
+    return plant, proto, sent
+
+
+def test_fuzzed_flight_is_bit_identical_to_the_clean_one():
+    clean, _, _ = fly(None)
+    fuzzed, proto, sent = fly(99)
+    assert sent >= 10_000
+    assert np.array_equal(clean.x, fuzzed.x)
+    assert proto.stats["bad_data"] + proto.stats["incomplete"] + proto.stats["undecodable"] > 5000
+    assert clean.truth().velocity_mps[0] == pytest.approx(1.0, abs=0.1)
+
+
+@settings(max_examples=300, deadline=None)
+@given(st.binary(max_size=400))
+def test_any_bytes_are_survived(data):
+    plant = Plant(Scenario())
+    proto = Px4Protocol(plant)
+    proto.receive_datagram(data)
+    assert not plant.autopilot.armed
