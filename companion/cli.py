@@ -1,51 +1,210 @@
-"""The ``swingdamp`` command line."""
+"""The ``swingdamp`` command line: demo, fly, sim."""
 
 from __future__ import annotations
 
 import argparse
+import asyncio
+import dataclasses
 import json
 import math
+import os
+import signal
+import socket
+import subprocess
 import sys
+import time
+from pathlib import Path
+
+REPO = Path(__file__).resolve().parent.parent
+EXIT_OK, EXIT_FAILED, EXIT_BAD_INPUT, EXIT_INTERRUPTED = 0, 1, 2, 130
+
+
+def find_plan(name: str) -> Path:
+    """A plan path as given, or one of the shipped plans by file name."""
+    p = Path(name)
+    if p.exists():
+        return p
+    for base in (Path.cwd() / "flightplans", REPO / "flightplans"):
+        if (base / name).exists():
+            return base / name
+    return p
+
+
+class ProgressPrinter:
+    """Prints a line when the step changes and every ``every_s`` of vehicle time."""
+
+    def __init__(self, out=sys.stdout, every_s: float = 5.0):
+        self.out = out
+        self.every = every_s
+        self.last_step = None
+        self.last_t = -math.inf
+
+    def __call__(self, p) -> None:
+        if p.step == self.last_step and p.t_s - self.last_t < self.every:
+            return
+        self.last_step, self.last_t = p.step, p.t_s
+        step = f"step {p.step:>2}/{p.steps}" if p.step else "settling  "
+        print(f"[{p.stage}] t={p.t_s:6.1f} s  {step}  v_sp N {p.v_sp[0]:+5.2f} E {p.v_sp[1]:+5.2f} m/s  "
+              f"v N {p.velocity[0]:+5.2f} E {p.velocity[1]:+5.2f}  swing N {p.swing_deg[0]:+5.1f} "
+              f"E {p.swing_deg[1]:+5.1f} deg", file=self.out, flush=True)
+
+
+async def fly(plan, out_dir: Path, scenario: dict | None = None, quiet: bool = False) -> dict:
+    """Connect and fly the plan's stages; returns the summary (``status`` "ok" or the failure)."""
+    from companion.link import open_link
+    from companion.logs import FlightLogWriter
+    from companion.stages.common import SafetyAbort, UserAbort
+    from companion.stages.identification import fly_identification
+    from companion.vehicle import LinkLost, MavlinkVehicle, NoHeartbeat, VehicleError
+
+    say = (lambda m: None) if quiet else (lambda m: print(f"swingdamp: {m}", flush=True))
+    abort = asyncio.Event()
+    loop = asyncio.get_running_loop()
+    interrupts = 0
+
+    def on_sigint():
+        nonlocal interrupts
+        interrupts += 1
+        if interrupts == 1:
+            print("\nswingdamp: Ctrl-C: holding, then landing (Ctrl-C again to quit at once)", flush=True)
+            abort.set()
+        else:
+            main_task.cancel()
+    main_task = asyncio.current_task()
+    loop.add_signal_handler(signal.SIGINT, on_sigint)
+    loop.add_signal_handler(signal.SIGTERM, on_sigint)
+    summary = {"status": "ok", "log": None, "rows": 0, "plan": plan.name}
+    writer = None
+    link = await open_link(plan.connection)
+    vehicle = MavlinkVehicle(link, payload_vector=plan.payload_vector, sample_time_s=plan.sample_time_s)
+    vehicle.on_link_lost = lambda reason: print(f"swingdamp: LINK LOST: {reason}; stopped commanding, asked for "
+                                                f"Hold", file=sys.stderr, flush=True)
+    try:
+        async with vehicle:
+            say(f"waiting for the autopilot on {link.description}")
+            await vehicle.connect(plan.heartbeat_timeout_s)
+            say(f"connected to system {vehicle.state.sysid} in {vehicle.state.mode_name}, "
+                f"vehicle time {vehicle.state.t_s:.1f} s")
+            out_dir.mkdir(parents=True, exist_ok=True)
+            path = out_dir / "identification.csv"
+            meta = {"ts": plan.sample_time_s, "plan": plan.as_dict(), "scenario": scenario,
+                    "connection": plan.connection, "stage": "identification"}
+            writer = FlightLogWriter(path, meta)
+            summary["log"] = str(path)
+            result = await fly_identification(vehicle, plan, writer, progress=ProgressPrinter() if not quiet else
+                                              (lambda p: None), report=say, abort=abort)
+            summary.update(result)
+    except UserAbort as exc:
+        summary["status"] = f"interrupted: {exc}"
+    except (SafetyAbort, LinkLost, NoHeartbeat, VehicleError, ConnectionError) as exc:
+        summary["status"] = f"failed: {exc}"
+    finally:
+        loop.remove_signal_handler(signal.SIGINT)
+        loop.remove_signal_handler(signal.SIGTERM)
+        if writer is not None:
+            summary["rows"] = writer.rows
+            writer.close(status=summary["status"])
+    return summary
+
+
+def _print_summary(summary: dict, as_json: bool) -> None:
+    print()
+    print(f"status : {summary['status']}")
+    if summary.get("log"):
+        print(f"log    : {summary['log']} ({summary['rows']} rows)")
+    for key in ("steps", "flown_s", "peak_swing_deg"):
+        if key in summary:
+            v = summary[key]
+            print(f"{key:7}: {v:.1f}" if isinstance(v, float) else f"{key:7}: {v}")
+    if as_json:
+        print(json.dumps(summary, default=str))
+
+
+def _exit_code(status: str) -> int:
+    if status == "ok":
+        return EXIT_OK
+    return EXIT_INTERRUPTED if status.startswith("interrupted") else EXIT_FAILED
+
+
+def _load_plan_with_overrides(args):
+    from companion.link import ConnectionStringError, parse_connection
+    from companion.plans import PlanError, load_plan, parse_payload_source
+
+    plan = load_plan(find_plan(args.plan))
+    changes = {}
+    if args.connect:
+        try:
+            parse_connection(args.connect)
+        except ConnectionStringError as exc:
+            raise PlanError(f"--connect: {exc}") from None
+        changes["connection"] = args.connect
+    if args.payload_angles:
+        changes["payload_angles"] = parse_payload_source(args.payload_angles, "--payload-angles")
+    if plan.identification is None:
+        raise PlanError(f"{plan.source}: the plan has no [identification] section; nothing to fly")
+    return dataclasses.replace(plan, **changes)
+
+
+def _cmd_fly(args: argparse.Namespace) -> int:
+    from companion.plans import PlanError
+
+    try:
+        plan = _load_plan_with_overrides(args)
+    except PlanError as exc:
+        print(f"swingdamp fly: {exc}", file=sys.stderr)
+        return EXIT_BAD_INPUT
+    summary = asyncio.run(fly(plan, Path(args.out)))
+    _print_summary(summary, args.json)
+    return _exit_code(summary["status"])
+
+
+def free_udp_port() -> int:
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
 
 
 def _cmd_demo(args: argparse.Namespace) -> int:
-    from sim.plant import Plant
-    from sim.scenario import ScenarioError, load_scenario, with_overrides
-    from sim.scripted import fly_velocity_steps, swing_settling_time
-    from sim.params import Scenario
+    """Start the built-in plant as a process and fly the identification plan against it."""
+    from companion.plans import PlanError
 
+    args.connect = None
     try:
-        scenario = load_scenario(args.scenario) if args.scenario else Scenario()
-        scenario = with_overrides(scenario, payload_mass_kg=args.payload_mass, cable_length_m=args.cable_length)
-    except ScenarioError as exc:
+        plan = _load_plan_with_overrides(args)
+    except PlanError as exc:
         print(f"swingdamp demo: {exc}", file=sys.stderr)
-        return 2
-    p = scenario.payload
-    print("swingdamp demo: the companion's MAVLink flight is not built yet, so this runs a scripted")
-    print("flight of the built-in plant in-process: takeoff, 1 m/s North velocity steps under the")
-    print(f"autopilot's own PID, land. Payload {p.kind.name.lower()}, m_p = {p.mass_kg} kg, l = {p.cable_length_m} m.")
-    plant = Plant(scenario)
-    steps = [(1.0, 15.0), (0.0, 15.0), (-1.0, 15.0), (0.0, 15.0)]
-    rec = fly_velocity_steps(plant, steps, progress=print)
-    rows = []
-    t_step = rec.t[0]
-    for v_n, dwell in steps:
-        seg = [(t, v, th) for t, v, th in zip(rec.t, rec.v_n, rec.theta_n) if t_step <= t < t_step + dwell]
-        ts_, vs, ths = zip(*seg)
-        peak = max(abs(th - ths[-1]) for th in ths)
-        settle = swing_settling_time(list(ts_), list(ths), t_step, math.radians(1.0))
-        rows.append({"v_sp": v_n, "peak_swing_deg": math.degrees(peak), "swing_settling_s": settle,
-                     "v_end": vs[-1]})
-        t_step += dwell
-    print()
-    print(f"{'step v_N':>9} {'peak swing':>11} {'swing < 1 deg after':>20} {'v at end':>9}")
-    for r in rows:
-        settle = "never" if math.isinf(r["swing_settling_s"]) else f"{r['swing_settling_s']:.1f} s"
-        print(f"{r['v_sp']:>+7.1f} m/s {r['peak_swing_deg']:>8.1f} deg {settle:>20} {r['v_end']:>7.2f} m/s")
-    if args.json:
-        print(json.dumps({"status": "ok", "steps": rows, "vehicle_time_s": plant.time_s},
-                         default=lambda o: None if isinstance(o, float) and math.isinf(o) else o))
-    return 0
+        return EXIT_BAD_INPUT
+    client_port, sim_port = free_udp_port(), free_udp_port()
+    plan = dataclasses.replace(plan, connection=f"udpin://127.0.0.1:{client_port}")
+    sim_cmd = [sys.executable, "-m", "sim", "--speed", str(args.speed), "--bind", f"127.0.0.1:{sim_port}",
+               "--target", f"127.0.0.1:{client_port}"]
+    if args.scenario:
+        sim_cmd += ["--scenario", args.scenario]
+    if args.payload_mass is not None:
+        sim_cmd += ["--payload-mass", str(args.payload_mass)]
+    if args.cable_length is not None:
+        sim_cmd += ["--cable-length", str(args.cable_length)]
+    out = Path(args.out or f"runs/demo-{time.strftime('%Y%m%d-%H%M%S')}")
+    print(f"swingdamp demo: starting the built-in plant at {args.speed:g}x real time, then flying "
+          f"{plan.source} against it over MAVLink/UDP; logs go to {out}/", flush=True)
+    env = {**os.environ, "PYTHONPATH": str(REPO) + os.pathsep + os.environ.get("PYTHONPATH", "")}
+    sim = subprocess.Popen(sim_cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env)
+    try:
+        banner = sim.stdout.readline().strip()
+        if "listening" not in banner:
+            print(f"swingdamp demo: the plant did not start: {banner} {sim.stderr.read()}", file=sys.stderr)
+            return EXIT_FAILED
+        print(banner, flush=True)
+        summary = asyncio.run(fly(plan, out, scenario={"command": sim_cmd[2:], "banner": banner}))
+    finally:
+        if sim.poll() is None:
+            sim.send_signal(signal.SIGTERM)
+        try:
+            sim.wait(10)
+        except subprocess.TimeoutExpired:
+            sim.kill()
+    _print_summary(summary, args.json)
+    return _exit_code(summary["status"])
 
 
 def _cmd_sim(args: argparse.Namespace) -> int:
@@ -55,14 +214,29 @@ def _cmd_sim(args: argparse.Namespace) -> int:
 
 
 def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(prog="swingdamp", description=__doc__)
+    parser = argparse.ArgumentParser(prog="swingdamp", description="Identify and damp a suspended payload's "
+                                                                   "swing on a PX4 multirotor.")
     sub = parser.add_subparsers(dest="command", required=True)
-    demo = sub.add_parser("demo", help="fly the built-in plant end to end")
-    demo.add_argument("--scenario", help="scenario TOML file (defaults: Honeybee, 0.2 kg on 1 m)")
+
+    demo = sub.add_parser("demo", help="start the built-in plant and fly the identification plan against it")
+    demo.add_argument("--plan", default="id_only.toml", help="flight plan (default: flightplans/id_only.toml)")
+    demo.add_argument("--scenario", help="plant scenario TOML (default: Honeybee, 0.2 kg on 1 m)")
     demo.add_argument("--payload-mass", type=float, help="payload mass override (kg)")
     demo.add_argument("--cable-length", type=float, help="cable length override (m)")
+    demo.add_argument("--speed", type=float, default=10.0, help="plant speed factor (default 10)")
+    demo.add_argument("--out", help="output folder (default runs/demo-<time>)")
+    demo.add_argument("--payload-angles", help="override the plan's payload-angle source")
     demo.add_argument("--json", action="store_true", help="print one JSON summary as the last line")
     demo.set_defaults(func=_cmd_demo)
+
+    fl = sub.add_parser("fly", help="fly a plan against a PX4 autopilot (or `swingdamp sim`)")
+    fl.add_argument("--plan", required=True, help="flight plan TOML (or a name in flightplans/)")
+    fl.add_argument("--connect", help="connection string, e.g. udpin://0.0.0.0:14540 (default: the plan's)")
+    fl.add_argument("--out", required=True, help="folder for the flight log")
+    fl.add_argument("--payload-angles", help="none | debug_vect:NAME (overrides the plan)")
+    fl.add_argument("--json", action="store_true", help="print one JSON summary as the last line")
+    fl.set_defaults(func=_cmd_fly)
+
     sim = sub.add_parser("sim", help="serve the built-in plant over MAVLink/UDP like PX4 SITL",
                          add_help=False, prefix_chars="\0")
     sim.add_argument("sim_args", nargs=argparse.REMAINDER, help="see `swingdamp sim --help`")

@@ -1,0 +1,312 @@
+"""Flight logs: the record of a flight on the Ts grid of vehicle time.
+
+On disk a log is a CSV (one row per Ts, SI units, radians, NED) plus a JSON sidecar with the
+plan, the scenario if known, versions, start time and status. :class:`FlightLogWriter` writes
+rows as they come and flushes at least once a second, so a killed process loses at most a
+second. Readers turn our CSV, the real-flight CSV format of ``shared/data/real-flights`` and PX4
+ULog files into the same :class:`FlightLog`.
+"""
+
+from __future__ import annotations
+
+import csv
+import datetime as _dt
+import json
+import math
+import os
+import platform
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+FORMAT = "swingdamp-flightlog"
+VERSION = 1
+
+# name -> unit; the core columns every log has (NaN where unknown).
+COLUMNS: dict[str, str] = {
+    "t": "s (vehicle time)",
+    "v_n": "m/s", "v_e": "m/s", "v_d": "m/s",
+    "p_n": "m", "p_e": "m", "p_d": "m",
+    "theta_n": "rad", "theta_e": "rad",
+    "a_n_sp": "m/s^2 (autopilot's acceleration setpoint)", "a_e_sp": "m/s^2", "a_d_sp": "m/s^2",
+    "sp_v_n": "m/s (sent)", "sp_v_e": "m/s (sent)", "sp_a_n": "m/s^2 (sent)", "sp_a_e": "m/s^2 (sent)",
+    "sp_p_d": "m (sent)",
+    "thrust": "normalised", "roll": "rad", "pitch": "rad", "yaw": "rad",
+    "mode": "PX4 mode name", "stage": "flight stage", "step": "step index (0 = none)",
+}
+TEXT_COLUMNS = {"mode", "stage"}
+
+
+class LogFormatError(ValueError):
+    """A file is not a flight log we can read; the message says why."""
+
+
+@dataclass
+class FlightLog:
+    """Columns of equal length (numpy arrays; ``mode`` and ``stage`` are strings).
+
+    ``meta`` holds the sidecar: ``ts``, ``source``, plan, scenario, versions, status.
+    """
+
+    data: dict[str, np.ndarray]
+    meta: dict[str, Any] = field(default_factory=dict)
+
+    def __post_init__(self) -> None:
+        n = {len(v) for v in self.data.values()}
+        if len(n) > 1:
+            raise LogFormatError(f"columns of different lengths: {sorted(n)}")
+        for name in COLUMNS:
+            if name not in self.data:
+                self.data[name] = (np.full(len(self), "", dtype=object) if name in TEXT_COLUMNS
+                                   else np.full(len(self), np.nan))
+
+    def __len__(self) -> int:
+        return len(next(iter(self.data.values()))) if self.data else 0
+
+    def __getitem__(self, name: str) -> np.ndarray:
+        return self.data[name]
+
+    @property
+    def ts(self) -> float:
+        return float(self.meta.get("ts", np.median(np.diff(self.data["t"])) if len(self) > 1 else 0.03))
+
+    def select(self, mask: np.ndarray) -> "FlightLog":
+        return FlightLog({k: v[mask] for k, v in self.data.items()}, dict(self.meta))
+
+    def to_csv(self, path: str | Path) -> Path:
+        """Write CSV + sidecar (overwrites)."""
+        path = Path(path)
+        extra = [c for c in self.data if c not in COLUMNS]
+        with FlightLogWriter(path, self.meta, extra_columns=extra) as w:
+            for i in range(len(self)):
+                w.append({k: v[i] for k, v in self.data.items()})
+        return path
+
+
+def _fmt(v) -> str:
+    if isinstance(v, str):
+        return v
+    if v is None:
+        return "nan"
+    f = float(v)
+    return repr(f) if math.isfinite(f) else ("nan" if f != f else ("inf" if f > 0 else "-inf"))
+
+
+def versions() -> dict[str, str]:
+    from importlib import metadata
+    out = {"python": platform.python_version()}
+    for dist in ("swingdamp", "pymavlink", "numpy", "scipy"):
+        try:
+            out[dist] = metadata.version(dist)
+        except metadata.PackageNotFoundError:
+            out[dist] = "not installed"
+    return out
+
+
+def sidecar_path(csv_path: str | Path) -> Path:
+    return Path(csv_path).with_suffix(".json")
+
+
+def _write_json_atomic(path: Path, obj: dict) -> None:
+    tmp = path.with_suffix(path.suffix + ".tmp")
+    tmp.write_text(json.dumps(obj, indent=2, default=_json_default))
+    os.replace(tmp, path)
+
+
+def _json_default(o):
+    if isinstance(o, (np.floating, np.integer)):
+        return o.item()
+    if isinstance(o, np.ndarray):
+        return o.tolist()
+    if isinstance(o, Path):
+        return str(o)
+    if hasattr(o, "__dataclass_fields__"):
+        import dataclasses
+        return dataclasses.asdict(o)
+    if hasattr(o, "name"):
+        return o.name
+    return str(o)
+
+
+class FlightLogWriter:
+    """Incremental CSV + JSON sidecar. Rows are dicts of column -> value; missing = NaN."""
+
+    def __init__(self, path: str | Path, meta: dict[str, Any] | None = None, extra_columns=(),
+                 flush_every_s: float = 1.0):
+        self.path = Path(path)
+        self.path.parent.mkdir(parents=True, exist_ok=True)
+        self.columns = list(COLUMNS) + [c for c in extra_columns if c not in COLUMNS]
+        self.meta = {"format": FORMAT, "version": VERSION, "ts": 0.03, "columns": self.columns,
+                     "units": COLUMNS, "start_time": _dt.datetime.now(_dt.timezone.utc).isoformat(),
+                     "versions": versions(), "status": "recording"}
+        self.meta.update(meta or {})
+        self.meta["columns"] = self.columns
+        self.rows = 0
+        self._file = open(self.path, "w", newline="")
+        self._csv = csv.writer(self._file)
+        self._csv.writerow(self.columns)
+        self._file.flush()
+        self._flush_every = flush_every_s
+        self._last_flush = time.monotonic()
+        _write_json_atomic(sidecar_path(self.path), self.meta)
+
+    def append(self, row: dict[str, Any]) -> None:
+        self._csv.writerow([_fmt(row.get(c, "" if c in TEXT_COLUMNS else math.nan)) for c in self.columns])
+        self.rows += 1
+        now = time.monotonic()
+        if now - self._last_flush >= self._flush_every:
+            self._file.flush()
+            self._last_flush = now
+
+    def flush(self) -> None:
+        self._file.flush()
+
+    def close(self, status: str = "ok", **summary) -> None:
+        if self._file.closed:
+            return
+        self._file.flush()
+        self._file.close()
+        self.meta.update(status=status, rows=self.rows, end_time=_dt.datetime.now(_dt.timezone.utc).isoformat(),
+                         **summary)
+        _write_json_atomic(sidecar_path(self.path), self.meta)
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, exc_type, exc, tb):
+        self.close("ok" if exc_type is None else f"failed: {exc}")
+
+
+# ---------------------------------------------------------------------- readers
+
+def read_log(path: str | Path, ts: float = 0.03) -> FlightLog:
+    """Read any supported log: our CSV, the real-flight CSV, or a PX4 ULog (.ulg)."""
+    path = Path(path)
+    if not path.exists():
+        raise LogFormatError(f"{path}: no such file")
+    if path.suffix.lower() == ".ulg":
+        return read_ulog(path, ts=ts)
+    with open(path, newline="") as f:
+        header = next(csv.reader(f), None)
+    if not header:
+        raise LogFormatError(f"{path}: empty file")
+    if header[:2] == ["t", "v_n"]:
+        return read_swingdamp_csv(path)
+    if "angle.x" in header and "vel.x" in header:
+        return read_real_flight_csv(path)
+    raise LogFormatError(f"{path}: unknown CSV header {header[:6]}...; expected a swingdamp flight log "
+                         f"(t, v_n, ...) or the real-flight format (time, angle.x, angle.y, vel.x, ...)")
+
+
+def read_swingdamp_csv(path: str | Path) -> FlightLog:
+    path = Path(path)
+    side = sidecar_path(path)
+    meta = json.loads(side.read_text()) if side.exists() else {}
+    with open(path, newline="") as f:
+        rows = list(csv.reader(f))
+    header, body = rows[0], rows[1:]
+    if body and len(body[-1]) != len(header):  # a row cut by a crash
+        body = body[:-1]
+    cols = list(zip(*body)) if body else [[] for _ in header]
+    data = {}
+    for name, values in zip(header, cols):
+        if name in TEXT_COLUMNS:
+            data[name] = np.array(values, dtype=object)
+        else:
+            try:
+                data[name] = np.array([float(v) if v != "" else math.nan for v in values])
+            except ValueError as exc:
+                raise LogFormatError(f"{path}: column {name}: {exc}") from None
+    meta.setdefault("ts", float(np.median(np.diff(data["t"]))) if len(body) > 1 else 0.03)
+    meta["source"] = str(path)
+    return FlightLog(data, meta)
+
+
+def read_real_flight_csv(path: str | Path) -> FlightLog:
+    """The real-flight CSV (README of shared/data/real-flights): angles in degrees with
+    angle.x = -theta_E and angle.y = theta_N; velocities NED; acc_sp the position controller's
+    output."""
+    path = Path(path)
+    raw = np.genfromtxt(path, delimiter=",", names=True, dtype=float, deletechars="")
+    if raw.size == 0:
+        raise LogFormatError(f"{path}: no rows")
+    t = raw["time"]
+    data = {
+        "t": t - t[0],
+        "v_n": raw["vel.x"], "v_e": raw["vel.y"], "v_d": raw["vel.z"],
+        "theta_n": np.radians(raw["angle.y"]), "theta_e": -np.radians(raw["angle.x"]),
+        "a_n_sp": raw["acc_sp.x"], "a_e_sp": raw["acc_sp.y"], "a_d_sp": raw["acc_sp.z"],
+        "sp_v_n": raw["vel_sp.x"], "sp_v_e": raw["vel_sp.y"],
+    }
+    n = len(t)
+    data["mode"] = np.full(n, "OFFBOARD", dtype=object)
+    data["stage"] = np.full(n, "identification", dtype=object)
+    meta = {"format": FORMAT, "version": VERSION, "ts": float(np.median(np.diff(t))), "source": str(path),
+            "source_format": "real-flight-csv", "time_offset_s": float(t[0])}
+    return FlightLog(data, meta)
+
+
+def read_ulog(path: str | Path, ts: float = 0.03, payload_topic: str | None = None) -> FlightLog:
+    """A PX4 ULog resampled onto the ``ts`` grid of its vehicle_local_position.
+
+    Uses vehicle_local_position (velocity, position), vehicle_local_position_setpoint
+    (acceleration and velocity setpoints, thrust), vehicle_attitude (roll, pitch, yaw) and, where
+    present, a payload-angle topic (``payload_topic``, or the first topic whose name contains
+    "payload", with fields theta_n/theta_e or x/y in rad).
+    """
+    from pyulog import ULog
+
+    try:
+        ulog = ULog(str(path))
+    except Exception as exc:  # pyulog raises assorted errors on bad files
+        raise LogFormatError(f"{path}: not a readable ULog: {exc}") from None
+    topics = {}
+    for d in ulog.data_list:
+        topics.setdefault(d.name, d)
+    if "vehicle_local_position" not in topics:
+        raise LogFormatError(f"{path}: ULog has no vehicle_local_position")
+    lp = topics["vehicle_local_position"].data
+    t_us = lp["timestamp"].astype(float)
+    grid = np.arange(t_us[0], t_us[-1], ts * 1e6)
+
+    def interp(topic, field_name, hold=False):
+        d = topics.get(topic)
+        if d is None or field_name not in d.data:
+            return np.full(len(grid), np.nan)
+        tt = d.data["timestamp"].astype(float)
+        y = d.data[field_name].astype(float)
+        if hold:
+            idx = np.clip(np.searchsorted(tt, grid, side="right") - 1, 0, len(tt) - 1)
+            out = y[idx]
+            out[grid < tt[0]] = np.nan
+            return out
+        out = np.interp(grid, tt, y)
+        out[(grid < tt[0]) | (grid > tt[-1])] = np.nan
+        return out
+
+    data = {"t": (grid - grid[0]) * 1e-6}
+    for col, fld in (("v_n", "vx"), ("v_e", "vy"), ("v_d", "vz"), ("p_n", "x"), ("p_e", "y"), ("p_d", "z")):
+        data[col] = interp("vehicle_local_position", fld)
+    sp = "vehicle_local_position_setpoint"
+    for col, fld in (("a_n_sp", "acceleration[0]"), ("a_e_sp", "acceleration[1]"), ("a_d_sp", "acceleration[2]"),
+                     ("sp_v_n", "vx"), ("sp_v_e", "vy")):
+        data[col] = interp(sp, fld, hold=True)
+    tx, ty, tz = (interp(sp, f"thrust[{i}]", hold=True) for i in range(3))
+    data["thrust"] = np.sqrt(tx ** 2 + ty ** 2 + tz ** 2)
+    q = [interp("vehicle_attitude", f"q[{i}]") for i in range(4)]
+    w, x, y, z = q
+    data["roll"] = np.arctan2(2 * (w * x + y * z), 1 - 2 * (x * x + y * y))
+    data["pitch"] = np.arcsin(np.clip(2 * (w * y - z * x), -1, 1))
+    data["yaw"] = np.arctan2(2 * (w * z + x * y), 1 - 2 * (y * y + z * z))
+    name = payload_topic or next((n for n in topics if "payload" in n.lower()), None)
+    if name is not None:
+        fields = topics[name].data
+        fn, fe = ("theta_n", "theta_e") if "theta_n" in fields else ("x", "y")
+        data["theta_n"] = interp(name, fn)
+        data["theta_e"] = interp(name, fe)
+    meta = {"format": FORMAT, "version": VERSION, "ts": ts, "source": str(path), "source_format": "ulog",
+            "payload_topic": name, "time_offset_s": float(grid[0] * 1e-6)}
+    return FlightLog(data, meta)

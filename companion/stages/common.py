@@ -1,0 +1,99 @@
+"""Pieces every flight stage uses: safety checks, PX4 gain overrides, log rows, progress."""
+
+from __future__ import annotations
+
+import contextlib
+import math
+from dataclasses import dataclass
+
+from companion.plans import SafetyLimits
+from companion.session import Setpoint
+from companion.vehicle import Sample, Vehicle, VehicleError
+
+
+class SafetyAbort(VehicleError):
+    """A safety limit of the plan was crossed; the stage holds and lands."""
+
+
+class UserAbort(VehicleError):
+    """The pilot asked to stop (Ctrl-C); the stage holds and lands."""
+
+
+@dataclass(frozen=True)
+class Progress:
+    stage: str
+    step: int  # 1-based, 0 while settling
+    steps: int
+    t_s: float  # vehicle time
+    v_sp: tuple  # commanded (v_N, v_E) m/s, or NaN
+    velocity: tuple  # (v_N, v_E) m/s
+    swing_deg: tuple  # (theta_N, theta_E) in degrees
+
+
+class SafetyMonitor:
+    """Checks each tick against the plan's limits (pure).
+
+    Geofence: horizontal distance from ``origin``; altitude band above home; overspeed when the
+    horizontal speed exceeds 1.5 x the limit (the PID may overshoot a legal step a little).
+    """
+
+    def __init__(self, limits: SafetyLimits, origin_ne: tuple[float, float], home_d: float = 0.0):
+        self.limits = limits
+        self.origin = origin_ne
+        self.home_d = home_d
+
+    def check(self, s: Sample) -> str | None:
+        lim = self.limits
+        n, e, d = s.position_ned
+        dist = math.hypot(n - self.origin[0], e - self.origin[1])
+        if dist > lim.geofence_radius_m:
+            return f"geofence: {dist:.1f} m from the start (limit {lim.geofence_radius_m} m)"
+        alt = self.home_d - d
+        if not lim.altitude_min_m - 0.5 <= alt <= lim.altitude_max_m:
+            return f"altitude {alt:.2f} m outside [{lim.altitude_min_m}, {lim.altitude_max_m}] m"
+        speed = math.hypot(s.velocity_ned[0], s.velocity_ned[1])
+        if speed > 1.5 * lim.max_horizontal_speed_mps:
+            return f"horizontal speed {speed:.2f} m/s above 1.5 x {lim.max_horizontal_speed_mps} m/s"
+        if not s.armed:
+            return "the vehicle disarmed"
+        return None
+
+
+@contextlib.asynccontextmanager
+async def gain_overrides(vehicle: Vehicle, gains, report=lambda msg: None):
+    """Apply PX4 parameter overrides with PARAM_SET and restore the old values afterwards."""
+    old = []
+    try:
+        for name, value in gains:
+            before = await vehicle.get_param(name)
+            old.append((name, before))
+            await vehicle.set_param(name, value)
+            report(f"set {name} = {value:g} (was {before:g})")
+        yield old
+    finally:
+        for name, value in reversed(old):
+            try:
+                await vehicle.set_param(name, value)
+                report(f"restored {name} = {value:g}")
+            except VehicleError as exc:
+                report(f"could not restore {name} = {value:g}: {exc}")
+
+
+def log_row(s: Sample, sp: Setpoint, stage: str, step: int, **extra) -> dict:
+    row = {
+        "t": s.t_s, "v_n": s.velocity_ned[0], "v_e": s.velocity_ned[1], "v_d": s.velocity_ned[2],
+        "p_n": s.position_ned[0], "p_e": s.position_ned[1], "p_d": s.position_ned[2],
+        "theta_n": s.payload_angles[0], "theta_e": s.payload_angles[1],
+        "a_n_sp": s.acc_sp_ned[0], "a_e_sp": s.acc_sp_ned[1], "a_d_sp": s.acc_sp_ned[2],
+        "sp_v_n": sp.vel[0], "sp_v_e": sp.vel[1], "sp_a_n": sp.acc[0], "sp_a_e": sp.acc[1], "sp_p_d": sp.pos[2],
+        "thrust": s.thrust, "roll": s.attitude_rpy[0], "pitch": s.attitude_rpy[1], "yaw": s.attitude_rpy[2],
+        "mode": s.mode, "stage": stage, "step": step,
+    }
+    row.update(extra)
+    return row
+
+
+def progress_of(stage: str, s: Sample, sp: Setpoint, step: int, steps: int) -> Progress:
+    deg = math.degrees
+    return Progress(stage, step, steps, s.t_s, (sp.vel[0], sp.vel[1]), s.velocity_ned[:2],
+                    (deg(s.payload_angles[0]), deg(s.payload_angles[1])))

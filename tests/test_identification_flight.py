@@ -1,0 +1,97 @@
+"""The identification flight end to end: `swingdamp fly` against `python -m sim --speed 10`
+over real UDP, and the companion surviving the plant being killed mid-flight."""
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import threading
+import time
+
+import numpy as np
+import pytest
+
+from companion.logs import read_log
+from companion.plans import load_plan
+from tests.sim_process import ROOT, MavClient, SimProcess, free_udp_port
+
+PLAN = ROOT / "flightplans" / "id_only.toml"
+
+
+def swingdamp(*args, **kw):
+    return subprocess.Popen([sys.executable, "-m", "companion.cli", *args], cwd=ROOT, stdout=subprocess.PIPE,
+                            stderr=subprocess.PIPE, text=True, env={**os.environ, "PYTHONPATH": str(ROOT)}, **kw)
+
+
+def test_identification_flight_over_udp(tmp_path):
+    port = free_udp_port()
+    with SimProcess(port, speed=10.0) as sim:
+        fly = swingdamp("fly", "--plan", str(PLAN), "--connect", f"udpin://127.0.0.1:{port}", "--out",
+                        str(tmp_path), "--json")
+        out, err = fly.communicate(timeout=240)
+        assert fly.returncode == 0, out + err
+        summary = json.loads(out.strip().splitlines()[-1])
+        assert summary["status"] == "ok" and summary["rows"] > 3000
+        # PX4 gains are back to their old values
+        c = MavClient()
+        c.peer = ("127.0.0.1", sim.port)
+        assert c.param_set("MPC_XY_VEL_P_ACC", 1.8) == pytest.approx(1.8)  # echo of the value in force...
+        from tests.sim_process import M
+        c.send(M.MAVLink_param_request_read_message(1, 1, b"MPC_XY_VEL_I_ACC", -1))
+        pv = c.wait(lambda m: m.get_type() == "PARAM_VALUE" and m.param_id == "MPC_XY_VEL_I_ACC")
+        assert pv.param_value == pytest.approx(0.4)
+        c.close()
+    assert "restored MPC_XY_VEL_P_ACC = 1.8" in out and "restored MPC_XY_VEL_I_ACC = 0.4" in out
+    log = read_log(summary["log"])
+    assert len(log) == summary["rows"]
+    dt = np.diff(log["t"])
+    assert dt.max() <= 2 * 0.03 + 1e-9 and np.median(dt) == pytest.approx(0.03)
+    plan = load_plan(PLAN)
+    assert log.meta["plan"]["name"] == "id_only" and log.meta["status"] == "ok"
+    # the velocity follows each step (last second of each step within 0.2 m/s: the PID is lightly
+    # damped with a payload), and overall
+    steps = log["step"]
+    for k, step in enumerate(plan.identification.steps, 1):
+        sel = np.where(steps == k)[0]
+        assert len(sel) > 0
+        tail = sel[log["t"][sel] > log["t"][sel[-1]] - 1.0]
+        assert np.abs(log["v_n"][tail] - step.v_n_mps).mean() < 0.2, k
+    assert np.corrcoef(log["v_n"], log["sp_v_n"])[0, 1] > 0.9
+    assert np.nanstd(log["a_n_sp"]) > 0.2  # the autopilot's acceleration setpoint moves
+    assert np.nanmax(np.abs(np.degrees(log["theta_n"]))) > 5.0  # the payload swings
+    assert set(log["mode"]) == {"OFFBOARD"}
+
+
+def test_companion_survives_the_plant_being_killed(tmp_path):
+    port = free_udp_port()
+    sim = SimProcess(port, speed=10.0)
+    fly = swingdamp("fly", "--plan", str(PLAN), "--connect", f"udpin://127.0.0.1:{port}", "--out", str(tmp_path),
+                    "--json")
+    err_lines = []  # (wall time, line) read by a thread
+    reader = threading.Thread(target=lambda: [err_lines.append((time.monotonic(), ln)) for ln in fly.stderr],
+                              daemon=True)
+    reader.start()
+    # wait until the steps are under way
+    deadline = time.monotonic() + 120
+    while time.monotonic() < deadline:
+        line = fly.stdout.readline()
+        if "step  3/" in line:
+            break
+    else:
+        pytest.fail("the flight did not reach step 3")
+    sim.proc.send_signal(signal.SIGKILL)
+    killed = time.monotonic()
+    while time.monotonic() < killed + 5 and not any("LINK LOST" in ln for _, ln in err_lines):
+        time.sleep(0.01)
+    lost = [t for t, ln in err_lines if "LINK LOST" in ln]
+    assert lost and lost[0] - killed < 1.0, err_lines
+    fly.wait(timeout=60)
+    out = fly.stdout.read()
+    assert fly.returncode != 0
+    summary = json.loads(out.strip().splitlines()[-1])
+    assert summary["status"].startswith("failed: link lost")
+    log = read_log(summary["log"])
+    assert len(log) > 300 and log.meta["status"].startswith("failed: link lost")
+    assert np.all(np.diff(log["t"]) <= 0.06 + 1e-9)
+    sim.stop()

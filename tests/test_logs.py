@@ -1,0 +1,97 @@
+"""Flight logs: our CSV round-trips exactly; the real flights and the ULog import with the
+documented sign conventions."""
+
+import math
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from companion.logs import COLUMNS, FlightLog, FlightLogWriter, LogFormatError, read_log
+
+DATA = Path(__file__).resolve().parents[2] / "shared" / "data" / "real-flights"  # shared/ beside the repo
+CSVS = sorted(DATA.glob("*.csv"))
+
+
+def test_real_flight_data_is_present():
+    assert len(CSVS) == 3 and (DATA / "log_120_no_load_velocity_steps.ulg").exists()
+
+
+@pytest.mark.parametrize("path", CSVS, ids=lambda p: p.name[:16])
+def test_real_flight_csv_imports_with_the_documented_signs(path):
+    log = read_log(path)
+    raw = np.genfromtxt(path, delimiter=",", names=True, deletechars="")
+    assert len(log) == len(raw) > 3000
+    assert np.allclose(log["theta_n"], np.radians(raw["angle.y"]))  # theta_N = angle.y
+    assert np.allclose(log["theta_e"], -np.radians(raw["angle.x"]))  # theta_E = -angle.x
+    assert np.allclose(log["v_n"], raw["vel.x"]) and np.allclose(log["a_n_sp"], raw["acc_sp.x"])
+    assert log.ts == pytest.approx(0.03, abs=1e-3)
+    assert np.nanmax(np.abs(log["sp_v_n"])) > 0.9  # the North steps are there
+    # a north acceleration swings the payload south first: theta_N and a_N anti-correlated
+    a = log["a_n_sp"] - np.nanmean(log["a_n_sp"])
+    th = log["theta_n"] - np.nanmean(log["theta_n"])
+    ok = np.isfinite(a) & np.isfinite(th)
+    assert np.corrcoef(a[ok], th[ok])[0, 1] < -0.2
+
+
+def test_ulog_imports_onto_the_ts_grid():
+    log = read_log(DATA / "log_120_no_load_velocity_steps.ulg")
+    assert np.allclose(np.diff(log["t"]), 0.03)
+    assert len(log) > 2000 and np.nanmax(np.abs(log["v_n"])) > 0.5
+    assert np.isfinite(log["a_n_sp"][100:]).all() and np.isfinite(log["yaw"]).all()
+    assert np.isnan(log["theta_n"]).all() and log.meta["payload_topic"] is None  # no payload on that flight
+
+
+def test_our_csv_round_trips_exactly(tmp_path):
+    rng = np.random.default_rng(0)
+    n = 50
+    data = {name: rng.normal(size=n) for name in COLUMNS if name not in ("mode", "stage")}
+    data["t"] = np.arange(n) * 0.03
+    data["theta_e"][3] = np.nan
+    data["v_n"][4] = 1e-300
+    data["mode"] = np.array(["OFFBOARD"] * n, dtype=object)
+    data["stage"] = np.array(["identification"] * n, dtype=object)
+    data["ctl_state_0"] = rng.normal(size=n)  # an extra column
+    log = FlightLog(data, {"ts": 0.03, "plan": {"name": "x"}})
+    path = log.to_csv(tmp_path / "f.csv")
+    back = read_log(path)
+    for name, col in data.items():
+        if col.dtype == object:
+            assert list(back[name]) == list(col)
+        else:
+            assert np.array_equal(back[name], col, equal_nan=True), name
+    assert back.meta["plan"] == {"name": "x"} and back.meta["rows"] == n
+
+
+def test_writer_flushes_so_a_killed_process_loses_little(tmp_path):
+    w = FlightLogWriter(tmp_path / "live.csv", {"ts": 0.03}, flush_every_s=0.0)
+    for i in range(10):
+        w.append({"t": i * 0.03, "v_n": 1.0, "mode": "OFFBOARD"})
+    # not closed: read what is on disk now
+    log = read_log(tmp_path / "live.csv")
+    assert len(log) == 10 and log.meta["status"] == "recording"
+    w.close("failed: test")
+    assert read_log(tmp_path / "live.csv").meta["status"] == "failed: test"
+
+
+def test_a_cut_last_row_is_dropped(tmp_path):
+    w = FlightLogWriter(tmp_path / "cut.csv", {"ts": 0.03})
+    for i in range(5):
+        w.append({"t": i * 0.03})
+    w.close()
+    text = (tmp_path / "cut.csv").read_text()
+    (tmp_path / "cut.csv").write_text(text[:-40])
+    assert len(read_log(tmp_path / "cut.csv")) == 4
+
+
+def test_unknown_files_are_refused(tmp_path):
+    f = tmp_path / "x.csv"
+    f.write_text("a,b,c\n1,2,3\n")
+    with pytest.raises(LogFormatError, match="unknown CSV header"):
+        read_log(f)
+    with pytest.raises(LogFormatError, match="no such file"):
+        read_log(tmp_path / "nope.csv")
+    g = tmp_path / "bad.ulg"
+    g.write_bytes(b"not a ulog")
+    with pytest.raises(LogFormatError, match="not a readable ULog"):
+        read_log(g)

@@ -1,0 +1,96 @@
+"""Flight plans: the shipped ones load; bad ones are refused with their specific message."""
+
+from pathlib import Path
+
+import pytest
+
+from companion.plans import PlanError, generate_steps, load_plan, max_excursion, plan_from_mapping
+
+ROOT = Path(__file__).resolve().parent.parent
+
+
+@pytest.mark.parametrize("path", sorted((ROOT / "flightplans").glob("*.toml")))
+def test_shipped_plans_load(path):
+    plan = load_plan(path)
+    assert plan.identification is not None and plan.identification.steps
+
+
+def test_generated_steps_return_to_the_start_every_third_step():
+    steps = generate_steps(seed=3, count=12, amplitude_mps=1.5, dwell_min_s=4, dwell_max_s=8)
+    assert all(abs(s.v_n_mps) <= 1.5 for s in steps)
+    disp = 0.0
+    for i, s in enumerate(steps, 1):
+        disp += s.v_n_mps * s.dwell_s
+        if i % 3 == 0:
+            assert disp == pytest.approx(0.0, abs=1e-9)
+    assert generate_steps(3, 12, 1.5, 4, 8) == steps  # seeded
+    assert max_excursion(steps) < 30
+
+
+GOOD = {"identification": {"steps": [[1.0, 5.0], [0.0, 5.0]]}}
+
+
+def with_(path: str, value, base=None):
+    import copy
+    d = copy.deepcopy(base or GOOD)
+    keys = path.split(".")
+    t = d
+    for k in keys[:-1]:
+        t = t.setdefault(k, {})
+    t[keys[-1]] = value
+    return d
+
+
+BAD = [
+    ({}, "nothing to fly"),  # checked by the CLI; plan_from_mapping accepts no identification
+    (with_("identification.steps", [[1.0, -5.0]]), "identification.steps[0]: dwell must be > 0 s, got -5.0"),
+    (with_("identification.steps", [[1.0]]), "identification.steps[0]: must be a list of 2 numbers"),
+    (with_("identification.steps", [["fast", 5.0]]), "identification.steps[0]: must be a number, got 'fast'"),
+    (with_("identification.steps", []), "identification.steps: must be a non-empty list"),
+    (with_("identification.steps", [[5.0, 5.0]]), "above safety.max_horizontal_speed_mps = 3.0"),
+    (with_("identification.steps", [[2.0, 40.0]]), "beyond safety.geofence_radius_m = 50.0"),
+    (with_("identification.axis", "Z"), "identification.axis: must be 'N', 'E' or 'both'"),
+    (with_("identification.colour", "red"), "identification.colour: unknown key"),
+    (with_("flight.takeoff_altitude_m", "high"), "flight.takeoff_altitude_m: must be a number"),
+    (with_("flight.takeoff_altitude_m", 30.0), "outside the safety altitude band"),
+    (with_("flight.sample_time_s", 0.5), "flight.sample_time_s: must be <= 0.1"),
+    (with_("flight.payload_angles", "joystick"), "flight.payload_angles: expected 'none' or 'debug_vect:NAME'"),
+    (with_("connection.url", "tcp://x:1"), "connection.url: unknown scheme 'tcp'"),
+    (with_("safety.geofence_radius_m", 0), "safety.geofence_radius_m: must be > 0"),
+    (with_("safety.altitude_min_m", 30.0), "safety.altitude_min_m: must be below safety.altitude_max_m"),
+    (with_("identification.gains", {"mpc_xy_p": 1.0}), "identification.gains.mpc_xy_p: not a PX4 parameter name"),
+    (with_("identification.generated", {"count": 3}), "give exactly one of 'steps'"),
+    (with_("identification", {"generated": {"count": 0}}), "identification.generated.count: must be an integer"),
+    (with_("identification", {"generated": {"dwell_min_s": 5, "dwell_max_s": 2}}),
+     "identification.generated.dwell_max_s: must be >= dwell_min_s"),
+    (with_("identification", {"generated": {"amplitude_mps": 4.0}}),
+     "identification.generated.amplitude_mps: steps up to 4.00 m/s would exceed"),
+    (with_("extra", 1), "extra: unknown key"),
+]
+
+
+@pytest.mark.parametrize("data,message", BAD[1:])
+def test_bad_plans_give_their_specific_message(data, message):
+    with pytest.raises(PlanError) as exc:
+        plan_from_mapping(data)
+    assert message in str(exc.value)
+
+
+def test_messages_carry_the_file_line(tmp_path):
+    f = tmp_path / "p.toml"
+    f.write_text('name = "x"\n\n[identification]\naxis = "N"\nsteps = [[1.0, -2.0]]\n')
+    with pytest.raises(PlanError, match=r"p.toml:5: identification.steps\[0\]: dwell must be > 0"):
+        load_plan(f)
+    f.write_text('[flight]\ntakeoff_altitude_m = 2.5\nsample_time = 0.03\n[identification]\nsteps=[[1,1]]\n')
+    with pytest.raises(PlanError, match=r"p.toml:3: flight.sample_time: unknown key"):
+        load_plan(f)
+
+
+def test_cli_refuses_a_plan_without_identification(tmp_path):
+    import subprocess
+    import sys
+    f = tmp_path / "empty.toml"
+    f.write_text('name = "empty"\n')
+    r = subprocess.run([sys.executable, "-m", "companion.cli", "fly", "--plan", str(f), "--out", str(tmp_path)],
+                       capture_output=True, text=True, cwd=ROOT, timeout=60)
+    assert r.returncode == 2 and "nothing to fly" in r.stderr
