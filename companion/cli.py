@@ -207,6 +207,55 @@ def _cmd_demo(args: argparse.Namespace) -> int:
     return _exit_code(summary["status"])
 
 
+def _cmd_fit(args: argparse.Namespace) -> int:
+    from companion.ident.model import ModelFileError
+    from companion.ident.physical import Airframe
+    from companion.ident.pipeline import fit_logs
+    from companion.ident.signals import IdentificationError
+    from companion.logs import LogFormatError, read_log
+
+    try:
+        logs = [read_log(p) for p in args.logs]
+        print(f"swingdamp fit: {args.method} on {len(logs)} log(s), axis {args.axis}, "
+              f"{sum(len(x) for x in logs)} rows", flush=True)
+        model, summary = fit_logs(logs, args.method, args.axis, q=args.q, p=args.p,
+                                  payload_mass_kg=args.payload_mass, airframe=Airframe(mass_kg=args.vehicle_mass),
+                                  budget_s=args.budget)
+    except (LogFormatError, IdentificationError, ModelFileError, ValueError) as exc:
+        print(f"swingdamp fit: {exc}", file=sys.stderr)
+        if args.json:
+            print(json.dumps({"status": f"failed: {exc}", "method": args.method, "axis": args.axis}))
+        return EXIT_BAD_INPUT
+    if args.out:
+        model.save(args.out)
+        summary["model"] = str(args.out)
+    _print_fit(summary)
+    if args.json:
+        summary["status"] = "ok"
+        summary.pop("search", None) if not args.table else None
+        print(json.dumps(summary, default=float))
+    return EXIT_OK
+
+
+def _print_fit(s: dict) -> None:
+    print(f"method       : {s['method']} (axis {s['axis']})")
+    if "q" in s:
+        print(f"delays q     : {s['q']}, rank p: {s['p']}")
+    if "search" in s:
+        srch = s["search"]
+        note = "" if srch["complete"] else " (stopped by the time budget)"
+        print(f"search       : {len(srch['table'])} (q, p) pairs in {srch['seconds']:.1f} s{note}; best validation "
+              f"NMAE {srch['validation_nmae']:.4f}")
+    if "cable_length" in s:
+        print(f"payload mass : {s['payload_mass']:.3f} kg")
+        print(f"cable length : {s['cable_length']:.3f} m (swing {s['swing_frequency_hz']:.3f} Hz)")
+    per = ", ".join(f"{v:.4f}" for v in s["nmae_outputs"])
+    print(f"test NMAE    : {s['nmae']:.4f} (per output: {per})")
+    print(f"free-run MAE : {', '.join(f'{v:.4f}' for v in s['freerun_mae'])} (v m/s, theta rad)")
+    if "model" in s:
+        print(f"model        : {s['model']}")
+
+
 def _cmd_sim(args: argparse.Namespace) -> int:
     from sim.serve import main as serve
 
@@ -236,6 +285,20 @@ def build_parser() -> argparse.ArgumentParser:
     fl.add_argument("--payload-angles", help="none | debug_vect:NAME (overrides the plan)")
     fl.add_argument("--json", action="store_true", help="print one JSON summary as the last line")
     fl.set_defaults(func=_cmd_fly)
+
+    fit = sub.add_parser("fit", help="fit a model to flight logs (ours, the real-flight CSV format, or ULog)")
+    fit.add_argument("logs", nargs="+", help="flight logs")
+    fit.add_argument("--method", choices=["dmdc", "havok", "whitebox", "greybox"], default="dmdc")
+    fit.add_argument("--axis", choices=["N", "E"], default="N")
+    fit.add_argument("--q", type=int, help="delays (default: searched on validation data)")
+    fit.add_argument("--p", type=int, help="SVD rank (default: searched on validation data)")
+    fit.add_argument("--budget", type=float, default=10.0, help="time budget of the (q, p) search in s")
+    fit.add_argument("--payload-mass", type=float, help="known payload mass (kg), for logs without thrust")
+    fit.add_argument("--vehicle-mass", type=float, default=0.796, help="m_Q the white box assumes (kg)")
+    fit.add_argument("--out", help="write the model JSON here")
+    fit.add_argument("--table", action="store_true", help="include the (q, p) search table in --json output")
+    fit.add_argument("--json", action="store_true", help="print one JSON summary as the last line")
+    fit.set_defaults(func=_cmd_fit)
 
     sim = sub.add_parser("sim", help="serve the built-in plant over MAVLink/UDP like PX4 SITL",
                          add_help=False, prefix_chars="\0")

@@ -19,19 +19,34 @@ SETPOINT_PERIOD_S = 0.02  # 50 Hz offboard stream
 
 @dataclass
 class FlightRecord:
-    """Samples every ``ts`` s of vehicle time: t, v_N (m/s), theta_N (rad, measured), a_N setpoint."""
+    """Telemetry sampled every ``ts`` s of vehicle time during the steps, as the autopilot streams
+    it (SI units, NED, rad): the same quantities the companion logs."""
 
     ts: float
     t: list[float] = field(default_factory=list)
     v_n: list[float] = field(default_factory=list)
+    v_e: list[float] = field(default_factory=list)
+    v_d: list[float] = field(default_factory=list)
     theta_n: list[float] = field(default_factory=list)
+    theta_e: list[float] = field(default_factory=list)
     a_n_sp: list[float] = field(default_factory=list)
+    a_e_sp: list[float] = field(default_factory=list)
+    thrust: list[float] = field(default_factory=list)
+    roll: list[float] = field(default_factory=list)
+    pitch: list[float] = field(default_factory=list)
+    yaw: list[float] = field(default_factory=list)
     v_n_sp: list[float] = field(default_factory=list)
+    step: list[int] = field(default_factory=list)
+
+    def columns(self) -> dict[str, list]:
+        return {k: v for k, v in self.__dict__.items() if isinstance(v, list)}
 
 
 def fly_velocity_steps(plant: Plant, steps: list[tuple[float, float]], altitude_m: float = 2.5,
-                       ts: float = 0.03, progress: Callable[[str], None] | None = None) -> FlightRecord:
-    """Arm, take off, fly North velocity ``steps`` [(v_N m/s, dwell s), ...], land and disarm."""
+                       ts: float = 0.03, progress: Callable[[str], None] | None = None,
+                       settle_s: float = 0.0) -> FlightRecord:
+    """Arm, take off, fly North velocity ``steps`` [(v_N m/s, dwell s), ...] (after ``settle_s``
+    of hovering in OFFBOARD, also recorded as step 0), land and disarm."""
     ap = plant.autopilot
     say = progress or (lambda _msg: None)
     plant.advance_to(max(plant.time_s, 2.5))
@@ -50,10 +65,14 @@ def fly_velocity_steps(plant: Plant, steps: list[tuple[float, float]], altitude_
     rec = FlightRecord(ts=ts)
     target = PositionTarget(pos=(NAN, NAN, z_hold), vel=(0.0, 0.0, NAN))
 
+    next_rec = None  # one recording grid across all the steps
+
     def stream(duration: float, record: bool) -> None:
+        nonlocal next_rec
         end = plant.time_s + duration
         next_sp = plant.time_s
-        next_rec = plant.time_s
+        if record and next_rec is None:
+            next_rec = plant.time_s
         while plant.time_s < end - 1e-9:
             if plant.time_s >= next_sp - 1e-9:
                 ap.set_position_target(target)
@@ -61,18 +80,29 @@ def fly_velocity_steps(plant: Plant, steps: list[tuple[float, float]], altitude_
             if record and plant.time_s >= next_rec - 1e-9:
                 tm = plant.telemetry()
                 rec.t.append(plant.time_s)
-                rec.v_n.append(tm.velocity_mps[0])
+                for name, value in zip(("v_n", "v_e", "v_d"), tm.velocity_mps):
+                    getattr(rec, name).append(value)
                 rec.theta_n.append(tm.payload_angles_rad[0])
+                rec.theta_e.append(tm.payload_angles_rad[1])
                 rec.a_n_sp.append(tm.acceleration_sp_mps2[0])
+                rec.a_e_sp.append(tm.acceleration_sp_mps2[1])
+                rec.thrust.append(tm.thrust_sp)
+                for name, value in zip(("roll", "pitch", "yaw"), tm.euler_rad):
+                    getattr(rec, name).append(value)
                 rec.v_n_sp.append(target.vel[0])
-                next_rec += ts
+                rec.step.append(step_no)
+                next_rec = rec.t[0] + len(rec.t) * ts
             plant.step()
 
+    step_no = 0
     stream(1.0, record=False)  # proof of life before switching (PX4 needs a live stream)
     res = ap.request_nav(NavState.OFFBOARD)
     if not res.ok:
         raise RuntimeError(f"offboard refused: {res.text}")
+    if settle_s > 0:
+        stream(settle_s, record=True)
     for k, (v_n, dwell) in enumerate(steps, 1):
+        step_no = k
         target = PositionTarget(pos=(NAN, NAN, z_hold), vel=(v_n, 0.0, NAN))
         say(f"t={plant.time_s:5.1f} s  step {k}/{len(steps)}: v_N = {v_n:+.2f} m/s for {dwell:.1f} s")
         stream(dwell, record=True)

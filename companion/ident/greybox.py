@@ -1,0 +1,98 @@
+"""Grey box (beyond the seed): fit l, m_p, c_theta, c_air, the input gain and the input lag of the
+planar model to the identification data by least squares on the simulated output.
+
+Multiple shooting: the training data are cut into windows of ``window_s``; each is simulated
+open loop from its measured state (v, theta, theta_dot from a smoothed difference); residuals are
+the output errors normalised by each output's range. Starts from the white-box estimates, which
+the thesis shows are biased by the closed loop (the FFT length lands 10-25 % off on real flights).
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from scipy.optimize import least_squares
+
+from companion.ident.physical import PendulumParams, discrete_matrices, physical_model
+from companion.ident.signals import IdData, Segment, smooth
+
+# free parameters (log-scaled): cable length, payload mass, c_theta, c_air, input gain, lag
+NAMES = ("cable_length_m", "payload_mass_kg", "c_theta", "c_air", "input_gain", "lag_s")
+LOWER = np.log([0.1, 0.01, 1e-6, 1e-4, 0.3, 0.005])
+UPPER = np.log([10.0, 3.0, 1.0, 3.0, 3.0, 1.0])
+
+
+def _windows(segments: list[Segment], ts: float, window_s: float):
+    n = int(round(window_s / ts))
+    out = []
+    for s in segments:
+        th_s = smooth(s.y[:, 1], 5)
+        th_dot = np.gradient(th_s, ts)
+        for a in range(1, len(s) - n - 1, n):
+            x0 = np.array([s.y[a, 0], s.y[a, 1], th_dot[a], s.u[a - 1, 0]])
+            out.append((x0, s.u[a:a + n, 0], s.y[a + 1:a + n + 1]))
+    return out
+
+
+def _simulate_batch(A, B, X0, U):
+    """Simulate all windows at once: X0 (w, 4), U (w, n) -> Y (w, n, 2)."""
+    w, n = U.shape
+    X = X0.copy()
+    Y = np.empty((w, n, 2))
+    At, bt = A.T, B[:, 0]
+    for k in range(n):
+        X = X @ At + np.outer(U[:, k], bt)
+        Y[:, k] = X[:, :2]
+    return Y
+
+
+def fit_greybox(data: IdData, start: PendulumParams, window_s: float = 10.0, max_nfev: int = 200,
+                fit_mass: bool = False):
+    """Least-squares refinement of ``start``; returns (LinearModel, PendulumParams, info).
+
+    The payload mass stays at the start value (the RLS estimate, or the known mass) unless
+    ``fit_mass``: with it free, m_p and l trade off against each other (the swing frequency
+    fixes only (m_Q + m_p)/l) and both drift by several per cent."""
+    wins = _windows(data.train_full, data.ts, window_s)
+    if not wins:
+        raise ValueError("too little data for the grey-box windows")
+    X0 = np.array([w[0] for w in wins])
+    U = np.array([w[1] for w in wins])
+    Yt = np.array([w[2] for w in wins])
+    scale = data.y_range
+
+    free = [0, 1, 2, 3, 4, 5] if fit_mass else [0, 2, 3, 4, 5]
+
+    def params_of(zf):
+        z = z0.copy()
+        z[free] = zf
+        v = np.exp(z)
+        return PendulumParams(start.vehicle_mass_kg, v[1], v[0], v[2], v[3], v[4], v[5])
+
+    def residuals(z):
+        A, B, _ = discrete_matrices(params_of(z), data.ts)
+        Y = _simulate_batch(A, B, X0, U)
+        return ((Y - Yt) / scale).ravel()
+
+    z0 = np.log([start.cable_length_m, start.payload_mass_kg, max(start.c_theta, 1e-5), max(start.c_air, 1e-3),
+                 start.input_gain, max(start.lag_s, 0.05)])
+    z0 = np.clip(z0, LOWER + 1e-9, UPPER - 1e-9)
+    res = least_squares(residuals, z0[free], bounds=(LOWER[free], UPPER[free]), x_scale=1.0, max_nfev=max_nfev)
+    p = params_of(res.x)
+    info = {"cost": float(res.cost), "nfev": int(res.nfev), "windows": len(wins), "success": bool(res.success),
+            "fitted": [NAMES[i] for i in free],
+            "start": dict(zip(NAMES, np.exp(z0).tolist()))}
+    model = physical_model(p, data.ts, "greybox", axis=data.axis, u_trim=data.u_trim, y_trim=data.y_trim,
+                           params={"fit": info})
+    return model, p, info
+
+
+def rms_fit_error(model, data: IdData) -> float:
+    """Mean normalised error of the grey-box windows on the test data (diagnostic)."""
+    wins = _windows(data.test, data.ts, 10.0)
+    errs = []
+    for x0, u, y in wins:
+        pred = model.simulate(x0, u.reshape(-1, 1))
+        errs.append(np.abs(pred - y).mean(axis=0) / data.y_range)
+    return float(np.mean(errs)) if errs else math.nan

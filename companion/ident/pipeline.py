@@ -1,0 +1,92 @@
+"""From flight logs to a validated model: the one place the CLI (and the demo) fit through."""
+
+from __future__ import annotations
+
+import hashlib
+from pathlib import Path
+
+import numpy as np
+
+from companion.ident.dmdc import DMDc
+from companion.ident.greybox import fit_greybox
+from companion.ident.havok import HAVOK
+from companion.ident.metrics import freerun_mae, nmae
+from companion.ident.model import LinearModel
+from companion.ident.physical import Airframe
+from companion.ident.search import search
+from companion.ident.signals import IdentificationError, prepare
+from companion.ident.whitebox import fit_whitebox
+from companion.logs import FlightLog
+
+METHODS = ("dmdc", "havok", "whitebox", "greybox")
+PX4_DEFAULT_VELOCITY_GAINS = {"MPC_XY_VEL_P_ACC": 1.8, "MPC_XY_VEL_I_ACC": 0.4, "MPC_XY_VEL_D_ACC": 0.2}
+
+
+def velocity_gains_of(log: FlightLog) -> tuple[float, float, float] | None:
+    """(P, I, D) the autopilot flew the identification with, from our log's plan; None if unknown."""
+    plan = log.meta.get("plan")
+    if not isinstance(plan, dict):
+        return None
+    gains = dict(PX4_DEFAULT_VELOCITY_GAINS)
+    ident = plan.get("identification") or {}
+    for name, value in ident.get("gains", []) or []:
+        gains[name] = float(value)
+    return gains["MPC_XY_VEL_P_ACC"], gains["MPC_XY_VEL_I_ACC"], gains["MPC_XY_VEL_D_ACC"]
+
+
+def _provenance(logs: list[FlightLog]) -> dict:
+    out = []
+    for log in logs:
+        src = log.meta.get("source", "")
+        entry = {"source": src, "rows": len(log)}
+        p = Path(src)
+        if p.is_file():
+            entry["sha256"] = hashlib.sha256(p.read_bytes()).hexdigest()
+        out.append(entry)
+    return {"logs": out}
+
+
+def fit_logs(logs: list[FlightLog], method: str = "dmdc", axis: str = "N", q: int | None = None,
+             p: int | None = None, payload_mass_kg: float | None = None, airframe: Airframe = Airframe(),
+             budget_s: float = 10.0) -> tuple[LinearModel, dict]:
+    """Fit ``method`` to the logs (train on the first 60 %, test on the rest) and validate."""
+    if method not in METHODS:
+        raise IdentificationError(f"unknown method {method!r}; choose one of {', '.join(METHODS)}")
+    data = prepare(logs, axis)
+    summary: dict = {"method": method, "axis": axis}
+    common = dict(axis=axis, u_trim=data.u_trim, y_trim=data.y_trim, output_names=(f"v_{axis.lower()}",
+                                                                                   f"theta_{axis.lower()}"),
+                  input_names=(f"a_{axis.lower()}_sp",), provenance=_provenance(logs))
+    if method in ("dmdc", "havok"):
+        if q is None or p is None:
+            result = search(data, method, budget_s=budget_s)
+            q = q or result.q
+            p = p or result.p
+            summary["search"] = {"table": [list(r) for r in result.table], "complete": result.complete,
+                                 "seconds": result.seconds, "validation_nmae": result.validation_nmae}
+        est = (DMDc if method == "dmdc" else HAVOK)(q, p).fit(data.train_full)
+        model = est.to_model(data.ts, **common)
+        summary.update(q=q, p=p)
+    else:
+        gains = velocity_gains_of(logs[0])
+        model, params = fit_whitebox(data, airframe, payload_mass_kg, velocity_gains=gains)
+        if method == "greybox":
+            model, params, _ = fit_greybox(data, params)
+        model.axis, model.u_trim, model.y_trim = axis, data.u_trim, data.y_trim
+        model.output_names, model.input_names = common["output_names"], common["input_names"]
+        model.provenance = common["provenance"]
+        summary.update(payload_mass=params.payload_mass_kg, cable_length=params.cable_length_m,
+                       swing_frequency_hz=params.swing_frequency_hz)
+        if method == "whitebox":
+            summary["estimates"] = model.params.get("estimates", {})
+    score, per = nmae(model, data.test, data.y_range)
+    free = freerun_mae(model, data.test)
+    model.validation = {"nmae": score, "nmae_outputs": per.tolist(), "freerun_mae": free.tolist(),
+                        "test_samples": int(sum(len(s) for s in data.test)),
+                        "train_samples": int(sum(len(s) for s in data.train_full)),
+                        "spectral_radius": model.spectral_radius()}
+    summary.update(nmae=score, nmae_outputs=per.tolist(), freerun_mae=free.tolist(),
+                   spectral_radius=model.spectral_radius())
+    if not np.isfinite(score):
+        summary["warning"] = "the model diverges on the test data"
+    return model, summary

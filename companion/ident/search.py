@@ -1,0 +1,58 @@
+"""Hyper-parameter search over (q delays, rank p) on validation data, within a time budget."""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass
+
+import numpy as np
+
+from companion.ident.dmdc import DMDc
+from companion.ident.havok import HAVOK
+from companion.ident.metrics import nmae
+from companion.ident.signals import IdData, IdentificationError
+
+DEFAULT_Q = (2, 4, 6, 8, 10, 12, 15, 20, 25, 30)
+RANK_FRACTIONS = (0.3, 0.45, 0.6, 0.75, 0.9, 1.0)
+
+
+def default_grid(qs=DEFAULT_Q, ny: int = 2, nu: int = 1) -> list[tuple[int, int]]:
+    grid = []
+    for q in qs:
+        full = ny * q + nu
+        for p in sorted({max(3, min(full, int(round(f * full)))) for f in RANK_FRACTIONS}):
+            grid.append((q, p))
+    return grid
+
+
+@dataclass
+class SearchResult:
+    q: int
+    p: int
+    validation_nmae: float
+    table: list[tuple[int, int, float]]  # (q, p, validation NMAE) for every pair tried
+    complete: bool  # False when the time budget stopped the search early
+    seconds: float
+
+
+def search(data: IdData, method: str = "dmdc", grid=None, budget_s: float = 10.0) -> SearchResult:
+    """Fit each (q, p) on the training part and score it on the validation part."""
+    cls = {"dmdc": DMDc, "havok": HAVOK}[method]
+    grid = grid or default_grid()
+    t0 = time.perf_counter()
+    table = []
+    complete = True
+    for q, p in grid:
+        if time.perf_counter() - t0 > budget_s:
+            complete = False
+            break
+        try:
+            model = cls(q, p).fit(data.train).to_model(data.ts)
+            score, _ = nmae(model, data.validation, data.y_range)
+        except (IdentificationError, ValueError, FloatingPointError, OverflowError, np.linalg.LinAlgError):
+            continue
+        table.append((q, p, score))
+    if not table:
+        raise IdentificationError("no (q, p) pair could be fitted and validated on these data")
+    q, p, best = min(table, key=lambda r: r[2])
+    return SearchResult(q, p, best, table, complete, time.perf_counter() - t0)

@@ -1,0 +1,161 @@
+"""Signal preparation: pick the axis, remove trims, split train/validation/test.
+
+Convention (python-control's): arrays here are (n_samples, n_signals) — rows are time.
+Outputs y = [v, theta] for the axis (m/s, rad), input u = [a_sp] (m/s^2, the autopilot's
+acceleration setpoint during the identification flight).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from companion.logs import FlightLog
+
+AXES = {"N": ("v_n", "theta_n", "a_n_sp"), "E": ("v_e", "theta_e", "a_e_sp")}
+TRAIN_FRACTION = 0.6
+VALIDATION_FRACTION_OF_TRAIN = 0.25
+
+
+class IdentificationError(ValueError):
+    """The data cannot identify anything; the message says why."""
+
+
+@dataclass
+class Segment:
+    """One contiguous stretch of one log on the Ts grid."""
+
+    t: np.ndarray  # (n,) s
+    y: np.ndarray  # (n, 2) [v, theta]
+    u: np.ndarray  # (n, 1) [a_sp]
+    thrust: np.ndarray  # (n,) normalised collective (NaN if unknown)
+    tilt_cos: np.ndarray  # (n,) cos(roll) cos(pitch)
+    v_d: np.ndarray  # (n,) m/s
+    source: str = ""
+
+    def __len__(self) -> int:
+        return len(self.t)
+
+    def slice(self, a: int, b: int) -> "Segment":
+        return Segment(self.t[a:b], self.y[a:b], self.u[a:b], self.thrust[a:b], self.tilt_cos[a:b],
+                       self.v_d[a:b], self.source)
+
+
+@dataclass
+class IdData:
+    """Prepared data of one or more logs: per-log segments split into train / validation / test.
+
+    ``u_trim`` and ``y_trim`` (means over the training data) are removed from every segment.
+    ``train_full`` is train + validation (what the final fit uses); test never overlaps it.
+    """
+
+    axis: str
+    ts: float
+    train: list[Segment]
+    validation: list[Segment]
+    test: list[Segment]
+    u_trim: np.ndarray
+    y_trim: np.ndarray
+    y_range: np.ndarray  # range of each output over the training data
+    sources: list[str] = field(default_factory=list)
+
+    @property
+    def train_full(self) -> list[Segment]:
+        return [_join(a, b) for a, b in zip(self.train, self.validation)]
+
+
+def _join(a: Segment, b: Segment) -> Segment:
+    return Segment(*(np.concatenate([getattr(a, f), getattr(b, f)]) for f in
+                     ("t", "y", "u", "thrust", "tilt_cos", "v_d")), a.source)
+
+
+def identification_rows(log: FlightLog) -> np.ndarray:
+    """Rows of the identification stage flown in OFFBOARD (all rows for imported logs)."""
+    stage, mode = log["stage"], log["mode"]
+    mask = np.ones(len(log), dtype=bool)
+    if any(s for s in stage):
+        mask &= np.array([s in ("identification", "") for s in stage])
+    if any(m for m in mode):
+        mask &= np.array([m in ("OFFBOARD", "") for m in mode])
+    return mask
+
+
+def segment_of(log: FlightLog, axis: str) -> Segment:
+    if axis not in AXES:
+        raise IdentificationError(f"axis must be N or E, got {axis!r}")
+    v, th, a = AXES[axis]
+    sel = log.select(identification_rows(log))
+    if len(sel) == 0:
+        raise IdentificationError(f"{log.meta.get('source', 'log')}: no identification rows")
+    tilt = np.cos(sel["roll"]) * np.cos(sel["pitch"])
+    return Segment(t=sel["t"].astype(float), y=np.column_stack([sel[v], sel[th]]).astype(float),
+                   u=sel[a].astype(float).reshape(-1, 1), thrust=sel["thrust"].astype(float),
+                   tilt_cos=tilt.astype(float), v_d=sel["v_d"].astype(float),
+                   source=str(log.meta.get("source", "")))
+
+
+def check_segment(seg: Segment, ts: float, min_samples: int) -> None:
+    src = seg.source or "log"
+    if len(seg) < min_samples:
+        raise IdentificationError(f"{src}: only {len(seg)} samples; at least {min_samples} are needed")
+    for name, arr in (("velocity", seg.y[:, 0]), ("swing angle", seg.y[:, 1]), ("acceleration setpoint", seg.u[:, 0])):
+        bad = ~np.isfinite(arr)
+        if bad.any():
+            raise IdentificationError(f"{src}: {bad.sum()} missing (NaN) {name} samples, first at t = "
+                                      f"{seg.t[np.argmax(bad)]:.2f} s; a swing-angle source is required "
+                                      f"(fly with a payload sensor, or fill the holes before fitting)")
+    dt = np.diff(seg.t)
+    if len(dt) and (np.abs(dt - ts) > 0.5 * ts).any():
+        i = int(np.argmax(np.abs(dt - ts) > 0.5 * ts))
+        raise IdentificationError(f"{src}: a gap of {dt[i]:.3f} s at t = {seg.t[i]:.2f} s; the data must be on "
+                                  f"one Ts = {ts:g} s grid")
+    if np.std(seg.u[:, 0]) < 1e-3:
+        raise IdentificationError(f"{src}: the acceleration setpoint barely moves (std "
+                                  f"{np.std(seg.u[:, 0]):.2g} m/s^2): no excitation to identify from")
+    if np.std(seg.y[:, 1]) < 1e-4:
+        raise IdentificationError(f"{src}: the swing angle does not move: no payload dynamics to identify")
+
+
+def smooth(x: np.ndarray, window: int) -> np.ndarray:
+    """Centred moving average (window samples, odd); edges use the available samples."""
+    if window <= 1:
+        return x
+    k = np.ones(window) / window
+    pad = window // 2
+    xp = np.pad(x, [(pad, pad)] + [(0, 0)] * (x.ndim - 1), mode="edge")
+    if x.ndim == 1:
+        return np.convolve(xp, k, mode="valid")
+    return np.column_stack([np.convolve(xp[:, j], k, mode="valid") for j in range(x.shape[1])])
+
+
+def prepare(logs: list[FlightLog], axis: str = "N", ts: float | None = None, min_samples: int = 200,
+            smoothing: int = 1, train_fraction: float = TRAIN_FRACTION) -> IdData:
+    """Split each log (first ``train_fraction`` train, of which the last quarter validates; the
+    rest test), remove the input and output trims of the training data, optionally smooth."""
+    if not logs:
+        raise IdentificationError("no logs given")
+    ts = ts or logs[0].ts
+    segs = [segment_of(log, axis) for log in logs]
+    for s in segs:
+        check_segment(s, ts, min_samples)
+    if smoothing > 1:
+        segs = [Segment(s.t, smooth(s.y, smoothing), s.u, s.thrust, s.tilt_cos, s.v_d, s.source) for s in segs]
+    train, val, test = [], [], []
+    for s in segs:
+        n_train = int(round(train_fraction * len(s)))
+        n_fit = int(round((1 - VALIDATION_FRACTION_OF_TRAIN) * n_train))
+        train.append(s.slice(0, n_fit))
+        val.append(s.slice(n_fit, n_train))
+        test.append(s.slice(n_train, len(s)))
+    full = [_join(a, b) for a, b in zip(train, val)]
+    u_trim = np.mean(np.concatenate([s.u for s in full]), axis=0)
+    y_all = np.concatenate([s.y for s in full])
+    y_trim = y_all.mean(axis=0)
+    y_range = y_all.max(axis=0) - y_all.min(axis=0)
+
+    def detrend(s: Segment) -> Segment:
+        return Segment(s.t, s.y - y_trim, s.u - u_trim, s.thrust, s.tilt_cos, s.v_d, s.source)
+    return IdData(axis=axis, ts=ts, train=[detrend(s) for s in train], validation=[detrend(s) for s in val],
+                  test=[detrend(s) for s in test], u_trim=u_trim, y_trim=y_trim, y_range=y_range,
+                  sources=[s.source for s in segs])

@@ -1,0 +1,149 @@
+"""White box: RLS total-mass estimate and FFT cable-length estimate (the thesis's estimators).
+
+RLS (with forgetting): vertical force balance F_z = m (g - a_D), F_z = thrust * T_max * cos(roll)
+cos(pitch), a_D from the differentiated vertical velocity. FFT: the swing frequency f is the
+spectral peak of theta inside the band of plausible cable lengths, and
+l = ((m_Q + m_p)/m_Q) g / (2 pi f)^2.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from companion.ident.physical import G, Airframe, PendulumParams, physical_model
+from companion.ident.signals import IdData, IdentificationError, Segment, smooth
+
+
+def rls_total_mass(segments: list[Segment], ts: float, airframe: Airframe, forgetting: float = 0.999,
+                   m0: float | None = None) -> tuple[float, np.ndarray]:
+    """(final estimate of the total mass in kg, its history)."""
+    m = m0 if m0 is not None else airframe.mass_kg
+    P = 1.0
+    hist = []
+    for s in segments:
+        if not np.isfinite(s.thrust).all():
+            raise IdentificationError(f"{s.source or 'log'}: no thrust in the log: the RLS mass estimate needs "
+                                      f"the autopilot's thrust (give the payload mass instead)")
+        a_d = np.gradient(smooth(s.v_d, 9), ts)
+        fz = s.thrust * airframe.max_thrust_n * s.tilt_cos
+        phi = G - a_d
+        for y, x in zip(fz, phi):
+            k = P * x / (forgetting + x * P * x)
+            m += k * (y - x * m)
+            P = (P - k * x * P) / forgetting
+            hist.append(m)
+    return float(m), np.array(hist)
+
+
+def swing_frequency(segments: list[Segment], ts: float, f_band: tuple[float, float], derivative: int = 2) -> float:
+    """Peak frequency (Hz) within ``f_band`` of the spectrum of the swing angle's ``derivative``-th
+    difference. Differencing twice whitens the step excitation (whose spectrum falls as 1/f^2),
+    which otherwise drags the peak of theta's own spectrum below the resonance."""
+    best_f = None
+    spectra = []
+    nfft = 1 << 16
+    for s in segments:
+        th = np.diff(s.y[:, 1], n=derivative) if derivative else s.y[:, 1]
+        th = th - th.mean()
+        spectra.append(np.abs(np.fft.rfft(th * np.hanning(len(th)), n=nfft)) ** 2)
+    power = np.sum(spectra, axis=0)
+    freqs = np.fft.rfftfreq(nfft, ts)
+    band = (freqs >= f_band[0]) & (freqs <= f_band[1])
+    if not band.any():
+        raise IdentificationError("the frequency band of plausible cable lengths is empty at this Ts")
+    idx = np.where(band)[0]
+    i = idx[np.argmax(power[idx])]
+    if 0 < i < len(power) - 1:  # parabolic interpolation of the log power
+        a, b, c = np.log(power[i - 1:i + 2] + 1e-300)
+        shift = 0.5 * (a - c) / (a - 2 * b + c) if (a - 2 * b + c) != 0 else 0.0
+        best_f = freqs[i] + shift * (freqs[1] - freqs[0])
+    else:
+        best_f = freqs[i]
+    return float(best_f)
+
+
+def length_from_frequency(f_hz: float, mq: float, mp: float) -> float:
+    """The thesis's FFT length: l = ((m_Q + m_p)/m_Q) g / (2 pi f)^2 (the free vehicle's swing)."""
+    return ((mq + mp) / mq) * G / (2 * math.pi * f_hz) ** 2
+
+
+def closed_loop_swing_frequency(l: float, mq: float, mp: float, gains: tuple[float, float, float],
+                                c_air: float = 0.0, c_theta: float = 0.0, lag_s: float = 0.09) -> float:
+    """Damped frequency (Hz) of the pendulum mode when PX4's velocity PID (P, I, D; D on the
+    measured acceleration) flies the planar model at a constant velocity setpoint, the thrust
+    vector following the acceleration setpoint with a first-order lag (the attitude loop)."""
+    P, I, D = gains
+    r = mp / mq
+    from companion.ident.physical import continuous_matrices
+    Ac, _ = continuous_matrices(PendulumParams(mq, mp, l, c_theta, c_air))
+    # states [v, theta, theta_dot, z = integral of the velocity error, a_f]
+    vdot = np.zeros(5)
+    vdot[:3] = Ac[0]
+    vdot[4] = 1 + r  # F / m_Q = (1 + r) a_f
+    a_sp = -D * vdot
+    a_sp[0] -= P
+    a_sp[3] += I
+    A = np.zeros((5, 5))
+    A[0] = vdot
+    A[1, 2] = 1.0
+    A[2, :3] = Ac[2]
+    A[2, 4] = -(1 + r) / l
+    A[3, 0] = -1.0
+    A[4] = a_sp / lag_s
+    A[4, 4] -= 1.0 / lag_s
+    lam = np.linalg.eigvals(A)
+    return float(np.max(np.abs(lam.imag)) / (2 * math.pi))
+
+
+def length_from_closed_loop_frequency(f_hz: float, mq: float, mp: float, gains: tuple[float, float, float],
+                                      band: tuple[float, float] = (0.05, 20.0)) -> float:
+    """Invert :func:`closed_loop_swing_frequency` for l (the FFT estimate without the closed-loop bias)."""
+    from scipy.optimize import brentq
+    g = lambda l: closed_loop_swing_frequency(l, mq, mp, gains) - f_hz
+    lo, hi = band
+    if g(lo) * g(hi) > 0:
+        raise IdentificationError(f"no cable length in {band} m swings at {f_hz:.3f} Hz under this velocity loop")
+    return float(brentq(g, lo, hi, xtol=1e-6))
+
+
+def whitebox_params(data: IdData, airframe: Airframe = Airframe(), payload_mass_kg: float | None = None,
+                    length_band_m: tuple[float, float] = (0.2, 5.0),
+                    velocity_gains: tuple[float, float, float] | None = None) -> tuple[PendulumParams, dict]:
+    """RLS mass (unless ``payload_mass_kg`` is given) and FFT length -> PendulumParams.
+
+    With the autopilot's velocity gains (P, I, D) of the identification flight known, the FFT
+    frequency is inverted through the closed loop of the planar model and PX4's velocity PID;
+    without them, the thesis's free-vehicle formula is used (biased high under a tight loop)."""
+    segs = data.train_full
+    info = {}
+    if payload_mass_kg is None:
+        total, _ = rls_total_mass(segs, data.ts, airframe)
+        mp = total - airframe.mass_kg
+        info["rls_total_mass_kg"] = total
+        if not 0.0 < mp < 5.0:
+            raise IdentificationError(f"the RLS total mass {total:.3f} kg leaves an implausible payload mass "
+                                      f"{mp:.3f} kg (is the airframe's mass {airframe.mass_kg} kg right?)")
+    else:
+        mp = float(payload_mass_kg)
+        info["payload_mass_given"] = True
+    mq = airframe.mass_kg
+    f_of = lambda l: math.sqrt(G * (mq + mp) / (mq * l)) / (2 * math.pi)
+    f = swing_frequency(segs, data.ts, (f_of(length_band_m[1]), f_of(length_band_m[0])))
+    info["swing_frequency_hz"] = f
+    info["fft_length_free_formula_m"] = length_from_frequency(f, mq, mp)
+    if velocity_gains is not None:
+        l = length_from_closed_loop_frequency(f, mq, mp, velocity_gains)
+        info["velocity_gains"] = list(velocity_gains)
+    else:
+        l = info["fft_length_free_formula_m"]
+    return PendulumParams(mq, mp, l, airframe.c_theta, airframe.c_air), info
+
+
+def fit_whitebox(data: IdData, airframe: Airframe = Airframe(), payload_mass_kg: float | None = None,
+                 velocity_gains: tuple[float, float, float] | None = None):
+    p, info = whitebox_params(data, airframe, payload_mass_kg, velocity_gains=velocity_gains)
+    model = physical_model(p, data.ts, "whitebox", axis=data.axis, u_trim=data.u_trim, y_trim=data.y_trim,
+                           params={"estimates": info})
+    return model, p
