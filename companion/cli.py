@@ -49,15 +49,44 @@ class ProgressPrinter:
               f"E {p.swing_deg[1]:+5.1f} deg", file=self.out, flush=True)
 
 
-async def fly(plan, out_dir: Path, scenario: dict | None = None, quiet: bool = False) -> dict:
-    """Connect and fly the plan's stages; returns the summary (``status`` "ok" or the failure)."""
+def fit_for_damping(plan, id_log_path: Path, out_dir: Path, say) -> dict:
+    """Fit the models the plan's controllers need from the identification log."""
+    from companion.ident.pipeline import fit_logs
+    from companion.logs import read_log
+
+    log = read_log(id_log_path)
+    d = plan.damping
+    models = {}
+    if "MPC" in d.controllers:
+        m, s = fit_logs([log], d.mpc.model, d.axis)
+        models["delay"] = m
+        m.save(out_dir / f"model-{d.mpc.model}.json")
+        say(f"fitted {d.mpc.model}: q = {s['q']}, p = {s['p']}, test NMAE {s['nmae']:.4f}")
+    if "LQR" in d.controllers:
+        m, s = fit_logs([log], d.lqr.model, d.axis)
+        models["physical"] = m
+        m.save(out_dir / f"model-{d.lqr.model}.json")
+        say(f"fitted {d.lqr.model}: m_p = {s['payload_mass']:.3f} kg, l = {s['cable_length']:.3f} m, "
+            f"test NMAE {s['nmae']:.4f}")
+    return models
+
+
+async def fly(plan, out_dir: Path, scenario: dict | None = None, quiet: bool = False,
+              models: dict | None = None) -> dict:
+    """Connect and fly the plan's stages (identification, fit, damping); returns the summary
+    (``status`` "ok" or the failure)."""
+    from companion.control.factory import ModelMissing, build_controller, swing_period_of
+    from companion.ident.signals import IdentificationError
     from companion.link import open_link
     from companion.logs import FlightLogWriter
+    from companion.report.metrics import format_table
     from companion.stages.common import SafetyAbort, UserAbort
+    from companion.stages.damping import fly_damping
     from companion.stages.identification import fly_identification
     from companion.vehicle import LinkLost, MavlinkVehicle, NoHeartbeat, VehicleError
 
     say = (lambda m: None) if quiet else (lambda m: print(f"swingdamp: {m}", flush=True))
+    printer = (lambda p: None) if quiet else ProgressPrinter()
     abort = asyncio.Event()
     loop = asyncio.get_running_loop()
     interrupts = 0
@@ -75,28 +104,45 @@ async def fly(plan, out_dir: Path, scenario: dict | None = None, quiet: bool = F
     loop.add_signal_handler(signal.SIGTERM, on_sigint)
     summary = {"status": "ok", "log": None, "rows": 0, "plan": plan.name}
     writer = None
+    models = dict(models or {})
+    out_dir.mkdir(parents=True, exist_ok=True)
     link = await open_link(plan.connection)
     vehicle = MavlinkVehicle(link, payload_vector=plan.payload_vector, sample_time_s=plan.sample_time_s)
     vehicle.on_link_lost = lambda reason: print(f"swingdamp: LINK LOST: {reason}; stopped commanding, asked for "
                                                 f"Hold", file=sys.stderr, flush=True)
+    meta = {"ts": plan.sample_time_s, "plan": plan.as_dict(), "scenario": scenario, "connection": plan.connection}
     try:
         async with vehicle:
             say(f"waiting for the autopilot on {link.description}")
             await vehicle.connect(plan.heartbeat_timeout_s)
             say(f"connected to system {vehicle.state.sysid} in {vehicle.state.mode_name}, "
                 f"vehicle time {vehicle.state.t_s:.1f} s")
-            out_dir.mkdir(parents=True, exist_ok=True)
-            path = out_dir / "identification.csv"
-            meta = {"ts": plan.sample_time_s, "plan": plan.as_dict(), "scenario": scenario,
-                    "connection": plan.connection, "stage": "identification"}
-            writer = FlightLogWriter(path, meta)
-            summary["log"] = str(path)
-            result = await fly_identification(vehicle, plan, writer, progress=ProgressPrinter() if not quiet else
-                                              (lambda p: None), report=say, abort=abort)
-            summary.update(result)
+            if plan.identification is not None and not (plan.damping is not None and models):
+                path = out_dir / "identification.csv"
+                writer = FlightLogWriter(path, {**meta, "stage": "identification"})
+                summary["log"] = str(path)
+                result = await fly_identification(vehicle, plan, writer, progress=printer, report=say, abort=abort)
+                summary["rows"] = writer.rows
+                writer.close(status="ok")
+                writer = None
+                summary.update(result)
+            if plan.damping is not None:
+                if not models:
+                    say("fitting the models from the identification flight")
+                    models = fit_for_damping(plan, Path(summary["log"]), out_dir, say)
+                controllers = [(name, build_controller(name, models, plan)) for name in plan.damping.controllers]
+                results = await fly_damping(vehicle, plan, controllers, out_dir, meta, progress=printer, report=say,
+                                            abort=abort, swing_period_s=swing_period_of(models))
+                summary["damping"] = results
+                first = {name: (r["steps"][0] if r["steps"] else {}) for name, r in results.items()}
+                summary["controllers"] = first
+                if not quiet:
+                    print("\nfirst step, figures of merit (DESIGN.md section 8):")
+                    print(format_table(first), flush=True)
     except UserAbort as exc:
         summary["status"] = f"interrupted: {exc}"
-    except (SafetyAbort, LinkLost, NoHeartbeat, VehicleError, ConnectionError) as exc:
+    except (SafetyAbort, LinkLost, NoHeartbeat, VehicleError, ConnectionError, ModelMissing,
+            IdentificationError) as exc:
         summary["status"] = f"failed: {exc}"
     finally:
         loop.remove_signal_handler(signal.SIGINT)
@@ -116,8 +162,16 @@ def _print_summary(summary: dict, as_json: bool) -> None:
         if key in summary:
             v = summary[key]
             print(f"{key:7}: {v:.1f}" if isinstance(v, float) else f"{key:7}: {v}")
+    for name, r in summary.get("damping", {}).items():
+        print(f"{name:7}: {r['log']} ({r['rows']} rows)")
     if as_json:
-        print(json.dumps(summary, default=str))
+        print(json.dumps(summary, default=_json_value))
+
+
+def _json_value(o):
+    if isinstance(o, float):
+        return None
+    return str(o)
 
 
 def _exit_code(status: str) -> int:
@@ -140,20 +194,34 @@ def _load_plan_with_overrides(args):
         changes["connection"] = args.connect
     if args.payload_angles:
         changes["payload_angles"] = parse_payload_source(args.payload_angles, "--payload-angles")
-    if plan.identification is None:
-        raise PlanError(f"{plan.source}: the plan has no [identification] section; nothing to fly")
+    if plan.identification is None and plan.damping is None:
+        raise PlanError(f"{plan.source}: the plan has neither [identification] nor [damping]; nothing to fly")
+    if plan.damping is not None and plan.identification is None and not getattr(args, "model", None):
+        raise PlanError(f"{plan.source}: a damping-only plan needs --model (fitted models to fly with)")
     return dataclasses.replace(plan, **changes)
 
 
+def _load_models(paths) -> dict:
+    from companion.ident.model import LinearModel
+
+    models = {}
+    for p in paths or []:
+        m = LinearModel.load(p)
+        models[m.kind] = m
+    return models
+
+
 def _cmd_fly(args: argparse.Namespace) -> int:
+    from companion.ident.model import ModelFileError
     from companion.plans import PlanError
 
     try:
         plan = _load_plan_with_overrides(args)
-    except PlanError as exc:
+        models = _load_models(args.model)
+    except (PlanError, ModelFileError) as exc:
         print(f"swingdamp fly: {exc}", file=sys.stderr)
         return EXIT_BAD_INPUT
-    summary = asyncio.run(fly(plan, Path(args.out)))
+    summary = asyncio.run(fly(plan, Path(args.out), models=models))
     _print_summary(summary, args.json)
     return _exit_code(summary["status"])
 
@@ -169,6 +237,7 @@ def _cmd_demo(args: argparse.Namespace) -> int:
     from companion.plans import PlanError
 
     args.connect = None
+    args.model = None
     try:
         plan = _load_plan_with_overrides(args)
     except PlanError as exc:
@@ -268,7 +337,8 @@ def build_parser() -> argparse.ArgumentParser:
     sub = parser.add_subparsers(dest="command", required=True)
 
     demo = sub.add_parser("demo", help="start the built-in plant and fly the identification plan against it")
-    demo.add_argument("--plan", default="id_only.toml", help="flight plan (default: flightplans/id_only.toml)")
+    demo.add_argument("--plan", default="id_then_damp.toml",
+                      help="flight plan (default: flightplans/id_then_damp.toml)")
     demo.add_argument("--scenario", help="plant scenario TOML (default: Honeybee, 0.2 kg on 1 m)")
     demo.add_argument("--payload-mass", type=float, help="payload mass override (kg)")
     demo.add_argument("--cable-length", type=float, help="cable length override (m)")
@@ -283,6 +353,8 @@ def build_parser() -> argparse.ArgumentParser:
     fl.add_argument("--connect", help="connection string, e.g. udpin://0.0.0.0:14540 (default: the plan's)")
     fl.add_argument("--out", required=True, help="folder for the flight log")
     fl.add_argument("--payload-angles", help="none | debug_vect:NAME (overrides the plan)")
+    fl.add_argument("--model", action="append", help="fitted model JSON for the damping flights (repeatable: "
+                                                     "a delay model for the MPC, a physical one for the LQR)")
     fl.add_argument("--json", action="store_true", help="print one JSON summary as the last line")
     fl.set_defaults(func=_cmd_fly)
 

@@ -30,3 +30,58 @@ def identification_log(scenario: Scenario, steps: list[Step], gains: tuple[tuple
     meta = {"ts": ts, "source": f"in-process plant ({p.kind.name.lower()} m_p={p.mass_kg} l={p.cable_length_m})",
             "plan": {"identification": {"gains": [list(g) for g in gains]}}, "scenario": scenario.name}
     return FlightLog(cols, meta)
+
+
+def damping_run(scenario: Scenario, controller, steps: list[tuple[float, float]], ts: float = 0.03,
+                altitude_m: float = 2.5, settle_s: float = 3.0) -> dict[str, np.ndarray]:
+    """Take off and fly North velocity ``steps`` [(v_sp, dwell)] with ``controller`` (a
+    :class:`companion.control.base.Controller`, or None for the autopilot's own velocity PID)
+    sending N/E acceleration + D position setpoints every ``ts`` of vehicle time, in-process.
+    Returns arrays t (from the start of the settle), t_vehicle, v_n, theta_n (true, rad), theta_n_meas, a_n (sent or autopilot's), v_sp."""
+    import math
+
+    from companion.control.base import Measurement
+    from sim.autopilot import NavState, PositionTarget
+
+    nan = math.nan
+    plant = Plant(scenario)
+    ap = plant.autopilot
+    plant.advance_to(2.5)
+    ap.arm()
+    ap.takeoff(altitude_m)
+    while ap.nav_state != NavState.AUTO_LOITER:
+        plant.advance(0.1)
+    plant.advance(2.0)
+    z = plant.telemetry().position_m[2]
+    hold = PositionTarget(pos=(nan, nan, z), vel=(0.0, 0.0, nan))
+    for _ in range(50):
+        ap.set_position_target(hold)
+        plant.advance(0.02)
+    ap.request_nav(NavState.OFFBOARD)
+    schedule = [(0.0, settle_s)] + list(steps)
+    out = {k: [] for k in ("t", "t_vehicle", "v_n", "theta_n", "theta_n_meas", "a_n", "v_sp", "p_d")}
+    if controller is not None:
+        controller.reset()
+    t0 = plant.time_s
+    for v_sp, dwell in schedule:
+        end = plant.time_s + dwell
+        while plant.time_s < end - 1e-9:
+            tm = plant.telemetry()
+            if controller is None:
+                ap.set_position_target(PositionTarget(pos=(nan, nan, z), vel=(v_sp, 0.0, nan)))
+                a_n = tm.acceleration_sp_mps2[0]
+            else:
+                m = Measurement(plant.time_s, tm.velocity_mps[0], tm.velocity_mps[1], *tm.payload_angles_rad)
+                a_n, a_e = controller.step(m, (v_sp, 0.0))
+                ap.set_position_target(PositionTarget(pos=(nan, nan, z), acc=(a_n, a_e, nan)))
+            tr = plant.truth()
+            out["t"].append(plant.time_s - t0)
+            out["t_vehicle"].append(plant.time_s)
+            out["v_n"].append(tr.velocity_mps[0])
+            out["theta_n"].append(tr.payload_angles_rad[0])
+            out["theta_n_meas"].append(tm.payload_angles_rad[0])
+            out["a_n"].append(a_n)
+            out["v_sp"].append(v_sp)
+            out["p_d"].append(tr.position_m[2])
+            plant.advance(ts)
+    return {k: np.asarray(v) for k, v in out.items()}

@@ -46,6 +46,39 @@ class IdentificationPlan:
     generated: dict | None = None  # the generator settings the steps came from, if any
 
 
+CONTROLLERS = ("PID", "LQR", "MPC")
+
+
+@dataclass(frozen=True)
+class LQRSettings:
+    Q: tuple[float, float, float, float] = (0.1, 10.0, 0.0, 100.0)  # [integral, v, theta, theta_dot]
+    R: float = 13.0
+    model: str = "greybox"  # which fit the LQR's planar model comes from: "greybox" or "whitebox"
+
+
+@dataclass(frozen=True)
+class MPCPlanSettings:
+    Np: int = 166
+    Nc: int = 116
+    w_y: tuple[float, float, float] = (2.0, 0.0, 10.0)
+    w_u: float = 0.1
+    w_du: float = 10.0
+    b_ud: float = 0.1
+    constrained: bool = True  # bound |a| by safety.max_acceleration_mps2 and the slew by slew_mps3
+    slew_mps3: float = 20.0
+    model: str = "dmdc"  # "dmdc" or "havok"
+
+
+@dataclass(frozen=True)
+class DampingPlan:
+    controllers: tuple[str, ...] = CONTROLLERS
+    axis: str = "N"
+    steps: tuple[Step, ...] = ()
+    settle_s: float = 5.0  # hover under the autopilot's PID before each controller's steps
+    lqr: LQRSettings = field(default_factory=LQRSettings)
+    mpc: MPCPlanSettings = field(default_factory=MPCPlanSettings)
+
+
 @dataclass(frozen=True)
 class FlightPlan:
     name: str = "plan"
@@ -56,6 +89,7 @@ class FlightPlan:
     payload_angles: str = "debug_vect:PAYLOAD"  # or "none"
     safety: SafetyLimits = field(default_factory=SafetyLimits)
     identification: IdentificationPlan | None = None
+    damping: DampingPlan | None = None
     source: str | None = None
 
     @property
@@ -132,7 +166,7 @@ def plan_from_mapping(data: dict[str, Any], default_name: str = "plan", source: 
         raise
 
 
-_TOP = {"name", "connection", "flight", "safety", "identification"}
+_TOP = {"name", "connection", "flight", "safety", "identification", "damping"}
 
 
 def _build_plan(data, default_name, source) -> FlightPlan:
@@ -177,8 +211,83 @@ def _build_plan(data, default_name, source) -> FlightPlan:
     ident = None
     if "identification" in data:
         ident = _identification(data["identification"], safety)
+    damping = _damping(data["damping"], safety) if "damping" in data else None
     return FlightPlan(name=name, connection=url, heartbeat_timeout_s=hb, takeoff_altitude_m=alt, sample_time_s=ts,
-                      payload_angles=payload, safety=safety, identification=ident, source=source)
+                      payload_angles=payload, safety=safety, identification=ident, damping=damping, source=source)
+
+
+def _damping(d, safety: SafetyLimits) -> DampingPlan:
+    _table(d, "damping")
+    _only(d, {"controllers", "axis", "steps", "settle_s", "lqr", "mpc"}, "damping")
+    ctl = d.get("controllers", list(CONTROLLERS))
+    if not isinstance(ctl, list) or not ctl or any(c not in CONTROLLERS for c in ctl) or len(set(ctl)) != len(ctl):
+        raise _KeyProblem("damping.controllers", f"must be a list of distinct names from {', '.join(CONTROLLERS)}, "
+                                                 f"got {ctl!r}")
+    axis = _str(d.get("axis", "N"), "damping.axis")
+    if axis not in ("N", "E"):
+        raise _KeyProblem("damping.axis", f"must be 'N' or 'E', got {axis!r}")
+    if "steps" not in d:
+        raise _KeyProblem("damping", "needs 'steps': a list of [velocity_mps, dwell_s]")
+    raw = d["steps"]
+    if not isinstance(raw, list) or not raw:
+        raise _KeyProblem("damping.steps", "must be a non-empty list of [velocity_mps, dwell_s]")
+    steps = []
+    for i, item in enumerate(raw):
+        key = f"damping.steps[{i}]"
+        if not isinstance(item, list) or len(item) != 2:
+            raise _KeyProblem(key, f"must be a list of 2 numbers, got {item!r}")
+        v, dwell = (_num(x, key) for x in item)
+        if not dwell > 0:
+            raise _KeyProblem(key, f"dwell must be > 0 s, got {dwell}")
+        if abs(v) > safety.max_horizontal_speed_mps:
+            raise _KeyProblem(key, f"{abs(v):.2f} m/s is above safety.max_horizontal_speed_mps "
+                                   f"= {safety.max_horizontal_speed_mps}")
+        steps.append(Step(v, 0.0, dwell) if axis == "N" else Step(0.0, v, dwell))
+    reach = max_excursion(steps)
+    if reach > safety.geofence_radius_m:
+        raise _KeyProblem("damping.steps", f"the steps fly {reach:.1f} m from the start, beyond "
+                                           f"safety.geofence_radius_m = {safety.geofence_radius_m}")
+    settle = _num(d.get("settle_s", 5.0), "damping.settle_s", minimum=0.0, maximum=60.0)
+    lq = d.get("lqr", {})
+    _table(lq, "damping.lqr")
+    _only(lq, {"Q", "R", "model"}, "damping.lqr")
+    Q = lq.get("Q", list(LQRSettings.Q))
+    if not isinstance(Q, list) or len(Q) != 4:
+        raise _KeyProblem("damping.lqr.Q", f"must be 4 weights [integral, v, theta, theta_dot], got {Q!r}")
+    Q = tuple(_num(q, "damping.lqr.Q", minimum=0.0) for q in Q)
+    R = _num(lq.get("R", LQRSettings.R), "damping.lqr.R", minimum=0.0, strict=True)
+    lmodel = _str(lq.get("model", "greybox"), "damping.lqr.model")
+    if lmodel not in ("greybox", "whitebox"):
+        raise _KeyProblem("damping.lqr.model", f"must be 'greybox' or 'whitebox', got {lmodel!r}")
+    mp = d.get("mpc", {})
+    _table(mp, "damping.mpc")
+    _only(mp, set(MPCPlanSettings.__dataclass_fields__), "damping.mpc")
+    def pint(key, default):
+        v = mp.get(key, default)
+        if isinstance(v, bool) or not isinstance(v, int) or not 1 <= v <= 1000:
+            raise _KeyProblem(f"damping.mpc.{key}", f"must be an integer in 1..1000, got {v!r}")
+        return v
+    Np, Nc = pint("Np", 166), pint("Nc", 116)
+    if Nc > Np:
+        raise _KeyProblem("damping.mpc.Nc", f"the control horizon ({Nc}) cannot exceed the prediction horizon ({Np})")
+    w_y = mp.get("w_y", list(MPCPlanSettings.w_y))
+    if not isinstance(w_y, list) or len(w_y) != 3:
+        raise _KeyProblem("damping.mpc.w_y", f"must be 3 weights [v, theta, theta_dot], got {w_y!r}")
+    w_y = tuple(_num(w, "damping.mpc.w_y", minimum=0.0) for w in w_y)
+    constrained = mp.get("constrained", True)
+    if not isinstance(constrained, bool):
+        raise _KeyProblem("damping.mpc.constrained", f"must be true or false, got {constrained!r}")
+    mmodel = _str(mp.get("model", "dmdc"), "damping.mpc.model")
+    if mmodel not in ("dmdc", "havok"):
+        raise _KeyProblem("damping.mpc.model", f"must be 'dmdc' or 'havok', got {mmodel!r}")
+    mpc = MPCPlanSettings(Np=Np, Nc=Nc, w_y=w_y, w_u=_num(mp.get("w_u", 0.1), "damping.mpc.w_u", minimum=0.0),
+                          w_du=_num(mp.get("w_du", 10.0), "damping.mpc.w_du", minimum=0.0, strict=True),
+                          b_ud=_num(mp.get("b_ud", 0.1), "damping.mpc.b_ud", minimum=0.0, strict=True),
+                          constrained=constrained,
+                          slew_mps3=_num(mp.get("slew_mps3", 20.0), "damping.mpc.slew_mps3", minimum=0.0, strict=True),
+                          model=mmodel)
+    return DampingPlan(controllers=tuple(ctl), axis=axis, steps=tuple(steps), settle_s=settle,
+                       lqr=LQRSettings(Q=Q, R=R, model=lmodel), mpc=mpc)
 
 
 def _identification(d, safety: SafetyLimits) -> IdentificationPlan:

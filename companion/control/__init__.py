@@ -1,0 +1,1 @@
+"""Swing-damping controllers (LQR with integral action, MPC with a disturbance estimator)."""

@@ -1,0 +1,68 @@
+"""The controller contract: plain objects stepped once per Ts of vehicle time.
+
+``reset()``; ``step(measurement, reference) -> (a_N, a_E)`` acceleration setpoints (m/s^2, NED);
+``last_compute_s`` is the wall time the last step took (``time.perf_counter``), and ``state()``
+returns what is worth logging.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass
+from typing import Protocol
+
+
+@dataclass(frozen=True)
+class Measurement:
+    """What a controller sees at a tick (SI, NED, rad)."""
+
+    t_s: float
+    v_n: float
+    v_e: float
+    theta_n: float
+    theta_e: float
+
+
+class AxisController(Protocol):
+    def reset(self) -> None: ...
+    def step(self, v: float, theta: float, v_sp: float) -> float: ...
+    def state(self) -> dict: ...
+
+
+class Controller(Protocol):
+    name: str
+    last_compute_s: float
+
+    def reset(self) -> None: ...
+    def step(self, m: Measurement, reference: tuple[float, float]) -> tuple[float, float]: ...
+    def state(self) -> dict: ...
+
+
+class TwoAxis:
+    """North and East flown by two instances of the same per-axis design."""
+
+    def __init__(self, name: str, north: AxisController, east: AxisController, max_acc_mps2: float = math.inf):
+        self.name = name
+        self.north, self.east = north, east
+        self.max_acc = max_acc_mps2
+        self.last_compute_s = 0.0
+
+    def reset(self) -> None:
+        self.north.reset()
+        self.east.reset()
+
+    def step(self, m: Measurement, reference: tuple[float, float]) -> tuple[float, float]:
+        t0 = time.perf_counter()
+        a_n = self.north.step(m.v_n, m.theta_n, reference[0])
+        a_e = self.east.step(m.v_e, m.theta_e, reference[1])
+        norm = math.hypot(a_n, a_e)
+        if norm > self.max_acc:  # the plan's bound on the horizontal acceleration setpoint
+            a_n, a_e = a_n * self.max_acc / norm, a_e * self.max_acc / norm
+        self.last_compute_s = time.perf_counter() - t0
+        return a_n, a_e
+
+    def state(self) -> dict:
+        out = {f"n_{k}": v for k, v in self.north.state().items()}
+        out.update({f"e_{k}": v for k, v in self.east.state().items()})
+        return out

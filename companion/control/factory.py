@@ -1,0 +1,59 @@
+"""Build the plan's controllers from fitted models."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from companion.control.base import TwoAxis
+from companion.control.lqr import AxisLQR
+from companion.control.mpc import AxisMPC, MPCSettings
+from companion.ident.model import LinearModel
+from companion.ident.physical import params_from_model
+from companion.plans import FlightPlan
+
+
+class ModelMissing(ValueError):
+    pass
+
+
+def build_controller(name: str, models: dict[str, LinearModel], plan: FlightPlan):
+    """PID -> None (the autopilot flies velocity setpoints); LQR, MPC -> TwoAxis controllers.
+
+    ``models`` maps "physical" and "delay" to fitted models. Both axes use the model of the
+    identified axis (the vehicle is symmetric); the other axis hovers at zero trims."""
+    d = plan.damping
+    ts = plan.sample_time_s
+    amax = plan.safety.max_acceleration_mps2
+    if name == "PID":
+        return None
+    if name == "LQR":
+        m = models.get("physical")
+        if m is None:
+            raise ModelMissing("the LQR needs a white- or grey-box model (fit --method greybox)")
+        p = params_from_model(m)
+        bias = float(m.y_trim[1])
+        return TwoAxis("LQR", AxisLQR(p, ts, d.lqr.Q, d.lqr.R, theta_trim=bias), AxisLQR(p, ts, d.lqr.Q, d.lqr.R),
+                       max_acc_mps2=amax)
+    if name == "MPC":
+        m = models.get("delay")
+        if m is None:
+            raise ModelMissing("the MPC needs a DMDc or HAVOK model (fit --method dmdc)")
+        if abs(m.ts - ts) > 1e-9:
+            raise ModelMissing(f"the model's Ts ({m.ts} s) differs from the plan's sample time ({ts} s)")
+        s = d.mpc
+        settings = MPCSettings(Np=s.Np, Nc=s.Nc, w_y=s.w_y, w_u=s.w_u, w_du=s.w_du, b_ud=s.b_ud,
+                               a_max_mps2=amax if s.constrained else math.inf,
+                               slew_mps3=s.slew_mps3 if s.constrained else math.inf)
+        return TwoAxis("MPC", AxisMPC(m, settings), AxisMPC(m, settings, u_trim=0.0, y_trim=np.zeros(2)),
+                       max_acc_mps2=amax)
+    raise ValueError(f"unknown controller {name!r}")
+
+
+def swing_period_of(models: dict[str, LinearModel]) -> float | None:
+    """Free swing period (s) from the physical model, if there is one."""
+    m = models.get("physical")
+    if m is None:
+        return None
+    return 1.0 / params_from_model(m).swing_frequency_hz

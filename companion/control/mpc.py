@@ -1,0 +1,272 @@
+"""MPC on the identified delay model with a disturbance estimator (seed section 5.4, Table 5.2).
+
+Plant: the DMDc/HAVOK companion-form model (deviation coordinates), augmented with the previous
+swing angle (so theta_dot = (theta_k - theta_{k-1}) / Ts is an output, the seed's backward
+difference) and an unmeasured input disturbance d entering the v row with gain b_ud:
+X = [x; theta_prev; d]. A Kalman filter (:mod:`companion.control.estimator`) estimates X.
+
+Cost over the prediction horizon Np, with Nc free moves and the input held after:
+sum (w_y (r - y))^2 + (w_u (u - u_target))^2 + (w_du du)^2, outputs [v, theta, theta_dot].
+u_target is the steady-state input that holds v = r against the estimated disturbance
+(offset-free target). Unconstrained: a precomputed condensed gain (the first row of the
+solution). Constrained (|a| <= a_max, |du| <= slew * Ts): OSQP, warm-started; when the
+unconstrained move already satisfies every bound it is the QP's solution and OSQP is skipped;
+if OSQP fails or runs over its time limit, the clipped unconstrained move is sent (counted).
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass
+
+import numpy as np
+import osqp
+from scipy import sparse
+
+from companion.control.estimator import SteadyKalman
+from companion.ident.model import LinearModel
+
+
+@dataclass(frozen=True)
+class MPCSettings:
+    """Defaults: the seed's Table 5.2."""
+
+    Np: int = 166
+    Nc: int = 116
+    w_y: tuple[float, float, float] = (2.0, 0.0, 10.0)  # on [v, theta, theta_dot]
+    w_u: float = 0.1
+    w_du: float = 10.0
+    b_ud: float = 0.1
+    a_max_mps2: float = math.inf  # input bound (absolute setpoint); inf = unconstrained
+    slew_mps3: float = math.inf  # bound on the setpoint's rate of change
+    osqp_time_limit_s: float = 0.004
+    process_noise: float = 1e-6  # Kalman: one-step model error variance of the outputs
+    disturbance_noise: float = 1e-3
+    bias_noise: float = 1e-8  # the swing-angle sensor's bias drifts very slowly
+    measurement_noise: tuple[float, float] = (0.02 ** 2, math.radians(0.2) ** 2)
+
+    @property
+    def constrained(self) -> bool:
+        return math.isfinite(self.a_max_mps2) or math.isfinite(self.slew_mps3)
+
+
+def augment(model: LinearModel, b_ud: float) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """(A_aug, B_aug, C_meas, C_cost, Bd): X = [x; theta_prev; d; d_theta]; C_meas picks the
+    measured [v, theta + d_theta], C_cost gives [v, theta, theta_dot] of the model.
+
+    d is the seed's unmeasured input disturbance on the v row (gain b_ud). d_theta, an output
+    bias on the swing angle (a sensor offset, as the real flights' potentiometer shows), is our
+    addition: with one disturbance for two measured outputs the estimator keeps a steady
+    innovation and the velocity settles off its setpoint (measured: 0.036 m/s under a
+    0.3 m/s^2 disturbance); with two, the velocity is offset-free."""
+    n = model.n_states
+    A, B, C = model.A, model.B, model.C
+    N = n + 3
+    Aa = np.zeros((N, N))
+    Aa[:n, :n] = A
+    Aa[0, n + 1] = b_ud  # the disturbance enters the v row
+    Aa[n, :n] = C[1]  # theta_prev_{k+1} = theta_k
+    Aa[n + 1, n + 1] = 1.0
+    Aa[n + 2, n + 2] = 1.0
+    Ba = np.zeros((N, 1))
+    Ba[:n] = B
+    Cm = np.zeros((2, N))
+    Cm[:, :n] = C
+    Cm[1, n + 2] = 1.0
+    Cc = np.zeros((3, N))
+    Cc[:2, :n] = C
+    Cc[2, :n] = C[1] / model.ts
+    Cc[2, n] = -1.0 / model.ts
+    Bd = np.zeros(N)
+    Bd[0] = b_ud
+    return Aa, Ba, Cm, Cc, Bd
+
+
+def condensed(Aa, Ba, Cc, Np: int, Nc: int):
+    """Phi (Np*3, N), Gamma (Np*3, Nc): outputs y_1..y_Np from X_0 and the Nc moves (held after)."""
+    N = Aa.shape[0]
+    nz = Cc.shape[0]
+    Phi = np.empty((Np * nz, N))
+    # impulse responses CA^i B
+    marks = np.empty((Np, nz))
+    Ai = np.eye(N)
+    AiB = Ba[:, 0].copy()
+    for i in range(Np):
+        marks[i] = Cc @ AiB
+        AiB = Aa @ AiB
+        Ai = Aa @ Ai
+        Phi[i * nz:(i + 1) * nz] = Cc @ Ai
+    Gamma = np.zeros((Np * nz, Nc))
+    for i in range(Np):  # y_{i+1} depends on u_0..u_i
+        for j in range(min(i + 1, Nc)):
+            if j < Nc - 1 or i < Nc - 1:
+                Gamma[i * nz:(i + 1) * nz, j] = marks[i - j]
+            else:  # the last move is held from Nc-1 to i
+                Gamma[i * nz:(i + 1) * nz, j] = marks[:i - j + 1].sum(axis=0)
+    return Phi, Gamma
+
+
+QP_CODES = {"unconstrained": 0, "inactive": 1, "osqp": 2, "fallback": 3}  # logged as numbers
+
+
+class AxisMPC:
+    """One axis. ``step(v, theta, v_sp)`` takes measurements (absolute units) and returns the
+    acceleration setpoint (m/s^2); trims convert to and from the model's deviation coordinates."""
+
+    def __init__(self, model: LinearModel, settings: MPCSettings = MPCSettings(),
+                 u_trim: float | None = None, y_trim: np.ndarray | None = None):
+        if model.kind != "delay":
+            raise ValueError(f"the MPC needs a delay model (dmdc or havok), got {model.method}")
+        s = self.settings = settings
+        self.model = model
+        self.ts = model.ts
+        self.u_trim = float(model.u_trim[0] if u_trim is None else u_trim)
+        self.y_trim = np.asarray(model.y_trim if y_trim is None else y_trim, dtype=float)
+        Aa, Ba, Cm, Cc, Bd = augment(model, s.b_ud)
+        self.Aa, self.Ba, self.Cm, self.Cc = Aa, Ba, Cm, Cc
+        N = Aa.shape[0]
+        Np, Nc = s.Np, s.Nc
+        Phi, Gamma = condensed(Aa, Ba, Cc, Np, Nc)
+        wy2 = np.tile(np.square(s.w_y), Np)
+        S = np.zeros((Np, Nc))  # full input sequence from the moves
+        for i in range(Np):
+            S[i, min(i, Nc - 1)] = 1.0
+        D = np.eye(Nc) - np.eye(Nc, k=-1)  # du_i = u_i - u_{i-1}
+        e1 = np.zeros(Nc)
+        e1[0] = 1.0
+        GW = Gamma.T * wy2
+        H = GW @ Gamma + s.w_u ** 2 * (S.T @ S) + s.w_du ** 2 * (D.T @ D)
+        H = 0.5 * (H + H.T)
+        self.H = H
+        # f = -GW (R - Phi X) - w_u^2 S^T 1 u_t - w_du^2 D^T e1 u_prev ; U* = -H^-1 f
+        Hinv = np.linalg.inv(H)
+        rsel = np.tile([1.0, 0.0, 0.0], Np)  # the velocity reference over the horizon
+        self._f_r = -(GW @ rsel)
+        self._f_x = GW @ Phi
+        self._f_t = -s.w_u ** 2 * S.sum(axis=0)
+        self._f_p = -s.w_du ** 2 * (D.T @ e1)
+        self.gain_x = -(Hinv @ self._f_x)[0]  # first move = gain_r r + gain_x X + gain_t u_t + gain_p u_prev
+        self.gain_r = -(Hinv @ self._f_r)[0]
+        self.gain_t = -(Hinv @ self._f_t)[0]
+        self.gain_p = -(Hinv @ self._f_p)[0]
+        self._Hinv = Hinv
+        # steady state: X = Aa X + Ba u (d held), v(X) = r  ->  u_ss = m_r r + m_d d
+        n = model.n_states
+        M = np.zeros((n + 1, n + 1))
+        M[:n, :n] = np.eye(n) - model.A
+        M[:n, n] = -model.B[:, 0]
+        M[n, :n] = model.C[0]
+        rhs_r = np.zeros(n + 1)
+        rhs_r[n] = 1.0
+        rhs_d = np.zeros(n + 1)
+        rhs_d[:n] = Bd[:n]
+        sol_r = np.linalg.lstsq(M, rhs_r, rcond=None)[0]
+        sol_d = np.linalg.lstsq(M, rhs_d, rcond=None)[0]
+        self.m_r, self.m_d = float(sol_r[n]), float(sol_d[n])
+        self.kalman = SteadyKalman(Aa, Ba, Cm, self._process_noise(n), np.diag(s.measurement_noise))
+        self.fallbacks = 0
+        self.osqp_solves = 0
+        self._qp = None
+        if s.constrained:
+            self._setup_qp()
+        self.reset()
+
+    def _process_noise(self, n: int) -> np.ndarray:
+        s = self.settings
+        Q = np.zeros((n + 3, n + 3))
+        Q[0, 0] = Q[1, 1] = s.process_noise  # the newest outputs; delay rows are exact shifts
+        Q[n + 1, n + 1] = s.disturbance_noise
+        Q[n + 2, n + 2] = s.bias_noise
+        return Q
+
+    # ------------------------------------------------------------------ QP
+    def _setup_qp(self) -> None:
+        s = self.settings
+        Nc = s.Nc
+        D = sparse.eye(Nc) - sparse.eye(Nc, k=-1)
+        self._A_qp = sparse.vstack([sparse.eye(Nc), D]).tocsc()
+        self._qp = osqp.OSQP()
+        big = 1e9
+        self._qp.setup(P=sparse.csc_matrix(np.triu(self.H)), q=np.zeros(Nc), A=self._A_qp,
+                       l=-big * np.ones(2 * Nc), u=big * np.ones(2 * Nc), verbose=False, warm_starting=True,
+                       polishing=False, eps_abs=1e-6, eps_rel=1e-6, max_iter=4000, check_termination=10,
+                       adaptive_rho=True, time_limit=s.osqp_time_limit_s)
+        self._U_prev = None
+
+    def solve_qp(self, f: np.ndarray, u_prev: float, tight: bool = False) -> tuple[np.ndarray | None, str]:
+        """Solve the constrained QP for the linear term f; returns (U or None, status)."""
+        s = self.settings
+        Nc = s.Nc
+        amax = s.a_max_mps2 if math.isfinite(s.a_max_mps2) else 1e9
+        du = s.slew_mps3 * self.ts if math.isfinite(s.slew_mps3) else 1e9
+        lo_u, hi_u = -amax - self.u_trim, amax - self.u_trim
+        l = np.concatenate([np.full(Nc, lo_u), np.full(Nc, -du)])
+        u = np.concatenate([np.full(Nc, hi_u), np.full(Nc, du)])
+        l[Nc] -= -u_prev  # du_0 = u_0 - u_prev
+        u[Nc] -= -u_prev
+        self._qp.update(q=f, l=l, u=u)
+        if tight:
+            self._qp.update_settings(eps_abs=1e-10, eps_rel=1e-10, max_iter=200000, time_limit=0)
+        if self._U_prev is not None:
+            self._qp.warm_start(x=np.append(self._U_prev[1:], self._U_prev[-1]))
+        res = self._qp.solve()
+        status = res.info.status
+        self.osqp_solves += 1
+        if status not in ("solved", "solved inaccurate") or res.x is None or not np.all(np.isfinite(res.x)):
+            return None, status
+        self._U_prev = res.x
+        return res.x, status
+
+    # ------------------------------------------------------------------ stepping
+    def reset(self) -> None:
+        self.kalman.reset()
+        self.u_prev = 0.0  # deviation coordinates
+        self.a = self.u_trim
+        self.last_status = "unconstrained"
+        self._U_prev = None
+
+    def linear_term(self, X: np.ndarray, r: float, u_t: float, u_prev: float) -> np.ndarray:
+        return self._f_r * r + self._f_x @ X + self._f_t * u_t + self._f_p * u_prev
+
+    def step(self, v: float, theta: float, v_sp: float) -> float:
+        y = np.array([v - self.y_trim[0], theta - self.y_trim[1]])
+        X = self.kalman.step(self.u_prev, y)
+        r = v_sp - self.y_trim[0]
+        d_hat = X[-2]
+        u_t = self.m_r * r + self.m_d * d_hat
+        u0 = self.gain_r * r + self.gain_x @ X + self.gain_t * u_t + self.gain_p * self.u_prev
+        self.last_status = "unconstrained"
+        if self._qp is not None:
+            u0 = self._constrained_move(u0, X, r, u_t)
+        self.u_prev = u0
+        self.a = u0 + self.u_trim
+        return self.a
+
+    def _constrained_move(self, u0: float, X, r: float, u_t: float) -> float:
+        s = self.settings
+        amax = s.a_max_mps2
+        du = s.slew_mps3 * self.ts
+        f = self.linear_term(X, r, u_t, self.u_prev)
+        U = -(self._Hinv @ f)
+        a_seq = U + self.u_trim
+        dus = np.diff(np.concatenate([[self.u_prev], U]))
+        if np.all(np.abs(a_seq) <= amax + 1e-9) and np.all(np.abs(dus) <= du + 1e-9):
+            self._U_prev = U  # the unconstrained optimum is feasible: it is the QP's solution
+            self.last_status = "inactive"
+            return float(U[0])
+        t0 = time.perf_counter()
+        sol, status = self.solve_qp(f, self.u_prev)
+        if sol is None or time.perf_counter() - t0 > s.osqp_time_limit_s:
+            self.fallbacks += 1
+            self.last_status = f"fallback ({status})"
+            lo = max(-amax - self.u_trim, self.u_prev - du)
+            hi = min(amax - self.u_trim, self.u_prev + du)
+            return float(min(max(u0, lo), hi))
+        self.last_status = "osqp"
+        return float(sol[0])
+
+    def state(self) -> dict:
+        X = self.kalman.x
+        return {"d_hat": float(X[-2]), "theta_bias": float(X[-1]), "a": self.a,
+                "qp": QP_CODES.get(self.last_status.split(" ")[0], 3), "fallbacks": self.fallbacks}

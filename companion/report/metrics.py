@@ -1,0 +1,86 @@
+"""Step-response and swing figures of merit (DESIGN.md section 8), from arrays on the Ts grid."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+SWING_BAND_RAD = math.radians(1.0)
+
+
+def step_metrics(t: np.ndarray, v: np.ndarray, theta: np.ndarray, a: np.ndarray, t_step: float, v0: float,
+                 v1: float, t_end: float, swing_period_s: float | None = None, compute_s: np.ndarray | None = None,
+                 tail_s: float = 2.0) -> dict:
+    """Figures of one velocity step from v0 to v1 at t_step, held until t_end.
+
+    theta_ss is the mean swing angle over the last ``tail_s`` of the step (the drag-induced
+    steady angle); swing settling is when |theta - theta_ss| stays below 1 degree."""
+    sel = (t >= t_step) & (t < t_end)
+    tt, vv, th, aa = t[sel] - t_step, v[sel], theta[sel], a[sel]
+    dv = v1 - v0
+    y = (vv - v0) / dv if dv != 0 else np.zeros_like(vv)
+    tail = tt >= tt[-1] - tail_s
+    out = {}
+    i10 = np.argmax(y >= 0.1) if (y >= 0.1).any() else None
+    i90 = np.argmax(y >= 0.9) if (y >= 0.9).any() else None
+    out["rise_time_s"] = float(tt[i90] - tt[i10]) if i10 is not None and i90 is not None else math.inf
+    out["overshoot"] = float(max(y.max() - 1.0, 0.0))
+    # 2 % settling on a 0.3 s moving average: the measured velocity's own noise (about 0.02 m/s)
+    # would otherwise keep a 1 m/s step outside a 2 % band for ever
+    w = max(1, int(round(0.3 / (np.median(np.diff(tt)) if len(tt) > 1 else 0.03))))
+    ys = np.convolve(y, np.ones(w) / w, mode="same") if len(y) > w else y
+    outside = np.where(np.abs(ys[: len(ys) - w // 2] - 1.0) > 0.02)[0]
+    out["settling_s"] = float(tt[outside[-1] + 1]) if len(outside) and outside[-1] + 1 < len(tt) else (
+        0.0 if not len(outside) else math.inf)
+    out["steady_state_error"] = float(abs(vv[tail].mean() - v1))
+    theta_ss = float(np.nanmean(th[tail]))
+    out["theta_ss_deg"] = math.degrees(theta_ss)
+    out["peak_theta_deg"] = float(math.degrees(np.nanmax(np.abs(th))))
+    dev = np.abs(th - theta_ss)
+    out_band = np.where(dev >= SWING_BAND_RAD)[0]
+    if not len(out_band):
+        out["swing_settling_s"] = 0.0
+    elif tt[out_band[-1]] >= tt[-1] - tail_s:
+        out["swing_settling_s"] = math.inf
+    else:
+        out["swing_settling_s"] = float(tt[out_band[-1] + 1])
+    out["swing_periods"] = (out["swing_settling_s"] / swing_period_s) if swing_period_s else math.nan
+    out["residual_swing_rms_deg"] = float(math.degrees(np.sqrt(np.nanmean((th[tail] - theta_ss) ** 2))))
+    out["acc_rms_mps2"] = float(np.sqrt(np.mean(aa ** 2)))
+    out["acc_peak_mps2"] = float(np.max(np.abs(aa)))
+    dt = np.median(np.diff(tt)) if len(tt) > 1 else 1.0
+    out["acc_slew_peak_mps3"] = float(np.max(np.abs(np.diff(aa))) / dt) if len(aa) > 1 else 0.0
+    if compute_s is not None and len(compute_s):
+        c = np.asarray(compute_s)[sel] * 1e6
+        c = c[np.isfinite(c)]
+        out["compute_median_us"] = float(np.median(c)) if len(c) else math.nan
+        out["compute_p99_us"] = float(np.percentile(c, 99)) if len(c) else math.nan
+    else:
+        out["compute_median_us"] = out["compute_p99_us"] = math.nan
+    return out
+
+
+def format_table(rows: dict[str, dict]) -> str:
+    """A comparison table, one column per controller."""
+    fields = [("rise_time_s", "velocity rise 10-90 % (s)", "{:.2f}"), ("overshoot", "overshoot (%)", "{:.1%}"),
+              ("settling_s", "2 % settling (s)", "{:.1f}"), ("steady_state_error", "steady-state error (m/s)", "{:.3f}"),
+              ("peak_theta_deg", "peak |theta| (deg)", "{:.1f}"), ("swing_settling_s", "swing < 1 deg after (s)", "{:.1f}"),
+              ("swing_periods", "  in swing periods", "{:.1f}"), ("residual_swing_rms_deg", "residual swing RMS (deg)", "{:.2f}"),
+              ("acc_rms_mps2", "a_sp RMS (m/s^2)", "{:.2f}"), ("acc_peak_mps2", "a_sp peak (m/s^2)", "{:.2f}"),
+              ("acc_slew_peak_mps3", "a_sp slew peak (m/s^3)", "{:.1f}"), ("compute_median_us", "compute median (us)", "{:.0f}"),
+              ("compute_p99_us", "compute p99 (us)", "{:.0f}")]
+    names = list(rows)
+    lines = [f"{'':28}" + "".join(f"{n:>12}" for n in names)]
+    for key, label, fmt in fields:
+        cells = []
+        for n in names:
+            v = rows[n].get(key, math.nan)
+            if v is None or (isinstance(v, float) and math.isnan(v)):
+                cells.append(f"{'-':>12}")
+            elif isinstance(v, float) and math.isinf(v):
+                cells.append(f"{'never':>12}")
+            else:
+                cells.append(f"{fmt.format(v):>12}")
+        lines.append(f"{label:28}" + "".join(cells))
+    return "\n".join(lines)
