@@ -243,10 +243,11 @@ def _damping(d, safety: SafetyLimits) -> DampingPlan:
             raise _KeyProblem(key, f"{abs(v):.2f} m/s is above safety.max_horizontal_speed_mps "
                                    f"= {safety.max_horizontal_speed_mps}")
         steps.append(Step(v, 0.0, dwell) if axis == "N" else Step(0.0, v, dwell))
-    reach = max_excursion(steps)
+    reach = max_excursion(steps * len(ctl))  # the controllers fly the steps one after another
     if reach > safety.geofence_radius_m:
-        raise _KeyProblem("damping.steps", f"the steps fly {reach:.1f} m from the start, beyond "
-                                           f"safety.geofence_radius_m = {safety.geofence_radius_m}")
+        raise _KeyProblem("damping.steps", f"the {len(ctl)} controllers' steps fly {reach:.1f} m from the start, "
+                                           f"beyond safety.geofence_radius_m = {safety.geofence_radius_m} "
+                                           f"(make the steps return to the start)")
     settle = _num(d.get("settle_s", 5.0), "damping.settle_s", minimum=0.0, maximum=60.0)
     lq = d.get("lqr", {})
     _table(lq, "damping.lqr")

@@ -107,6 +107,8 @@ def condensed(Aa, Ba, Cc, Np: int, Nc: int):
     return Phi, Gamma
 
 
+OSQP_SETTINGS = {"rho": 0.3, "adaptive_rho": False, "eps_abs": 1e-4, "eps_rel": 1e-4, "check_termination": 5,
+                 "max_iter": 4000}
 QP_CODES = {"unconstrained": 0, "inactive": 1, "osqp": 2, "fallback": 3}  # logged as numbers
 
 
@@ -188,10 +190,11 @@ class AxisMPC:
         self._A_qp = sparse.vstack([sparse.eye(Nc), D]).tocsc()
         self._qp = osqp.OSQP()
         big = 1e9
+        # Tuned on the recorded S1 closed loop (benchmarks/control_step.py): a fixed rho avoids
+        # refactorising the dense KKT matrix, and 1e-4 m/s^2 is accuracy enough for a move.
         self._qp.setup(P=sparse.csc_matrix(np.triu(self.H)), q=np.zeros(Nc), A=self._A_qp,
                        l=-big * np.ones(2 * Nc), u=big * np.ones(2 * Nc), verbose=False, warm_starting=True,
-                       polishing=False, eps_abs=1e-6, eps_rel=1e-6, max_iter=4000, check_termination=10,
-                       adaptive_rho=True, time_limit=s.osqp_time_limit_s)
+                       polishing=False, **OSQP_SETTINGS, time_limit=s.osqp_time_limit_s)
         self._U_prev = None
 
     def solve_qp(self, f: np.ndarray, u_prev: float, tight: bool = False) -> tuple[np.ndarray | None, str]:
@@ -207,10 +210,13 @@ class AxisMPC:
         u[Nc] -= -u_prev
         self._qp.update(q=f, l=l, u=u)
         if tight:
-            self._qp.update_settings(eps_abs=1e-10, eps_rel=1e-10, max_iter=200000, time_limit=0)
+            self._qp.update_settings(eps_abs=1e-10, eps_rel=1e-10, max_iter=200000, time_limit=1e3)
         if self._U_prev is not None:
             self._qp.warm_start(x=np.append(self._U_prev[1:], self._U_prev[-1]))
-        res = self._qp.solve()
+        res = self._qp.solve(raise_error=False)
+        if tight:
+            self._qp.update_settings(eps_abs=OSQP_SETTINGS["eps_abs"], eps_rel=OSQP_SETTINGS["eps_rel"],
+                                     max_iter=OSQP_SETTINGS["max_iter"], time_limit=self.settings.osqp_time_limit_s)
         status = res.info.status
         self.osqp_solves += 1
         if status not in ("solved", "solved inaccurate") or res.x is None or not np.all(np.isfinite(res.x)):
