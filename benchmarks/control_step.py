@@ -12,7 +12,6 @@ Last line: ``constrained p99 us: X``.
 
 from __future__ import annotations
 
-import statistics
 import sys
 import time
 from pathlib import Path
@@ -50,7 +49,6 @@ def summary(name: str, us: np.ndarray) -> None:
 
 def do_mpc_times(model, settings: MPCSettings, v, th, r, n: int) -> np.ndarray | None:
     try:
-        import casadi  # noqa: F401
         import do_mpc
     except ImportError:
         print("do-mpc is not installed (pip install do-mpc): no peer comparison", flush=True)

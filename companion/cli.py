@@ -165,13 +165,18 @@ def _print_summary(summary: dict, as_json: bool) -> None:
     for name, r in summary.get("damping", {}).items():
         print(f"{name:7}: {r['log']} ({r['rows']} rows)")
     if as_json:
-        print(json.dumps(summary, default=_json_value))
+        print(json.dumps(json_clean(summary), default=str))
 
 
-def _json_value(o):
+def json_clean(o):
+    """Strict JSON: non-finite floats become null (for swing settling, null means "never")."""
     if isinstance(o, float):
-        return None
-    return str(o)
+        return o if math.isfinite(o) else None
+    if isinstance(o, dict):
+        return {k: json_clean(v) for k, v in o.items()}
+    if isinstance(o, (list, tuple)):
+        return [json_clean(v) for v in o]
+    return o
 
 
 def _exit_code(status: str) -> int:
@@ -301,8 +306,9 @@ def _cmd_fit(args: argparse.Namespace) -> int:
     _print_fit(summary)
     if args.json:
         summary["status"] = "ok"
-        summary.pop("search", None) if not args.table else None
-        print(json.dumps(summary, default=float))
+        if not args.table:
+            summary.pop("search", None)
+        print(json.dumps(json_clean(summary), default=float))
     return EXIT_OK
 
 

@@ -283,6 +283,8 @@ class MavlinkVehicle:
         """Wait for PX4's pre-arm checks (SYS_STATUS health bit) to pass, then arm."""
         try:
             await self.wait_until(lambda: self.state.prearm_ok is not False, ready_timeout_s, "pre-arm checks")
+        except LinkLost:
+            raise
         except VehicleError:
             raise VehicleError(f"the autopilot's pre-arm checks did not pass within {ready_timeout_s:g} s "
                                f"({self._last_text() or 'no reason given'})") from None

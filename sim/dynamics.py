@@ -34,7 +34,7 @@ import math
 import numpy as np
 from numba import njit
 
-from sim.params import GRAVITY_MPS2, PayloadKind, Scenario
+from sim.params import GRAVITY_MPS2, Scenario
 
 # --- state layout ---------------------------------------------------------------------------
 IX_POS, IX_VEL, IX_Q, IX_W, IX_MOTOR, IX_R1, IX_R1D, IX_R2, IX_R2D = 0, 3, 6, 10, 13, 17, 20, 23, 26

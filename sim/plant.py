@@ -101,6 +101,13 @@ class Plant:
         self.estimate = self._sample_estimate()
         self._gyro = self.estimate.rates
 
+    def warm_up(self) -> None:
+        """Compile (or load from numba's cache) the physics kernels without advancing the plant,
+        so that the first real step is not seconds late."""
+        scratch = self.x.copy()
+        dyn.rk4_steps(scratch, self._motor.copy(), self._wind_v.copy(), self.f_ext.copy(), self.P,
+                      self._dt_phys, 1, np.zeros(dyn.N_AUX))
+
     # ------------------------------------------------------------------ time
     @property
     def time_us(self) -> int:

@@ -66,7 +66,9 @@ def main(argv: list[str] | None = None, prog: str = "python -m sim") -> int:
         print(f"{prog}: {exc}", file=sys.stderr)
         return 2
     try:
-        endpoint = SimEndpoint(Plant(scenario), bind=bind, target=target, speed=args.speed)
+        plant = Plant(scenario)
+        plant.warm_up()
+        endpoint = SimEndpoint(plant, bind=bind, target=target, speed=args.speed)
     except OSError as exc:
         print(f"{prog}: cannot listen on {args.bind}: {exc.strerror}", file=sys.stderr)
         return 1

@@ -1,15 +1,13 @@
 """Controllers against independent computations: python-control's LQR, OSQP's QP solution,
 offset-free disturbance rejection on the identified model."""
 
-import math
-
 import control
 import numpy as np
 import pytest
 
 from companion.control.lqr import augmented_model, lqr, lqr_gain
 from companion.control.mpc import AxisMPC, MPCSettings
-from companion.ident.physical import PendulumParams, continuous_matrices
+from companion.ident.physical import PendulumParams
 from companion.ident.pipeline import fit_logs
 from tests.id_flights import id_flight
 

@@ -77,6 +77,8 @@ def test_s1_lqr_and_mpc_stop_the_swing_the_pid_does_not(tmp_path, models):
     summary, out = fly(tmp_path, models, ["PID", "LQR", "MPC"], 22.0)
     print(out[out.find("first step"):])
     c = summary["controllers"]
+    for figures in c.values():  # null in the JSON means "never"
+        figures.update({k: math.inf for k, v in figures.items() if v is None and k.startswith("swing")})
     for name in ("LQR", "MPC"):
         assert c[name]["swing_settling_s"] <= 2 * SWING_PERIOD, (name, c[name])
         assert c[name]["overshoot"] <= 0.15, (name, c[name])

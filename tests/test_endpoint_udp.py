@@ -2,7 +2,6 @@
 
 import math
 import random
-import struct
 
 import pytest
 
@@ -121,7 +120,7 @@ def measured_rate(c: MavClient, seconds: float) -> dict[str, float]:
 @pytest.mark.parametrize("speed", [1.0, 10.0])
 def test_set_message_interval_gives_the_rate_in_vehicle_time(speed):
     c = MavClient()
-    with SimProcess(c.port, speed=speed) as sim:
+    with SimProcess(c.port, speed=speed):
         c.wait(lambda m: m.get_type() == "HEARTBEAT", 10.0)
         default = measured_rate(c, 2.0)
         assert default["LOCAL_POSITION_NED"] == pytest.approx(30.0, rel=0.05)

@@ -2,7 +2,6 @@
 estimators on plant identification flights (sensor noise on) and on the real flights."""
 
 import json
-import math
 import re
 from pathlib import Path
 

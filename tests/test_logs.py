@@ -1,7 +1,6 @@
 """Flight logs: our CSV round-trips exactly; the real flights and the ULog import with the
 documented sign conventions."""
 
-import math
 from pathlib import Path
 
 import numpy as np

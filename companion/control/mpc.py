@@ -42,7 +42,7 @@ class MPCSettings:
     slew_mps3: float = math.inf  # bound on the setpoint's rate of change
     osqp_time_limit_s: float = 0.004
     process_noise: float = 1e-6  # Kalman: one-step model error variance of the outputs
-    disturbance_noise: float = 1e-3
+    disturbance_noise: float = 1e-4
     bias_noise: float = 1e-8  # the swing-angle sensor's bias drifts very slowly
     measurement_noise: tuple[float, float] = (0.02 ** 2, math.radians(0.2) ** 2)
 
@@ -127,7 +127,6 @@ class AxisMPC:
         self.y_trim = np.asarray(model.y_trim if y_trim is None else y_trim, dtype=float)
         Aa, Ba, Cm, Cc, Bd = augment(model, s.b_ud)
         self.Aa, self.Ba, self.Cm, self.Cc = Aa, Ba, Cm, Cc
-        N = Aa.shape[0]
         Np, Nc = s.Np, s.Nc
         Phi, Gamma = condensed(Aa, Ba, Cc, Np, Nc)
         wy2 = np.tile(np.square(s.w_y), Np)

@@ -59,6 +59,16 @@ class SafetyMonitor:
         return None
 
 
+def stop_reason(abort, monitor: SafetyMonitor, s: Sample, label: str = "") -> VehicleError | None:
+    """The reason to stop at this tick (the pilot's Ctrl-C or a crossed safety limit), if any."""
+    if abort.is_set():
+        return UserAbort("stopped by the pilot")
+    reason = monitor.check(s)
+    if reason is not None:
+        return SafetyAbort(f"safety{label}: {reason}")
+    return None
+
+
 @contextlib.asynccontextmanager
 async def gain_overrides(vehicle: Vehicle, gains, report=lambda msg: None):
     """Apply PX4 parameter overrides with PARAM_SET and restore the old values afterwards."""

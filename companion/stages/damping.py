@@ -18,7 +18,7 @@ from companion.logs import FlightLogWriter
 from companion.plans import FlightPlan
 from companion.report.metrics import step_metrics
 from companion.session import Setpoint
-from companion.stages.common import (Progress, SafetyAbort, SafetyMonitor, UserAbort, log_row, progress_of)
+from companion.stages.common import Progress, SafetyMonitor, log_row, progress_of, stop_reason
 from companion.vehicle import Vehicle
 
 
@@ -63,12 +63,8 @@ async def fly_damping(vehicle: Vehicle, plan: FlightPlan, controllers: list[tupl
             async for s in vehicle.ticks():
                 if t_start is None:
                     t_start = s.t_s + d.settle_s
-                if abort.is_set():
-                    failure = UserAbort("stopped by the pilot")
-                    break
-                reason = monitor.check(s)
-                if reason is not None:
-                    failure = SafetyAbort(f"safety ({name}): {reason}")
+                failure = stop_reason(abort, monitor, s, f" ({name})")
+                if failure is not None:
                     break
                 el = s.t_s - t_start
                 k, v_sp = 0, 0.0

@@ -14,8 +14,7 @@ from typing import Callable
 from companion.logs import FlightLogWriter
 from companion.plans import FlightPlan, Step
 from companion.session import Setpoint
-from companion.stages.common import (Progress, SafetyAbort, SafetyMonitor, UserAbort, gain_overrides, log_row,
-                                     progress_of)
+from companion.stages.common import Progress, SafetyMonitor, gain_overrides, log_row, progress_of, stop_reason
 from companion.vehicle import Vehicle
 
 STAGE = "identification"
@@ -73,12 +72,8 @@ async def fly_identification(vehicle: Vehicle, plan: FlightPlan, writer: FlightL
                 if t_start is None:
                     t_start = s.t_s
                 elapsed = s.t_s - t_start
-                if abort.is_set():
-                    failure = UserAbort("stopped by the pilot")
-                    break
-                reason = monitor.check(s)
-                if reason is not None:
-                    failure = SafetyAbort(f"safety: {reason}")
+                failure = stop_reason(abort, monitor, s)
+                if failure is not None:
                     break
                 k, vn, ve = schedule.at(elapsed)
                 sp = Setpoint.velocity_ne(vn, ve, p_d, yaw)
