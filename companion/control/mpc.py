@@ -45,6 +45,11 @@ class MPCSettings:
     disturbance_noise: float = 1e-4
     bias_noise: float = 1e-8  # the swing-angle sensor's bias drifts very slowly
     measurement_noise: tuple[float, float] = (0.02 ** 2, math.radians(0.2) ** 2)
+    # Ticks between computing a move and the autopilot acting on it. The identified model's
+    # input is the autopilot's own acceleration setpoint at the tick; a setpoint sent at tick k
+    # reaches the position loop (50 Hz) some 5-25 ms later, so over MAVLink the move is planned
+    # for the state one tick ahead (a Smith-predictor step).
+    input_delay_steps: int = 1
 
     @property
     def constrained(self) -> bool:
@@ -227,6 +232,8 @@ class AxisMPC:
     def reset(self) -> None:
         self.kalman.reset()
         self.u_prev = 0.0  # deviation coordinates
+        # the last input_delay_steps + 1 moves sent, oldest first: [0] acted over the last interval
+        self._applied = [0.0] * (self.settings.input_delay_steps + 1)
         self.a = self.u_trim
         self.last_status = "unconstrained"
         self._U_prev = None
@@ -236,7 +243,10 @@ class AxisMPC:
 
     def step(self, v: float, theta: float, v_sp: float) -> float:
         y = np.array([v - self.y_trim[0], theta - self.y_trim[1]])
-        X = self.kalman.step(self.u_prev, y)
+        # the input in effect over the last interval: the move sent input_delay_steps earlier
+        X = self.kalman.step(self._applied[0], y)
+        for u_pending in self._applied[1:]:  # predict to when this move will act
+            X = self.Aa @ X + self.Ba[:, 0] * u_pending
         r = v_sp - self.y_trim[0]
         d_hat = X[-2]
         u_t = self.m_r * r + self.m_d * d_hat
@@ -245,6 +255,7 @@ class AxisMPC:
         if self._qp is not None:
             u0 = self._constrained_move(u0, X, r, u_t)
         self.u_prev = u0
+        self._applied = (self._applied + [u0])[-(self.settings.input_delay_steps + 1):]
         self.a = u0 + self.u_trim
         return self.a
 
