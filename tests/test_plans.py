@@ -12,7 +12,7 @@ ROOT = Path(__file__).resolve().parent.parent
 @pytest.mark.parametrize("path", sorted((ROOT / "flightplans").glob("*.toml")))
 def test_shipped_plans_load(path):
     plan = load_plan(path)
-    assert plan.identification is not None and plan.identification.steps
+    assert (plan.identification is not None and plan.identification.steps) or plan.damping.steps
 
 
 def test_generated_steps_return_to_the_start_every_third_step():
@@ -86,6 +86,26 @@ def test_messages_carry_the_file_line(tmp_path):
         load_plan(f)
 
 
+DAMPING_BAD = [
+    ({"controllers": ["PID", "XYZ"], "steps": [[1.0, 5.0]]}, "damping.controllers: must be a list of distinct"),
+    ({"steps": [[4.0, 5.0]]}, "damping.steps[0]: 4.00 m/s is above safety.max_horizontal_speed_mps"),
+    ({"steps": [[1.0, 20.0]]}, "the 3 controllers' steps fly 60.0 m from the start"),
+    ({"steps": [[1.0, 5.0]], "mpc": {"Nc": 200}}, "damping.mpc.Nc: the control horizon (200) cannot exceed"),
+    ({"steps": [[1.0, 5.0]], "lqr": {"Q": [1, 2]}}, "damping.lqr.Q: must be 4 weights"),
+    ({"steps": [[1.0, 5.0]], "lqr": {"R": 0}}, "damping.lqr.R: must be > 0"),
+    ({"steps": [[1.0, 5.0]], "mpc": {"model": "neural"}}, "damping.mpc.model: must be 'dmdc' or 'havok'"),
+    ({"steps": [[1.0, 5.0]], "mpc": {"horizon": 3}}, "damping.mpc.horizon: unknown key"),
+    ({}, "damping: needs 'steps'"),
+]
+
+
+@pytest.mark.parametrize("damping,message", DAMPING_BAD)
+def test_bad_damping_sections(damping, message):
+    with pytest.raises(PlanError) as exc:
+        plan_from_mapping({"damping": damping})
+    assert message in str(exc.value)
+
+
 def test_cli_refuses_a_plan_without_identification(tmp_path):
     import subprocess
     import sys
@@ -94,3 +114,7 @@ def test_cli_refuses_a_plan_without_identification(tmp_path):
     r = subprocess.run([sys.executable, "-m", "companion.cli", "fly", "--plan", str(f), "--out", str(tmp_path)],
                        capture_output=True, text=True, cwd=ROOT, timeout=60)
     assert r.returncode == 2 and "nothing to fly" in r.stderr
+    f.write_text('name = "d"\n[damping]\nsteps = [[1.0, 5.0], [-1.0, 5.0]]\n')
+    r = subprocess.run([sys.executable, "-m", "companion.cli", "fly", "--plan", str(f), "--out", str(tmp_path)],
+                       capture_output=True, text=True, cwd=ROOT, timeout=60)
+    assert r.returncode == 2 and "needs --model" in r.stderr
