@@ -129,7 +129,10 @@ async def fly(plan, out_dir: Path, scenario: dict | None = None, quiet: bool = F
             if plan.damping is not None:
                 if not models:
                     say("fitting the models from the identification flight")
-                    models = fit_for_damping(plan, Path(summary["log"]), out_dir, say)
+                    # in a worker thread: the event loop keeps reading telemetry meanwhile (the
+                    # watchdog would otherwise see a stale link)
+                    models = await loop.run_in_executor(None, fit_for_damping, plan, Path(summary["log"]),
+                                                        out_dir, say)
                 controllers = [(name, build_controller(name, models, plan)) for name in plan.damping.controllers]
                 results = await fly_damping(vehicle, plan, controllers, out_dir, meta, progress=printer, report=say,
                                             abort=abort, swing_period_s=swing_period_of(models))

@@ -1,0 +1,31 @@
+"""The README's main job: `swingdamp demo` flies identification, fit and the three damping
+flights against the plant it starts, and reports the comparison (DESIGN.md section 8)."""
+
+import json
+import math
+import os
+import subprocess
+import sys
+
+from tests.sim_process import ROOT
+
+
+def test_demo_runs_the_whole_job(tmp_path):
+    r = subprocess.run([sys.executable, "-m", "companion.cli", "demo", "--out", str(tmp_path), "--json",
+                        "--payload-mass", "0.3", "--cable-length", "2.0"], cwd=ROOT, capture_output=True,
+                       text=True, timeout=600, env={**os.environ, "PYTHONPATH": str(ROOT)})
+    assert r.returncode == 0, r.stdout[-4000:] + r.stderr[-2000:]
+    summary = json.loads(r.stdout.strip().splitlines()[-1])
+    assert summary["status"] == "ok"
+    assert "first step, figures of merit" in r.stdout and "swing < 1 deg after" in r.stdout
+    c = summary["controllers"]
+    assert set(c) == {"PID", "LQR", "MPC"}
+    for name in ("LQR", "MPC"):
+        figures = c[name]
+        for key in ("swing_settling_s", "swing_periods", "overshoot", "steady_state_error", "peak_theta_deg",
+                    "compute_p99_us"):
+            assert figures[key] is not None and math.isfinite(figures[key]), (name, key)
+        assert figures["peak_theta_deg"] < c["PID"]["peak_theta_deg"]
+    for f in ("identification.csv", "model-dmdc.json", "model-greybox.json", "damping-PID.csv", "damping-LQR.csv",
+              "damping-MPC.csv"):
+        assert (tmp_path / f).exists(), f
