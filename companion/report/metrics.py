@@ -15,7 +15,8 @@ def step_metrics(t: np.ndarray, v: np.ndarray, theta: np.ndarray, a: np.ndarray,
     """Figures of one velocity step from v0 to v1 at t_step, held until t_end.
 
     theta_ss is the mean swing angle over the last ``tail_s`` of the step (the drag-induced
-    steady angle); swing settling is when |theta - theta_ss| stays below 1 degree."""
+    steady angle); swing settling is when |theta - theta_ss| (theta averaged over 0.15 s) stays
+    below 1 degree; velocity settling uses v averaged over 0.3 s (both against sensor noise)."""
     sel = (t >= t_step) & (t < t_end)
     tt, vv, th, aa = t[sel] - t_step, v[sel], theta[sel], a[sel]
     dv = v1 - v0
@@ -37,7 +38,14 @@ def step_metrics(t: np.ndarray, v: np.ndarray, theta: np.ndarray, a: np.ndarray,
     theta_ss = float(np.nanmean(th[tail]))
     out["theta_ss_deg"] = math.degrees(theta_ss)
     out["peak_theta_deg"] = float(math.degrees(np.nanmax(np.abs(th))))
-    dev = np.abs(th - theta_ss)
+    # swing settling on a 0.15 s moving average of theta: long against the swing period (>= 1 s),
+    # short enough to keep the swing, and it stops single noisy samples (sigma 0.2 deg) from
+    # counting as swing
+    ws = max(1, int(round(0.15 / (np.median(np.diff(tt)) if len(tt) > 1 else 0.03))))
+    th_s = np.convolve(th, np.ones(ws) / ws, mode="same") if len(th) > ws else th
+    dev = np.abs(th_s - theta_ss)
+    dev[: ws // 2] = np.abs(th[: ws // 2] - theta_ss)
+    dev[len(dev) - ws // 2:] = np.abs(th[len(th) - ws // 2:] - theta_ss)
     out_band = np.where(dev >= SWING_BAND_RAD)[0]
     if not len(out_band):
         out["swing_settling_s"] = 0.0
