@@ -18,7 +18,7 @@ from dataclasses import dataclass
 
 from sim import px4_params
 from sim.cascade import (AttitudeControl, HoverThrustEstimator, Mixer, PositionControl, RateControl,
-                         body_z_to_attitude, quat_from_euler, quat_to_euler)
+                         body_z_to_attitude, quat_to_euler)
 from sim.params import VehicleParams
 
 NAN = float("nan")
@@ -547,7 +547,3 @@ class Autopilot:
     @property
     def hover_thrust(self) -> float:
         return self.pos_ctl.hover_thrust
-
-
-def level_attitude(yaw: float = 0.0):
-    return quat_from_euler(0.0, 0.0, yaw)

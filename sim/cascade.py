@@ -13,7 +13,6 @@ from __future__ import annotations
 
 import math
 
-import numpy as np
 
 from sim.dynamics import ROTOR_X, ROTOR_Y, ROTOR_YAW
 from sim.params import GRAVITY_MPS2
@@ -349,13 +348,3 @@ class Mixer:
                 k = min(k, out[i] / -yw[i]) if yw[i] < -1e-12 else k
         k = max(k, 0.0)
         return [min(max(out[i] + k * yw[i], 0.0), tm) for i in range(4)]
-
-
-def tilt_of(q) -> float:
-    """Angle (rad) between body z and world down."""
-    w, x, y, z = q
-    return math.acos(max(-1.0, min(1.0, 1 - 2 * (x * x + y * y))))
-
-
-def as_array(t) -> np.ndarray:
-    return np.asarray(t, dtype=float)

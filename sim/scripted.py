@@ -6,7 +6,6 @@ Used by the benchmark and, until the companion flies over MAVLink, by ``swingdam
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass, field
 from typing import Callable
 
@@ -115,20 +114,3 @@ def fly_velocity_steps(plant: Plant, steps: list[tuple[float, float]], altitude_
             raise RuntimeError("vehicle did not land and disarm within 60 s")
     say(f"t={plant.time_s:5.1f} s  landed and disarmed")
     return rec
-
-
-def swing_settling_time(t: list[float], theta: list[float], t0: float, threshold_rad: float,
-                        tail_s: float = 2.0) -> float:
-    """Seconds after t0 until |theta - theta_ss| stays below threshold (theta_ss: mean of the
-    last ``tail_s``); inf if it never does."""
-    ss_vals = [th for tt, th in zip(t, theta) if tt >= t[-1] - tail_s]
-    ss = sum(ss_vals) / len(ss_vals)
-    last_out = None
-    for tt, th in zip(t, theta):
-        if tt >= t0 and abs(th - ss) >= threshold_rad:
-            last_out = tt
-    if last_out is None:
-        return 0.0
-    if last_out >= t[-1] - tail_s:
-        return math.inf
-    return last_out - t0

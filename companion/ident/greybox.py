@@ -9,7 +9,6 @@ the thesis shows are biased by the closed loop (the FFT length lands 10-25 % off
 
 from __future__ import annotations
 
-import math
 
 import numpy as np
 from scipy.optimize import least_squares
@@ -86,13 +85,3 @@ def fit_greybox(data: IdData, start: PendulumParams, window_s: float = 10.0, max
     model = physical_model(p, data.ts, "greybox", axis=data.axis, u_trim=data.u_trim, y_trim=data.y_trim,
                            params={"fit": info})
     return model, p, info
-
-
-def rms_fit_error(model, data: IdData) -> float:
-    """Mean normalised error of the grey-box windows on the test data (diagnostic)."""
-    wins = _windows(data.test, data.ts, 10.0)
-    errs = []
-    for x0, u, y in wins:
-        pred = model.simulate(x0, u.reshape(-1, 1))
-        errs.append(np.abs(pred - y).mean(axis=0) / data.y_range)
-    return float(np.mean(errs)) if errs else math.nan
