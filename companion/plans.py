@@ -28,6 +28,7 @@ class SafetyLimits:
     geofence_radius_m: float = 50.0  # horizontal distance from the offboard start
     altitude_min_m: float = 1.0  # above home
     altitude_max_m: float = 20.0
+    max_swing_deg: float = 35.0  # payload angle beyond which a flight is aborted (hold, land)
 
 
 @dataclass(frozen=True)

@@ -118,3 +118,24 @@ def test_cli_refuses_a_plan_without_identification(tmp_path):
     r = subprocess.run([sys.executable, "-m", "companion.cli", "fly", "--plan", str(f), "--out", str(tmp_path)],
                        capture_output=True, text=True, cwd=ROOT, timeout=60)
     assert r.returncode == 2 and "needs --model" in r.stderr
+
+
+def test_safety_monitor_aborts_on_swing_geofence_altitude_and_speed():
+    from companion.plans import SafetyLimits
+    from companion.stages.common import SafetyMonitor
+    from companion.vehicle import Sample
+    import math as m
+
+    mon = SafetyMonitor(SafetyLimits(max_horizontal_speed_mps=2.0, geofence_radius_m=10.0, altitude_min_m=1.0,
+                                     altitude_max_m=5.0, max_swing_deg=30.0), (0.0, 0.0))
+
+    def sample(pos=(0.0, 0.0, -2.5), vel=(0.0, 0.0, 0.0), angles=(0.0, 0.0), armed=True):
+        return Sample(0.0, 0.0, pos, vel, (0, 0, 0), 0.4, (0, 0, 0), angles, "OFFBOARD", armed, 2)
+
+    assert mon.check(sample()) is None
+    assert mon.check(sample(angles=(m.nan, m.nan))) is None  # no payload sensor
+    assert "payload swing 31.0 deg" in mon.check(sample(angles=(m.radians(31.0), 0.0)))
+    assert "geofence" in mon.check(sample(pos=(8.0, 8.0, -2.5)))
+    assert "altitude" in mon.check(sample(pos=(0.0, 0.0, -6.0)))
+    assert "horizontal speed" in mon.check(sample(vel=(3.5, 0.0, 0.0)))
+    assert "disarmed" in mon.check(sample(armed=False))

@@ -34,7 +34,8 @@ class SafetyMonitor:
     """Checks each tick against the plan's limits (pure).
 
     Geofence: horizontal distance from ``origin``; altitude band above home; overspeed when the
-    horizontal speed exceeds 1.5 x the limit (the PID may overshoot a legal step a little).
+    horizontal speed exceeds 1.5 x the limit (the PID may overshoot a legal step a little);
+    payload swing beyond ``max_swing_deg`` (a controller gone unstable, or a snagged payload).
     """
 
     def __init__(self, limits: SafetyLimits, origin_ne: tuple[float, float], home_d: float = 0.0):
@@ -54,6 +55,9 @@ class SafetyMonitor:
         speed = math.hypot(s.velocity_ned[0], s.velocity_ned[1])
         if speed > 1.5 * lim.max_horizontal_speed_mps:
             return f"horizontal speed {speed:.2f} m/s above 1.5 x {lim.max_horizontal_speed_mps} m/s"
+        swing = max((abs(a) for a in s.payload_angles if a == a), default=0.0)
+        if math.degrees(swing) > lim.max_swing_deg:
+            return f"payload swing {math.degrees(swing):.1f} deg above {lim.max_swing_deg} deg"
         if not s.armed:
             return "the vehicle disarmed"
         return None
