@@ -331,6 +331,10 @@ class Mixer:
         tm = self.tmax
         base = collective * tm
         rp = [self.roll[i] * torque[0] + self.pitch[i] * torque[1] for i in range(4)]
+        yw = [self.yaw[i] * torque[2] for i in range(4)]
+        exact = [base + rp[i] + yw[i] for i in range(4)]
+        if min(exact) >= 0.0 and max(exact) <= tm:
+            return exact  # no saturation: the demanded torques and thrust exactly
         lo, hi = min(rp), max(rp)
         if hi - lo > tm:
             s = tm / (hi - lo)
@@ -338,7 +342,6 @@ class Mixer:
             lo, hi = lo * s, hi * s
         base = min(max(base, -lo), tm - hi)
         out = [base + rp[i] for i in range(4)]
-        yw = [self.yaw[i] * torque[2] for i in range(4)]
         # scale yaw into the remaining headroom
         k = 1.0
         for i in range(4):

@@ -4,7 +4,7 @@ import math
 
 import numpy as np
 import pytest
-from hypothesis import given, strategies as st
+from hypothesis import given, settings, strategies as st
 
 from sim.cascade import (Mixer, PositionControl, body_z_to_attitude, quat_from_euler, quat_mul, quat_to_euler)
 from sim.dynamics import quat_to_dcm
@@ -20,6 +20,7 @@ def test_euler_round_trip(roll, pitch, yaw):
     assert (r, p, y) == pytest.approx((roll, pitch, yaw), abs=1e-9)
 
 
+@settings(deadline=None)  # the first call loads numba's compiled quat_to_dcm
 @given(st.floats(-0.9, 0.9), st.floats(-0.9, 0.9), yaws)
 def test_attitude_from_body_z_has_that_body_z_and_heading(zx, zy, yaw):
     z = np.array([zx, zy, 1.0])
