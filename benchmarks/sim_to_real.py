@@ -20,9 +20,10 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
 from companion.logs import read_log  # noqa: E402
-from sim.autopilot import LandedState, NavState, PositionTarget  # noqa: E402
+from sim.autopilot import PositionTarget  # noqa: E402
 from sim.params import PayloadParams, Scenario  # noqa: E402
 from sim.plant import Plant  # noqa: E402
+from sim.scripted import enter_offboard, take_off  # noqa: E402
 
 DATA = Path(__file__).resolve().parents[2] / "shared" / "data" / "real-flights"
 NAN = math.nan
@@ -36,19 +37,10 @@ def replay(path: Path, gains) -> dict:
     ap = plant.autopilot
     for name, value in gains:
         ap.set_param(name, value)
-    plant.advance_to(2.5)
-    ap.arm()
-    ap.takeoff(5.0)
-    while not (ap.nav_state == NavState.AUTO_LOITER and ap.landed_state == LandedState.IN_AIR):
-        plant.advance(0.1)
-    plant.advance(3.0)
-    z = plant.telemetry().position_m[2]
+    z = take_off(plant, 5.0, hover_s=3.0)
     sp_n = np.nan_to_num(log["sp_v_n"])
     sp_e = np.nan_to_num(log["sp_v_e"])
-    for _ in range(50):
-        ap.set_position_target(PositionTarget(pos=(NAN, NAN, z), vel=(sp_n[0], sp_e[0], NAN)))
-        plant.advance(0.02)
-    ap.request_nav(NavState.OFFBOARD)
+    enter_offboard(plant, PositionTarget(pos=(NAN, NAN, z), vel=(sp_n[0], sp_e[0], NAN)))
     v, th = [], []
     for k in range(len(log)):
         ap.set_position_target(PositionTarget(pos=(NAN, NAN, z), vel=(sp_n[k], sp_e[k], NAN)))

@@ -10,7 +10,7 @@ from companion.logs import FlightLog
 from companion.plans import Step
 from sim.params import Scenario
 from sim.plant import Plant
-from sim.scripted import fly_velocity_steps
+from sim.scripted import enter_offboard, fly_velocity_steps, take_off
 
 
 def identification_log(scenario: Scenario, steps: list[Step], gains: tuple[tuple[str, float], ...] = (),
@@ -41,23 +41,13 @@ def damping_run(scenario: Scenario, controller, steps: list[tuple[float, float]]
     import math
 
     from companion.control.base import Measurement
-    from sim.autopilot import NavState, PositionTarget
+    from sim.autopilot import PositionTarget
 
     nan = math.nan
     plant = Plant(scenario)
     ap = plant.autopilot
-    plant.advance_to(2.5)
-    ap.arm()
-    ap.takeoff(altitude_m)
-    while ap.nav_state != NavState.AUTO_LOITER:
-        plant.advance(0.1)
-    plant.advance(2.0)
-    z = plant.telemetry().position_m[2]
-    hold = PositionTarget(pos=(nan, nan, z), vel=(0.0, 0.0, nan))
-    for _ in range(50):
-        ap.set_position_target(hold)
-        plant.advance(0.02)
-    ap.request_nav(NavState.OFFBOARD)
+    z = take_off(plant, altitude_m)
+    enter_offboard(plant, PositionTarget(pos=(nan, nan, z), vel=(0.0, 0.0, nan)))
     schedule = [(0.0, settle_s)] + list(steps)
     out = {k: [] for k in ("t", "t_vehicle", "v_n", "theta_n", "theta_n_meas", "a_n", "v_sp", "p_d")}
     if controller is not None:

@@ -345,9 +345,9 @@ class Mixer:
         # scale yaw into the remaining headroom
         k = 1.0
         for i in range(4):
-            if yw[i] > 0.0:
-                k = min(k, (tm - out[i]) / yw[i]) if yw[i] > 1e-12 else k
-            elif yw[i] < 0.0:
-                k = min(k, out[i] / -yw[i]) if yw[i] < -1e-12 else k
+            if yw[i] > 1e-12:
+                k = min(k, (tm - out[i]) / yw[i])
+            elif yw[i] < -1e-12:
+                k = min(k, out[i] / -yw[i])
         k = max(k, 0.0)
         return [min(max(out[i] + k * yw[i], 0.0), tm) for i in range(4)]

@@ -27,8 +27,9 @@ from pymavlink.dialects.v20 import development as mavlink
 from sim import px4_params
 from sim.autopilot import AttitudeTarget, NavState, PositionTarget, Result
 from sim.cascade import quat_to_euler
+from sim.dynamics import quat_to_dcm
 from sim.params import GRAVITY_MPS2, HomeParams
-from sim.plant import Plant
+from sim.plant import Plant, Telemetry
 
 log = logging.getLogger("sim.mavlink")
 
@@ -56,8 +57,6 @@ DEFAULT_RATES_HZ: dict[int, float] = {
     M.MAVLINK_MSG_ID_GLOBAL_POSITION_INT: 50.0,
     M.MAVLINK_MSG_ID_DEBUG_VECT: 10.0,
 }
-# Messages that can be requested once with REQUEST_MESSAGE besides the streams.
-ON_REQUEST = {M.MAVLINK_MSG_ID_AUTOPILOT_VERSION, M.MAVLINK_MSG_ID_CURRENT_MODE}
 
 SENSORS = (M.MAV_SYS_STATUS_SENSOR_3D_GYRO | M.MAV_SYS_STATUS_SENSOR_3D_ACCEL | M.MAV_SYS_STATUS_SENSOR_3D_MAG
            | M.MAV_SYS_STATUS_SENSOR_ABSOLUTE_PRESSURE | M.MAV_SYS_STATUS_SENSOR_GPS
@@ -351,10 +350,11 @@ class Px4Protocol:
         now = self.plant.time_us
         out: list[bytes] = []
         ap = self.plant.autopilot
+        tm = self.plant.telemetry()  # one sample for every message of this instant
         if ap.nav_state != self._mode_seen:
             self._mode_seen = ap.nav_state
-            out.append(self._build(M.MAVLINK_MSG_ID_CURRENT_MODE))
-            out.append(self._build(M.MAVLINK_MSG_ID_HEARTBEAT))
+            out.append(self._build(M.MAVLINK_MSG_ID_CURRENT_MODE, tm))
+            out.append(self._build(M.MAVLINK_MSG_ID_HEARTBEAT, tm))
         events = ap.events
         n_new = ap.events_total - self._events_seen
         if n_new > 0:
@@ -363,7 +363,7 @@ class Px4Protocol:
             self._events_seen += n_new
         for mid, s in self._streams.items():
             if s.interval_us and now >= s.next_us:
-                frame = self._build(mid)
+                frame = self._build(mid, tm)
                 if frame is not None:
                     out.append(frame)
                 s.next_us += s.interval_us
@@ -383,10 +383,11 @@ class Px4Protocol:
     def stream_interval_us(self, msg_id: int) -> int:
         return self._streams[msg_id].interval_us
 
-    def _build(self, mid: int) -> bytes | None:
-        """Encode message ``mid`` from the current telemetry, or None if not producible."""
+    def _build(self, mid: int, tm: Telemetry | None = None) -> bytes | None:
+        """Encode message ``mid`` from telemetry ``tm`` (the current one if None), or None if
+        not producible."""
         p = self.plant
-        tm = p.telemetry()
+        tm = tm or p.telemetry()
         ap = p.autopilot
         ms = tm.time_us // 1000
         if mid == M.MAVLINK_MSG_ID_HEARTBEAT:
@@ -420,10 +421,8 @@ class Px4Protocol:
                 quat_to_euler(tm.attitude_sp_q)[2], NAN)
         elif mid == M.MAVLINK_MSG_ID_HIGHRES_IMU:
             acc = tm.acceleration_mps2
-            w, x, y, z = tm.attitude_q
-            R = np.array([[1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)],
-                          [2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)],
-                          [2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)]])
+            R = np.empty((3, 3))
+            quat_to_dcm(np.array(tm.attitude_q), R)
             f = R.T @ np.array([acc[0], acc[1], acc[2] - GRAVITY_MPS2])  # specific force, body FRD
             alt = self.home.alt_m - tm.position_m[2]
             msg = M.MAVLink_highres_imu_message(tm.time_us, f[0], f[1], f[2], *tm.body_rates_radps,

@@ -41,6 +41,35 @@ class FlightRecord:
         return {k: v for k, v in self.__dict__.items() if isinstance(v, list)}
 
 
+def take_off(plant: Plant, altitude_m: float, hover_s: float = 2.0) -> float:
+    """Arm (after the estimator is ready), take off, wait in Hold for ``hover_s``; returns the
+    D position (m) held there."""
+    ap = plant.autopilot
+    plant.advance_to(max(plant.time_s, 2.5))
+    res = ap.arm()
+    if not res.ok:
+        raise RuntimeError(f"arming refused: {res.text}")
+    ap.takeoff(altitude_m)
+    deadline = plant.time_s + 30.0
+    while ap.nav_state != NavState.AUTO_LOITER or ap.landed_state != LandedState.IN_AIR:
+        plant.advance(0.1)
+        if plant.time_s > deadline:
+            raise RuntimeError("takeoff did not complete within 30 s")
+    plant.advance(hover_s)
+    return plant.telemetry().position_m[2]
+
+
+def enter_offboard(plant: Plant, target: PositionTarget, prestream_s: float = 1.0) -> None:
+    """Stream ``target`` at 50 Hz for ``prestream_s`` (PX4's proof of life), then switch."""
+    ap = plant.autopilot
+    for _ in range(int(round(prestream_s / SETPOINT_PERIOD_S))):
+        ap.set_position_target(target)
+        plant.advance(SETPOINT_PERIOD_S)
+    res = ap.request_nav(NavState.OFFBOARD)
+    if not res.ok:
+        raise RuntimeError(f"offboard refused: {res.text}")
+
+
 def fly_velocity_steps(plant: Plant, steps: list[tuple[float, float]], altitude_m: float = 2.5,
                        ts: float = 0.03, progress: Callable[[str], None] | None = None,
                        settle_s: float = 0.0) -> FlightRecord:
@@ -48,35 +77,24 @@ def fly_velocity_steps(plant: Plant, steps: list[tuple[float, float]], altitude_
     of hovering in OFFBOARD, also recorded as step 0), land and disarm."""
     ap = plant.autopilot
     say = progress or (lambda _msg: None)
-    plant.advance_to(max(plant.time_s, 2.5))
-    res = ap.arm()
-    if not res.ok:
-        raise RuntimeError(f"arming refused: {res.text}")
-    ap.takeoff(altitude_m)
-    say(f"t={plant.time_s:5.1f} s  armed, taking off to {altitude_m} m")
-    deadline = plant.time_s + 30.0
-    while ap.nav_state != NavState.AUTO_LOITER or ap.landed_state != LandedState.IN_AIR:
-        plant.advance(0.1)
-        if plant.time_s > deadline:
-            raise RuntimeError("takeoff did not complete within 30 s")
-    plant.advance(2.0)
-    z_hold = plant.telemetry().position_m[2]
+    say(f"t={max(plant.time_s, 2.5):5.1f} s  arming, taking off to {altitude_m} m")
+    z_hold = take_off(plant, altitude_m)
     rec = FlightRecord(ts=ts)
     target = PositionTarget(pos=(NAN, NAN, z_hold), vel=(0.0, 0.0, NAN))
 
     next_rec = None  # one recording grid across all the steps
 
-    def stream(duration: float, record: bool) -> None:
+    def stream(duration: float) -> None:
         nonlocal next_rec
         end = plant.time_s + duration
         next_sp = plant.time_s
-        if record and next_rec is None:
+        if next_rec is None:
             next_rec = plant.time_s
         while plant.time_s < end - 1e-9:
             if plant.time_s >= next_sp - 1e-9:
                 ap.set_position_target(target)
                 next_sp += SETPOINT_PERIOD_S
-            if record and plant.time_s >= next_rec - 1e-9:
+            if plant.time_s >= next_rec - 1e-9:
                 tm = plant.telemetry()
                 rec.t.append(plant.time_s)
                 for name, value in zip(("v_n", "v_e", "v_d"), tm.velocity_mps):
@@ -94,17 +112,14 @@ def fly_velocity_steps(plant: Plant, steps: list[tuple[float, float]], altitude_
             plant.step()
 
     step_no = 0
-    stream(1.0, record=False)  # proof of life before switching (PX4 needs a live stream)
-    res = ap.request_nav(NavState.OFFBOARD)
-    if not res.ok:
-        raise RuntimeError(f"offboard refused: {res.text}")
+    enter_offboard(plant, target)
     if settle_s > 0:
-        stream(settle_s, record=True)
+        stream(settle_s)
     for k, (v_n, dwell) in enumerate(steps, 1):
         step_no = k
         target = PositionTarget(pos=(NAN, NAN, z_hold), vel=(v_n, 0.0, NAN))
         say(f"t={plant.time_s:5.1f} s  step {k}/{len(steps)}: v_N = {v_n:+.2f} m/s for {dwell:.1f} s")
-        stream(dwell, record=True)
+        stream(dwell)
     ap.land()
     say(f"t={plant.time_s:5.1f} s  landing")
     deadline = plant.time_s + 60.0

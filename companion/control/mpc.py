@@ -250,27 +250,31 @@ class AxisMPC:
         r = v_sp - self.y_trim[0]
         d_hat = X[-2]
         u_t = self.m_r * r + self.m_d * d_hat
-        u0 = self.gain_r * r + self.gain_x @ X + self.gain_t * u_t + self.gain_p * self.u_prev
-        self.last_status = "unconstrained"
-        if self._qp is not None:
-            u0 = self._constrained_move(u0, X, r, u_t)
+        if self._qp is None:
+            u0 = self.gain_r * r + self.gain_x @ X + self.gain_t * u_t + self.gain_p * self.u_prev
+            self.last_status = "unconstrained"
+        else:
+            u0 = self._constrained_move(X, r, u_t)
         self.u_prev = u0
         self._applied = (self._applied + [u0])[-(self.settings.input_delay_steps + 1):]
         self.a = u0 + self.u_trim
         return self.a
 
-    def _constrained_move(self, u0: float, X, r: float, u_t: float) -> float:
+    def _constrained_move(self, X, r: float, u_t: float) -> float:
+        """The QP's first move; the whole unconstrained sequence is needed anyway to check the
+        bounds, and its first element is the unconstrained move."""
         s = self.settings
         amax = s.a_max_mps2
         du = s.slew_mps3 * self.ts
         f = self.linear_term(X, r, u_t, self.u_prev)
         U = -(self._Hinv @ f)
+        u0 = float(U[0])
         a_seq = U + self.u_trim
         dus = np.diff(np.concatenate([[self.u_prev], U]))
         if np.all(np.abs(a_seq) <= amax + 1e-9) and np.all(np.abs(dus) <= du + 1e-9):
             self._U_prev = U  # the unconstrained optimum is feasible: it is the QP's solution
             self.last_status = "inactive"
-            return float(U[0])
+            return u0
         t0 = time.perf_counter()
         sol, status = self.solve_qp(f, self.u_prev)
         if sol is None or time.perf_counter() - t0 > s.osqp_time_limit_s:

@@ -12,7 +12,7 @@ import math
 
 import numpy as np
 
-from companion.ident.physical import G, Airframe, PendulumParams, physical_model
+from companion.ident.physical import G, Airframe, PendulumParams, continuous_matrices, physical_model
 from companion.ident.signals import IdData, IdentificationError, Segment, smooth
 
 
@@ -76,7 +76,6 @@ def closed_loop_swing_frequency(l: float, mq: float, mp: float, gains: tuple[flo
     vector following the acceleration setpoint with a first-order lag (the attitude loop)."""
     P, I, D = gains
     r = mp / mq
-    from companion.ident.physical import continuous_matrices
     Ac, _ = continuous_matrices(PendulumParams(mq, mp, l, c_theta, c_air))
     # states [v, theta, theta_dot, z = integral of the velocity error, a_f]
     vdot = np.zeros(5)
