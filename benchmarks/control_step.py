@@ -1,8 +1,9 @@
 """Per-step compute time of the controllers (issue 6 targets: unconstrained MPC median <= 20 us,
 constrained p99 <= 0.5 ms, constrained >= 100x faster than do-mpc).
 
-A closed loop is recorded in-process on scenario S1 (l = 2 m, m_p = 0.3 kg, noise on): velocity
-steps flown by the constrained MPC; its measurements (v, theta, v_sp) are then replayed through
+A closed loop is recorded in lockstep on scenario S1 (l = 2 m, m_p = 0.3 kg, noise on): velocity
+steps flown by the constrained MPC through the damping stage (the product's flight loop); its
+measurements (v, theta, v_sp) from the flight log are then replayed through
 fresh controllers, one axis each, timing every step: LQR, unconstrained MPC, constrained MPC
 (Np = 166, Nc = 116, acceleration bound set so that it is active in a few per cent of the
 steps). do-mpc (``pip install do-mpc``, benchmark only) solves the same constrained problem
@@ -13,6 +14,7 @@ Last line: ``constrained p99 us: X``.
 from __future__ import annotations
 
 import sys
+import tempfile
 import time
 from pathlib import Path
 
@@ -20,16 +22,31 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
-from companion.control.base import TwoAxis  # noqa: E402
 from companion.control.lqr import AxisLQR  # noqa: E402
 from companion.control.mpc import AxisMPC, MPCSettings  # noqa: E402
 from companion.ident.physical import params_from_model  # noqa: E402
 from companion.ident.pipeline import fit_logs  # noqa: E402
-from companion.inprocess import damping_run, identification_log  # noqa: E402
-from companion.plans import generate_steps  # noqa: E402
+from companion.logs import read_log  # noqa: E402
+from companion.mission import run_lockstep  # noqa: E402
+from companion.plans import plan_from_mapping  # noqa: E402
 from sim.params import PayloadParams, Scenario  # noqa: E402
+from tests.id_flights import id_flight  # noqa: E402
 
-GAINS = (("MPC_XY_VEL_P_ACC", 1.5), ("MPC_XY_VEL_I_ACC", 0.3))
+STEPS = [[1.0, 12.0], [0.0, 12.0], [-1.0, 12.0], [0.0, 12.0], [1.5, 12.0], [0.0, 12.0]]
+
+
+def recorded_loop(sc: Scenario, dmdc) -> dict[str, np.ndarray]:
+    """The constrained MPC (|a| <= 4, slew 20) flying STEPS in lockstep; (v, theta, v_sp, a)."""
+    plan = plan_from_mapping({"name": "control_step", "safety": {"geofence_radius_m": 60.0},
+                              "damping": {"controllers": ["MPC"], "steps": STEPS, "settle_s": 3.0}})
+    with tempfile.TemporaryDirectory() as out:
+        result = run_lockstep(plan, sc, Path(out), models={"delay": dmdc})
+        if result.status.value != "ok":
+            raise SystemExit(f"the recorded flight failed: {result.status_text}")
+        log = read_log(result.damping[0].log)
+    refs = np.array([0.0] + [v for v, _ in STEPS])
+    return {"v": log["v_n"], "theta": log["theta_n"], "v_sp": refs[log["step"].astype(int)],
+            "a": np.where(log["step"] > 0, log["sp_a_n"], log["a_n_sp"])}
 
 
 def timings(ctl, v, th, r) -> np.ndarray:
@@ -98,17 +115,14 @@ def do_mpc_times(model, settings: MPCSettings, v, th, r, n: int) -> np.ndarray |
 
 def main() -> None:
     sc = Scenario(payload=PayloadParams(mass_kg=0.3, cable_length_m=2.0), seed=11)
-    log = identification_log(sc, generate_steps(2021, 30, 1.5, 4.0, 7.0), GAINS)
+    log = id_flight(0.3, 2.0, seed=11)
     dmdc, _ = fit_logs([log], "dmdc")
     grey, _ = fit_logs([log], "greybox")
     print(f"models: DMDc q = {dmdc.params['q']}, p = {dmdc.params['p']} ({dmdc.n_states} states); grey box "
           f"l = {grey.params['cable_length_m']:.3f} m")
-    rec_settings = MPCSettings(a_max_mps2=4.0, slew_mps3=20.0)
-    ctl = TwoAxis("MPC", AxisMPC(dmdc, rec_settings), AxisMPC(dmdc, rec_settings, u_trim=0.0, y_trim=np.zeros(2)))
-    steps = [(1.0, 12.0), (0.0, 12.0), (-1.0, 12.0), (0.0, 12.0), (1.5, 12.0), (0.0, 12.0)]
-    run = damping_run(sc, ctl, steps)
-    v, th, r = run["v_n"], run["theta_n_meas"], run["v_sp"]
-    a_abs = np.abs(run["a_n"])
+    run = recorded_loop(sc, dmdc)
+    v, th, r = run["v"], run["theta"], run["v_sp"]
+    a_abs = np.abs(run["a"])
     a_bound = float(np.percentile(a_abs, 96))
     print(f"recorded closed loop: {len(v)} steps; bound for the constrained MPC: |a| <= {a_bound:.2f} m/s^2")
     lqr = AxisLQR(params_from_model(grey), 0.03, theta_trim=float(grey.y_trim[1]))

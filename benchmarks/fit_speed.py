@@ -1,5 +1,5 @@
 """Identification speed (issue 5 targets: DMDc fit <= 20 ms, (q, p) search <= 10 s,
-grey-box <= 5 s). Data: an in-process plant identification flight of about 200 s (default noise).
+grey-box <= 5 s). Data: a lockstep identification flight of the plant of about 200 s (default noise).
 Each timing is the median of repeated runs; last line ``grey-box fit s: X``."""
 
 from __future__ import annotations
@@ -17,11 +17,7 @@ from companion.ident.havok import HAVOK  # noqa: E402
 from companion.ident.search import search  # noqa: E402
 from companion.ident.signals import prepare  # noqa: E402
 from companion.ident.whitebox import fit_whitebox  # noqa: E402
-from companion.inprocess import identification_log  # noqa: E402
-from companion.plans import generate_steps  # noqa: E402
-from sim.params import PayloadParams, Scenario  # noqa: E402
-
-GAINS = (("MPC_XY_VEL_P_ACC", 1.5), ("MPC_XY_VEL_I_ACC", 0.3))
+from tests.id_flights import id_flight  # noqa: E402
 
 
 def timed(fn, repeat):
@@ -34,8 +30,7 @@ def timed(fn, repeat):
 
 
 def main() -> None:
-    log = identification_log(Scenario(payload=PayloadParams(mass_kg=0.3, cable_length_m=2.0)),
-                             generate_steps(7, 36, 1.5, 4.0, 7.0), GAINS)
+    log = id_flight(0.3, 2.0, seed=7, count=36)
     data = prepare([log], "N")
     full = prepare([log], "N", train_fraction=0.999).train_full  # all 200 s
     print(f"data: {log['t'][-1]:.0f} s of flight, {len(log)} samples at Ts = 0.03 s")
@@ -43,8 +38,8 @@ def main() -> None:
     print(f"DMDc fit (q = 10, full rank, {sum(len(s) for s in full)} samples) ms: {t_dmdc * 1e3:.2f}")
     t_havok = timed(lambda: HAVOK(10, 15).fit(full), 21)
     print(f"HAVOK fit (q = 10, p = 15) ms: {t_havok * 1e3:.2f}")
-    t_search = timed(lambda: search(data, "dmdc", budget_s=60.0), 3)
-    res = search(data, "dmdc", budget_s=60.0)
+    t_search = timed(lambda: search(data, "dmdc"), 3)
+    res = search(data, "dmdc")
     print(f"(q, p) search over {len(res.table)} pairs s: {t_search:.2f} (chose q = {res.q}, p = {res.p})")
     _, start = fit_whitebox(data, velocity_gains=(1.5, 0.3, 0.2))
     t_grey = timed(lambda: fit_greybox(data, start), 3)

@@ -17,7 +17,8 @@ sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
 from sim.params import Scenario  # noqa: E402
 from sim.plant import Plant  # noqa: E402
-from sim.scripted import fly_velocity_steps  # noqa: E402
+from sim.autopilot import PositionTarget  # noqa: E402
+from sim.scripted import SETPOINT_PERIOD_S, enter_offboard, take_off  # noqa: E402
 
 VEHICLE_TIME_S = 200.0
 
@@ -25,8 +26,14 @@ VEHICLE_TIME_S = 200.0
 def one_run() -> float:
     plant = Plant(Scenario())
     steps = [(1.0, 10.0), (0.0, 10.0), (-1.0, 10.0), (0.0, 10.0)] * 4
+    nan = float("nan")
     t0 = time.perf_counter()
-    fly_velocity_steps(plant, steps)
+    z = take_off(plant, 2.5)
+    enter_offboard(plant, PositionTarget(pos=(nan, nan, z), vel=(0.0, 0.0, nan)))
+    for v_n, dwell in steps:  # N velocity steps streamed at 50 Hz, as an offboard client would
+        for _ in range(int(round(dwell / SETPOINT_PERIOD_S))):
+            plant.autopilot.set_position_target(PositionTarget(pos=(nan, nan, z), vel=(v_n, 0.0, nan)))
+            plant.advance(SETPOINT_PERIOD_S)
     plant.advance_to(VEHICLE_TIME_S)
     wall = time.perf_counter() - t0
     return plant.time_s / wall

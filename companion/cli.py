@@ -1,4 +1,5 @@
-"""The ``swingdamp`` command line: demo, fly, sim."""
+"""The ``swingdamp`` command line: demo, fly, fit, sim. It parses arguments and prints; the run
+itself is :mod:`companion.mission`."""
 
 from __future__ import annotations
 
@@ -7,16 +8,13 @@ import asyncio
 import dataclasses
 import json
 import math
-import os
 import signal
-import socket
-import subprocess
 import sys
 import time
 from pathlib import Path
 
 REPO = Path(__file__).resolve().parent.parent
-EXIT_OK, EXIT_FAILED, EXIT_BAD_INPUT, EXIT_INTERRUPTED = 0, 1, 2, 130
+EXIT_OK, EXIT_FAILED, EXIT_BAD_INPUT = 0, 1, 2
 
 
 def find_plan(name: str) -> Path:
@@ -49,46 +47,20 @@ class ProgressPrinter:
               f"E {p.swing_deg[1]:+5.1f} deg", file=self.out, flush=True)
 
 
-def fit_for_damping(plan, id_log_path: Path, out_dir: Path, say) -> dict:
-    """Fit the models the plan's controllers need from the identification log."""
-    from companion.ident.pipeline import fit_logs
-    from companion.logs import read_log
-
-    log = read_log(id_log_path)
-    d = plan.damping
-    models = {}
-    if "MPC" in d.controllers:
-        m, s = fit_logs([log], d.mpc.model, d.axis)
-        models["delay"] = m
-        m.save(out_dir / f"model-{d.mpc.model}.json")
-        say(f"fitted {d.mpc.model}: q = {s['q']}, p = {s['p']}, test NMAE {s['nmae']:.4f}")
-    if "LQR" in d.controllers:
-        m, s = fit_logs([log], d.lqr.model, d.axis)
-        models["physical"] = m
-        m.save(out_dir / f"model-{d.lqr.model}.json")
-        say(f"fitted {d.lqr.model}: m_p = {s['payload_mass']:.3f} kg, l = {s['cable_length']:.3f} m, "
-            f"test NMAE {s['nmae']:.4f}")
-    return models
+def _sayer(quiet: bool):
+    return (lambda m: None) if quiet else (lambda m: print(f"swingdamp: {m}", flush=True))
 
 
-async def fly(plan, out_dir: Path, scenario: dict | None = None, quiet: bool = False,
-              models: dict | None = None) -> dict:
-    """Connect and fly the plan's stages (identification, fit, damping); returns the summary
-    (``status`` "ok" or the failure)."""
-    from companion.control.factory import ModelMissing, build_controller, swing_period_of
-    from companion.ident.signals import IdentificationError
-    from companion.link import open_link
-    from companion.logs import FlightLogWriter
-    from companion.report.metrics import format_table
-    from companion.stages.common import SafetyAbort, UserAbort
-    from companion.stages.damping import fly_damping
-    from companion.stages.identification import fly_identification
-    from companion.vehicle import LinkLost, MavlinkVehicle, NoHeartbeat, VehicleError
+async def fly(vehicle_factory, plan, out_dir: Path, meta: dict | None = None, quiet: bool = False,
+              models: dict | None = None):
+    """Run the mission with Ctrl-C wired to a hold-then-land abort (twice: quit at once).
+    ``vehicle_factory`` is a coroutine function returning the (not yet entered) vehicle."""
+    from companion.mission import MissionResult, MissionStatus, run_mission
 
-    say = (lambda m: None) if quiet else (lambda m: print(f"swingdamp: {m}", flush=True))
-    printer = (lambda p: None) if quiet else ProgressPrinter()
+    say = _sayer(quiet)
     abort = asyncio.Event()
     loop = asyncio.get_running_loop()
+    main_task = asyncio.current_task()
     interrupts = 0
 
     def on_sigint():
@@ -99,93 +71,42 @@ async def fly(plan, out_dir: Path, scenario: dict | None = None, quiet: bool = F
             abort.set()
         else:
             main_task.cancel()
-    main_task = asyncio.current_task()
     loop.add_signal_handler(signal.SIGINT, on_sigint)
     loop.add_signal_handler(signal.SIGTERM, on_sigint)
-    summary = {"status": "ok", "log": None, "rows": 0, "plan": plan.name}
-    writer = None
-    models = dict(models or {})
-    out_dir.mkdir(parents=True, exist_ok=True)
-    link = await open_link(plan.connection)
-    vehicle = MavlinkVehicle(link, payload_vector=plan.payload_vector, sample_time_s=plan.sample_time_s)
-    vehicle.on_link_lost = lambda reason: print(f"swingdamp: LINK LOST: {reason}; stopped commanding, asked for "
-                                                f"Hold", file=sys.stderr, flush=True)
-    meta = {"ts": plan.sample_time_s, "plan": plan.as_dict(), "scenario": scenario, "connection": plan.connection}
     try:
-        async with vehicle:
-            say(f"waiting for the autopilot on {link.description}")
-            await vehicle.connect(plan.heartbeat_timeout_s)
-            say(f"connected to system {vehicle.state.sysid} in {vehicle.state.mode_name}, "
-                f"vehicle time {vehicle.state.t_s:.1f} s")
-            if plan.identification is not None and not (plan.damping is not None and models):
-                path = out_dir / "identification.csv"
-                writer = FlightLogWriter(path, {**meta, "stage": "identification"})
-                summary["log"] = str(path)
-                result = await fly_identification(vehicle, plan, writer, progress=printer, report=say, abort=abort)
-                summary["rows"] = writer.rows
-                writer.close(status="ok")
-                writer = None
-                summary.update(result)
-            if plan.damping is not None:
-                if not models:
-                    say("fitting the models from the identification flight")
-                    # in a worker thread: the event loop keeps reading telemetry meanwhile (the
-                    # watchdog would otherwise see a stale link)
-                    models = await loop.run_in_executor(None, fit_for_damping, plan, Path(summary["log"]),
-                                                        out_dir, say)
-                controllers = [(name, build_controller(name, models, plan)) for name in plan.damping.controllers]
-                results = await fly_damping(vehicle, plan, controllers, out_dir, meta, progress=printer, report=say,
-                                            abort=abort, swing_period_s=swing_period_of(models))
-                summary["damping"] = results
-                first = {name: (r["steps"][0] if r["steps"] else {}) for name, r in results.items()}
-                summary["controllers"] = first
-                if not quiet:
-                    print("\nfirst step, figures of merit (DESIGN.md section 8):")
-                    print(format_table(first), flush=True)
-    except UserAbort as exc:
-        summary["status"] = f"interrupted: {exc}"
-    except (SafetyAbort, LinkLost, NoHeartbeat, VehicleError, ConnectionError, ModelMissing,
-            IdentificationError) as exc:
-        summary["status"] = f"failed: {exc}"
+        try:
+            vehicle = await vehicle_factory()
+        except (ConnectionError, OSError) as exc:
+            return MissionResult(plan=plan.name, out_dir=str(out_dir), status=MissionStatus.FAILED, reason=str(exc))
+        vehicle.on_link_lost = lambda reason: print(f"swingdamp: LINK LOST: {reason}; stopped commanding, asked "
+                                                    f"for Hold", file=sys.stderr, flush=True)
+        return await run_mission(vehicle, plan, out_dir, models=models, meta=meta, say=say,
+                                 progress=(lambda p: None) if quiet else ProgressPrinter(), abort=abort)
     finally:
         loop.remove_signal_handler(signal.SIGINT)
         loop.remove_signal_handler(signal.SIGTERM)
-        if writer is not None:
-            summary["rows"] = writer.rows
-            writer.close(status=summary["status"])
-    return summary
 
 
-def _print_summary(summary: dict, as_json: bool) -> None:
+def _print_summary(result, as_json: bool) -> None:
+    from companion.mission import json_clean
+    from companion.report.metrics import format_table
+
+    if result.controllers:
+        print("\nfirst step, figures of merit (DESIGN.md section 8):")
+        print(format_table(result.controllers), flush=True)
     print()
-    print(f"status : {summary['status']}")
-    if summary.get("log"):
-        print(f"log    : {summary['log']} ({summary['rows']} rows)")
-    for key in ("steps", "flown_s", "peak_swing_deg"):
-        if key in summary:
-            v = summary[key]
-            print(f"{key:7}: {v:.1f}" if isinstance(v, float) else f"{key:7}: {v}")
-    for name, r in summary.get("damping", {}).items():
-        print(f"{name:7}: {r['log']} ({r['rows']} rows)")
+    print(f"status : {result.status_text}")
+    if result.log:
+        print(f"log    : {result.log} ({result.rows} rows)")
+    if result.identification is not None:
+        i = result.identification
+        print(f"steps  : {i.steps}")
+        print(f"flown_s: {i.flown_s:.1f}")
+        print(f"peak swing: {i.peak_swing_deg:.1f} deg")
+    for r in result.damping:
+        print(f"{r.name:7}: {r.log} ({r.rows} rows)")
     if as_json:
-        print(json.dumps(json_clean(summary), default=str))
-
-
-def json_clean(o):
-    """Strict JSON: non-finite floats become null (for swing settling, null means "never")."""
-    if isinstance(o, float):
-        return o if math.isfinite(o) else None
-    if isinstance(o, dict):
-        return {k: json_clean(v) for k, v in o.items()}
-    if isinstance(o, (list, tuple)):
-        return [json_clean(v) for v in o]
-    return o
-
-
-def _exit_code(status: str) -> int:
-    if status == "ok":
-        return EXIT_OK
-    return EXIT_INTERRUPTED if status.startswith("interrupted") else EXIT_FAILED
+        print(json.dumps(json_clean(result.summary()), default=str))
 
 
 def _load_plan_with_overrides(args):
@@ -219,6 +140,16 @@ def _load_models(paths) -> dict:
     return models
 
 
+def _link_vehicle(plan):
+    from companion.link import open_link
+    from companion.vehicle import LinkVehicle
+
+    async def make():
+        link = await open_link(plan.connection)
+        return LinkVehicle(link, payload_vector=plan.payload_vector, sample_time_s=plan.sample_time_s)
+    return make
+
+
 def _cmd_fly(args: argparse.Namespace) -> int:
     from companion.ident.model import ModelFileError
     from companion.plans import PlanError
@@ -229,59 +160,76 @@ def _cmd_fly(args: argparse.Namespace) -> int:
     except (PlanError, ModelFileError) as exc:
         print(f"swingdamp fly: {exc}", file=sys.stderr)
         return EXIT_BAD_INPUT
-    summary = asyncio.run(fly(plan, Path(args.out), models=models))
-    _print_summary(summary, args.json)
-    return _exit_code(summary["status"])
+    meta = {"connection": plan.connection}
+    result = asyncio.run(fly(_link_vehicle(plan), plan, Path(args.out), meta=meta, models=models))
+    _print_summary(result, args.json)
+    return result.status.exit_code
 
 
-def free_udp_port() -> int:
-    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
+def _demo_scenario(args):
+    from sim.params import Scenario
+    from sim.scenario import load_scenario, with_overrides
+
+    s = load_scenario(args.scenario) if args.scenario else Scenario()
+    return with_overrides(s, payload_mass_kg=args.payload_mass, cable_length_m=args.cable_length, seed=args.seed)
 
 
 def _cmd_demo(args: argparse.Namespace) -> int:
-    """Start the built-in plant as a process and fly the identification plan against it."""
+    """Fly the demo plan against the built-in plant: as its own process over MAVLink/UDP (the
+    product's real path), or in this process in lockstep (deterministic, no sockets)."""
     from companion.plans import PlanError
+    from sim.scenario import ScenarioError
 
     args.connect = None
     args.model = None
     try:
         plan = _load_plan_with_overrides(args)
-    except PlanError as exc:
+        scenario = _demo_scenario(args)
+    except (PlanError, ScenarioError) as exc:
         print(f"swingdamp demo: {exc}", file=sys.stderr)
         return EXIT_BAD_INPUT
-    client_port, sim_port = free_udp_port(), free_udp_port()
-    plan = dataclasses.replace(plan, connection=f"udpin://127.0.0.1:{client_port}")
-    sim_cmd = [sys.executable, "-m", "sim", "--speed", str(args.speed), "--bind", f"127.0.0.1:{sim_port}",
-               "--target", f"127.0.0.1:{client_port}"]
-    if args.scenario:
-        sim_cmd += ["--scenario", args.scenario]
-    if args.payload_mass is not None:
-        sim_cmd += ["--payload-mass", str(args.payload_mass)]
-    if args.cable_length is not None:
-        sim_cmd += ["--cable-length", str(args.cable_length)]
     out = Path(args.out or f"runs/demo-{time.strftime('%Y%m%d-%H%M%S')}")
+    meta = {"scenario": dataclasses.asdict(scenario)}
+    if args.plant == "inprocess":
+        print(f"swingdamp demo: flying {plan.source} against the built-in plant in this process, in lockstep; "
+              f"logs go to {out}/", flush=True)
+        from companion.mission import lockstep_vehicle
+
+        async def make():
+            return lockstep_vehicle(plan, scenario)
+        result = asyncio.run(fly(make, plan, out, meta={**meta, "plant": "lockstep"}))
+    else:
+        result = _demo_over_udp(args, plan, out, meta)
+        if result is None:
+            return EXIT_FAILED
+    _print_summary(result, args.json)
+    return result.status.exit_code
+
+
+def _demo_over_udp(args, plan, out: Path, meta: dict):
+    from sim.process import SimProcess, free_udp_port
+
+    client_port = free_udp_port()
+    plan = dataclasses.replace(plan, connection=f"udpin://127.0.0.1:{client_port}")
+    sim_args = ["--seed", str(args.seed)] if args.seed is not None else []
+    if args.scenario:
+        sim_args += ["--scenario", args.scenario]
+    if args.payload_mass is not None:
+        sim_args += ["--payload-mass", str(args.payload_mass)]
+    if args.cable_length is not None:
+        sim_args += ["--cable-length", str(args.cable_length)]
     print(f"swingdamp demo: starting the built-in plant at {args.speed:g}x real time, then flying "
           f"{plan.source} against it over MAVLink/UDP; logs go to {out}/", flush=True)
-    env = {**os.environ, "PYTHONPATH": str(REPO) + os.pathsep + os.environ.get("PYTHONPATH", "")}
-    sim = subprocess.Popen(sim_cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env)
     try:
-        banner = sim.stdout.readline().strip()
-        if "listening" not in banner:
-            print(f"swingdamp demo: the plant did not start: {banner} {sim.stderr.read()}", file=sys.stderr)
-            return EXIT_FAILED
-        print(banner, flush=True)
-        summary = asyncio.run(fly(plan, out, scenario={"command": sim_cmd[2:], "banner": banner}))
-    finally:
-        if sim.poll() is None:
-            sim.send_signal(signal.SIGTERM)
-        try:
-            sim.wait(10)
-        except subprocess.TimeoutExpired:
-            sim.kill()
-    _print_summary(summary, args.json)
-    return _exit_code(summary["status"])
+        sim = SimProcess(client_port, *sim_args, speed=args.speed)
+    except RuntimeError as exc:
+        print(f"swingdamp demo: {exc}", file=sys.stderr)
+        return None
+    with sim:
+        print(sim.banner, flush=True)
+        return asyncio.run(fly(_link_vehicle(plan), plan, out, meta={**meta, "plant": "udp",
+                                                                     "command": sim.command[2:],
+                                                                     "banner": sim.banner}))
 
 
 def _cmd_fit(args: argparse.Namespace) -> int:
@@ -290,6 +238,7 @@ def _cmd_fit(args: argparse.Namespace) -> int:
     from companion.ident.pipeline import fit_logs
     from companion.ident.signals import IdentificationError
     from companion.logs import LogFormatError, read_log
+    from companion.mission import json_clean
 
     try:
         logs = [read_log(p) for p in args.logs]
@@ -297,7 +246,7 @@ def _cmd_fit(args: argparse.Namespace) -> int:
               f"{sum(len(x) for x in logs)} rows", flush=True)
         model, summary = fit_logs(logs, args.method, args.axis, q=args.q, p=args.p,
                                   payload_mass_kg=args.payload_mass, airframe=Airframe(mass_kg=args.vehicle_mass),
-                                  budget_s=args.budget)
+                                  max_points=args.search_points)
     except (LogFormatError, IdentificationError, ModelFileError, ValueError) as exc:
         print(f"swingdamp fit: {exc}", file=sys.stderr)
         if args.json:
@@ -321,7 +270,7 @@ def _print_fit(s: dict) -> None:
         print(f"delays q     : {s['q']}, rank p: {s['p']}")
     if "search" in s:
         srch = s["search"]
-        note = "" if srch["complete"] else " (stopped by the time budget)"
+        note = "" if srch["complete"] else " (stopped by --search-points)"
         print(f"search       : {len(srch['table'])} (q, p) pairs in {srch['seconds']:.1f} s{note}; best validation "
               f"NMAE {srch['validation_nmae']:.4f}")
     if "cable_length" in s:
@@ -330,6 +279,9 @@ def _print_fit(s: dict) -> None:
     per = ", ".join(f"{v:.4f}" for v in s["nmae_outputs"])
     print(f"test NMAE    : {s['nmae']:.4f} (per output: {per})")
     print(f"free-run MAE : {', '.join(f'{v:.4f}' for v in s['freerun_mae'])} (v m/s, theta rad)")
+    rho = s.get("spectral_radius")
+    if rho is not None:
+        print(f"spectral rad.: {rho:.4f}" + ("  (above 1: the model is unstable)" if rho > 1.0 else ""))
     if "model" in s:
         print(f"model        : {s['model']}")
 
@@ -345,13 +297,17 @@ def build_parser() -> argparse.ArgumentParser:
                                                                    "swing on a PX4 multirotor.")
     sub = parser.add_subparsers(dest="command", required=True)
 
-    demo = sub.add_parser("demo", help="start the built-in plant and fly the identification plan against it")
+    demo = sub.add_parser("demo", help="fly identification, fit and damping against the built-in plant")
     demo.add_argument("--plan", default="id_then_damp.toml",
                       help="flight plan (default: flightplans/id_then_damp.toml)")
     demo.add_argument("--scenario", help="plant scenario TOML (default: Honeybee, 0.2 kg on 1 m)")
     demo.add_argument("--payload-mass", type=float, help="payload mass override (kg)")
     demo.add_argument("--cable-length", type=float, help="cable length override (m)")
-    demo.add_argument("--speed", type=float, default=10.0, help="plant speed factor (default 10)")
+    demo.add_argument("--speed", type=float, default=10.0, help="plant speed factor over UDP (default 10)")
+    demo.add_argument("--plant", choices=["udp", "inprocess"], default="udp",
+                      help="udp: the plant as its own process over MAVLink/UDP (default); inprocess: in this "
+                           "process in lockstep (deterministic, as fast as the machine allows)")
+    demo.add_argument("--seed", type=int, help="the plant's random seed (noise, wind)")
     demo.add_argument("--out", help="output folder (default runs/demo-<time>)")
     demo.add_argument("--payload-angles", help="override the plan's payload-angle source")
     demo.add_argument("--json", action="store_true", help="print one JSON summary as the last line")
@@ -373,7 +329,8 @@ def build_parser() -> argparse.ArgumentParser:
     fit.add_argument("--axis", choices=["N", "E"], default="N")
     fit.add_argument("--q", type=int, help="delays (default: searched on validation data)")
     fit.add_argument("--p", type=int, help="SVD rank (default: searched on validation data)")
-    fit.add_argument("--budget", type=float, default=10.0, help="time budget of the (q, p) search in s")
+    fit.add_argument("--search-points", type=int, help="try at most this many (q, p) pairs (default: the whole "
+                                                        "grid; a count, never a time, so fits are reproducible)")
     fit.add_argument("--payload-mass", type=float, help="known payload mass (kg), for logs without thrust")
     fit.add_argument("--vehicle-mass", type=float, default=0.796, help="m_Q the white box assumes (kg)")
     fit.add_argument("--out", help="write the model JSON here")

@@ -71,7 +71,9 @@ class LinkClosed(ConnectionError):
     pass
 
 
-class _Codec:
+class MavlinkCodec:
+    """pymavlink encoder and robust parser for one side (sysid, compid) of a link."""
+
     def __init__(self, sysid: int, compid: int):
         self.mav = mavlink.MAVLink(None, srcSystem=sysid, srcComponent=compid)
         self.mav.robust_parsing = True
@@ -103,7 +105,7 @@ class Link:
     description = "link"
 
     def __init__(self, sysid: int = COMPANION_SYSID, compid: int = COMPANION_COMPID):
-        self._codec = _Codec(sysid, compid)
+        self._codec = MavlinkCodec(sysid, compid)
         self._queue: asyncio.Queue = asyncio.Queue()
         self._closed = False
         self.received = 0

@@ -1,75 +1,51 @@
-"""The companion's side of a PX4 MAVLink session as plain code (no sockets, no asyncio).
+"""The companion's PX4 session, sans-I/O (h11's shape, STYLE.md).
 
-* :class:`VehicleState` mirrors what the autopilot reports; :meth:`VehicleState.apply` is fed
-  each decoded message with the wall time it arrived.
-* :class:`CommandTracker` matches COMMAND_ACKs to COMMAND_LONGs and schedules retries (the
-  ``confirmation`` field counts them, as MAVLink asks).
-* PX4 knowledge: custom-mode encoding, the INT32 bytewise parameter encoding, setpoint type
-  masks, and the offboard pre-stream rule.
+:class:`Px4Session` is fed decoded MAVLink messages with the time they arrived
+(:meth:`Px4Session.on_message`) and asked what to send (:meth:`Px4Session.poll`). It owns the
+protocol: command retries and ACK matching (including PX4's double DO_SET_MODE ACK), mode
+confirmation from HEARTBEAT/CURRENT_MODE, the parameter protocol, the offboard pre-stream rule,
+the setpoint keep-alive, the companion's own HEARTBEAT and the telemetry watchdog. It has no
+clock, no sockets and no event loop: every ``now`` comes from the caller, wall-clock seconds on a
+real link and vehicle seconds in lockstep. Vehicle time itself always comes from the telemetry
+(``time_boot_ms`` / ``time_usec``).
 
-Times: ``now`` arguments are wall-clock seconds (``time.monotonic``); vehicle time comes from
-the telemetry (``time_boot_ms`` / ``time_usec``).
+Operations (commands, mode changes, parameter reads and writes) return an :class:`Operation`
+whose ``done`` flips once the protocol has an answer; ``result()`` then returns its value or
+raises the :class:`VehicleError` that says why not. The caller owns overall timeouts.
 """
 
 from __future__ import annotations
 
 import math
-import struct
 from dataclasses import dataclass, field
 
-from pymavlink.dialects.v20 import development as mavlink
+from companion.px4 import (NAN, PRESTREAM_MIN_HZ, PRESTREAM_S, M, Mode, Setpoint, custom_mode,
+                           decode_custom_mode, mode_name, param_from_wire, param_to_wire, result_name)
 
-M = mavlink
-NAN = float("nan")
-
-# PX4 custom modes: name -> (main mode, sub mode), DESIGN.md section 4.
-PX4_MODES: dict[str, tuple[int, int]] = {
-    "MANUAL": (1, 0), "ALTCTL": (2, 0), "POSCTL": (3, 0), "TAKEOFF": (4, 2), "HOLD": (4, 3),
-    "MISSION": (4, 4), "RTL": (4, 5), "LAND": (4, 6), "OFFBOARD": (6, 0), "STABILIZED": (7, 0),
-}
-_MODE_NAMES = {v: k for k, v in PX4_MODES.items()}
-
-# SET_POSITION_TARGET_LOCAL_NED type masks (bits set = ignored)
-MASK_VEL_NE_POS_D = 1 + 2 + 32 + 64 + 128 + 256 + 2048  # 2531: identification flight
-MASK_ACC_NE_POS_D = 1 + 2 + 8 + 16 + 32 + 256 + 2048  # 2363: damping flight
-
-PRESTREAM_S = 1.0  # PX4 needs a live stream before it accepts OFFBOARD
-PRESTREAM_MIN_HZ = 20.0
+COMPANION_IDS = (245, M.MAV_COMP_ID_ONBOARD_COMPUTER)
 
 
-def custom_mode(main: int, sub: int = 0) -> int:
-    return (main << 16) | (sub << 24)
+# ---------------------------------------------------------------------- errors
+
+class VehicleError(RuntimeError):
+    """A vehicle operation failed; the message says what and why."""
 
 
-def decode_custom_mode(value: int) -> tuple[int, int]:
-    return (value >> 16) & 0xFF, (value >> 24) & 0xFF
+class NoHeartbeat(VehicleError):
+    pass
 
 
-def mode_name(main: int, sub: int) -> str:
-    if main == 4 and (main, sub) not in _MODE_NAMES:
-        return f"AUTO.{sub}"
-    return _MODE_NAMES.get((main, sub), _MODE_NAMES.get((main, 0), f"{main}/{sub}"))
+class LinkLost(VehicleError):
+    pass
 
 
-def param_to_wire(value: float, is_int: bool) -> tuple[float, int]:
-    """(param_value, param_type) as PX4 expects them: INT32 travels bytewise in the float.
-
-    Integers whose bytes form a signalling NaN (-8388607..-4194305 and 2139095041..2143289343)
-    cannot pass through a float without changing, so they are refused; PX4 has no such values."""
-    if is_int:
-        v = int(value)
-        if -8388607 <= v <= -4194305 or 2139095041 <= v <= 2143289343:
-            raise ValueError(f"integer parameter value {v} cannot be sent bytewise in a MAVLink float")
-        return struct.unpack("<f", struct.pack("<i", v))[0], M.MAV_PARAM_TYPE_INT32
-    return float(value), M.MAV_PARAM_TYPE_REAL32
+class CommandRefused(VehicleError):
+    def __init__(self, what: str, result: int | None, reason: str = ""):
+        self.result = result
+        super().__init__(f"{what}: {result_name(result)}" + (f" ({reason})" if reason else ""))
 
 
-def param_from_wire(value: float, param_type: int) -> float:
-    if param_type in (M.MAV_PARAM_TYPE_INT32, M.MAV_PARAM_TYPE_UINT32, M.MAV_PARAM_TYPE_INT16,
-                      M.MAV_PARAM_TYPE_UINT16, M.MAV_PARAM_TYPE_INT8, M.MAV_PARAM_TYPE_UINT8):
-        return float(struct.unpack("<i", struct.pack("<f", value))[0])
-    return float(value)
-
+# ---------------------------------------------------------------------- the mirror
 
 def prestream_ok(times_s: list[float], now_s: float) -> bool:
     """True when the setpoints sent at ``times_s`` (vehicle time) cover the last PRESTREAM_S
@@ -86,17 +62,19 @@ class VehicleState:
     """The autopilot as the companion sees it. SI units, NED, radians.
 
     ``payload_vector`` is the DEBUG_VECT name carrying (theta_N, theta_E, tension), or None.
+    Fields ending in ``_at`` are in the session's clock (the ``now`` of the message's arrival).
     """
 
     payload_vector: str | None = "PAYLOAD"
     sysid: int | None = None
-    heartbeat_wall: float = -math.inf
+    heartbeat_at: float = -math.inf
+    mode_seen_at: float = -math.inf  # last HEARTBEAT or CURRENT_MODE
     custom_mode: int = 0
     armed: bool = False
     system_status: int = 0
     landed_state: int = M.MAV_LANDED_STATE_UNDEFINED
     t_s: float = NAN  # vehicle time of the latest LOCAL_POSITION_NED
-    position_wall: float = -math.inf  # wall time it arrived
+    position_at: float = -math.inf
     position_ned: tuple = (NAN, NAN, NAN)
     velocity_ned: tuple = (NAN, NAN, NAN)
     attitude_rpy: tuple = (NAN, NAN, NAN)
@@ -106,10 +84,12 @@ class VehicleState:
     payload_angles: tuple = (NAN, NAN)  # theta_N, theta_E
     cable_tension: float = NAN
     payload_t_s: float = NAN
-    statustexts: list = field(default_factory=list)  # (wall, severity, text)
+    statustexts: list = field(default_factory=list)  # (at, severity, text)
     params: dict = field(default_factory=dict)
     param_types: dict = field(default_factory=dict)
+    param_seen: dict = field(default_factory=dict)  # name -> PARAM_VALUEs received
     home_alt_m: float = NAN  # AMSL, from HOME_POSITION
+    home_seen: int = 0
     prearm_ok: bool | None = None  # SYS_STATUS health bit; None until a SYS_STATUS arrived
     n_positions: int = 0
 
@@ -126,29 +106,37 @@ class VehicleState:
         return self.landed_state in (M.MAV_LANDED_STATE_IN_AIR, M.MAV_LANDED_STATE_TAKEOFF,
                                      M.MAV_LANDED_STATE_LANDING)
 
+    def last_text(self, since: float = -math.inf) -> str:
+        """The latest STATUSTEXT that arrived at or after ``since``, or ""."""
+        if self.statustexts and self.statustexts[-1][0] >= since:
+            return self.statustexts[-1][2]
+        return ""
+
     def apply(self, msg, now: float) -> str:
-        """Update from one message; returns its type."""
+        """Update from one message; returns its type (or HEARTBEAT_OTHER / OTHER_SYSTEM)."""
         t = msg.get_type()
-        src_comp = msg.get_srcComponent()
         if t == "HEARTBEAT":
-            if msg.autopilot == M.MAV_AUTOPILOT_INVALID or src_comp != M.MAV_COMP_ID_AUTOPILOT1:
+            if msg.autopilot == M.MAV_AUTOPILOT_INVALID or msg.get_srcComponent() != M.MAV_COMP_ID_AUTOPILOT1:
                 return "HEARTBEAT_OTHER"
             if self.sysid is None:
                 self.sysid = msg.get_srcSystem()
-            self.heartbeat_wall = now
+            elif msg.get_srcSystem() != self.sysid:
+                return "OTHER_SYSTEM"
+            self.heartbeat_at = self.mode_seen_at = now
             self.custom_mode = msg.custom_mode
             self.armed = bool(msg.base_mode & M.MAV_MODE_FLAG_SAFETY_ARMED)
             self.system_status = msg.system_status
-        elif self.sysid is not None and msg.get_srcSystem() != self.sysid:
+        elif self.sysid is None or msg.get_srcSystem() != self.sysid:
             return "OTHER_SYSTEM"
         elif t == "LOCAL_POSITION_NED":
             self.t_s = msg.time_boot_ms / 1000.0
-            self.position_wall = now
+            self.position_at = now
             self.position_ned = (msg.x, msg.y, msg.z)
             self.velocity_ned = (msg.vx, msg.vy, msg.vz)
             self.n_positions += 1
         elif t == "CURRENT_MODE":
             self.custom_mode = msg.custom_mode
+            self.mode_seen_at = now
         elif t == "EXTENDED_SYS_STATE":
             self.landed_state = msg.landed_state
         elif t == "ATTITUDE":
@@ -169,40 +157,40 @@ class VehicleState:
         elif t == "PARAM_VALUE":
             self.params[msg.param_id] = param_from_wire(msg.param_value, msg.param_type)
             self.param_types[msg.param_id] = msg.param_type
+            self.param_seen[msg.param_id] = self.param_seen.get(msg.param_id, 0) + 1
         elif t == "SYS_STATUS":
             self.prearm_ok = bool(msg.onboard_control_sensors_health & M.MAV_SYS_STATUS_PREARM_CHECK)
         elif t == "HOME_POSITION":
             self.home_alt_m = msg.altitude / 1000.0
+            self.home_seen += 1
         return t
 
 
 @dataclass(frozen=True)
-class Setpoint:
-    """One SET_POSITION_TARGET_LOCAL_NED in LOCAL_NED: NaN = not controlled (SI, NED, rad)."""
+class Sample:
+    """The vehicle at one control tick. ``t_s`` is the tick on the Ts grid (vehicle time)."""
 
-    type_mask: int
-    pos: tuple = (NAN, NAN, NAN)
-    vel: tuple = (NAN, NAN, NAN)
-    acc: tuple = (NAN, NAN, NAN)
-    yaw: float = 0.0
+    t_s: float
+    t_meas_s: float  # vehicle time of the LOCAL_POSITION_NED used
+    position_ned: tuple
+    velocity_ned: tuple
+    attitude_rpy: tuple
+    thrust: float
+    acc_sp_ned: tuple  # the autopilot's acceleration setpoint (its velocity PID's output)
+    payload_angles: tuple  # (theta_N, theta_E) rad, NaN without a sensor
+    mode: str
+    armed: bool
+    landed_state: int
 
     @classmethod
-    def velocity_ne(cls, v_n: float, v_e: float, p_d: float, yaw: float) -> "Setpoint":
-        """N/E velocity (m/s) with altitude held by a D position (m): the identification flight."""
-        return cls(MASK_VEL_NE_POS_D, pos=(NAN, NAN, p_d), vel=(v_n, v_e, NAN), yaw=yaw)
+    def of(cls, st: VehicleState, t_grid: float) -> "Sample":
+        return cls(t_s=t_grid, t_meas_s=st.t_s, position_ned=st.position_ned, velocity_ned=st.velocity_ned,
+                   attitude_rpy=st.attitude_rpy, thrust=st.thrust, acc_sp_ned=st.acc_sp_ned,
+                   payload_angles=st.payload_angles, mode=st.mode_name, armed=st.armed,
+                   landed_state=st.landed_state)
 
-    @classmethod
-    def acceleration_ne(cls, a_n: float, a_e: float, p_d: float, yaw: float) -> "Setpoint":
-        """N/E acceleration (m/s^2) with a D position (m): the damping flight."""
-        return cls(MASK_ACC_NE_POS_D, pos=(NAN, NAN, p_d), acc=(a_n, a_e, NAN), yaw=yaw)
 
-    def message(self, target: tuple[int, int], time_boot_ms: int):
-        def wire(v):  # ignored fields travel as 0 (PX4 reads the mask)
-            return 0.0 if v != v else float(v)
-        return M.MAVLink_set_position_target_local_ned_message(
-            int(time_boot_ms) & 0xFFFFFFFF, target[0], target[1], M.MAV_FRAME_LOCAL_NED, self.type_mask,
-            *map(wire, self.pos), *map(wire, self.vel), *map(wire, self.acc), float(self.yaw), 0.0)
-
+# ---------------------------------------------------------------------- commands
 
 @dataclass
 class PendingCommand:
@@ -227,7 +215,7 @@ class CommandTracker:
     command open); ``poll`` returns retries that are due and marks commands that ran out.
     """
 
-    def __init__(self, target: tuple[int, int] = (1, 1), own: tuple[int, int] = (245, 191),
+    def __init__(self, target: tuple[int, int] = (1, 1), own: tuple[int, int] = COMPANION_IDS,
                  retry_s: float = 0.5, attempts: int = 4):
         self.target = target
         self.own = own
@@ -278,3 +266,297 @@ class CommandTracker:
                     pc.sent_at = now
                     out.append(self._message(pc))
         return out
+
+
+# ---------------------------------------------------------------------- operations
+
+class Operation:
+    """A request to the autopilot in flight. ``done`` once answered (or given up on)."""
+
+    what: str = "operation"
+
+    def __init__(self, what: str):
+        self.what = what
+        self.done = False
+        self.value = None
+        self.error: VehicleError | None = None
+
+    def _finish(self, value=None, error: VehicleError | None = None) -> None:
+        if not self.done:
+            self.done, self.value, self.error = True, value, error
+
+    def update(self, session: "Px4Session", now: float) -> list:
+        """Advance the operation; returns messages to send (retries)."""
+        return []
+
+    def result(self):
+        if not self.done:
+            raise VehicleError(f"{self.what}: no answer yet")
+        if self.error is not None:
+            raise self.error
+        return self.value
+
+
+class CommandOp(Operation):
+    """A COMMAND_LONG: ACCEPTED -> done with the result; anything else -> CommandRefused."""
+
+    def __init__(self, what: str, pc: PendingCommand, started: float):
+        super().__init__(what)
+        self.pc = pc
+        self.started = started
+
+    def update(self, session, now):
+        pc = self.pc
+        if not pc.done:
+            return []
+        if pc.timed_out or pc.result is None:
+            self._finish(error=CommandRefused(self.what, None, f"no COMMAND_ACK after {pc.attempts} tries"))
+        elif pc.result != M.MAV_RESULT_ACCEPTED:
+            self._finish(error=CommandRefused(self.what, pc.result, session.state.last_text(self.started)))
+        else:
+            self._finish(pc.result)
+        return []
+
+
+class ModeOp(Operation):
+    """DO_SET_MODE confirmed from HEARTBEAT/CURRENT_MODE, never from an ACCEPTED ACK alone: some
+    PX4 versions ACK early and refuse later (DESIGN.md section 4)."""
+
+    def __init__(self, mode: Mode, pc: PendingCommand, started: float):
+        super().__init__(f"switch to {mode.name}")
+        self.mode = mode
+        self.pc = pc
+        self.started = started
+
+    def update(self, session, now):
+        pc, st = self.pc, session.state
+        refused = [r for r in pc.results if r not in (M.MAV_RESULT_ACCEPTED, M.MAV_RESULT_IN_PROGRESS)]
+        if refused:
+            self._finish(error=CommandRefused(self.what, refused[-1], st.last_text(self.started)))
+        elif pc.results and st.custom_mode == self.mode.custom_mode and st.mode_seen_at >= self.started:
+            self._finish(self.mode)
+        elif pc.timed_out:
+            self._finish(error=CommandRefused(self.what, None, f"no COMMAND_ACK after {pc.attempts} tries"))
+        return []
+
+
+class ParamOp(Operation):
+    """PARAM_REQUEST_READ (``value`` None) or PARAM_SET, answered by a PARAM_VALUE echo; resent
+    every ``retry_s`` up to ``attempts`` times."""
+
+    def __init__(self, name: str, value: float | None, raw: tuple | None, started: float, retry_s: float,
+                 attempts: int, seen_before: int):
+        super().__init__(f"parameter {name}")
+        self.name, self.want, self.raw = name, value, raw
+        self.sent_at, self.retry_s, self.attempts, self.tries = started, retry_s, attempts, 1
+        self.seen_before = seen_before
+
+    def message(self, target):
+        if self.raw is None:
+            return M.MAVLink_param_request_read_message(*target, self.name.encode(), -1)
+        return M.MAVLink_param_set_message(*target, self.name.encode(), *self.raw)
+
+    def update(self, session, now):
+        st = session.state
+        if st.param_seen.get(self.name, 0) > self.seen_before:
+            got = st.params[self.name]
+            if self.want is not None and not math.isclose(got, self.want, rel_tol=1e-6, abs_tol=1e-6):
+                self._finish(error=VehicleError(f"parameter {self.name}: autopilot kept {got:g} instead of "
+                                                f"{self.want:g}"))
+            else:
+                self._finish(got)
+            return []
+        if now - self.sent_at < self.retry_s:
+            return []
+        if self.tries >= self.attempts:
+            verb = "PARAM_REQUEST_READ" if self.raw is None else "PARAM_SET"
+            self._finish(error=VehicleError(f"parameter {self.name}: no PARAM_VALUE after {self.tries} "
+                                            f"{verb}s (does this autopilot have it?)"))
+            return []
+        self.tries += 1
+        self.sent_at = now
+        return [self.message(session.target)]
+
+
+# ---------------------------------------------------------------------- streams the companion needs
+
+@dataclass(frozen=True)
+class StreamRequest:
+    msg_id: int
+    interval_us: int
+    essential: bool  # a refusal ends the connection; otherwise it is a warning
+
+
+def stream_requests(sample_time_s: float, payload_vector: str | None) -> list[StreamRequest]:
+    """SET_MESSAGE_INTERVAL requests for what the flights read: twice the control rate for the
+    telemetry the ticks sample. HEARTBEAT is not requested (PX4 answers that with FAILED)."""
+    fast = int(round(sample_time_s / 2 * 1e6))
+    return [StreamRequest(M.MAVLINK_MSG_ID_LOCAL_POSITION_NED, fast, True),
+            StreamRequest(M.MAVLINK_MSG_ID_POSITION_TARGET_LOCAL_NED, fast, False),
+            StreamRequest(M.MAVLINK_MSG_ID_ATTITUDE, fast, False),
+            StreamRequest(M.MAVLINK_MSG_ID_ATTITUDE_TARGET, fast, False),
+            StreamRequest(M.MAVLINK_MSG_ID_DEBUG_VECT, fast, payload_vector is not None),
+            StreamRequest(M.MAVLINK_MSG_ID_EXTENDED_SYS_STATE, 100_000, False)]
+
+
+# ---------------------------------------------------------------------- the session
+
+class Px4Session:
+    """The companion's side of one PX4 link. Feed :meth:`on_message`, drain :meth:`poll`.
+
+    Parameters
+    ----------
+    own : (sysid, compid) the companion speaks as.
+    payload_vector : DEBUG_VECT name of the payload angles, or None.
+    sample_time_s : Ts; the setpoint keep-alive resends the current setpoint once per Ts of
+        vehicle time when no new one was sent.
+    watchdog_s : telemetry silence (in the caller's clock) after which the link is lost.
+    """
+
+    def __init__(self, own: tuple[int, int] = COMPANION_IDS, payload_vector: str | None = "PAYLOAD",
+                 sample_time_s: float = 0.03, watchdog_s: float = 0.5, command_retry_s: float = 0.5,
+                 command_attempts: int = 4, heartbeat_period_s: float = 1.0):
+        self.own = own
+        self.description = "link"  # named in the watchdog's verdict
+        self.sample_time_s = sample_time_s
+        self.watchdog_s = watchdog_s
+        self.heartbeat_period_s = heartbeat_period_s
+        self.state = VehicleState(payload_vector=payload_vector)
+        self.tracker = CommandTracker(own=own, retry_s=command_retry_s, attempts=command_attempts)
+        self.lost: str | None = None
+        self.warnings: list[str] = []
+        self._ops: list[Operation] = []
+        self._out: list = []
+        self._next_heartbeat = -math.inf
+        self._stream: Setpoint | None = None
+        self._stream_times: list[float] = []
+        self._last_sent_t = -math.inf
+
+    @property
+    def target(self) -> tuple[int, int]:
+        return (self.state.sysid or 1, M.MAV_COMP_ID_AUTOPILOT1)
+
+    @property
+    def streaming(self) -> bool:
+        return self._stream is not None
+
+    # ------------------------------------------------------------------ input
+    def on_message(self, msg, now: float) -> str:
+        """Feed one decoded message that arrived at ``now``; returns its type."""
+        t = self.state.apply(msg, now)
+        if t == "COMMAND_ACK":
+            self.tracker.on_ack(msg, now)
+        elif t == "LOCAL_POSITION_NED" and self._stream is not None and self.lost is None \
+                and self.state.t_s - self._last_sent_t >= self.sample_time_s - 1e-6:
+            self._send_stream()  # keep the stream alive between the stage's ticks
+        if t in ("COMMAND_ACK", "HEARTBEAT", "CURRENT_MODE", "PARAM_VALUE", "STATUSTEXT"):
+            self._update_ops(now)
+        return t
+
+    # ------------------------------------------------------------------ output
+    def poll(self, now: float) -> list:
+        """Messages to send now: our HEARTBEAT, command and parameter retries, keep-alive, and
+        whatever the operations started since the last poll. Also runs the watchdog."""
+        if now >= self._next_heartbeat:
+            self._out.append(M.MAVLink_heartbeat_message(M.MAV_TYPE_ONBOARD_CONTROLLER, M.MAV_AUTOPILOT_INVALID,
+                                                         0, 0, M.MAV_STATE_ACTIVE, 3))
+            self._next_heartbeat = now + self.heartbeat_period_s
+        self._out.extend(self.tracker.poll(now))
+        self._update_ops(now)
+        st = self.state
+        if self.lost is None and st.n_positions and now - st.position_at > self.watchdog_s:
+            self.declare_lost(f"no LOCAL_POSITION_NED for {now - st.position_at:.2f} s on {self.description}")
+        out, self._out = self._out, []
+        return out
+
+    def has_output(self) -> bool:
+        return bool(self._out)
+
+    def _update_ops(self, now: float) -> None:
+        for op in self._ops:
+            self._out.extend(op.update(self, now))
+        self._ops = [op for op in self._ops if not op.done]
+
+    def declare_lost(self, reason: str) -> None:
+        """Stop commanding and ask for Hold (best effort: the link may be dead)."""
+        self.lost = reason
+        self._stream = None
+        self._out.append(M.MAVLink_command_long_message(*self.target, M.MAV_CMD_DO_SET_MODE, 0,
+                                                        M.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, *Mode.HOLD.value,
+                                                        0, 0, 0, 0))
+        for op in self._ops:
+            op._finish(error=LinkLost(f"link lost: {reason}"))
+        self._ops = []
+
+    def check(self) -> None:
+        """Raise LinkLost once the watchdog fired."""
+        if self.lost is not None:
+            raise LinkLost(f"link lost: {self.lost}")
+
+    # ------------------------------------------------------------------ operations
+    def _start(self, op: Operation) -> Operation:
+        self._ops.append(op)
+        return op
+
+    def command(self, command: int, *params: float, now: float, what: str | None = None) -> CommandOp:
+        """Send COMMAND_LONG ``command``; retried until ACKed or out of attempts."""
+        self.check()
+        self.tracker.target = self.target
+        pc, msg = self.tracker.start(command, params, now)
+        self._out.append(msg)
+        return self._start(CommandOp(what or f"command {command}", pc, now))
+
+    def set_mode(self, mode: Mode, now: float) -> ModeOp:
+        self.check()
+        self.tracker.target = self.target
+        pc, msg = self.tracker.start(M.MAV_CMD_DO_SET_MODE, (M.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, *mode.value), now)
+        self._out.append(msg)
+        return self._start(ModeOp(mode, pc, now))
+
+    def get_param(self, name: str, now: float, retry_s: float = 1.0, attempts: int = 3) -> ParamOp:
+        self.check()
+        op = ParamOp(name, None, None, now, retry_s, attempts, self.state.param_seen.get(name, 0))
+        self._out.append(op.message(self.target))
+        return self._start(op)
+
+    def set_param(self, name: str, value: float, now: float, retry_s: float = 1.0, attempts: int = 3) -> ParamOp:
+        """PARAM_SET with the type the autopilot reported (read the parameter first)."""
+        self.check()
+        if name not in self.state.param_types:
+            raise VehicleError(f"parameter {name}: its type is unknown (read it before setting it)")
+        raw = param_to_wire(value, self.state.param_types[name] != M.MAV_PARAM_TYPE_REAL32)
+        op = ParamOp(name, value, raw, now, retry_s, attempts, self.state.param_seen.get(name, 0))
+        self._out.append(op.message(self.target))
+        return self._start(op)
+
+    # ------------------------------------------------------------------ setpoints
+    def _send_stream(self) -> None:
+        t = self.state.t_s
+        self._out.append(self._stream.message(self.target, int(t * 1000)))
+        self._last_sent_t = t
+        self._stream_times.append(t)
+        del self._stream_times[:-200]
+
+    def send_setpoint(self, sp: Setpoint) -> None:
+        """Send ``sp`` now and keep it alive (once per Ts) until replaced or stopped."""
+        self.check()
+        if not all(math.isfinite(v) for v in sp.controlled()):
+            raise VehicleError(f"refusing to send a non-finite setpoint {sp}")
+        self._stream = sp
+        self._send_stream()
+
+    def start_stream(self, sp: Setpoint) -> None:
+        """Begin an offboard stream: forget the previous pre-stream history."""
+        self._stream_times = []
+        self.send_setpoint(sp)
+
+    def stop_stream(self) -> None:
+        self._stream = None
+
+    def prestream_ok(self) -> bool:
+        return prestream_ok(self._stream_times, self.state.t_s)
+
+
+__all__ = ["COMPANION_IDS", "CommandOp", "CommandRefused", "CommandTracker", "LinkLost", "ModeOp", "NoHeartbeat",
+           "Operation", "ParamOp", "PendingCommand", "Px4Session", "Sample", "StreamRequest", "VehicleError",
+           "VehicleState", "custom_mode", "prestream_ok", "stream_requests"]

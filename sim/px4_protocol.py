@@ -255,6 +255,8 @@ class Px4Protocol:
         if not (_finite(msg_id) and _finite(interval_us)):
             return Result.DENIED
         mid = int(msg_id)
+        if mid == M.MAVLINK_MSG_ID_HEARTBEAT:  # seen on PX4 SITL (main of 2026), DESIGN.md section 4
+            return Result.FAILED
         if mid not in DEFAULT_RATES_HZ:
             return Result.DENIED
         s = self._streams[mid]

@@ -1,18 +1,34 @@
-"""Cached in-process identification flights of the plant for the identification tests."""
+"""Identification flights of the plant for the identification tests: the companion's own
+identification stage flown through the lockstep vehicle (cached per payload)."""
 
 from __future__ import annotations
 
 import functools
+import tempfile
+from pathlib import Path
 
-from companion.inprocess import identification_log
-from companion.logs import FlightLog
-from companion.plans import generate_steps
+from companion.logs import FlightLog, read_log
+from companion.mission import run_lockstep
+from companion.plans import plan_from_mapping
 from sim.params import PayloadParams, Scenario
 
-ID_GAINS = (("MPC_XY_VEL_P_ACC", 1.5), ("MPC_XY_VEL_I_ACC", 0.3), ("MPC_XY_VEL_D_ACC", 0.2))
+ID_GAINS = {"MPC_XY_VEL_P_ACC": 1.5, "MPC_XY_VEL_I_ACC": 0.3, "MPC_XY_VEL_D_ACC": 0.2}
+_RUNS = Path(tempfile.mkdtemp(prefix="swingdamp-id-flights-"))
+
+
+def id_plan(seed: int = 2021, count: int = 30):
+    return plan_from_mapping({
+        "name": "id_test",
+        "safety": {"max_horizontal_speed_mps": 2.5, "geofence_radius_m": 40.0, "altitude_max_m": 10.0},
+        "identification": {"axis": "N", "settle_s": 3.0, "gains": ID_GAINS,
+                           "generated": {"seed": seed, "count": count, "amplitude_mps": 1.5, "dwell_min_s": 4.0,
+                                         "dwell_max_s": 7.0}}})
 
 
 @functools.lru_cache(maxsize=None)
 def id_flight(payload_mass_kg: float, cable_length_m: float, seed: int = 2021, count: int = 30) -> FlightLog:
     s = Scenario(payload=PayloadParams(mass_kg=payload_mass_kg, cable_length_m=cable_length_m), seed=seed)
-    return identification_log(s, generate_steps(seed, count, 1.5, 4.0, 7.0), ID_GAINS)
+    out = _RUNS / f"mp{payload_mass_kg}-l{cable_length_m}-s{seed}-n{count}"
+    result = run_lockstep(id_plan(seed, count), s, out)
+    assert result.status.value == "ok", result.status_text
+    return read_log(result.log)

@@ -1,59 +1,18 @@
-"""Start ``python -m sim`` as a real process on free loopback ports, and a small pymavlink
-client for it (pymavlink's codec on a plain UDP socket)."""
+"""A small pymavlink client for the plant (pymavlink's codec on a plain UDP socket); the plant
+process itself is :class:`sim.process.SimProcess`."""
 
 from __future__ import annotations
 
 import math
-import os
-import signal
 import socket
-import subprocess
-import sys
 import time
-from pathlib import Path
 
 from pymavlink.dialects.v20 import development as mavlink
 
-ROOT = Path(__file__).resolve().parent.parent
+
+
 NAN = math.nan
 M = mavlink
-
-
-def free_udp_port() -> int:
-    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
-
-
-class SimProcess:
-    """``python -m sim`` on 127.0.0.1:<free port>, sending to the given client port."""
-
-    def __init__(self, client_port: int, *args: str, speed: float = 10.0):
-        self.port = free_udp_port()
-        cmd = [sys.executable, "-m", "sim", "--speed", str(speed), "--bind", f"127.0.0.1:{self.port}",
-               "--target", f"127.0.0.1:{client_port}", *args]
-        self.proc = subprocess.Popen(cmd, cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
-                                     env={**os.environ, "PYTHONPATH": str(ROOT)})
-        self.banner = self.proc.stdout.readline()
-        if "listening on udp" not in self.banner:
-            err = self.proc.stderr.read()
-            raise RuntimeError(f"sim did not start: {self.banner!r} {err}")
-
-    def stop(self) -> tuple[int, str]:
-        if self.proc.poll() is None:
-            self.proc.send_signal(signal.SIGTERM)
-        try:
-            out, err = self.proc.communicate(timeout=10)
-        except subprocess.TimeoutExpired:
-            self.proc.kill()
-            out, err = self.proc.communicate()
-        return self.proc.returncode, out + err
-
-    def __enter__(self):
-        return self
-
-    def __exit__(self, *exc):
-        self.stop()
 
 
 class MavClient:

@@ -204,12 +204,19 @@ def test_invalid_offboard_mixes_are_ignored():
 
 
 def test_same_scenario_and_seed_give_identical_trajectories():
-    from sim.scripted import fly_velocity_steps
+    from sim.scripted import enter_offboard, take_off
     runs = []
     for seed in (7, 7, 8):
         plant = Plant(Scenario(seed=seed))
-        rec = fly_velocity_steps(plant, [(1.0, 4.0), (0.0, 4.0)])
-        runs.append((plant.x.copy(), np.array(rec.theta_n), np.array(rec.v_n)))
+        z = take_off(plant, 2.5)
+        enter_offboard(plant, PositionTarget(pos=(NAN, NAN, z), vel=(1.0, 0.0, NAN)))
+        theta, v = [], []
+        for _ in range(200):  # 4 s of a 1 m/s step, sampled at 50 Hz
+            plant.advance(0.02)
+            tm = plant.telemetry()
+            theta.append(tm.payload_angles_rad[0])
+            v.append(tm.velocity_mps[0])
+        runs.append((plant.x.copy(), np.array(theta), np.array(v)))
     assert np.array_equal(runs[0][0], runs[1][0])
     assert np.array_equal(runs[0][1], runs[1][1]) and np.array_equal(runs[0][2], runs[1][2])
     assert not np.array_equal(runs[0][1], runs[2][1])

@@ -7,7 +7,7 @@ import os
 import subprocess
 import sys
 
-from tests.sim_process import ROOT
+from sim.process import ROOT
 
 
 def test_demo_runs_the_whole_job(tmp_path):

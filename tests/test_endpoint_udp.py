@@ -5,7 +5,8 @@ import random
 
 import pytest
 
-from tests.sim_process import M, NAN, MavClient, SimProcess
+from tests.sim_process import M, NAN, MavClient
+from sim.process import SimProcess
 
 AUTO, POSCTL, OFFBOARD = 4, 3, 6
 TAKEOFF, LOITER, RTL, LAND = 2, 3, 5, 6

@@ -14,7 +14,8 @@ import pytest
 
 from companion.logs import read_log
 from companion.plans import load_plan
-from tests.sim_process import ROOT, MavClient, SimProcess, free_udp_port
+from tests.sim_process import MavClient
+from sim.process import ROOT, SimProcess, free_udp_port
 
 PLAN = ROOT / "flightplans" / "id_only.toml"
 

@@ -8,9 +8,9 @@ import pytest
 from hypothesis import given, strategies as st
 
 from companion.link import ConnectionStringError, MemoryLink, parse_connection
-from companion.session import (M, CommandTracker, Setpoint, VehicleState, custom_mode, decode_custom_mode,
-                               param_from_wire, param_to_wire, prestream_ok)
-from companion.vehicle import CommandRefused, MavlinkVehicle, NoHeartbeat
+from companion.px4 import (M, Mode, Setpoint, custom_mode, decode_custom_mode, param_from_wire, param_to_wire)
+from companion.session import CommandTracker, VehicleState, prestream_ok
+from companion.vehicle import CommandRefused, LinkVehicle, NoHeartbeat
 
 
 @pytest.mark.parametrize("text,mode,host,port", [
@@ -160,10 +160,10 @@ async def _mode_change(double_ack: bool):
     link, _ = MemoryLink.pair()
     px4 = ScriptedPx4(double_ack)
     link.other, px4.peer = px4, link
-    async with MavlinkVehicle(link) as v:
+    async with LinkVehicle(link) as v:
         px4.heartbeat()
-        await v.wait_until(lambda: v.state.sysid == 1, 2.0, "heartbeat")
-        await v.set_mode("LAND", timeout_s=2.0)
+        await v._wait_until(lambda: v.state.sysid == 1, 2.0, "heartbeat")
+        await v.action.set_mode(Mode.LAND, timeout_s=2.0)
         return v.state.mode_name
 
 
@@ -175,7 +175,7 @@ def test_mode_change_is_confirmed_from_the_heartbeat_not_the_first_ack():
 
 async def _no_heartbeat():
     link, _ = MemoryLink.pair()
-    async with MavlinkVehicle(link) as v:
+    async with LinkVehicle(link) as v:
         await v.connect(timeout_s=0.3)
 
 

@@ -150,6 +150,8 @@ def test_default_stream_rates_and_intervals(proto):
     assert proto.stream_interval_us(M.MAVLINK_MSG_ID_ATTITUDE) == 0
     assert ack(proto, M.MAV_CMD_SET_MESSAGE_INTERVAL, M.MAVLINK_MSG_ID_ATTITUDE, 0) == 0
     assert proto.stream_interval_us(M.MAVLINK_MSG_ID_ATTITUDE) == 10000
+    # real PX4 SITL (main of 2026) answers a HEARTBEAT interval request with FAILED, and so do we
+    assert ack(proto, M.MAV_CMD_SET_MESSAGE_INTERVAL, M.MAVLINK_MSG_ID_HEARTBEAT, 100000) == M.MAV_RESULT_FAILED
 
 
 def fly(fuzz_seed):

@@ -5,7 +5,8 @@ import signal
 import subprocess
 import sys
 
-from tests.sim_process import ROOT, MavClient, SimProcess
+from tests.sim_process import MavClient
+from sim.process import ROOT, SimProcess
 
 
 def run_cli(*args):

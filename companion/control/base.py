@@ -1,12 +1,15 @@
 """The controller contract: plain objects stepped once per Ts of vehicle time.
 
-``reset()``; ``step(measurement, reference) -> (a_N, a_E)`` acceleration setpoints (m/s^2, NED);
-``last_compute_s`` is the wall time the last step took (``time.perf_counter``), and ``state()``
-returns what is worth logging.
+``reset()``; ``step(measurement, reference) -> (x_N, x_E)``, where ``kind`` says what the pair
+is: acceleration setpoints (m/s^2, NED) for the damping controllers, or velocity setpoints (m/s)
+for the autopilot's own PID (the baseline); ``last_compute_s`` is the wall time the last step
+took (``time.perf_counter``, logged, never decided on), and ``state()`` returns what is worth
+logging.
 """
 
 from __future__ import annotations
 
+import enum
 import math
 import time
 from dataclasses import dataclass
@@ -24,6 +27,11 @@ class Measurement:
     theta_e: float
 
 
+class SetpointKind(enum.Enum):
+    VELOCITY = "velocity"  # N/E velocity + D position: the autopilot's velocity PID flies it
+    ACCELERATION = "acceleration"  # N/E acceleration + D position (type_mask 2363)
+
+
 class AxisController(Protocol):
     def reset(self) -> None: ...
     def step(self, v: float, theta: float, v_sp: float) -> float: ...
@@ -32,6 +40,7 @@ class AxisController(Protocol):
 
 class Controller(Protocol):
     name: str
+    kind: SetpointKind
     last_compute_s: float
 
     def reset(self) -> None: ...
@@ -41,6 +50,8 @@ class Controller(Protocol):
 
 class TwoAxis:
     """North and East flown by two instances of the same per-axis design."""
+
+    kind = SetpointKind.ACCELERATION
 
     def __init__(self, name: str, north: AxisController, east: AxisController, max_acc_mps2: float = math.inf):
         self.name = name

@@ -8,6 +8,7 @@ import numpy as np
 
 from companion.control.base import TwoAxis
 from companion.control.lqr import AxisLQR
+from companion.control.pid import AutopilotPID
 from companion.control.mpc import AxisMPC, MPCSettings
 from companion.ident.model import LinearModel
 from companion.ident.physical import params_from_model
@@ -19,7 +20,8 @@ class ModelMissing(ValueError):
 
 
 def build_controller(name: str, models: dict[str, LinearModel], plan: FlightPlan):
-    """PID -> None (the autopilot flies velocity setpoints); LQR, MPC -> TwoAxis controllers.
+    """PID -> the autopilot's own velocity PID (velocity setpoints); LQR, MPC -> TwoAxis
+    acceleration controllers.
 
     ``models`` maps "physical" and "delay" to fitted models. Both axes use the model of the
     identified axis (the vehicle is symmetric); the other axis hovers at zero trims."""
@@ -27,7 +29,7 @@ def build_controller(name: str, models: dict[str, LinearModel], plan: FlightPlan
     ts = plan.sample_time_s
     amax = plan.safety.max_acceleration_mps2
     if name == "PID":
-        return None
+        return AutopilotPID()
     if name == "LQR":
         m = models.get("physical")
         if m is None:

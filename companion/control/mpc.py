@@ -11,13 +11,13 @@ u_target is the steady-state input that holds v = r against the estimated distur
 (offset-free target). Unconstrained: a precomputed condensed gain (the first row of the
 solution). Constrained (|a| <= a_max, |du| <= slew * Ts): OSQP, warm-started; when the
 unconstrained move already satisfies every bound it is the QP's solution and OSQP is skipped;
-if OSQP fails or runs over its time limit, the clipped unconstrained move is sent (counted).
+if OSQP fails or does not converge within osqp_max_iter iterations, the clipped unconstrained move
+is sent (counted). Nothing is decided on wall time, so a run is the same on any machine.
 """
 
 from __future__ import annotations
 
 import math
-import time
 from dataclasses import dataclass
 
 import numpy as np
@@ -40,7 +40,7 @@ class MPCSettings:
     b_ud: float = 0.1
     a_max_mps2: float = math.inf  # input bound (absolute setpoint); inf = unconstrained
     slew_mps3: float = math.inf  # bound on the setpoint's rate of change
-    osqp_time_limit_s: float = 0.004
+    osqp_max_iter: int = 4000  # the QP's budget, in iterations (never in seconds: deterministic)
     process_noise: float = 1e-6  # Kalman: one-step model error variance of the outputs
     disturbance_noise: float = 1e-4
     bias_noise: float = 1e-8  # the swing-angle sensor's bias drifts very slowly
@@ -113,7 +113,7 @@ def condensed(Aa, Ba, Cc, Np: int, Nc: int):
 
 
 OSQP_SETTINGS = {"rho": 0.3, "adaptive_rho": False, "eps_abs": 1e-4, "eps_rel": 1e-4, "check_termination": 5,
-                 "max_iter": 4000}
+                 "time_limit": 1e10}  # no wall-clock limit (OSQP's default): the budget is max_iter
 QP_CODES = {"unconstrained": 0, "inactive": 1, "osqp": 2, "fallback": 3}  # logged as numbers
 
 
@@ -198,7 +198,7 @@ class AxisMPC:
         # refactorising the dense KKT matrix, and 1e-4 m/s^2 is accuracy enough for a move.
         self._qp.setup(P=sparse.csc_matrix(np.triu(self.H)), q=np.zeros(Nc), A=self._A_qp,
                        l=-big * np.ones(2 * Nc), u=big * np.ones(2 * Nc), verbose=False, warm_starting=True,
-                       polishing=False, **OSQP_SETTINGS, time_limit=s.osqp_time_limit_s)
+                       polishing=False, **OSQP_SETTINGS, max_iter=s.osqp_max_iter)
         self._U_prev = None
 
     def solve_qp(self, f: np.ndarray, u_prev: float, tight: bool = False) -> tuple[np.ndarray | None, str]:
@@ -214,13 +214,13 @@ class AxisMPC:
         u[Nc] -= -u_prev
         self._qp.update(q=f, l=l, u=u)
         if tight:
-            self._qp.update_settings(eps_abs=1e-10, eps_rel=1e-10, max_iter=200000, time_limit=1e3)
+            self._qp.update_settings(eps_abs=1e-10, eps_rel=1e-10, max_iter=200000)
         if self._U_prev is not None:
             self._qp.warm_start(x=np.append(self._U_prev[1:], self._U_prev[-1]))
         res = self._qp.solve(raise_error=False)
         if tight:
             self._qp.update_settings(eps_abs=OSQP_SETTINGS["eps_abs"], eps_rel=OSQP_SETTINGS["eps_rel"],
-                                     max_iter=OSQP_SETTINGS["max_iter"], time_limit=self.settings.osqp_time_limit_s)
+                                     max_iter=self.settings.osqp_max_iter)
         status = res.info.status
         self.osqp_solves += 1
         if status not in ("solved", "solved inaccurate") or res.x is None or not np.all(np.isfinite(res.x)):
@@ -275,9 +275,8 @@ class AxisMPC:
             self._U_prev = U  # the unconstrained optimum is feasible: it is the QP's solution
             self.last_status = "inactive"
             return u0
-        t0 = time.perf_counter()
         sol, status = self.solve_qp(f, self.u_prev)
-        if sol is None or time.perf_counter() - t0 > s.osqp_time_limit_s:
+        if sol is None:  # not solved within osqp_max_iter (or infeasible): the clipped move
             self.fallbacks += 1
             self.last_status = f"fallback ({status})"
             lo = max(-amax - self.u_trim, self.u_prev - du)

@@ -48,7 +48,7 @@ def _provenance(logs: list[FlightLog]) -> dict:
 
 def fit_logs(logs: list[FlightLog], method: str = "dmdc", axis: str = "N", q: int | None = None,
              p: int | None = None, payload_mass_kg: float | None = None, airframe: Airframe = Airframe(),
-             budget_s: float = 10.0) -> tuple[LinearModel, dict]:
+             max_points: int | None = None) -> tuple[LinearModel, dict]:
     """Fit ``method`` to the logs (train on the first 60 %, test on the rest) and validate."""
     if method not in METHODS:
         raise IdentificationError(f"unknown method {method!r}; choose one of {', '.join(METHODS)}")
@@ -59,7 +59,7 @@ def fit_logs(logs: list[FlightLog], method: str = "dmdc", axis: str = "N", q: in
                   input_names=(f"a_{axis.lower()}_sp",), provenance=_provenance(logs))
     if method in ("dmdc", "havok"):
         if q is None or p is None:
-            result = search(data, method, budget_s=budget_s)
+            result = search(data, method, max_points=max_points)
             q = q or result.q
             p = p or result.p
             summary["search"] = {"table": [list(r) for r in result.table], "complete": result.complete,

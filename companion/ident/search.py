@@ -1,4 +1,5 @@
-"""Hyper-parameter search over (q delays, rank p) on validation data, within a time budget."""
+"""Hyper-parameter search over (q delays, rank p) on validation data, budgeted in grid points (never
+in seconds: the same log gives the same model on any machine)."""
 
 from __future__ import annotations
 
@@ -31,21 +32,21 @@ class SearchResult:
     p: int
     validation_nmae: float
     table: list[tuple[int, int, float]]  # (q, p, validation NMAE) for every pair tried
-    complete: bool  # False when the time budget stopped the search early
-    seconds: float
+    complete: bool  # False when the grid-point budget stopped the search early
+    seconds: float  # how long it took (reported, never decided on)
 
 
-def search(data: IdData, method: str = "dmdc", grid=None, budget_s: float = 10.0) -> SearchResult:
-    """Fit each (q, p) on the training part and score it on the validation part."""
+def search(data: IdData, method: str = "dmdc", grid=None, max_points: int | None = None) -> SearchResult:
+    """Fit each (q, p) on the training part and score it on the validation part; at most
+    ``max_points`` pairs of the grid, in its order (None: all of them)."""
     cls = {"dmdc": DMDc, "havok": HAVOK}[method]
-    grid = grid or default_grid()
+    grid = list(grid or default_grid())
+    complete = max_points is None or max_points >= len(grid)
+    if not complete:
+        grid = grid[:max(1, max_points)]
     t0 = time.perf_counter()
     table = []
-    complete = True
     for q, p in grid:
-        if time.perf_counter() - t0 > budget_s:
-            complete = False
-            break
         try:
             model = cls(q, p).fit(data.train).to_model(data.ts)
             score, _ = nmae(model, data.validation, data.y_range)

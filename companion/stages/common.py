@@ -2,13 +2,15 @@
 
 from __future__ import annotations
 
+import asyncio
 import contextlib
 import math
 from dataclasses import dataclass
 
 from companion.plans import SafetyLimits
-from companion.session import Setpoint
-from companion.vehicle import Sample, Vehicle, VehicleError
+from companion.px4 import Setpoint
+from companion.session import LinkLost, Sample, VehicleError
+from companion.vehicle import Vehicle
 
 
 class SafetyAbort(VehicleError):
@@ -79,15 +81,15 @@ async def gain_overrides(vehicle: Vehicle, gains, report=lambda msg: None):
     old = []
     try:
         for name, value in gains:
-            before = await vehicle.get_param(name)
+            before = await vehicle.param.get(name)
             old.append((name, before))
-            await vehicle.set_param(name, value)
+            await vehicle.param.set(name, value)
             report(f"set {name} = {value:g} (was {before:g})")
         yield old
     finally:
         for name, value in reversed(old):
             try:
-                await vehicle.set_param(name, value)
+                await vehicle.param.set(name, value)
                 report(f"restored {name} = {value:g}")
             except VehicleError as exc:
                 report(f"could not restore {name} = {value:g}: {exc}")
@@ -111,3 +113,25 @@ def progress_of(stage: str, s: Sample, sp: Setpoint, step: int, steps: int) -> P
     deg = math.degrees
     return Progress(stage, step, steps, s.t_s, (sp.vel[0], sp.vel[1]), s.velocity_ned[:2],
                     (deg(s.payload_angles[0]), deg(s.payload_angles[1])))
+
+
+async def land_after(vehicle: Vehicle, report, failing: bool) -> None:
+    """Land and wait for the disarm: the end of every flight, also on its failure path. When
+    the flight is already failing (``failing``) a landing problem is reported, not raised, so
+    that the first cause stays the one the pilot sees; with the link lost PX4's failsafe has
+    the vehicle."""
+    task = asyncio.current_task()
+    if task is not None and task.cancelling():  # the pilot's second Ctrl-C: quit at once
+        return
+    report("holding, then landing")
+    try:
+        await vehicle.action.land(wait=True)
+        report("landed and disarmed")
+    except LinkLost as exc:
+        if not failing:
+            raise
+        report(f"cannot land ({exc}): the autopilot's failsafe takes over")
+    except VehicleError as exc:
+        if not failing:
+            raise
+        report(f"landing: {exc}")

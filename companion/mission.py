@@ -1,0 +1,185 @@
+"""A whole run of a plan against one vehicle: connect, identification flight, fit (off the event
+loop), controllers, damping flights -> :class:`MissionResult`.
+
+The vehicle is any :class:`companion.vehicle.Vehicle` adapter (UDP to PX4 or the plant, or the
+lockstep plant); the caller owns signals and printing (``companion/cli.py``).
+"""
+
+from __future__ import annotations
+
+import asyncio
+import enum
+import math
+import traceback
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Callable
+
+from companion.plans import FlightPlan
+from companion.stages.common import Progress, SafetyAbort, UserAbort
+from companion.stages.damping import ControllerRun, fly_damping
+from companion.stages.identification import IdentificationResult, fly_identification
+from companion.session import VehicleError
+
+
+class MissionStatus(enum.Enum):
+    OK = "ok"
+    FAILED = "failed"
+    INTERRUPTED = "interrupted"
+
+    @property
+    def exit_code(self) -> int:
+        return {MissionStatus.OK: 0, MissionStatus.FAILED: 1, MissionStatus.INTERRUPTED: 130}[self]
+
+
+@dataclass
+class MissionResult:
+    plan: str
+    out_dir: str
+    status: MissionStatus = MissionStatus.OK
+    reason: str = ""
+    log: str | None = None  # the identification log
+    rows: int = 0
+    identification: IdentificationResult | None = None
+    fits: dict[str, dict] = field(default_factory=dict)  # model kind -> fit summary
+    damping: list[ControllerRun] = field(default_factory=list)
+    warnings: list[str] = field(default_factory=list)
+
+    @property
+    def status_text(self) -> str:
+        return self.status.value if not self.reason else f"{self.status.value}: {self.reason}"
+
+    @property
+    def controllers(self) -> dict[str, dict]:
+        """Each controller's figures on its first step (DESIGN.md section 8)."""
+        return {r.name: (r.steps[0] if r.steps else {}) for r in self.damping}
+
+    def summary(self) -> dict:
+        """The JSON summary: ``status``, ``log``, ``rows``, identification figures, ``damping``
+        (per controller: log, rows, every step's figures) and ``controllers`` (first step)."""
+        out = {"status": self.status_text, "log": self.log, "rows": self.rows, "plan": self.plan,
+               "out_dir": self.out_dir, "warnings": self.warnings}
+        if self.identification is not None:
+            i = self.identification
+            out.update(steps=i.steps, planned_s=i.planned_s, flown_s=i.flown_s, peak_swing_deg=i.peak_swing_deg)
+        if self.fits:
+            out["fits"] = self.fits
+        if self.damping:
+            out["damping"] = {r.name: {"log": r.log, "rows": r.rows, "steps": r.steps, "completed": r.completed}
+                              for r in self.damping}
+            out["controllers"] = self.controllers
+        return out
+
+
+def fit_for_damping(plan: FlightPlan, id_log_path: Path, out_dir: Path, say) -> tuple[dict, dict]:
+    """Fit the models the plan's controllers need from the identification log; returns
+    (models by kind, fit summaries by kind)."""
+    from companion.ident.pipeline import fit_logs
+    from companion.logs import read_log
+
+    log = read_log(id_log_path)
+    d = plan.damping
+    models, fits = {}, {}
+    if "MPC" in d.controllers:
+        m, s = fit_logs([log], d.mpc.model, d.axis)
+        models["delay"], fits["delay"] = m, s
+        m.save(out_dir / f"model-{d.mpc.model}.json")
+        say(f"fitted {d.mpc.model}: q = {s['q']}, p = {s['p']}, test NMAE {s['nmae']:.4f}, "
+            f"spectral radius {s['spectral_radius']:.4f}")
+    if "LQR" in d.controllers:
+        m, s = fit_logs([log], d.lqr.model, d.axis)
+        models["physical"], fits["physical"] = m, s
+        m.save(out_dir / f"model-{d.lqr.model}.json")
+        say(f"fitted {d.lqr.model}: m_p = {s['payload_mass']:.3f} kg, l = {s['cable_length']:.3f} m, "
+            f"test NMAE {s['nmae']:.4f}")
+    for s in fits.values():
+        s.pop("search", None)
+    return models, fits
+
+
+async def run_mission(vehicle, plan: FlightPlan, out_dir: Path, *, models: dict | None = None,
+                      meta: dict | None = None, say: Callable[[str], None] = lambda m: None,
+                      progress: Callable[[Progress], None] = lambda p: None,
+                      abort: asyncio.Event | None = None) -> MissionResult:
+    """Fly ``plan`` with ``vehicle`` (entered here with ``async with``). Never raises for a
+    flight that went wrong: the result's status and reason say what happened."""
+    from companion.control.factory import ModelMissing, build_controller, swing_period_of
+    from companion.ident.signals import IdentificationError
+    from companion.logs import FlightLogWriter
+
+    out_dir = Path(out_dir)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    abort = abort or asyncio.Event()
+    result = MissionResult(plan=plan.name, out_dir=str(out_dir))
+    models = dict(models or {})
+    meta = {"ts": plan.sample_time_s, "plan": plan.as_dict(), **(meta or {})}
+    writer = None
+    try:
+        async with vehicle:
+            say(f"waiting for the autopilot on {vehicle.description}")
+            await vehicle.connect(plan.heartbeat_timeout_s)
+            st = vehicle.telemetry.state
+            say(f"connected to system {st.sysid} in {st.mode_name}, vehicle time {st.t_s:.1f} s")
+            for w in vehicle.warnings:
+                say(f"warning: {w}")
+            result.warnings = list(vehicle.warnings)
+            if plan.identification is not None and not (plan.damping is not None and models):
+                path = out_dir / "identification.csv"
+                writer = FlightLogWriter(path, {**meta, "stage": "identification"})
+                result.log = str(path)
+                result.identification = await fly_identification(vehicle, plan, writer, progress=progress,
+                                                                  report=say, abort=abort)
+                result.rows = writer.rows
+                writer.close(status="ok")
+                writer = None
+            if plan.damping is not None:
+                if not models:
+                    say("fitting the models from the identification flight")
+                    # in a worker thread: on a real link the event loop keeps reading telemetry
+                    # and sending our heartbeat meanwhile
+                    loop = asyncio.get_running_loop()
+                    models, result.fits = await loop.run_in_executor(None, fit_for_damping, plan,
+                                                                     Path(result.log), out_dir, say)
+                controllers = [build_controller(name, models, plan) for name in plan.damping.controllers]
+                await fly_damping(vehicle, plan, controllers, out_dir, meta, result.damping, progress=progress,
+                                  report=say, abort=abort, swing_period_s=swing_period_of(models))
+    except UserAbort as exc:
+        result.status, result.reason = MissionStatus.INTERRUPTED, str(exc)
+    except (SafetyAbort, VehicleError, ConnectionError, ModelMissing, IdentificationError) as exc:
+        result.status, result.reason = MissionStatus.FAILED, str(exc)
+    except Exception as exc:  # a crash anywhere (a background task's too) ends the run with its message
+        result.status, result.reason = MissionStatus.FAILED, f"{type(exc).__name__}: {exc}"
+        (out_dir / "traceback.txt").write_text("".join(traceback.format_exception(exc)))
+    finally:
+        if writer is not None:
+            result.rows = writer.rows
+            writer.close(status=result.status_text)
+    return result
+
+
+def lockstep_vehicle(plan: FlightPlan, scenario):
+    """The plant of ``scenario`` (a :class:`sim.params.Scenario`) in this process, in lockstep."""
+    from companion.vehicle import LockstepVehicle
+    from sim.plant import Plant
+
+    plant = Plant(scenario)
+    plant.warm_up()
+    return LockstepVehicle(plant, payload_vector=plan.payload_vector, sample_time_s=plan.sample_time_s)
+
+
+def run_lockstep(plan: FlightPlan, scenario, out_dir: Path, **kw) -> MissionResult:
+    """The whole mission against the plant in this process, in lockstep: deterministic for a
+    scenario and seed (tests, benchmarks, campaigns). ``kw`` as for :func:`run_mission`."""
+    meta = {"plant": "lockstep", "scenario": scenario, **kw.pop("meta", {})}
+    return asyncio.run(run_mission(lockstep_vehicle(plan, scenario), plan, out_dir, meta=meta, **kw))
+
+
+def json_clean(o):
+    """Strict JSON: non-finite floats become null (for swing settling, null means "never")."""
+    if isinstance(o, float):
+        return o if math.isfinite(o) else None
+    if isinstance(o, dict):
+        return {k: json_clean(v) for k, v in o.items()}
+    if isinstance(o, (list, tuple)):
+        return [json_clean(v) for v in o]
+    return o

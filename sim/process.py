@@ -1,0 +1,54 @@
+"""``python -m sim`` as a child process on loopback: started, its banner read, stopped by pid.
+The one helper the demo and the tests start the plant with."""
+
+from __future__ import annotations
+
+import os
+import signal
+import socket
+import subprocess
+import sys
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parent.parent
+
+
+def free_udp_port() -> int:
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+class SimProcess:
+    """``python -m sim`` bound to 127.0.0.1:<free port>, sending to ``client_port``; ``args``
+    are more command-line options (scenario, payload). Use as a context manager."""
+
+    def __init__(self, client_port: int, *args: str, speed: float = 10.0):
+        self.port = free_udp_port()
+        self.command = [sys.executable, "-m", "sim", "--speed", str(speed), "--bind", f"127.0.0.1:{self.port}",
+                        "--target", f"127.0.0.1:{client_port}", *args]
+        env = {**os.environ, "PYTHONPATH": str(ROOT) + os.pathsep + os.environ.get("PYTHONPATH", "")}
+        self.proc = subprocess.Popen(self.command, cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                                     text=True, env=env)
+        self.banner = self.proc.stdout.readline().strip()
+        if "listening on udp" not in self.banner:
+            err = self.proc.stderr.read()
+            self.proc.wait(10)
+            raise RuntimeError(f"the plant did not start: {self.banner} {err.strip()}".strip())
+
+    def stop(self) -> tuple[int, str]:
+        """SIGTERM, then SIGKILL after 10 s; returns (exit code, what it printed)."""
+        if self.proc.poll() is None:
+            self.proc.send_signal(signal.SIGTERM)
+        try:
+            out, err = self.proc.communicate(timeout=10)
+        except subprocess.TimeoutExpired:
+            self.proc.kill()
+            out, err = self.proc.communicate()
+        return self.proc.returncode, out + err
+
+    def __enter__(self) -> "SimProcess":
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.stop()

@@ -1,0 +1,68 @@
+"""The one flight loop end to end: the whole id_then_damp mission in lockstep is deterministic
+(byte-identical logs and models from two runs with the same seed), and a crash in the link
+vehicle's reader task ends a UDP flight with that exception's own message."""
+
+import asyncio
+import hashlib
+import json
+import os
+import subprocess
+import sys
+
+from companion.link import open_link
+from companion.mission import MissionStatus, run_mission
+from companion.plans import load_plan
+from companion.vehicle import LinkVehicle
+from sim.process import ROOT, SimProcess, free_udp_port
+
+LOGS = ("identification.csv", "damping-PID.csv", "damping-LQR.csv", "damping-MPC.csv")
+MODELS = ("model-dmdc.json", "model-greybox.json")
+
+
+def sha256(path) -> str:
+    return hashlib.sha256(path.read_bytes()).hexdigest()
+
+
+def test_the_whole_mission_in_lockstep_is_deterministic(tmp_path):
+    outs = [tmp_path / "a", tmp_path / "b"]
+    procs = [subprocess.Popen([sys.executable, "-m", "companion.cli", "demo", "--plant", "inprocess", "--seed", "11",
+                               "--out", str(out), "--json"], cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                              text=True, env={**os.environ, "PYTHONPATH": str(ROOT)})
+             for out in outs]  # side by side: the machine's load must not matter
+    for p in procs:
+        out, err = p.communicate(timeout=600)
+        assert p.returncode == 0, out[-3000:] + err[-3000:]
+        summary = json.loads(out.strip().splitlines()[-1])
+        assert summary["status"] == "ok" and set(summary["controllers"]) == {"PID", "LQR", "MPC"}
+    for name in LOGS:
+        assert sha256(outs[0] / name) == sha256(outs[1] / name), name
+    for name in MODELS:  # the same model; only the path of the log it names differs
+        a, b = (json.loads((o / name).read_text()) for o in outs)
+        a.pop("provenance"), b.pop("provenance")
+        assert a == b, name
+
+
+def test_a_crash_in_the_reader_task_ends_the_flight_with_its_own_message(tmp_path):
+    plan = load_plan(ROOT / "flightplans" / "id_only.toml")
+    port = free_udp_port()
+
+    async def fly():
+        link = await open_link(f"udpin://127.0.0.1:{port}")
+        vehicle = LinkVehicle(link, sample_time_s=plan.sample_time_s)
+        feed = vehicle.session.on_message
+        count = 0
+
+        def crashing(msg, now):
+            nonlocal count
+            count += 1
+            if count == 3000:  # some seconds into the flight
+                raise RuntimeError("injected reader crash")
+            return feed(msg, now)
+        vehicle.session.on_message = crashing
+        return await run_mission(vehicle, plan, tmp_path)
+
+    with SimProcess(port, speed=10.0):
+        result = asyncio.run(asyncio.wait_for(fly(), 120))
+    assert result.status is MissionStatus.FAILED
+    assert result.reason == "RuntimeError: injected reader crash", result.reason
+    assert "injected reader crash" in (tmp_path / "traceback.txt").read_text()

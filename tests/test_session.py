@@ -1,0 +1,196 @@
+"""The sans-I/O PX4 session on plain values: no sockets, no event loop, every time given."""
+
+import math
+
+import pytest
+
+from companion.px4 import M, Mode, Setpoint, custom_mode, param_to_wire
+from companion.session import CommandRefused, LinkLost, Px4Session, VehicleError
+
+_PX4 = M.MAVLink(None, 1, 1)
+_PARSER = M.MAVLink(None, 9, 9)
+
+
+def px4(msg):
+    """``msg`` as it arrives from PX4 (system 1, component 1): encoded and decoded."""
+    (decoded,) = _PARSER.parse_buffer(msg.pack(_PX4))
+    return decoded
+
+
+def heartbeat(mode: Mode = Mode.HOLD, armed: bool = False):
+    base = M.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED | (M.MAV_MODE_FLAG_SAFETY_ARMED if armed else 0)
+    return px4(M.MAVLink_heartbeat_message(M.MAV_TYPE_QUADROTOR, M.MAV_AUTOPILOT_PX4, base, mode.custom_mode, 3, 3))
+
+
+def ack(command, result):
+    return px4(M.MAVLink_command_ack_message(command, result, 0, 0, 245, M.MAV_COMP_ID_ONBOARD_COMPUTER))
+
+
+def position(t_s):
+    return px4(M.MAVLink_local_position_ned_message(int(t_s * 1000), 0, 0, -2.5, 0, 0, 0))
+
+
+def sent(session, now, kind=None):
+    out = session.poll(now)
+    return [m for m in out if kind is None or m.get_type() == kind]
+
+
+def connected(now=0.0) -> Px4Session:
+    s = Px4Session()
+    s.on_message(heartbeat(), now)
+    return s
+
+
+def test_heartbeat_is_sent_at_1_hz_and_only_once_per_period():
+    s = connected()
+    assert len(sent(s, 0.0, "HEARTBEAT")) == 1
+    assert sent(s, 0.5, "HEARTBEAT") == []
+    assert len(sent(s, 1.0, "HEARTBEAT")) == 1
+
+
+def test_command_retries_carry_the_confirmation_count_then_give_up():
+    s = connected()
+    op = s.command(M.MAV_CMD_NAV_LAND, now=0.0, what="land")
+    (first,) = sent(s, 0.0, "COMMAND_LONG")
+    assert first.confirmation == 0
+    assert sent(s, 0.3, "COMMAND_LONG") == []
+    assert [m.confirmation for m in sent(s, 0.5, "COMMAND_LONG")] == [1]
+    sent(s, 1.0), sent(s, 1.5)
+    assert not op.done
+    sent(s, 2.0)
+    assert op.done
+    with pytest.raises(CommandRefused, match="land: no answer .no COMMAND_ACK after 4 tries"):
+        op.result()
+
+
+def test_accepted_command_completes_and_a_refusal_carries_the_statustext():
+    s = connected()
+    op = s.command(M.MAV_CMD_NAV_LAND, now=0.0, what="land")
+    s.on_message(ack(M.MAV_CMD_NAV_LAND, M.MAV_RESULT_ACCEPTED), 0.1)
+    assert op.done and op.result() == M.MAV_RESULT_ACCEPTED
+    op = s.command(M.MAV_CMD_COMPONENT_ARM_DISARM, 1, now=1.0, what="arm")
+    s.on_message(px4(M.MAVLink_statustext_message(4, b"Arming denied: heading estimate not stable")), 1.05)
+    s.on_message(ack(M.MAV_CMD_COMPONENT_ARM_DISARM, M.MAV_RESULT_TEMPORARILY_REJECTED), 1.1)
+    with pytest.raises(CommandRefused, match="arm: MAV_RESULT_TEMPORARILY_REJECTED .Arming denied") as exc:
+        op.result()
+    assert exc.value.result == M.MAV_RESULT_TEMPORARILY_REJECTED
+
+
+def test_duplicate_acks_of_a_retried_command_are_harmless():
+    s = connected()
+    op = s.command(M.MAV_CMD_NAV_TAKEOFF, now=0.0)
+    sent(s, 0.6)  # one retry went out; both copies get an answer
+    s.on_message(ack(M.MAV_CMD_NAV_TAKEOFF, M.MAV_RESULT_ACCEPTED), 0.7)
+    s.on_message(ack(M.MAV_CMD_NAV_TAKEOFF, M.MAV_RESULT_ACCEPTED), 0.71)
+    assert op.result() == M.MAV_RESULT_ACCEPTED
+    assert sent(s, 5.0, "COMMAND_LONG") == []
+
+
+def test_a_mode_change_waits_for_the_heartbeat_not_the_ack():
+    s = connected()
+    op = s.set_mode(Mode.OFFBOARD, now=1.0)
+    s.on_message(ack(M.MAV_CMD_DO_SET_MODE, M.MAV_RESULT_ACCEPTED), 1.1)
+    assert not op.done  # ACCEPTED alone is not trusted
+    s.on_message(heartbeat(Mode.OFFBOARD), 1.2)
+    assert op.done and op.result() is Mode.OFFBOARD
+
+
+def test_the_double_ack_early_accepted_then_denied_is_a_refusal():
+    s = connected()
+    op = s.set_mode(Mode.OFFBOARD, now=1.0)
+    s.on_message(ack(M.MAV_CMD_DO_SET_MODE, M.MAV_RESULT_ACCEPTED), 1.1)
+    s.on_message(ack(M.MAV_CMD_DO_SET_MODE, M.MAV_RESULT_DENIED), 1.15)
+    s.on_message(heartbeat(Mode.HOLD), 1.2)
+    with pytest.raises(CommandRefused, match="switch to OFFBOARD: MAV_RESULT_DENIED"):
+        op.result()
+
+
+def test_current_mode_confirms_too_but_an_old_heartbeat_does_not():
+    s = connected()
+    s.on_message(heartbeat(Mode.LAND), 0.5)
+    op = s.set_mode(Mode.LAND, now=1.0)
+    s.on_message(ack(M.MAV_CMD_DO_SET_MODE, M.MAV_RESULT_ACCEPTED), 1.1)
+    assert not op.done  # the mode matches, but nothing has reported it since the request
+    s.on_message(px4(M.MAVLink_current_mode_message(0, custom_mode(4, 6), custom_mode(4, 6))), 1.2)
+    assert op.result() is Mode.LAND
+
+
+def test_parameters_are_read_then_set_with_their_type_and_retried():
+    s = connected()
+    op = s.get_param("COM_OBL_RC_ACT", now=0.0, retry_s=1.0, attempts=2)
+    (req,) = sent(s, 0.0, "PARAM_REQUEST_READ")
+    assert req.param_id == "COM_OBL_RC_ACT"
+    assert len(sent(s, 1.0, "PARAM_REQUEST_READ")) == 1  # retried
+    raw, ptype = param_to_wire(0, True)
+    s.on_message(px4(M.MAVLink_param_value_message(b"COM_OBL_RC_ACT", raw, ptype, 1, 0)), 1.2)
+    assert op.result() == 0
+    op = s.set_param("COM_OBL_RC_ACT", 5, now=2.0)
+    (ps,) = sent(s, 2.0, "PARAM_SET")
+    assert ps.param_type == M.MAV_PARAM_TYPE_INT32
+    raw5, _ = param_to_wire(5, True)
+    s.on_message(px4(M.MAVLink_param_value_message(b"COM_OBL_RC_ACT", raw5, ptype, 1, 0)), 2.1)
+    assert op.result() == 5
+    op = s.set_param("COM_OBL_RC_ACT", 7, now=3.0)  # the autopilot keeps its value
+    s.on_message(px4(M.MAVLink_param_value_message(b"COM_OBL_RC_ACT", raw5, ptype, 1, 0)), 3.1)
+    with pytest.raises(VehicleError, match="autopilot kept 5 instead of 7"):
+        op.result()
+    with pytest.raises(VehicleError, match="type is unknown"):
+        s.set_param("MPC_XY_P", 1.0, now=4.0)
+    op = s.get_param("NOPE", now=5.0, retry_s=1.0, attempts=2)
+    sent(s, 6.0), sent(s, 7.0)
+    with pytest.raises(VehicleError, match="NOPE: no PARAM_VALUE after 2"):
+        op.result()
+
+
+def test_prestream_and_keep_alive_in_vehicle_time():
+    s = connected()
+    s.on_message(position(10.0), 0.0)
+    s.start_stream(Setpoint.velocity_ne(0.0, 0.0, -2.5, 0.0))
+    assert len(sent(s, 0.0, "SET_POSITION_TARGET_LOCAL_NED")) == 1
+    t = 10.0
+    while t < 11.05:  # LOCAL_POSITION_NED every 15 ms: the session resends once per Ts (30 ms)
+        t = round(t + 0.015, 3)
+        s.on_message(position(t), 0.0)
+    resent = sent(s, 0.0, "SET_POSITION_TARGET_LOCAL_NED")
+    assert 34 <= len(resent) <= 36 and s.prestream_ok()
+    assert all(m.type_mask == 2531 for m in resent)
+    s.stop_stream()
+    s.on_message(position(t + 0.5), 0.0)
+    assert sent(s, 0.0, "SET_POSITION_TARGET_LOCAL_NED") == [] and not s.prestream_ok()
+
+
+def test_a_non_finite_setpoint_is_never_sent():
+    s = connected()
+    s.on_message(position(1.0), 0.0)
+    with pytest.raises(VehicleError, match="non-finite setpoint"):
+        s.send_setpoint(Setpoint.acceleration_ne(math.nan, 0.0, -2.5, 0.0))
+    with pytest.raises(VehicleError, match="non-finite setpoint"):
+        s.send_setpoint(Setpoint.velocity_ne(0.0, math.inf, -2.5, 0.0))
+    assert sent(s, 0.0, "SET_POSITION_TARGET_LOCAL_NED") == []
+
+
+def test_the_watchdog_stops_the_stream_asks_for_hold_and_fails_pending_operations():
+    s = connected()
+    s.description = "udpin://127.0.0.1:1"
+    s.on_message(position(1.0), 10.0)
+    s.start_stream(Setpoint.velocity_ne(0.0, 0.0, -2.5, 0.0))
+    op = s.command(M.MAV_CMD_NAV_LAND, now=10.0)
+    sent(s, 10.4)
+    assert s.lost is None
+    out = sent(s, 10.6)
+    assert s.lost == "no LOCAL_POSITION_NED for 0.60 s on udpin://127.0.0.1:1"
+    hold = [m for m in out if m.get_type() == "COMMAND_LONG" and m.command == M.MAV_CMD_DO_SET_MODE]
+    assert hold and (hold[0].param2, hold[0].param3) == Mode.HOLD.value
+    with pytest.raises(LinkLost):
+        op.result()
+    s.on_message(position(1.1), 10.7)
+    assert sent(s, 10.7, "SET_POSITION_TARGET_LOCAL_NED") == []  # commanding stopped
+    with pytest.raises(LinkLost, match="link lost: no LOCAL_POSITION_NED"):
+        s.command(M.MAV_CMD_NAV_LAND, now=11.0)
+
+
+def test_messages_from_other_systems_are_ignored_after_the_first_heartbeat():
+    s = connected()
+    other = M.MAVLink(None, 2, 1)
+    (msg,) = _PARSER.parse_buffer(M.MAVLink_local_position_ned_message(5000, 9, 9, 9, 0, 0, 0).pack(other))
+    assert s.on_message(msg, 0.0) == "OTHER_SYSTEM" and s.state.n_positions == 0
