@@ -123,7 +123,8 @@ async def run_mission(vehicle, plan: FlightPlan, out_dir: Path, *, models: dict 
             for w in vehicle.warnings:
                 say(f"warning: {w}")
             result.warnings = list(vehicle.warnings)
-            if plan.identification is not None and not (plan.damping is not None and models):
+            needs_models = plan.damping is not None and any(c != "PID" for c in plan.damping.controllers)
+            if plan.identification is not None and not (needs_models and models):
                 path = out_dir / "identification.csv"
                 writer = FlightLogWriter(path, {**meta, "stage": "identification"})
                 result.log = str(path)
@@ -133,7 +134,10 @@ async def run_mission(vehicle, plan: FlightPlan, out_dir: Path, *, models: dict 
                 writer.close(status="ok")
                 writer = None
             if plan.damping is not None:
-                if not models:
+                if needs_models and not models:
+                    if result.log is None:
+                        raise ModelMissing("the damping controllers need models: fly an identification first "
+                                           "or give fitted models")
                     say("fitting the models from the identification flight")
                     # in a worker thread: on a real link the event loop keeps reading telemetry
                     # and sending our heartbeat meanwhile

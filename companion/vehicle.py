@@ -403,6 +403,7 @@ class LockstepVehicle(SessionVehicle):
 
     description = "lockstep plant"
     YIELD_EVERY_S = 0.1  # vehicle time between yields to the event loop (signals, other tasks)
+    POLL_TICKS = 5  # plant ticks (2 ms) between polls of the session's timers: 10 ms
 
     def __init__(self, plant, **kw):
         from sim.px4_protocol import Px4Protocol
@@ -442,7 +443,10 @@ class LockstepVehicle(SessionVehicle):
         plant.step()
         if proto.pending():
             self._deliver(proto.poll())
-        self._flush()
+        # what the messages just delivered asked for (the keep-alive setpoint) goes at once; the
+        # session's own timers (heartbeat, retries, watchdog) are polled every POLL_TICKS
+        if self.session.has_output() or plant.tick % self.POLL_TICKS == 0:
+            self._flush()
 
     async def _wait_until(self, predicate, timeout_s: float, what: str, allow_lost: bool = False):
         """Advance the plant until ``predicate()`` holds or ``timeout_s`` of vehicle time passed."""

@@ -10,6 +10,8 @@ import enum
 import math
 from dataclasses import dataclass, field
 
+from tomlschema import spec
+
 GRAVITY_MPS2 = 9.80665  # standard gravity (PX4's CONSTANTS_ONE_G)
 
 
@@ -25,14 +27,14 @@ class PayloadKind(enum.IntEnum):
 class VehicleParams:
     """Quadrotor airframe (X configuration, PX4 motor numbering)."""
 
-    mass_kg: float = 0.796
-    inertia_kgm2: tuple[float, float, float] = (9.305e-4, 1.326e-3, 1.95e-3)  # diag, FRD
-    arm_length_m: float = 0.11  # centre to each motor
-    motor_time_constant_s: float = 0.015  # first-order thrust lag
-    max_thrust_per_motor_n: float = 6.85
-    yaw_moment_per_thrust_m: float = 0.016  # reaction torque (N m) per N of rotor thrust
-    drag_area_m2: tuple[float, float, float] = (0.8 * 0.12, 0.8 * 0.12, 0.8 * 0.32)  # C_D*A, FRD
-    air_density_kgpm3: float = 1.225
+    mass_kg: float = spec(0.796, gt=0.0)
+    inertia_kgm2: tuple[float, float, float] = spec((9.305e-4, 1.326e-3, 1.95e-3), gt=0.0)  # diag, FRD
+    arm_length_m: float = spec(0.11, gt=0.0)  # centre to each motor
+    motor_time_constant_s: float = spec(0.015, gt=0.0)  # first-order thrust lag
+    max_thrust_per_motor_n: float = spec(6.85, gt=0.0)
+    yaw_moment_per_thrust_m: float = spec(0.016, gt=0.0)  # reaction torque (N m) per N of rotor thrust
+    drag_area_m2: tuple[float, float, float] = spec((0.8 * 0.12, 0.8 * 0.12, 0.8 * 0.32), ge=0.0)  # C_D*A, FRD
+    air_density_kgpm3: float = spec(1.225, gt=0.0)
 
 
 @dataclass(frozen=True)
@@ -41,13 +43,13 @@ class PayloadParams:
     and link 2 (mass2_kg, length2_m) hangs from the first mass."""
 
     kind: PayloadKind = PayloadKind.SINGLE
-    mass_kg: float = 0.2
-    cable_length_m: float = 1.0
-    cable_damping_nms: float = 0.001  # torque per cable angular rate, N m s/rad
-    drag_area_m2: float = 0.01  # C_D*A of each payload mass
-    mass2_kg: float = 0.1
-    length2_m: float = 0.6
-    damping2_nms: float = 0.001
+    mass_kg: float = spec(0.2, gt=0.0)
+    cable_length_m: float = spec(1.0, gt=0.0)
+    cable_damping_nms: float = spec(0.001, ge=0.0)  # torque per cable angular rate, N m s/rad
+    drag_area_m2: float = spec(0.01, ge=0.0)  # C_D*A of each payload mass
+    mass2_kg: float = spec(0.1, gt=0.0)
+    length2_m: float = spec(0.6, gt=0.0)
+    damping2_nms: float = spec(0.001, ge=0.0)
 
     @property
     def total_mass_kg(self) -> float:
@@ -62,7 +64,7 @@ class PayloadParams:
 class WindStep:
     """At vehicle time t_s the mean wind becomes velocity_mps (NED, air velocity over ground)."""
 
-    t_s: float
+    t_s: float = spec(ge=0.0)
     velocity_mps: tuple[float, float, float]
 
 
@@ -72,8 +74,8 @@ class WindParams:
 
     constant_mps: tuple[float, float, float] = (0.0, 0.0, 0.0)
     steps: tuple[WindStep, ...] = ()
-    turbulence_mps: float = 0.0  # RMS of the turbulent component, each axis
-    turbulence_length_m: float = 50.0  # correlation length; time constant = L / max(|mean|, 1 m/s)
+    turbulence_mps: float = spec(0.0, ge=0.0)  # RMS of the turbulent component, each axis
+    turbulence_length_m: float = spec(50.0, gt=0.0)  # correlation length; time constant = L / max(|mean|, 1 m/s)
 
 
 @dataclass(frozen=True)
@@ -81,12 +83,12 @@ class NoiseParams:
     """White Gaussian noise (1 sigma) on the estimates the autopilot uses and streams."""
 
     enabled: bool = True
-    position_m: float = 0.02
-    velocity_mps: float = 0.02
-    attitude_rad: float = math.radians(0.2)
-    gyro_radps: float = 0.003
-    accel_mps2: float = 0.05
-    payload_angle_rad: float = math.radians(0.2)
+    position_m: float = spec(0.02, ge=0.0)
+    velocity_mps: float = spec(0.02, ge=0.0)
+    attitude_rad: float = spec(math.radians(0.2), ge=0.0)
+    gyro_radps: float = spec(0.003, ge=0.0)
+    accel_mps2: float = spec(0.05, ge=0.0)
+    payload_angle_rad: float = spec(math.radians(0.2), ge=0.0)
     payload_angle_bias_rad: tuple[float, float] = (0.0, 0.0)  # constant sensor bias (N, E)
 
 
@@ -119,6 +121,6 @@ class Scenario:
     initial: InitialState = field(default_factory=InitialState)
     home: HomeParams = field(default_factory=HomeParams)
     px4: tuple[tuple[str, float], ...] = ()
-    seed: int = 0
-    physics_rate_hz: int = 1000
+    seed: int = spec(0, ge=0)
+    physics_rate_hz: int = spec(1000, ge=500)
     name: str = "default"

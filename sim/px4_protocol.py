@@ -116,6 +116,7 @@ class Px4Protocol:
         self.stats: Counter[str] = Counter()
         now = plant.time_us
         self._streams = {mid: _Stream(int(round(1e6 / hz)), now) for mid, hz in DEFAULT_RATES_HZ.items()}
+        self._next_due_us = now  # earliest next_us of the enabled streams, kept up to date
         self._events_seen = plant.autopilot.events_total
         self._mode_seen = plant.autopilot.nav_state
         self._param_names = list(px4_params.PARAMS)
@@ -267,6 +268,7 @@ class Px4Protocol:
         else:
             s.interval_us = max(int(interval_us), 1000)  # PX4 caps streams at the loop rate
         s.next_us = self.plant.time_us
+        self._next_due_us = self._earliest_due()
         return Result.ACCEPTED
 
     # ------------------------------------------------------------------ setpoints
@@ -371,15 +373,19 @@ class Px4Protocol:
                 s.next_us += s.interval_us
                 if s.next_us <= now:  # fell behind (e.g. rate raised): don't burst
                     s.next_us = now + s.interval_us
+        self._next_due_us = self._earliest_due()
         return out
 
     def pending(self) -> bool:
         """True when :meth:`poll` has something to send at the current vehicle time."""
         ap = self.plant.autopilot
-        return (self.plant.time_us >= self.next_due_us() or ap.events_total != self._events_seen
+        return (self.plant.time_us >= self._next_due_us or ap.events_total != self._events_seen
                 or ap.nav_state != self._mode_seen)
 
     def next_due_us(self) -> int:
+        return self._next_due_us
+
+    def _earliest_due(self) -> int:
         return min((s.next_us for s in self._streams.values() if s.interval_us), default=self.plant.time_us + 1_000_000)
 
     def stream_interval_us(self, msg_id: int) -> int:

@@ -91,7 +91,7 @@ DAMPING_BAD = [
     ({"steps": [[4.0, 5.0]]}, "damping.steps[0]: 4.00 m/s is above safety.max_horizontal_speed_mps"),
     ({"steps": [[1.0, 20.0]]}, "the 3 controllers' steps fly 60.0 m from the start"),
     ({"steps": [[1.0, 5.0]], "mpc": {"Nc": 200}}, "damping.mpc.Nc: the control horizon (200) cannot exceed"),
-    ({"steps": [[1.0, 5.0]], "lqr": {"Q": [1, 2]}}, "damping.lqr.Q: must be 4 weights"),
+    ({"steps": [[1.0, 5.0]], "lqr": {"Q": [1, 2]}}, "damping.lqr.Q: must have 4 entries, got 2"),
     ({"steps": [[1.0, 5.0]], "lqr": {"R": 0}}, "damping.lqr.R: must be > 0"),
     ({"steps": [[1.0, 5.0]], "mpc": {"model": "neural"}}, "damping.mpc.model: must be 'dmdc' or 'havok'"),
     ({"steps": [[1.0, 5.0]], "mpc": {"horizon": 3}}, "damping.mpc.horizon: unknown key"),

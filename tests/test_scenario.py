@@ -73,8 +73,13 @@ def test_bad_scenarios_are_refused_naming_the_key(data, message):
 def test_bad_file_names_the_file_and_key(tmp_path):
     f = tmp_path / "bad.toml"
     f.write_text("[payload]\nmass_kg = -1\n")
-    with pytest.raises(ScenarioError, match=r"bad.toml: payload.mass_kg: must be > 0"):
+    with pytest.raises(ScenarioError, match=r"bad.toml:2: payload.mass_kg: must be > 0, got -1"):
+        load_scenario(f)  # the shared loader names the line, as plans do
+    f.write_bytes(b"\x89PNG\r\n\x1a\n\x00\xff\xfe")
+    with pytest.raises(ScenarioError, match=r"bad.toml: not a text file"):
         load_scenario(f)
+    with pytest.raises(ScenarioError, match=r"is a directory"):
+        load_scenario(tmp_path)
     f.write_text("[payload\n")
     with pytest.raises(ScenarioError, match="not valid TOML"):
         load_scenario(f)

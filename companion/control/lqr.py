@@ -2,7 +2,7 @@
 
 State x = [integral of (v_sp - v), v, theta, theta_dot], input F (N) on the vehicle;
 u = K (x_sp - x) with x_sp = [0, v_sp, 0, 0]; the setpoint sent is a = F / (k (m_Q + m_p_hat)).
-Defaults Q = diag(0.1, 10, 0, 100), R = 13.
+Defaults (:mod:`companion.control.defaults`) Q = diag(0.1, 10, 0, 100), R = 13.
 """
 
 from __future__ import annotations
@@ -12,10 +12,10 @@ import math
 import numpy as np
 from scipy.linalg import solve_continuous_are
 
+from companion.control import defaults
 from companion.ident.physical import PendulumParams, continuous_matrices
 
-DEFAULT_Q = (0.1, 10.0, 0.0, 100.0)
-DEFAULT_R = 13.0
+DEFAULT_Q, DEFAULT_R = defaults.LQR_Q, defaults.LQR_R
 
 
 def lqr(A: np.ndarray, B: np.ndarray, Q: np.ndarray, R: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:

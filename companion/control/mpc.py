@@ -24,20 +24,21 @@ import numpy as np
 import osqp
 from scipy import sparse
 
+from companion.control import defaults
 from companion.control.estimator import SteadyKalman
 from companion.ident.model import LinearModel
 
 
 @dataclass(frozen=True)
 class MPCSettings:
-    """Defaults: the seed's Table 5.2."""
+    """Defaults: the seed's Table 5.2 (:mod:`companion.control.defaults`)."""
 
-    Np: int = 166
-    Nc: int = 116
-    w_y: tuple[float, float, float] = (2.0, 0.0, 10.0)  # on [v, theta, theta_dot]
-    w_u: float = 0.1
-    w_du: float = 10.0
-    b_ud: float = 0.1
+    Np: int = defaults.MPC_NP
+    Nc: int = defaults.MPC_NC
+    w_y: tuple[float, float, float] = defaults.MPC_W_Y  # on [v, theta, theta_dot]
+    w_u: float = defaults.MPC_W_U
+    w_du: float = defaults.MPC_W_DU
+    b_ud: float = defaults.MPC_B_UD
     a_max_mps2: float = math.inf  # input bound (absolute setpoint); inf = unconstrained
     slew_mps3: float = math.inf  # bound on the setpoint's rate of change
     osqp_max_iter: int = 4000  # the QP's budget, in iterations (never in seconds: deterministic)

@@ -1,0 +1,13 @@
+"""The controllers' default settings, stated once (plans, the controllers and the docs read
+them here). LQR: seed section 5.3; MPC: seed Table 5.2; the slew bound is ours."""
+
+LQR_Q = (0.1, 10.0, 0.0, 100.0)  # on [integral of the velocity error, v, theta, theta_dot]
+LQR_R = 13.0
+
+MPC_NP = 166  # prediction horizon (ticks)
+MPC_NC = 116  # control horizon (ticks)
+MPC_W_Y = (2.0, 0.0, 10.0)  # on [v, theta, theta_dot]
+MPC_W_U = 0.1
+MPC_W_DU = 10.0
+MPC_B_UD = 0.1  # gain of the input disturbance on the v row
+MPC_SLEW_MPS3 = 20.0  # bound on the acceleration setpoint's rate of change when constrained
