@@ -24,6 +24,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
 from companion.control.lqr import AxisLQR  # noqa: E402
 from companion.control.mpc import AxisMPC, MPCSettings  # noqa: E402
+from companion.ident.model import ModelKind  # noqa: E402
 from companion.ident.physical import params_from_model  # noqa: E402
 from companion.ident.pipeline import fit_logs  # noqa: E402
 from companion.logs import read_log  # noqa: E402
@@ -40,7 +41,7 @@ def recorded_loop(sc: Scenario, dmdc) -> dict[str, np.ndarray]:
     plan = plan_from_mapping({"name": "control_step", "safety": {"geofence_radius_m": 60.0},
                               "damping": {"controllers": ["MPC"], "steps": STEPS, "settle_s": 3.0}})
     with tempfile.TemporaryDirectory() as out:
-        result = run_lockstep(plan, sc, Path(out), models={"delay": dmdc})
+        result = run_lockstep(plan, sc, Path(out), models={ModelKind.DELAY: dmdc})
         if result.status.value != "ok":
             raise SystemExit(f"the recorded flight failed: {result.status_text}")
         log = read_log(result.damping[0].log)

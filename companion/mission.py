@@ -74,6 +74,7 @@ class MissionResult:
 def fit_for_damping(plan: FlightPlan, id_log_path: Path, out_dir: Path, say) -> tuple[dict, dict]:
     """Fit the models the plan's controllers need from the identification log; returns
     (models by kind, fit summaries by kind)."""
+    from companion.ident.model import ModelKind
     from companion.ident.pipeline import fit_logs
     from companion.logs import read_log
 
@@ -82,13 +83,13 @@ def fit_for_damping(plan: FlightPlan, id_log_path: Path, out_dir: Path, say) -> 
     models, fits = {}, {}
     if "MPC" in d.controllers:
         m, s = fit_logs([log], d.mpc.model, d.axis)
-        models["delay"], fits["delay"] = m, s
+        models[ModelKind.DELAY], fits["delay"] = m, s
         m.save(out_dir / f"model-{d.mpc.model}.json")
         say(f"fitted {d.mpc.model}: q = {s['q']}, p = {s['p']}, test NMAE {s['nmae']:.4f}, "
             f"spectral radius {s['spectral_radius']:.4f}")
     if "LQR" in d.controllers:
         m, s = fit_logs([log], d.lqr.model, d.axis)
-        models["physical"], fits["physical"] = m, s
+        models[ModelKind.PHYSICAL], fits["physical"] = m, s
         m.save(out_dir / f"model-{d.lqr.model}.json")
         say(f"fitted {d.lqr.model}: m_p = {s['payload_mass']:.3f} kg, l = {s['cable_length']:.3f} m, "
             f"test NMAE {s['nmae']:.4f}")

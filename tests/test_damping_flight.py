@@ -7,6 +7,7 @@ import math
 import numpy as np
 import pytest
 
+from companion.ident.model import ModelKind
 from companion.ident.pipeline import fit_logs
 from companion.logs import read_log
 from companion.mission import run_lockstep
@@ -31,7 +32,7 @@ def models():
     log = id_flight(MP, L)
     dm, _ = fit_logs([log], "dmdc")
     gm, _ = fit_logs([log], "greybox")
-    return {"delay": dm, "physical": gm}
+    return {ModelKind.DELAY: dm, ModelKind.PHYSICAL: gm}
 
 
 def fly(tmp_path, models, controllers, dwell, scenario=None):

@@ -10,7 +10,7 @@ from companion.control.base import TwoAxis
 from companion.control.lqr import AxisLQR
 from companion.control.pid import AutopilotPID
 from companion.control.mpc import AxisMPC, MPCSettings
-from companion.ident.model import LinearModel
+from companion.ident.model import LinearModel, ModelKind
 from companion.ident.physical import params_from_model
 from companion.plans import FlightPlan
 
@@ -23,7 +23,7 @@ def build_controller(name: str, models: dict[str, LinearModel], plan: FlightPlan
     """PID -> the autopilot's own velocity PID (velocity setpoints); LQR, MPC -> TwoAxis
     acceleration controllers.
 
-    ``models`` maps "physical" and "delay" to fitted models. Both axes use the model of the
+    ``models`` maps ModelKind.PHYSICAL and DELAY to fitted models. Both axes use the model of the
     identified axis (the vehicle is symmetric); the other axis hovers at zero trims."""
     d = plan.damping
     ts = plan.sample_time_s
@@ -31,7 +31,7 @@ def build_controller(name: str, models: dict[str, LinearModel], plan: FlightPlan
     if name == "PID":
         return AutopilotPID()
     if name == "LQR":
-        m = models.get("physical")
+        m = models.get(ModelKind.PHYSICAL)
         if m is None:
             raise ModelMissing("the LQR needs a white- or grey-box model (fit --method greybox)")
         p = params_from_model(m)
@@ -39,7 +39,7 @@ def build_controller(name: str, models: dict[str, LinearModel], plan: FlightPlan
         return TwoAxis("LQR", AxisLQR(p, ts, d.lqr.Q, d.lqr.R, theta_trim=bias), AxisLQR(p, ts, d.lqr.Q, d.lqr.R),
                        max_acc_mps2=amax)
     if name == "MPC":
-        m = models.get("delay")
+        m = models.get(ModelKind.DELAY)
         if m is None:
             raise ModelMissing("the MPC needs a DMDc or HAVOK model (fit --method dmdc)")
         if abs(m.ts - ts) > 1e-9:
@@ -55,7 +55,7 @@ def build_controller(name: str, models: dict[str, LinearModel], plan: FlightPlan
 
 def swing_period_of(models: dict[str, LinearModel]) -> float | None:
     """Free swing period (s) from the physical model, if there is one."""
-    m = models.get("physical")
+    m = models.get(ModelKind.PHYSICAL)
     if m is None:
         return None
     return 1.0 / params_from_model(m).swing_frequency_hz

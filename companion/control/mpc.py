@@ -17,6 +17,7 @@ is sent (counted). Nothing is decided on wall time, so a run is the same on any 
 
 from __future__ import annotations
 
+import enum
 import math
 from dataclasses import dataclass
 
@@ -26,7 +27,7 @@ from scipy import sparse
 
 from companion.control import defaults
 from companion.control.estimator import SteadyKalman
-from companion.ident.model import LinearModel
+from companion.ident.model import LinearModel, ModelKind
 
 
 @dataclass(frozen=True)
@@ -115,7 +116,13 @@ def condensed(Aa, Ba, Cc, Np: int, Nc: int):
 
 OSQP_SETTINGS = {"rho": 0.3, "adaptive_rho": False, "eps_abs": 1e-4, "eps_rel": 1e-4, "check_termination": 5,
                  "time_limit": 1e10}  # no wall-clock limit (OSQP's default): the budget is max_iter
-QP_CODES = {"unconstrained": 0, "inactive": 1, "osqp": 2, "fallback": 3}  # logged as numbers
+class QPStatus(enum.IntEnum):
+    """How the last move was found (logged as its number in the ``qp`` column)."""
+
+    UNCONSTRAINED = 0  # no bounds: the precomputed gain
+    INACTIVE = 1  # bounds set, none active: the unconstrained optimum is the QP's solution
+    OSQP = 2  # OSQP solved the QP
+    FALLBACK = 3  # OSQP did not solve within osqp_max_iter: the clipped unconstrained move
 
 
 class AxisMPC:
@@ -124,7 +131,7 @@ class AxisMPC:
 
     def __init__(self, model: LinearModel, settings: MPCSettings = MPCSettings(),
                  u_trim: float | None = None, y_trim: np.ndarray | None = None):
-        if model.kind != "delay":
+        if model.kind is not ModelKind.DELAY:
             raise ValueError(f"the MPC needs a delay model (dmdc or havok), got {model.method}")
         s = self.settings = settings
         self.model = model
@@ -236,7 +243,8 @@ class AxisMPC:
         # the last input_delay_steps + 1 moves sent, oldest first: [0] acted over the last interval
         self._applied = [0.0] * (self.settings.input_delay_steps + 1)
         self.a = self.u_trim
-        self.last_status = "unconstrained"
+        self.last_status = QPStatus.UNCONSTRAINED
+        self.last_solver_status = ""  # OSQP's own status text of the last fallback
         self._U_prev = None
 
     def linear_term(self, X: np.ndarray, r: float, u_t: float, u_prev: float) -> np.ndarray:
@@ -253,7 +261,7 @@ class AxisMPC:
         u_t = self.m_r * r + self.m_d * d_hat
         if self._qp is None:
             u0 = self.gain_r * r + self.gain_x @ X + self.gain_t * u_t + self.gain_p * self.u_prev
-            self.last_status = "unconstrained"
+            self.last_status = QPStatus.UNCONSTRAINED
         else:
             u0 = self._constrained_move(X, r, u_t)
         self.u_prev = u0
@@ -274,19 +282,20 @@ class AxisMPC:
         dus = np.diff(np.concatenate([[self.u_prev], U]))
         if np.all(np.abs(a_seq) <= amax + 1e-9) and np.all(np.abs(dus) <= du + 1e-9):
             self._U_prev = U  # the unconstrained optimum is feasible: it is the QP's solution
-            self.last_status = "inactive"
+            self.last_status = QPStatus.INACTIVE
             return u0
         sol, status = self.solve_qp(f, self.u_prev)
         if sol is None:  # not solved within osqp_max_iter (or infeasible): the clipped move
             self.fallbacks += 1
-            self.last_status = f"fallback ({status})"
+            self.last_status = QPStatus.FALLBACK
+            self.last_solver_status = status
             lo = max(-amax - self.u_trim, self.u_prev - du)
             hi = min(amax - self.u_trim, self.u_prev + du)
             return float(min(max(u0, lo), hi))
-        self.last_status = "osqp"
+        self.last_status = QPStatus.OSQP
         return float(sol[0])
 
     def state(self) -> dict:
         X = self.kalman.x
         return {"d_hat": float(X[-2]), "theta_bias": float(X[-1]), "a": self.a,
-                "qp": QP_CODES.get(self.last_status.split(" ")[0], 3), "fallbacks": self.fallbacks}
+                "qp": int(self.last_status), "fallbacks": self.fallbacks}

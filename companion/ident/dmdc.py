@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from companion.ident.model import LinearModel
+from companion.ident.model import LinearModel, ModelKind
 from companion.ident.signals import IdentificationError, Segment
 
 
@@ -90,5 +90,5 @@ class DMDc:
         params = {"q": self.n_delays, "p": self.rank if self.rank is not None else len(self.singular_values_),
                   "input_delay": self.input_delay}
         params.update(kw.pop("params", {}))
-        return LinearModel(self.A_, self.B_, self.C_, ts, kind="delay", method=self.method,
+        return LinearModel(self.A_, self.B_, self.C_, ts, kind=ModelKind.DELAY, method=self.method,
                            n_delays=self.n_delays, params=params, **kw)

@@ -11,7 +11,7 @@ from __future__ import annotations
 import numpy as np
 
 from companion.ident.dmdc import companion_form, delay_regressors
-from companion.ident.model import LinearModel
+from companion.ident.model import LinearModel, ModelKind
 from companion.ident.signals import IdentificationError, Segment
 
 
@@ -81,5 +81,5 @@ class HAVOK:
         params = {"q": self.n_delays, "p": self.rank if self.rank is not None else len(self.singular_values_),
                   "stabilised_eigenvalues": self.n_stabilised_}
         params.update(kw.pop("params", {}))
-        return LinearModel(self.A_, self.B_, self.C_, ts, kind="delay", method=self.method,
+        return LinearModel(self.A_, self.B_, self.C_, ts, kind=ModelKind.DELAY, method=self.method,
                            n_delays=self.n_delays, params=params, **kw)

@@ -9,6 +9,7 @@ input lag a_f; white and grey box).
 
 from __future__ import annotations
 
+import enum
 import json
 import math
 from dataclasses import dataclass, field
@@ -25,13 +26,20 @@ class ModelFileError(ValueError):
     """A model file cannot be used; the message says why."""
 
 
+class ModelKind(str, enum.Enum):
+    """What a model's state is (see the module docstring); the value is what model files hold."""
+
+    DELAY = "delay"
+    PHYSICAL = "physical"
+
+
 @dataclass
 class LinearModel:
     A: np.ndarray
     B: np.ndarray
     C: np.ndarray
     ts: float
-    kind: str  # "delay" or "physical"
+    kind: ModelKind
     method: str
     axis: str = "N"
     n_delays: int = 1
@@ -60,12 +68,12 @@ class LinearModel:
     @property
     def history_needed(self) -> int:
         """Samples of past y (and u) needed to build the state."""
-        return self.n_delays if self.kind == "delay" else 2
+        return self.n_delays if self.kind is ModelKind.DELAY else 2
 
     def state_from_history(self, y_hist: np.ndarray, u_hist: np.ndarray) -> np.ndarray:
         """State at the newest sample from past deviations y_hist (h, ny) and u_hist (h, nu),
         oldest first, h = history_needed."""
-        if self.kind == "delay":
+        if self.kind is ModelKind.DELAY:
             return y_hist[::-1][: self.n_delays].reshape(-1)
         v, th = y_hist[-1]
         th_dot = (y_hist[-1, 1] - y_hist[-2, 1]) / self.ts
@@ -86,7 +94,7 @@ class LinearModel:
 
     # ------------------------------------------------------------------ files
     def to_dict(self) -> dict[str, Any]:
-        return {"format": MODEL_FORMAT, "version": MODEL_VERSION, "method": self.method, "kind": self.kind,
+        return {"format": MODEL_FORMAT, "version": MODEL_VERSION, "method": self.method, "kind": self.kind.value,
                 "axis": self.axis, "ts": self.ts, "n_delays": self.n_delays,
                 "output_names": list(self.output_names), "input_names": list(self.input_names),
                 "A": self.A.tolist(), "B": self.B.tolist(), "C": self.C.tolist(),
@@ -121,7 +129,7 @@ class LinearModel:
                                  f"{MODEL_VERSION}")
         try:
             return cls(A=np.array(d["A"], dtype=float), B=np.array(d["B"], dtype=float),
-                       C=np.array(d["C"], dtype=float), ts=float(d["ts"]), kind=d["kind"], method=d["method"],
+                       C=np.array(d["C"], dtype=float), ts=float(d["ts"]), kind=ModelKind(d["kind"]), method=d["method"],
                        axis=d.get("axis", "N"), n_delays=int(d.get("n_delays", 1)),
                        output_names=tuple(d["output_names"]), input_names=tuple(d["input_names"]),
                        u_trim=np.array(d["u_trim"], dtype=float), y_trim=np.array(d["y_trim"], dtype=float),

@@ -18,7 +18,7 @@ from dataclasses import asdict, dataclass
 import numpy as np
 from scipy.linalg import expm
 
-from companion.ident.model import LinearModel
+from companion.ident.model import LinearModel, ModelKind
 
 G = 9.80665
 
@@ -89,7 +89,7 @@ def physical_model(p: PendulumParams, ts: float, method: str, **kw) -> LinearMod
                                                                          "state": ["v", "theta", "theta_dot"],
                                                                          "input": "F (N)"})
     params.update(kw.pop("params", {}))
-    return LinearModel(A, B, C, ts, kind="physical", method=method, params=params, **kw)
+    return LinearModel(A, B, C, ts, kind=ModelKind.PHYSICAL, method=method, params=params, **kw)
 
 
 def params_from_model(model: LinearModel) -> PendulumParams:
