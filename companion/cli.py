@@ -111,7 +111,7 @@ def _print_summary(result, as_json: bool) -> None:
 
 def _load_plan_with_overrides(args):
     from companion.link import ConnectionStringError, parse_connection
-    from companion.plans import PlanError, load_plan, parse_payload_source
+    from companion.plans import PlanError, load_plan, not_flyable, parse_payload_source
 
     plan = load_plan(find_plan(args.plan))
     changes = {}
@@ -123,11 +123,14 @@ def _load_plan_with_overrides(args):
         changes["connection"] = args.connect
     if args.payload_angles:
         changes["payload_angles"] = parse_payload_source(args.payload_angles, "--payload-angles")
-    if plan.identification is None and plan.damping is None:
-        raise PlanError(f"{plan.source}: the plan has neither [identification] nor [damping]; nothing to fly")
-    if plan.damping is not None and plan.identification is None and not getattr(args, "model", None):
+    plan = dataclasses.replace(plan, **changes)
+    reason = not_flyable(plan)
+    if reason is not None:
+        raise PlanError(f"{plan.source}: {reason}")
+    if plan.damping is not None and plan.identification is None and not getattr(args, "model", None) \
+            and any(c != "PID" for c in plan.damping.controllers):
         raise PlanError(f"{plan.source}: a damping-only plan needs --model (fitted models to fly with)")
-    return dataclasses.replace(plan, **changes)
+    return plan
 
 
 def _load_models(paths) -> dict:
@@ -266,6 +269,10 @@ def _cmd_fit(args: argparse.Namespace) -> int:
 
 def _print_fit(s: dict) -> None:
     print(f"method       : {s['method']} (axis {s['axis']})")
+    if s.get("filled_samples"):
+        print(f"gaps         : {s['filled_samples']} missing samples interpolated")
+    if s.get("truncated_rows"):
+        print(f"truncated    : {s['truncated_rows']} row cut mid-way (the log was not closed) was dropped")
     if "q" in s:
         print(f"delays q     : {s['q']}, rank p: {s['p']}")
     if "search" in s:

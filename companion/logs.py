@@ -36,6 +36,7 @@ COLUMNS: dict[str, str] = {
     "sp_p_d": "m (sent)",
     "thrust": "normalised", "roll": "rad", "pitch": "rad", "yaw": "rad",
     "mode": "PX4 mode name", "stage": "flight stage", "step": "step index (0 = none)",
+    "filled": "1 = a tick the companion missed, interpolated from the autopilot's own samples",
 }
 TEXT_COLUMNS = {"mode", "stage"}
 
@@ -141,7 +142,8 @@ class FlightLogWriter:
         self.columns = list(COLUMNS) + [c for c in extra_columns if c not in COLUMNS]
         self.meta = {"format": FORMAT, "version": VERSION, "ts": 0.03, "columns": self.columns,
                      "units": COLUMNS, "start_time": _dt.datetime.now(_dt.timezone.utc).isoformat(),
-                     "versions": versions(), "status": "recording"}
+                     "versions": versions(),
+                     "status": "incomplete: recording (the log was not closed: the companion stopped mid-flight)"}
         self.meta.update(meta or {})
         self.meta["columns"] = self.columns
         self.rows = 0
@@ -208,8 +210,13 @@ def read_swingdamp_csv(path: str | Path) -> FlightLog:
     with open(path, newline="") as f:
         rows = list(csv.reader(f))
     header, body = rows[0], rows[1:]
-    if body and len(body[-1]) != len(header):  # a row cut by a crash
+    truncated = 0
+    if body and len(body[-1]) != len(header):  # a row cut by a crash: dropped, and said so
         body = body[:-1]
+        truncated = 1
+    if any(len(r) != len(header) for r in body):
+        bad = next(i for i, r in enumerate(body) if len(r) != len(header))
+        raise LogFormatError(f"{path}:{bad + 2}: {len(body[bad])} fields where the header has {len(header)}")
     cols = list(zip(*body)) if body else [[] for _ in header]
     data = {}
     for name, values in zip(header, cols):
@@ -222,6 +229,7 @@ def read_swingdamp_csv(path: str | Path) -> FlightLog:
                 raise LogFormatError(f"{path}: column {name}: {exc}") from None
     meta.setdefault("ts", float(np.median(np.diff(data["t"]))) if len(body) > 1 else 0.03)
     meta["source"] = str(path)
+    meta["truncated_rows"] = truncated
     return FlightLog(data, meta)
 
 

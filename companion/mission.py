@@ -15,7 +15,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Callable
 
-from companion.plans import FlightPlan
+from companion.plans import FlightPlan, not_flyable
 from companion.stages.common import Progress, SafetyAbort, UserAbort
 from companion.stages.damping import ControllerRun, fly_damping
 from companion.stages.identification import IdentificationResult, fly_identification
@@ -115,6 +115,10 @@ async def run_mission(vehicle, plan: FlightPlan, out_dir: Path, *, models: dict 
     models = dict(models or {})
     meta = {"ts": plan.sample_time_s, "plan": plan.as_dict(), **(meta or {})}
     writer = None
+    reason = not_flyable(plan)
+    if reason is not None:
+        result.status, result.reason = MissionStatus.FAILED, reason
+        return result
     try:
         async with vehicle:
             say(f"waiting for the autopilot on {vehicle.description}")

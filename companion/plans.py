@@ -47,6 +47,8 @@ class SafetyLimits:
     altitude_min_m: float = spec(1.0, gt=0.0)  # above home
     altitude_max_m: float = spec(20.0, gt=0.0)
     max_swing_deg: float = spec(35.0, gt=0.0)  # payload angle beyond which a flight is aborted (hold, land)
+    # a damping controller's measurement older than this is a controller failure (velocity hold, land)
+    max_measurement_age_s: float = spec(0.2, gt=0.0)
 
 
 @dataclass(frozen=True)
@@ -132,6 +134,18 @@ class FlightPlan:
 
     def as_dict(self) -> dict:
         return dataclasses.asdict(self)
+
+
+def not_flyable(plan: FlightPlan) -> str | None:
+    """Why ``plan`` cannot fly as it is configured (checked before anything flies), or None."""
+    if plan.identification is None and plan.damping is None:
+        return "the plan has neither [identification] nor [damping]; nothing to fly"
+    needs_angles = [c for c in (plan.damping.controllers if plan.damping else ()) if c != "PID"]
+    if needs_angles and plan.payload_vector is None:
+        return (f"{' and '.join(needs_angles)} damping needs the payload's swing angles, but "
+                f"flight.payload_angles is 'none' (no payload sensor): fly the PID only, or give the angles' "
+                f"source (debug_vect:NAME)")
+    return None
 
 
 def parse_payload_source(value: str, key: str = "flight.payload_angles") -> str:

@@ -16,6 +16,8 @@ raises the :class:`VehicleError` that says why not. The caller owns overall time
 
 from __future__ import annotations
 
+import collections
+import dataclasses
 import math
 from dataclasses import dataclass, field
 
@@ -92,6 +94,8 @@ class VehicleState:
     home_seen: int = 0
     prearm_ok: bool | None = None  # SYS_STATUS health bit; None until a SYS_STATUS arrived
     n_positions: int = 0
+    # the autopilot's own recent samples, one per LOCAL_POSITION_NED (Sample.of at its time)
+    history: collections.deque = field(default_factory=lambda: collections.deque(maxlen=64))
 
     @property
     def mode(self) -> tuple[int, int]:
@@ -134,6 +138,7 @@ class VehicleState:
             self.position_ned = (msg.x, msg.y, msg.z)
             self.velocity_ned = (msg.vx, msg.vy, msg.vz)
             self.n_positions += 1
+            self.history.append(Sample.of(self, self.t_s))
         elif t == "CURRENT_MODE":
             self.custom_mode = msg.custom_mode
             self.mode_seen_at = now
@@ -181,13 +186,35 @@ class Sample:
     mode: str
     armed: bool
     landed_state: int
+    payload_t_s: float = NAN  # vehicle time of the payload angles used
+    filled: bool = False  # a tick the companion missed, interpolated from the autopilot's samples
 
     @classmethod
     def of(cls, st: VehicleState, t_grid: float) -> "Sample":
         return cls(t_s=t_grid, t_meas_s=st.t_s, position_ned=st.position_ned, velocity_ned=st.velocity_ned,
                    attitude_rpy=st.attitude_rpy, thrust=st.thrust, acc_sp_ned=st.acc_sp_ned,
                    payload_angles=st.payload_angles, mode=st.mode_name, armed=st.armed,
-                   landed_state=st.landed_state)
+                   landed_state=st.landed_state, payload_t_s=st.payload_t_s)
+
+    @classmethod
+    def interpolated(cls, before: "Sample", after: "Sample", t_grid: float) -> "Sample":
+        """A missed tick at ``t_grid`` from the autopilot's samples on either side of it:
+        position, velocity, attitude, payload angles and setpoints linear in time, the rest
+        from the nearer sample."""
+        span = after.t_meas_s - before.t_meas_s
+        w = min(max((t_grid - before.t_meas_s) / span, 0.0), 1.0) if span > 0 else 1.0
+
+        def lerp(a, b):
+            return tuple(x + w * (y - x) for x, y in zip(a, b))
+        near = after if w >= 0.5 else before
+        return dataclasses.replace(
+            near, t_s=t_grid, t_meas_s=before.t_meas_s + w * span,
+            position_ned=lerp(before.position_ned, after.position_ned),
+            velocity_ned=lerp(before.velocity_ned, after.velocity_ned),
+            attitude_rpy=lerp(before.attitude_rpy, after.attitude_rpy),
+            acc_sp_ned=lerp(before.acc_sp_ned, after.acc_sp_ned),
+            payload_angles=lerp(before.payload_angles, after.payload_angles),
+            thrust=before.thrust + w * (after.thrust - before.thrust), filled=True)
 
 
 # ---------------------------------------------------------------------- commands

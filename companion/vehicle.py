@@ -200,7 +200,9 @@ class _TelemetryPart:
 
     async def ticks(self) -> AsyncIterator[Sample]:
         """One Sample per Ts of vehicle time, driven by LOCAL_POSITION_NED arrivals: the first
-        position at or after each grid point. Raises LinkLost when the watchdog fires."""
+        position at or after each grid point. Grid points the companion missed (it was late, or
+        telemetry was lost) come first, interpolated from the autopilot's own samples and marked
+        ``filled``. Raises LinkLost when the watchdog fires."""
         v, st = self._v, self.state
         ts = v.sample_time_s
         await v._wait_until(lambda: st.n_positions > 0, 5.0, "telemetry")
@@ -209,8 +211,19 @@ class _TelemetryPart:
             n_seen = st.n_positions
             await v._wait_until(lambda: st.n_positions > n_seen and st.t_s >= (k + 1) * ts - 1e-6, 2.0,
                                 "the next control tick")
-            k = max(k + 1, math.floor(st.t_s / ts + 1e-6))
+            k_now = max(k + 1, math.floor(st.t_s / ts + 1e-6))
+            for j in range(k + 1, k_now):
+                yield filled_tick(st.history, j * ts)
+            k = k_now
             yield Sample.of(st, k * ts)
+
+
+def filled_tick(history, t_grid: float) -> Sample:
+    """The missed tick at ``t_grid`` from the autopilot's samples around it (``history``: the
+    Samples of recent LOCAL_POSITION_NEDs, oldest first)."""
+    before = next((h for h in reversed(history) if h.t_meas_s <= t_grid + 1e-9), history[0])
+    after = next((h for h in history if h.t_meas_s >= t_grid - 1e-9), history[-1])
+    return Sample.interpolated(before, after, t_grid)
 
 
 # ---------------------------------------------------------------------- the shared implementation

@@ -96,6 +96,9 @@ _OBL_ACTION = {3: NavState.AUTO_RTL, 4: NavState.AUTO_LAND, 5: NavState.AUTO_LOI
 _RCL_ACTION = {1: NavState.AUTO_LOITER, 2: NavState.AUTO_RTL, 3: NavState.AUTO_LAND}
 
 ESTIMATOR_READY_S = 2.0  # like EKF2 alignment after boot: arming refused before this
+# PX4 SITL (main of 2026) refuses arming for about 2 s more ("heading estimate not stable")
+# although its pre-arm health bit is already set (DESIGN.md section 4)
+HEADING_STABLE_S = 4.0
 
 
 @dataclass
@@ -256,10 +259,14 @@ class Autopilot:
     def offboard_signal(self) -> bool:
         return self.t_s - self.last_setpoint_s <= self.params["COM_OF_LOSS_T"]
 
-    def arming_refusal(self) -> str | None:
-        """Why arming would be refused now (PX4's pre-arm checks), or None if armable."""
+    def arming_refusal(self, heading_check: bool = True) -> str | None:
+        """Why arming would be refused now (PX4's pre-arm checks), or None if armable. The
+        heading check is not part of what the SYS_STATUS pre-arm bit reports
+        (``heading_check=False``)."""
         if self.t_s < ESTIMATOR_READY_S:
             return "Preflight Fail: ekf2 not ready"
+        if heading_check and self.t_s < HEADING_STABLE_S:
+            return "Arming denied: heading estimate not stable"
         if self.nav_state in _NOT_ARMABLE:
             return f"Arming denied: not possible in {self.nav_state.label} mode"
         if self.nav_state == NavState.OFFBOARD and not self.offboard_signal:
@@ -307,7 +314,9 @@ class Autopilot:
         return self.request_nav(state)
 
     def request_nav(self, state: NavState) -> CommandOutcome:
-        if state == NavState.OFFBOARD and not self.offboard_signal:
+        # PX4 accepts OFFBOARD without a setpoint stream while disarmed (arming is then denied)
+        # and refuses it while armed (DESIGN.md section 4)
+        if state == NavState.OFFBOARD and not self.offboard_signal and self.armed:
             text = "Switching to Offboard is currently not possible: no offboard signal"
             self._event(4, text)
             return CommandOutcome(Result.TEMPORARILY_REJECTED, text)
@@ -363,7 +372,7 @@ class Autopilot:
                 and t_s - self._armed_at > p["COM_DISARM_PRFLT"] \
                 and self.landed_state == LandedState.ON_GROUND and self.nav_state != NavState.AUTO_TAKEOFF:
             self.disarm(reason="auto-disarm: no takeoff")
-        if self.nav_state == NavState.OFFBOARD and not self.offboard_signal:
+        if self.nav_state == NavState.OFFBOARD and not self.offboard_signal and self.armed:
             self._offboard_lost()
         self._land_detector(t_s, est)
 

@@ -470,7 +470,7 @@ class Px4Protocol:
         return self._pack(msg)
 
     def _armable(self) -> bool:
-        return self.plant.autopilot.arming_refusal() is None
+        return self.plant.autopilot.arming_refusal(heading_check=False) is None
 
     def geodetic(self, ned) -> tuple[float, float, float]:
         """(lat deg, lon deg, alt m AMSL) of a local NED position (flat earth about home)."""

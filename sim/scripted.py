@@ -4,7 +4,7 @@ through its stages and a Vehicle (``companion.vehicle.LockstepVehicle`` in proce
 
 from __future__ import annotations
 
-from sim.autopilot import LandedState, NavState, PositionTarget
+from sim.autopilot import HEADING_STABLE_S, LandedState, NavState, PositionTarget
 from sim.plant import Plant
 
 SETPOINT_PERIOD_S = 0.02  # 50 Hz offboard stream
@@ -14,7 +14,7 @@ def take_off(plant: Plant, altitude_m: float, hover_s: float = 2.0) -> float:
     """Arm (after the estimator is ready), take off, wait in Hold for ``hover_s``; returns the
     D position (m) held there."""
     ap = plant.autopilot
-    plant.advance_to(max(plant.time_s, 2.5))
+    plant.advance_to(max(plant.time_s, HEADING_STABLE_S + 0.1))
     res = ap.arm()
     if not res.ok:
         raise RuntimeError(f"arming refused: {res.text}")

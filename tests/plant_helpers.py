@@ -6,7 +6,7 @@ import math
 
 import numpy as np
 
-from sim.autopilot import LandedState, NavState
+from sim.autopilot import HEADING_STABLE_S, LandedState, NavState
 from sim.plant import Plant
 
 
@@ -30,7 +30,7 @@ def settling_time(t: np.ndarray, y: np.ndarray, final: float, band: float = 0.02
 def hover(plant: Plant, altitude_m: float | None = None, settle_s: float = 5.0) -> Plant:
     """Arm, take off (to MIS_TAKEOFF_ALT unless given) and wait in Hold."""
     ap = plant.autopilot
-    plant.advance_to(2.5)
+    plant.advance_to(HEADING_STABLE_S + 0.1)
     assert ap.arm().ok
     assert ap.takeoff(altitude_m if altitude_m is not None else math.nan).ok
     for _ in range(600):

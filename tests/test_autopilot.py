@@ -5,7 +5,7 @@ import math
 import numpy as np
 import pytest
 
-from sim.autopilot import AttitudeTarget, LandedState, NavState, PositionTarget, Result
+from sim.autopilot import HEADING_STABLE_S, AttitudeTarget, LandedState, NavState, PositionTarget, Result
 from sim.cascade import quat_from_euler, quat_to_euler
 from sim.params import GRAVITY_MPS2 as G, NoiseParams, PayloadKind, PayloadParams, Scenario
 from sim.plant import Plant
@@ -172,9 +172,22 @@ def test_arming_rules():
     ap = plant.autopilot
     plant.advance_to(0.5)
     assert ap.arm().result == Result.TEMPORARILY_REJECTED  # estimator not ready
+    assert ap.arming_refusal(heading_check=False) == "Preflight Fail: ekf2 not ready"
     plant.advance_to(2.5)
-    assert ap.request_nav(NavState.OFFBOARD).result == Result.TEMPORARILY_REJECTED  # no stream
+    # as PX4 SITL: the pre-arm checks pass, but arming is denied for a while after boot
+    assert ap.arming_refusal(heading_check=False) is None
+    res = ap.arm()
+    assert res.result == Result.TEMPORARILY_REJECTED and res.text == "Arming denied: heading estimate not stable"
+    plant.advance_to(HEADING_STABLE_S + 0.1)
+    # as PX4: OFFBOARD without a setpoint stream is accepted while disarmed, and arming is then denied
+    assert ap.request_nav(NavState.OFFBOARD).ok
+    plant.advance(1.0)
+    assert ap.nav_state == NavState.OFFBOARD  # no offboard-loss failsafe while disarmed
+    res = ap.arm()
+    assert res.result == Result.TEMPORARILY_REJECTED and res.text.startswith("Arming denied")
+    assert ap.request_nav(NavState.AUTO_LOITER).ok
     assert ap.arm().ok
+    assert ap.request_nav(NavState.OFFBOARD).result == Result.TEMPORARILY_REJECTED  # armed, no stream
     assert ap.arm().ok  # a retry is harmless
     plant.advance(11.0)
     assert not ap.armed  # COM_DISARM_PRFLT: no takeoff within 10 s

@@ -6,7 +6,10 @@ import random
 import pytest
 
 from tests.sim_process import M, NAN, MavClient
+from sim.autopilot import HEADING_STABLE_S
 from sim.process import SimProcess
+
+ARMABLE_S = HEADING_STABLE_S + 0.1  # vehicle time from which the plant (as PX4) arms
 
 AUTO, POSCTL, OFFBOARD = 4, 3, 6
 TAKEOFF, LOITER, RTL, LAND = 2, 3, 5, 6
@@ -27,7 +30,7 @@ def link():
 
 def fly_to_hover(c: MavClient) -> float:
     assert c.set_mode(AUTO, LOITER) == M.MAV_RESULT_ACCEPTED
-    c.wait_vehicle_time(2.5 - c.time_s if c.time_s < 2.5 else 0.0)
+    c.wait_vehicle_time(ARMABLE_S - c.time_s if c.time_s < ARMABLE_S else 0.0)
     assert c.command(M.MAV_CMD_COMPONENT_ARM_DISARM, 1) == M.MAV_RESULT_ACCEPTED
     assert c.command(M.MAV_CMD_NAV_TAKEOFF, NAN, 0, 0, NAN, NAN, NAN, NAN) == M.MAV_RESULT_ACCEPTED
     c.wait_mode(AUTO, LOITER, timeout=30.0)
@@ -43,8 +46,13 @@ def test_heartbeat_arming_takeoff_offboard_failsafes_and_landing(link):
     assert hb.base_mode & M.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED and not hb.base_mode & M.MAV_MODE_FLAG_SAFETY_ARMED
     assert c.custom_mode() == (AUTO, LOITER) and hb.system_status in (M.MAV_STATE_STANDBY, M.MAV_STATE_ACTIVE)
 
-    # Arming refused in Land mode (PX4 does not arm in Land/Return), accepted in Hold.
-    c.wait_vehicle_time(2.5)
+    # Arming refused right after boot with PX4's text, in Land mode (PX4 does not arm in Land/Return),
+    # accepted in Hold.
+    c.wait_vehicle_time(2.5 - c.time_s)
+    assert c.command(M.MAV_CMD_COMPONENT_ARM_DISARM, 1) == M.MAV_RESULT_TEMPORARILY_REJECTED
+    assert c.wait(lambda m: m.get_type() == "STATUSTEXT" and "heading estimate not stable" in m.text, 5.0,
+                  "the heading refusal")
+    c.wait_vehicle_time(ARMABLE_S - c.time_s)
     assert c.set_mode(AUTO, LAND) == M.MAV_RESULT_ACCEPTED
     assert c.command(M.MAV_CMD_COMPONENT_ARM_DISARM, 1) == M.MAV_RESULT_TEMPORARILY_REJECTED
     assert c.wait(lambda m: m.get_type() == "STATUSTEXT" and "Arming denied" in m.text, 5.0,
@@ -140,7 +148,7 @@ def test_set_message_interval_gives_the_rate_in_vehicle_time(speed):
 
 def test_duplicate_commands_are_harmless(link):
     c, sim = link
-    c.wait_vehicle_time(2.5)
+    c.wait_vehicle_time(ARMABLE_S)
     c.keep_log = True
     for _ in range(3):  # a client retrying
         c.send(M.MAVLink_command_long_message(1, 1, M.MAV_CMD_COMPONENT_ARM_DISARM, 0, 1, 0, 0, 0, 0, 0, 0))

@@ -7,6 +7,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from hypothesis import given, strategies as st
 from pydmd import DMDc as PyDMDc
 
 from companion.ident.dmdc import DMDc, delay_regressors, dmdc_regression
@@ -144,3 +145,46 @@ def test_real_flights(path, limit, nominal):
           f"NMAE {wb['nmae']:.4f}; grey box l {gb['cable_length']:.3f} m NMAE {gb['nmae']:.4f}; nominal l {nominal}")
     assert gb["nmae"] < wb["nmae"]
     assert s["nmae"] <= limit
+
+
+def test_gaps_of_up_to_three_ticks_are_filled_and_longer_ones_refused_naming_where(tmp_path):
+    from companion.ident.signals import IdentificationError
+    log = id_flight(0.2, 1.0)
+    rows = np.arange(len(log))
+    mid = len(log) // 2
+    gappy = log.select((rows < mid) | (rows >= mid + 3))  # three ticks lost in the middle
+    model, summary = fit_logs([gappy], "dmdc", q=10, p=15)
+    assert summary["filled_samples"] == 3 and summary["nmae"] < 0.05
+    too_long = log.select((rows < mid) | (rows >= mid + 4))
+    with pytest.raises(IdentificationError, match=rf"a gap of 0.150 s at t = {log['t'][mid - 1]:.2f} s "
+                                                   r"\(4 samples missing\)"):
+        fit_logs([too_long], "dmdc", q=10, p=15)
+
+
+def test_two_fits_of_the_same_log_give_the_same_model_file(tmp_path):
+    import subprocess
+    import sys
+    path = tmp_path / "id.csv"
+    id_flight(0.2, 1.0).to_csv(path)
+    files = []
+    for i in range(2):
+        out = tmp_path / f"m{i}.json"
+        r = subprocess.run([sys.executable, "-m", "companion.cli", "fit", str(path), "--out", str(out)],
+                           capture_output=True, text=True, timeout=300)
+        assert r.returncode == 0, r.stderr
+        assert "spectral rad." in r.stdout
+        files.append(out.read_bytes())
+    assert files[0] == files[1]
+
+
+@given(st.lists(st.integers(0, 3), min_size=5, max_size=60))
+def test_fill_gaps_puts_samples_back_on_the_grid(missing):
+    from companion.ident.signals import Segment, fill_gaps
+    ts = 0.03
+    k = np.cumsum([0] + [m + 1 for m in missing])
+    t = 10.0 + k * ts
+    x = np.sin(t)
+    seg = Segment(t, np.column_stack([x, 2 * x]), x.reshape(-1, 1), x, x, x)
+    out, n = fill_gaps(seg, ts)
+    assert n == sum(missing) and len(out) == k[-1] + 1
+    assert np.allclose(np.diff(out.t), ts) and np.allclose(out.y[k, 0], x)

@@ -68,7 +68,7 @@ def test_writer_flushes_so_a_killed_process_loses_little(tmp_path):
         w.append({"t": i * 0.03, "v_n": 1.0, "mode": "OFFBOARD"})
     # not closed: read what is on disk now
     log = read_log(tmp_path / "live.csv")
-    assert len(log) == 10 and log.meta["status"] == "recording"
+    assert len(log) == 10 and log.meta["status"].startswith("incomplete")
     w.close("failed: test")
     assert read_log(tmp_path / "live.csv").meta["status"] == "failed: test"
 
@@ -80,7 +80,8 @@ def test_a_cut_last_row_is_dropped(tmp_path):
     w.close()
     text = (tmp_path / "cut.csv").read_text()
     (tmp_path / "cut.csv").write_text(text[:-40])
-    assert len(read_log(tmp_path / "cut.csv")) == 4
+    log = read_log(tmp_path / "cut.csv")
+    assert len(log) == 4 and log.meta["truncated_rows"] == 1  # dropped, and said so
 
 
 def test_unknown_files_are_refused(tmp_path):

@@ -8,6 +8,7 @@ import numpy as np
 import pytest
 from hypothesis import given, settings, strategies as st
 
+from sim.autopilot import HEADING_STABLE_S
 from sim.params import Scenario
 from sim.plant import Plant
 from sim.px4_protocol import DEFAULT_RATES_HZ, M, Px4Protocol
@@ -46,7 +47,7 @@ def setpoint(proto, mask, pos=(NAN,) * 3, vel=(NAN,) * 3, acc=(NAN,) * 3, frame=
 @pytest.fixture
 def proto():
     plant = Plant(Scenario())
-    plant.advance_to(2.5)
+    plant.advance_to(HEADING_STABLE_S + 0.1)
     return Px4Protocol(plant)
 
 
@@ -163,7 +164,7 @@ def fly(fuzz_seed):
             M.MAVLink_set_position_target_local_ned_message(0, 1, 1, 1, VEL_NE_POS_D, 0, 0, -9, 3, 0, 0, 0, 0, 0, 0,
                                                             0).pack(GCS)]
     harmless = M.MAVLink_heartbeat_message(M.MAV_TYPE_GCS, 0, 0, 0, 0, 3).pack(GCS)
-    plant.advance_to(2.5)
+    plant.advance_to(HEADING_STABLE_S + 0.1)
     command(proto, M.MAV_CMD_COMPONENT_ARM_DISARM, 1)
     command(proto, M.MAV_CMD_NAV_TAKEOFF, NAN, 0, 0, NAN, NAN, NAN, NAN)
     plant.advance_to(10.0)

@@ -53,7 +53,8 @@ def fit_logs(logs: list[FlightLog], method: str = "dmdc", axis: str = "N", q: in
     if method not in METHODS:
         raise IdentificationError(f"unknown method {method!r}; choose one of {', '.join(METHODS)}")
     data = prepare(logs, axis)
-    summary: dict = {"method": method, "axis": axis}
+    summary: dict = {"method": method, "axis": axis, "filled_samples": data.filled,
+                     "truncated_rows": sum(int(log.meta.get("truncated_rows", 0)) for log in logs)}
     common = dict(axis=axis, u_trim=data.u_trim, y_trim=data.y_trim, output_names=(f"v_{axis.lower()}",
                                                                                    f"theta_{axis.lower()}"),
                   input_names=(f"a_{axis.lower()}_sp",), provenance=_provenance(logs))

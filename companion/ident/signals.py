@@ -16,6 +16,7 @@ from companion.logs import FlightLog
 AXES = {"N": ("v_n", "theta_n", "a_n_sp"), "E": ("v_e", "theta_e", "a_e_sp")}
 TRAIN_FRACTION = 0.6
 VALIDATION_FRACTION_OF_TRAIN = 0.25
+MAX_GAP_SAMPLES = 3  # missing samples in a row that the fit fills by linear interpolation
 
 
 class IdentificationError(ValueError):
@@ -59,6 +60,7 @@ class IdData:
     y_trim: np.ndarray
     y_range: np.ndarray  # range of each output over the training data
     sources: list[str] = field(default_factory=list)
+    filled: int = 0  # samples interpolated into gaps of at most MAX_GAP_SAMPLES
 
     @property
     def train_full(self) -> list[Segment]:
@@ -109,12 +111,43 @@ def check_segment(seg: Segment, ts: float, min_samples: int) -> None:
     if len(dt) and (np.abs(dt - ts) > 0.5 * ts).any():
         i = int(np.argmax(np.abs(dt - ts) > 0.5 * ts))
         raise IdentificationError(f"{src}: a gap of {dt[i]:.3f} s at t = {seg.t[i]:.2f} s; the data must be on "
-                                  f"one Ts = {ts:g} s grid")
+                                  f"one Ts = {ts:g} s grid (gaps of up to {MAX_GAP_SAMPLES} samples are filled)")
     if np.std(seg.u[:, 0]) < 1e-3:
         raise IdentificationError(f"{src}: the acceleration setpoint barely moves (std "
                                   f"{np.std(seg.u[:, 0]):.2g} m/s^2): no excitation to identify from")
     if np.std(seg.y[:, 1]) < 1e-4:
         raise IdentificationError(f"{src}: the swing angle does not move: no payload dynamics to identify")
+
+
+def fill_gaps(seg: Segment, ts: float, max_missing: int = MAX_GAP_SAMPLES) -> tuple[Segment, int]:
+    """Put the segment back on its Ts grid: up to ``max_missing`` samples missing in a row
+    (ticks lost on the link, or a late companion) are interpolated linearly; a longer gap, or
+    one off the grid, is refused naming where. Returns (segment, samples filled)."""
+    if len(seg) < 2:
+        return seg, 0
+    dt = np.diff(seg.t)
+    steps = np.rint(dt / ts).astype(int)
+    off_grid = (np.abs(dt - steps * ts) > 0.25 * ts) | (steps < 1)
+    too_long = steps - 1 > max_missing
+    bad = off_grid | too_long
+    if bad.any():
+        i = int(np.argmax(bad))
+        what = f"{steps[i] - 1} samples missing" if not off_grid[i] else "off the Ts grid"
+        raise IdentificationError(f"{seg.source or 'log'}: a gap of {dt[i]:.3f} s at t = {seg.t[i]:.2f} s "
+                                  f"({what}); at most {max_missing} missing samples in a row are filled")
+    if (steps == 1).all():
+        return seg, 0
+    k = np.concatenate([[0], np.cumsum(steps)])  # each sample's index on the grid
+    grid = np.arange(k[-1] + 1)
+
+    def on_grid(x):
+        if x.ndim == 1:
+            return np.interp(grid, k, x)
+        return np.column_stack([np.interp(grid, k, x[:, j]) for j in range(x.shape[1])])
+    t = seg.t[0] + grid * ts
+    out = Segment(t, on_grid(seg.y), on_grid(seg.u), on_grid(seg.thrust), on_grid(seg.tilt_cos), on_grid(seg.v_d),
+                  seg.source)
+    return out, int(len(grid) - len(seg))
 
 
 def smooth(x: np.ndarray, window: int) -> np.ndarray:
@@ -136,9 +169,12 @@ def prepare(logs: list[FlightLog], axis: str = "N", ts: float | None = None, min
     if not logs:
         raise IdentificationError("no logs given")
     ts = ts or logs[0].ts
-    segs = [segment_of(log, axis) for log in logs]
-    for s in segs:
-        check_segment(s, ts, min_samples)
+    segs, filled = [], 0
+    for log in logs:
+        seg, n = fill_gaps(segment_of(log, axis), ts)
+        check_segment(seg, ts, min_samples)
+        segs.append(seg)
+        filled += n
     if smoothing > 1:
         segs = [Segment(s.t, smooth(s.y, smoothing), s.u, s.thrust, s.tilt_cos, s.v_d, s.source) for s in segs]
     train, val, test = [], [], []
@@ -158,4 +194,4 @@ def prepare(logs: list[FlightLog], axis: str = "N", ts: float | None = None, min
         return Segment(s.t, s.y - y_trim, s.u - u_trim, s.thrust, s.tilt_cos, s.v_d, s.source)
     return IdData(axis=axis, ts=ts, train=[detrend(s) for s in train], validation=[detrend(s) for s in val],
                   test=[detrend(s) for s in test], u_trim=u_trim, y_trim=y_trim, y_range=y_range,
-                  sources=[s.source for s in segs])
+                  sources=[s.source for s in segs], filled=filled)

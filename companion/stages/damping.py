@@ -21,7 +21,8 @@ from companion.plans import FlightPlan
 from companion.px4 import Setpoint
 from companion.report.metrics import step_metrics
 from companion.schedule import StepSchedule
-from companion.stages.common import Progress, SafetyMonitor, land_after, log_row, progress_of, stop_reason
+from companion.stages.common import (ControllerFailure, Progress, SafetyMonitor, land_after, log_row, progress_of,
+                                     stop_reason)
 from companion.vehicle import Vehicle
 
 
@@ -35,6 +36,7 @@ class ControllerRun:
     steps: list[dict] = field(default_factory=list)
     completed: bool = False
     compute_log: str | None = None  # compute time per tick, beside the log
+    filled: int = 0  # ticks the companion missed, interpolated from the autopilot's samples
 
 
 def damping_schedule(plan: FlightPlan) -> StepSchedule:
@@ -64,7 +66,8 @@ async def fly_damping(vehicle: Vehicle, plan: FlightPlan, controllers: list[Cont
     try:
         async with vehicle.offboard.session(Setpoint.velocity_ne(0.0, 0.0, p_d, yaw)):
             for ctl in controllers:
-                failure = await _fly_one(vehicle, ctl, schedule, i_ax, p_d, yaw, monitor, abort, out_dir, meta,
+                failure = await _fly_one(vehicle, ctl, schedule, i_ax, p_d, yaw, monitor,
+                                         plan.safety.max_measurement_age_s, abort, out_dir, meta,
                                          runs, progress, report, swing_period_s)
                 if failure is not None:
                     break
@@ -76,7 +79,7 @@ async def fly_damping(vehicle: Vehicle, plan: FlightPlan, controllers: list[Cont
 
 
 async def _fly_one(vehicle, ctl: Controller, schedule: StepSchedule, i_ax: int, p_d: float, yaw: float,
-                   monitor: SafetyMonitor, abort, out_dir, meta, runs, progress, report, swing_period_s):
+                   monitor: SafetyMonitor, max_age_s: float, abort, out_dir, meta, runs, progress, report, swing_period_s):
     name = ctl.name
     extra = sorted(ctl.state())
     writer = FlightLogWriter(Path(out_dir) / f"damping-{name}.csv", {**meta, "stage": "damping", "controller": name},
@@ -87,30 +90,43 @@ async def _fly_one(vehicle, ctl: Controller, schedule: StepSchedule, i_ax: int, 
     rows = {k: [] for k in ("t", "v", "theta", "a", "compute_s")}
     t_start = None
     failure = None
+    hold = Setpoint.velocity_ne(0.0, 0.0, p_d, yaw)  # the autopilot's own velocity hold
+    sp = hold
     ctl.reset()
     try:
         async for s in vehicle.telemetry.ticks():
             if t_start is None:
                 t_start = s.t_s
-            failure = stop_reason(abort, monitor, s, f" ({name})")
-            if failure is not None:
-                break
             el = s.t_s - t_start
             k, ref = schedule.at(el)
             compute, state = math.nan, {}
-            if k == 0:  # settling: the autopilot's PID holds the hover
-                sp = Setpoint.velocity_ne(0.0, 0.0, p_d, yaw)
-                a_axis = s.acc_sp_ned[i_ax]
+            if s.filled:  # a missed tick: recorded from the autopilot's samples, the setpoint in force
+                a_axis = s.acc_sp_ned[i_ax] if sp.type_mask == hold.type_mask else sp.acc[i_ax]
+                run.filled += 1
             else:
-                out = ctl.step(_measurement(s), ref)
-                compute, state = ctl.last_compute_s, ctl.state()
-                if ctl.kind is SetpointKind.VELOCITY:
-                    sp = Setpoint.velocity_ne(out[0], out[1], p_d, yaw)
+                failure = stop_reason(abort, monitor, s, f" ({name})")
+                if failure is not None:
+                    break
+                if k == 0:  # settling: the autopilot's PID holds the hover
+                    sp = hold
                     a_axis = s.acc_sp_ned[i_ax]
                 else:
-                    sp = Setpoint.acceleration_ne(out[0], out[1], p_d, yaw)
-                    a_axis = out[i_ax]
-            vehicle.offboard.send_setpoint(sp)
+                    failure = _stale(ctl, s, max_age_s)
+                    out = ctl.step(_measurement(s), ref) if failure is None else (math.nan, math.nan)
+                    compute, state = ctl.last_compute_s, ctl.state()
+                    if failure is None and not all(math.isfinite(x) for x in out):
+                        failure = ControllerFailure(f"{name} gave a non-finite setpoint {out} at t = {s.t_s:.2f} s")
+                    if failure is not None:  # the autopilot's velocity hold takes over at once
+                        vehicle.offboard.send_setpoint(hold)
+                        report(f"{failure}; the autopilot's velocity hold has the vehicle")
+                        break
+                    if ctl.kind is SetpointKind.VELOCITY:
+                        sp = Setpoint.velocity_ne(out[0], out[1], p_d, yaw)
+                        a_axis = s.acc_sp_ned[i_ax]
+                    else:
+                        sp = Setpoint.acceleration_ne(out[0], out[1], p_d, yaw)
+                        a_axis = out[i_ax]
+                vehicle.offboard.send_setpoint(sp)
             writer.append(log_row(s, sp, f"damping-{name}", k, **state))
             rows["t"].append(el - schedule.lead_s)
             rows["v"].append(s.velocity_ned[i_ax])
@@ -144,6 +160,18 @@ def _write_compute_times(log_path: Path, t_s: np.ndarray, compute_s: np.ndarray)
     np.savetxt(path, np.column_stack([t_s, compute_s]), delimiter=",", header="t_from_start_s,compute_s",
                comments="", fmt="%.9g")
     return str(path)
+
+
+def _stale(ctl: Controller, s, max_age_s: float) -> ControllerFailure | None:
+    """A controller failure when the measurement it needs is missing or older than ``max_age_s``
+    (vehicle time): the payload angles, for the acceleration controllers."""
+    if ctl.kind is SetpointKind.VELOCITY:
+        return None
+    age = s.t_s - s.payload_t_s
+    if not all(math.isfinite(a) for a in s.payload_angles) or not age <= max_age_s:
+        return ControllerFailure(f"{ctl.name}: no payload angles for {age:.2f} s at t = {s.t_s:.2f} s "
+                                 f"(safety.max_measurement_age_s = {max_age_s:g})")
+    return None
 
 
 def _measurement(s) -> Measurement:

@@ -28,6 +28,7 @@ class IdentificationResult:
     planned_s: float  # vehicle time the schedule takes
     flown_s: float = 0.0
     peak_swing_deg: float = 0.0
+    filled: int = 0  # ticks the companion missed, interpolated from the autopilot's samples
 
 
 async def fly_identification(vehicle: Vehicle, plan: FlightPlan, writer: FlightLogWriter,
@@ -54,13 +55,18 @@ async def fly_identification(vehicle: Vehicle, plan: FlightPlan, writer: FlightL
         report("entering OFFBOARD")
         flown = False
         try:
-            async with vehicle.offboard.session(Setpoint.velocity_ne(0.0, 0.0, p_d, yaw)):
+            sp = Setpoint.velocity_ne(0.0, 0.0, p_d, yaw)
+            async with vehicle.offboard.session(sp):
                 t_start = None
                 peak = 0.0
                 async for s in vehicle.telemetry.ticks():
                     if t_start is None:
                         t_start = s.t_s
                     elapsed = s.t_s - t_start
+                    if s.filled:  # a missed tick: recorded from the autopilot's samples, the setpoint in force
+                        writer.append(log_row(s, sp, STAGE, schedule.at(elapsed)[0]))
+                        result.filled += 1
+                        continue
                     result.flown_s = elapsed
                     failure = stop_reason(abort, monitor, s)
                     if failure is not None:
