@@ -249,7 +249,7 @@ def _cmd_fit(args: argparse.Namespace) -> int:
               f"{sum(len(x) for x in logs)} rows", flush=True)
         model, summary = fit_logs(logs, args.method, args.axis, q=args.q, p=args.p,
                                   payload_mass_kg=args.payload_mass, airframe=Airframe(mass_kg=args.vehicle_mass),
-                                  max_points=args.search_points)
+                                  max_points=args.search_points, stabilise=args.stabilise)
     except (LogFormatError, IdentificationError, ModelFileError, ValueError) as exc:
         print(f"swingdamp fit: {exc}", file=sys.stderr)
         if args.json:
@@ -288,7 +288,12 @@ def _print_fit(s: dict) -> None:
     print(f"free-run MAE : {', '.join(f'{v:.4f}' for v in s['freerun_mae'])} (v m/s, theta rad)")
     rho = s.get("spectral_radius")
     if rho is not None:
-        print(f"spectral rad.: {rho:.4f}" + ("  (above 1: the model is unstable)" if rho > 1.0 else ""))
+        print(f"spectral rad.: {rho:.4f}" + ("  (above 1: the model is unstable; the MPC refuses it: fit with "
+                                             "--stabilise)" if rho > 1.0 else ""))
+    if "stabilised" in s:
+        st = s["stabilised"]
+        print(f"stabilised   : spectral radius {st['spectral_radius_before']:.4f} -> {rho:.4f}, test NMAE "
+              f"{st['nmae_before']:.4f} -> {st['nmae_after']:.4f} ({st['how']})")
     if "model" in s:
         print(f"model        : {s['model']}")
 
@@ -338,6 +343,8 @@ def build_parser() -> argparse.ArgumentParser:
     fit.add_argument("--p", type=int, help="SVD rank (default: searched on validation data)")
     fit.add_argument("--search-points", type=int, help="try at most this many (q, p) pairs (default: the whole "
                                                         "grid; a count, never a time, so fits are reproducible)")
+    fit.add_argument("--stabilise", action="store_true", help="contract an unstable DMDc/HAVOK model's "
+                     "eigenvalues onto the unit circle (the MPC refuses unstable models); reports the NMAE cost")
     fit.add_argument("--payload-mass", type=float, help="known payload mass (kg), for logs without thrust")
     fit.add_argument("--vehicle-mass", type=float, default=0.796, help="m_Q the white box assumes (kg)")
     fit.add_argument("--out", help="write the model JSON here")

@@ -82,8 +82,12 @@ def fit_for_damping(plan: FlightPlan, id_log_path: Path, out_dir: Path, say) -> 
     d = plan.damping
     models, fits = {}, {}
     if "MPC" in d.controllers:
-        m, s = fit_logs([log], d.mpc.model, d.axis)
+        m, s = fit_logs([log], d.mpc.model, d.axis, stabilise=True)
         models[ModelKind.DELAY], fits["delay"] = m, s
+        if "stabilised" in s:
+            st = s["stabilised"]
+            say(f"the {d.mpc.model} model was unstable (spectral radius {st['spectral_radius_before']:.4f}); "
+                f"contracted onto the unit circle for the MPC: test NMAE {st['nmae_before']:.4f} -> {st['nmae_after']:.4f}")
         m.save(out_dir / f"model-{d.mpc.model}.json")
         say(f"fitted {d.mpc.model}: q = {s['q']}, p = {s['p']}, test NMAE {s['nmae']:.4f}, "
             f"spectral radius {s['spectral_radius']:.4f}")

@@ -1,9 +1,9 @@
 """Identification: DMDc against closed forms and PyDMD, model files, refusals, and the
 estimators on plant identification flights (sensor noise on) and on the real flights."""
 
+import dataclasses
 import json
 import re
-from pathlib import Path
 
 import numpy as np
 import pytest
@@ -17,8 +17,8 @@ from companion.ident.pipeline import fit_logs
 from companion.ident.signals import IdentificationError, Segment, prepare
 from companion.logs import read_log
 from tests.id_flights import id_flight
+from tests.real_data import DATA, needs_real_data
 
-DATA = Path(__file__).resolve().parents[2] / "shared" / "data" / "real-flights"
 REAL_L1 = DATA / "2021-08-20_03_l-1_mp-0.2_wind-0.5.csv"
 REAL_L2 = DATA / "2021-08-20_02_l-2_mp-0.3-wind-0.5.csv"
 
@@ -134,6 +134,7 @@ def test_plant_identification_flights(mp, l):
 # acceleration shows a constant acceleration offset of 0.049 m/s^2 in the first 60 % of that
 # flight and 0.003 m/s^2 in the rest (wind), which no model fitted on the first 60 % can know.
 # The bound below is what is achieved, not the target; see the closing note of issue 5.
+@needs_real_data
 @pytest.mark.parametrize("path,limit,nominal", [(REAL_L1, 0.05, 1.0), (REAL_L2, 0.05, 2.0)], ids=["l1", "l2"])
 def test_real_flights(path, limit, nominal):
     log = read_log(path)
@@ -188,3 +189,33 @@ def test_fill_gaps_puts_samples_back_on_the_grid(missing):
     out, n = fill_gaps(seg, ts)
     assert n == sum(missing) and len(out) == k[-1] + 1
     assert np.allclose(np.diff(out.t), ts) and np.allclose(out.y[k, 0], x)
+
+
+def test_unstable_models_are_stabilised_on_request_and_refused_by_the_mpc_otherwise():
+    from companion.control.factory import ModelMissing, build_controller
+    from companion.plans import plan_from_mapping
+    log = id_flight(0.2, 1.0)
+    model, _ = fit_logs([log], "dmdc", q=10, p=15)
+    lam = np.linalg.eigvals(model.A)
+    grown = dataclasses.replace(model, A=model.A.copy())
+    grown.A[:2, :2] *= 1.05  # push the model outside the unit circle
+    assert grown.spectral_radius() > 1.0
+    plan = plan_from_mapping({"damping": {"controllers": ["MPC"], "steps": [[1.0, 5.0]]}})
+    with pytest.raises(ModelMissing, match=r"unstable \(spectral radius 1\.\d{4}\); fit it with --stabilise"):
+        build_controller("MPC", {"delay": grown}, plan)
+    fixed = grown.contracted()
+    assert fixed.spectral_radius() == pytest.approx(1.0, abs=1e-9)
+    rho = fixed.params["contracted"]["rho"]  # one factor on every eigenvalue: exact in companion form
+    assert np.allclose(np.sort(np.abs(np.linalg.eigvals(fixed.A))), np.sort(np.abs(np.linalg.eigvals(grown.A))) * rho)
+    assert np.allclose(fixed.A[2:], grown.A[2:]) and np.array_equal(fixed.B, grown.B)  # still the pure shift
+    build_controller("MPC", {"delay": fixed}, plan)
+    assert model.contracted() is model and max(abs(lam)) < 1.0  # a stable model is left alone
+
+
+@needs_real_data
+def test_real_flight_models_report_their_instability_and_the_cost_of_fixing_it():
+    log = read_log(REAL_L2)
+    model, s = fit_logs([log], "dmdc", stabilise=True)
+    st = s["stabilised"]
+    assert st["spectral_radius_before"] > 1.0 and s["spectral_radius"] == pytest.approx(1.0, abs=1e-9)
+    assert st["nmae_after"] > st["nmae_before"] and s["nmae"] == st["nmae_after"]

@@ -1,22 +1,23 @@
 """Flight logs: our CSV round-trips exactly; the real flights and the ULog import with the
 documented sign conventions."""
 
-from pathlib import Path
 
 import numpy as np
 import pytest
 
 from companion.logs import COLUMNS, FlightLog, FlightLogWriter, LogFormatError, read_log
+from tests.real_data import DATA, needs_real_data
 
-DATA = Path(__file__).resolve().parents[2] / "shared" / "data" / "real-flights"  # shared/ beside the repo
 CSVS = sorted(DATA.glob("*.csv"))
 
 
+@needs_real_data
 def test_real_flight_data_is_present():
     assert len(CSVS) == 3 and (DATA / "log_120_no_load_velocity_steps.ulg").exists()
 
 
-@pytest.mark.parametrize("path", CSVS, ids=lambda p: p.name[:16])
+@needs_real_data
+@pytest.mark.parametrize("path", CSVS or [DATA / "absent.csv"], ids=lambda p: p.name[:16])
 def test_real_flight_csv_imports_with_the_documented_signs(path):
     log = read_log(path)
     raw = np.genfromtxt(path, delimiter=",", names=True, deletechars="")
@@ -33,6 +34,7 @@ def test_real_flight_csv_imports_with_the_documented_signs(path):
     assert np.corrcoef(a[ok], th[ok])[0, 1] < -0.2
 
 
+@needs_real_data
 def test_ulog_imports_onto_the_ts_grid():
     log = read_log(DATA / "log_120_no_load_velocity_steps.ulg")
     assert np.allclose(np.diff(log["t"]), 0.03)

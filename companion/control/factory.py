@@ -42,6 +42,11 @@ def build_controller(name: str, models: dict[str, LinearModel], plan: FlightPlan
         m = models.get(ModelKind.DELAY)
         if m is None:
             raise ModelMissing("the MPC needs a DMDc or HAVOK model (fit --method dmdc)")
+        rho = m.spectral_radius()
+        if rho > 1.0 + 1e-9:
+            raise ModelMissing(f"the MPC refuses the {m.method} model: it is unstable (spectral radius {rho:.4f}); "
+                               f"fit it with --stabilise (contracts its eigenvalues onto the unit circle, at an NMAE "
+                               f"cost that fit reports)")
         if abs(m.ts - ts) > 1e-9:
             raise ModelMissing(f"the model's Ts ({m.ts} s) differs from the plan's sample time ({ts} s)")
         s = d.mpc

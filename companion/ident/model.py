@@ -9,6 +9,7 @@ input lag a_f; white and grey box).
 
 from __future__ import annotations
 
+import dataclasses
 import enum
 import json
 import math
@@ -91,6 +92,27 @@ class LinearModel:
 
     def spectral_radius(self) -> float:
         return float(np.max(np.abs(np.linalg.eigvals(self.A))))
+
+    def contracted(self, radius: float = 1.0) -> "LinearModel":
+        """A delay model whose eigenvalues are all scaled by one factor rho so that the largest
+        sits at ``radius`` (itself if already inside). In companion form this is exact and keeps
+        the form: the coefficient of y_{k-i} is multiplied by rho^(i+1), B is unchanged. Every
+        mode decays a little faster. On the real flights the mode outside is the swing itself,
+        identified slightly growing; the default puts it on the unit circle (undamped), which
+        costs less NMAE than 0.999 or than moving that pair alone (measured, see the README)."""
+        if self.kind is not ModelKind.DELAY:
+            raise ValueError("only delay models are contracted")
+        r = self.spectral_radius()
+        if r <= radius:
+            return self
+        rho = radius / r
+        ny = self.C.shape[0]
+        A = self.A.copy()
+        for i in range(self.n_delays):
+            A[:ny, i * ny:(i + 1) * ny] *= rho ** (i + 1)
+        out = dataclasses.replace(self, A=A, params={**self.params, "contracted": {
+            "spectral_radius_before": r, "radius": radius, "rho": rho}})
+        return out
 
     # ------------------------------------------------------------------ files
     def to_dict(self) -> dict[str, Any]:

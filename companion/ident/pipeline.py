@@ -48,8 +48,11 @@ def _provenance(logs: list[FlightLog]) -> dict:
 
 def fit_logs(logs: list[FlightLog], method: str = "dmdc", axis: str = "N", q: int | None = None,
              p: int | None = None, payload_mass_kg: float | None = None, airframe: Airframe = Airframe(),
-             max_points: int | None = None) -> tuple[LinearModel, dict]:
-    """Fit ``method`` to the logs (train on the first 60 %, test on the rest) and validate."""
+             max_points: int | None = None, stabilise: bool = False) -> tuple[LinearModel, dict]:
+    """Fit ``method`` to the logs (train on the first 60 %, test on the rest) and validate.
+    ``stabilise``: a DMDc/HAVOK model with eigenvalues outside the unit circle is contracted
+    onto the unit circle (:meth:`LinearModel.contracted`); the summary gives the NMAE before
+    and after (the cost of doing it)."""
     if method not in METHODS:
         raise IdentificationError(f"unknown method {method!r}; choose one of {', '.join(METHODS)}")
     data = prepare(logs, axis)
@@ -81,6 +84,14 @@ def fit_logs(logs: list[FlightLog], method: str = "dmdc", axis: str = "N", q: in
         if method == "whitebox":
             summary["estimates"] = model.params.get("estimates", {})
     score, per = nmae(model, data.test, data.y_range)
+    if stabilise and method in ("dmdc", "havok") and model.spectral_radius() > 1.0:
+        before = model.spectral_radius()
+        model = model.contracted()
+        unstable_score = score
+        score, per = nmae(model, data.test, data.y_range)
+        summary["stabilised"] = {"spectral_radius_before": before, "nmae_before": unstable_score, "nmae_after": score,
+                                 "how": "every eigenvalue scaled by one factor, the largest onto the unit "
+                                        "circle (companion form kept)"}
     free = freerun_mae(model, data.test)
     model.validation = {"nmae": score, "nmae_outputs": per.tolist(), "freerun_mae": free.tolist(),
                         "test_samples": int(sum(len(s) for s in data.test)),
