@@ -55,7 +55,7 @@ async def fly(vehicle_factory, plan, out_dir: Path, meta: dict | None = None, qu
               models: dict | None = None):
     """Run the mission with Ctrl-C wired to a hold-then-land abort (twice: quit at once).
     ``vehicle_factory`` is a coroutine function returning the (not yet entered) vehicle."""
-    from companion.mission import MissionResult, MissionStatus, run_mission
+    from companion.mission import run_mission
 
     say = _sayer(quiet)
     abort = asyncio.Event()
@@ -74,10 +74,7 @@ async def fly(vehicle_factory, plan, out_dir: Path, meta: dict | None = None, qu
     loop.add_signal_handler(signal.SIGINT, on_sigint)
     loop.add_signal_handler(signal.SIGTERM, on_sigint)
     try:
-        try:
-            vehicle = await vehicle_factory()
-        except (ConnectionError, OSError) as exc:
-            return MissionResult(plan=plan.name, out_dir=str(out_dir), status=MissionStatus.FAILED, reason=str(exc))
+        vehicle = await vehicle_factory()
         vehicle.on_link_lost = lambda reason: print(f"swingdamp: LINK LOST: {reason}; stopped commanding, asked "
                                                     f"for Hold", file=sys.stderr, flush=True)
         return await run_mission(vehicle, plan, out_dir, models=models, meta=meta, say=say,
@@ -143,14 +140,38 @@ def _load_models(paths) -> dict:
     return models
 
 
+class BadInput(Exception):
+    """Bad input found while starting (an address that cannot be opened): one line, exit 2."""
+
+
 def _link_vehicle(plan):
     from companion.link import open_link
     from companion.vehicle import LinkVehicle
 
     async def make():
-        link = await open_link(plan.connection)
+        try:
+            link = await open_link(plan.connection)
+        except (ConnectionError, OSError) as exc:
+            raise BadInput(f"--connect / connection.url: {exc}") from None
         return LinkVehicle(link, payload_vector=plan.payload_vector, sample_time_s=plan.sample_time_s)
     return make
+
+
+def output_folder(path: str | Path) -> Path:
+    """The output folder, created if need be; refused (PlanError) when it cannot hold logs."""
+    from companion.plans import PlanError
+
+    out = Path(path)
+    if out.exists() and not out.is_dir():
+        raise PlanError(f"--out {out}: is a file, not a folder")
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+        probe = out / ".swingdamp-write-test"
+        probe.write_text("")
+        probe.unlink()
+    except OSError as exc:
+        raise PlanError(f"--out {out}: cannot write there: {exc.strerror}") from None
+    return out
 
 
 def _cmd_fly(args: argparse.Namespace) -> int:
@@ -160,11 +181,16 @@ def _cmd_fly(args: argparse.Namespace) -> int:
     try:
         plan = _load_plan_with_overrides(args)
         models = _load_models(args.model)
+        out = output_folder(args.out)
     except (PlanError, ModelFileError) as exc:
         print(f"swingdamp fly: {exc}", file=sys.stderr)
         return EXIT_BAD_INPUT
     meta = {"connection": plan.connection}
-    result = asyncio.run(fly(_link_vehicle(plan), plan, Path(args.out), meta=meta, models=models))
+    try:
+        result = asyncio.run(fly(_link_vehicle(plan), plan, out, meta=meta, models=models))
+    except BadInput as exc:
+        print(f"swingdamp fly: {exc}", file=sys.stderr)
+        return EXIT_BAD_INPUT
     _print_summary(result, args.json)
     return result.status.exit_code
 
@@ -188,10 +214,10 @@ def _cmd_demo(args: argparse.Namespace) -> int:
     try:
         plan = _load_plan_with_overrides(args)
         scenario = _demo_scenario(args)
+        out = output_folder(args.out or f"runs/demo-{time.strftime('%Y%m%d-%H%M%S')}")
     except (PlanError, ScenarioError) as exc:
         print(f"swingdamp demo: {exc}", file=sys.stderr)
         return EXIT_BAD_INPUT
-    out = Path(args.out or f"runs/demo-{time.strftime('%Y%m%d-%H%M%S')}")
     meta = {"scenario": dataclasses.asdict(scenario)}
     if args.plant == "inprocess":
         print(f"swingdamp demo: flying {plan.source} against the built-in plant in this process, in lockstep; "
@@ -256,7 +282,11 @@ def _cmd_fit(args: argparse.Namespace) -> int:
             print(json.dumps({"status": f"failed: {exc}", "method": args.method, "axis": args.axis}))
         return EXIT_BAD_INPUT
     if args.out:
-        model.save(args.out)
+        try:
+            model.save(args.out)
+        except OSError as exc:
+            print(f"swingdamp fit: --out {args.out}: cannot write the model: {exc.strerror}", file=sys.stderr)
+            return EXIT_BAD_INPUT
         summary["model"] = str(args.out)
     _print_fit(summary)
     if args.json:

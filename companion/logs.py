@@ -189,16 +189,26 @@ def read_log(path: str | Path, ts: float = 0.03) -> FlightLog:
     path = Path(path)
     if not path.exists():
         raise LogFormatError(f"{path}: no such file")
+    if path.is_dir():
+        raise LogFormatError(f"{path}: is a directory; give the flight log's CSV (or .ulg) file")
     if path.suffix.lower() == ".ulg":
         return read_ulog(path, ts=ts)
-    with open(path, newline="") as f:
-        header = next(csv.reader(f), None)
+    try:
+        with open(path, newline="", encoding="utf-8") as f:
+            header = next(csv.reader(f), None)
+    except UnicodeDecodeError:
+        raise LogFormatError(f"{path}: not a text file (flight logs are CSV, or PX4 ULog named .ulg)") from None
+    except OSError as exc:
+        raise LogFormatError(f"{path}: cannot read: {exc.strerror}") from None
     if not header:
         raise LogFormatError(f"{path}: empty file")
-    if header[:2] == ["t", "v_n"]:
-        return read_swingdamp_csv(path)
-    if "angle.x" in header and "vel.x" in header:
-        return read_real_flight_csv(path)
+    try:
+        if header[:2] == ["t", "v_n"]:
+            return read_swingdamp_csv(path)
+        if "angle.x" in header and "vel.x" in header:
+            return read_real_flight_csv(path)
+    except UnicodeDecodeError:
+        raise LogFormatError(f"{path}: not a text file past its header (a damaged log?)") from None
     raise LogFormatError(f"{path}: unknown CSV header {header[:6]}...; expected a swingdamp flight log "
                          f"(t, v_n, ...) or the real-flight format (time, angle.x, angle.y, vel.x, ...)")
 

@@ -135,8 +135,12 @@ class LinearModel:
         path = Path(path)
         try:
             d = json.loads(path.read_text())
+        except IsADirectoryError:
+            raise ModelFileError(f"{path}: is a directory, not a model file") from None
         except OSError as exc:
             raise ModelFileError(f"{path}: cannot read model file: {exc.strerror}") from None
+        except UnicodeDecodeError:
+            raise ModelFileError(f"{path}: not a text file (a swingdamp model file is JSON)") from None
         except json.JSONDecodeError as exc:
             raise ModelFileError(f"{path}: not a swingdamp model file (invalid JSON at line {exc.lineno}: "
                                  f"{exc.msg})") from None
@@ -145,7 +149,8 @@ class LinearModel:
     @classmethod
     def from_dict(cls, d: dict, where: str = "model") -> "LinearModel":
         if not isinstance(d, dict) or d.get("format") != MODEL_FORMAT:
-            raise ModelFileError(f"{where}: not a swingdamp model file (format {d.get('format') if isinstance(d, dict) else None!r})")
+            fmt = d.get("format") if isinstance(d, dict) else None
+            raise ModelFileError(f"{where}: not a swingdamp model file (format {fmt!r})")
         if d.get("version") != MODEL_VERSION:
             raise ModelFileError(f"{where}: model file version {d.get('version')!r}; this swingdamp reads version "
                                  f"{MODEL_VERSION}")
