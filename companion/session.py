@@ -94,6 +94,7 @@ class VehicleState:
     home_seen: int = 0
     prearm_ok: bool | None = None  # SYS_STATUS health bit; None until a SYS_STATUS arrived
     n_positions: int = 0
+    n_payload: int = 0  # DEBUG_VECTs of the payload sensor received
     # the autopilot's own recent samples, one per LOCAL_POSITION_NED (Sample.of at its time)
     history: collections.deque = field(default_factory=lambda: collections.deque(maxlen=64))
 
@@ -156,6 +157,7 @@ class VehicleState:
                 self.payload_angles = (msg.x, msg.y)
                 self.cable_tension = msg.z
                 self.payload_t_s = msg.time_usec * 1e-6
+                self.n_payload += 1
         elif t == "STATUSTEXT":
             self.statustexts.append((now, msg.severity, msg.text))
             del self.statustexts[:-200]

@@ -308,6 +308,23 @@ class SessionVehicle:
                     raise
                 self.warnings.append(f"{exc}; flying on the autopilot's default rate")
         await self._wait_until(lambda: st.n_positions > 0, timeout_s, "LOCAL_POSITION_NED")
+        await self._check_rates()
+
+    async def _check_rates(self, window_s: float = 1.0) -> None:
+        """What actually arrives, over ``window_s`` of vehicle time: below 1/Ts the ticks are
+        filled from the autopilot's samples (a warning); nothing at all from the payload
+        sensor the plan names is a refusal."""
+        st = self.session.state
+        t0, n0, p0 = st.t_s, st.n_positions, st.n_payload
+        await self._wait_until(lambda: st.t_s >= t0 + window_s, 10.0, f"{window_s:g} s of telemetry")
+        need = 1.0 / self.sample_time_s
+        got = (st.n_positions - n0) / (st.t_s - t0)
+        if got < 0.95 * need:
+            self.warnings.append(f"LOCAL_POSITION_NED arrives at {got:.1f} Hz, below the {need:.1f} Hz of the "
+                                 f"control ticks: missed ticks are filled from the autopilot's samples")
+        if st.payload_vector is not None and st.n_payload == p0:
+            raise VehicleError(f"no DEBUG_VECT {st.payload_vector!r} (the payload angles) within {window_s:g} s: "
+                               f"check the payload sensor, or fly with --payload-angles none")
 
 
 # ---------------------------------------------------------------------- over a link (asyncio)

@@ -14,7 +14,7 @@ import pytest
 
 from companion.logs import read_log
 from companion.plans import load_plan
-from tests.sim_process import MavClient
+from tests.sim_process import M, MavClient
 from sim.process import ROOT, SimProcess, free_udp_port
 
 PLAN = ROOT / "flightplans" / "id_only.toml"
@@ -38,7 +38,7 @@ def test_identification_flight_over_udp(tmp_path):
         c = MavClient()
         c.peer = ("127.0.0.1", sim.port)
         assert c.param_set("MPC_XY_VEL_P_ACC", 1.8) == pytest.approx(1.8)  # echo of the value in force...
-        from tests.sim_process import M
+
         c.send(M.MAVLink_param_request_read_message(1, 1, b"MPC_XY_VEL_I_ACC", -1))
         pv = c.wait(lambda m: m.get_type() == "PARAM_VALUE" and m.param_id == "MPC_XY_VEL_I_ACC")
         assert pv.param_value == pytest.approx(0.4)
@@ -96,3 +96,44 @@ def test_companion_survives_the_plant_being_killed(tmp_path):
     assert len(log) > 300 and log.meta["status"].startswith("failed: link lost")
     assert np.all(np.diff(log["t"]) <= 0.06 + 1e-9)
     sim.stop()
+
+
+def test_kill_9_of_the_companion_keeps_the_log_and_the_plant_failsafes(tmp_path):
+    """The companion killed mid-flight: the log on disk is readable up to the last second, its
+    sidecar says it is incomplete, and the plant leaves OFFBOARD as PX4 would (Return, since
+    COM_OBL_RC_ACT falls through to NAV_RCL_ACT without RC)."""
+    port = free_udp_port()
+    with SimProcess(port, speed=5.0) as sim:
+        fly = swingdamp("fly", "--plan", str(PLAN), "--connect", f"udpin://127.0.0.1:{port}", "--out",
+                        str(tmp_path))
+        deadline = time.monotonic() + 120
+        while time.monotonic() < deadline:
+            if "step  3/" in fly.stdout.readline():
+                break
+        else:
+            pytest.fail("the flight did not reach step 3")
+        time.sleep(1.5)
+        fly.send_signal(signal.SIGKILL)
+        fly.wait(10)
+        log = read_log(tmp_path / "identification.csv")
+        assert log.meta["status"].startswith("incomplete") and len(log) > 100
+        assert np.all(np.diff(log["t"]) <= 0.06 + 1e-9) and log["step"].max() >= 3  # up to the last second
+        c = MavClient()
+        c.peer = ("127.0.0.1", sim.port)
+        c.send(M.MAVLink_heartbeat_message(M.MAV_TYPE_GCS, M.MAV_AUTOPILOT_INVALID, 0, 0, 0, 3))
+        c.wait_mode(4, 5, timeout=10.0)  # AUTO.RTL: the offboard-loss failsafe
+        c.close()
+
+
+def test_a_companion_started_before_the_plant_waits_for_its_heartbeat(tmp_path):
+    plan = tmp_path / "short.toml"
+    plan.write_text('name = "short"\n[identification]\nsettle_s = 1.0\nsteps = [[1.0, 3.0], [0.0, 3.0]]\n')
+    port = free_udp_port()
+    fly = swingdamp("fly", "--plan", str(plan), "--connect", f"udpin://127.0.0.1:{port}", "--out", str(tmp_path),
+                    "--json")
+    time.sleep(3.0)  # nothing is there yet
+    assert fly.poll() is None
+    with SimProcess(port, speed=10.0):
+        out, err = fly.communicate(timeout=120)
+    assert fly.returncode == 0, out + err
+    assert json.loads(out.strip().splitlines()[-1])["status"] == "ok"

@@ -182,3 +182,55 @@ async def _no_heartbeat():
 def test_no_heartbeat_names_the_address():
     with pytest.raises(NoHeartbeat, match="no autopilot heartbeat on memory link within 0.3 s"):
         asyncio.run(_no_heartbeat())
+
+
+class RefusingPx4:
+    """A peer that refuses some SET_MESSAGE_INTERVAL requests (as PX4 does for HEARTBEAT) and
+    otherwise streams a heartbeat and positions."""
+
+    def __init__(self, refuse: set[int]):
+        self.mav, self.parser, self.refuse, self.peer = M.MAVLink(None, 1, 1), M.MAVLink(None, 1, 1), refuse, None
+        self.requested = []
+
+    def _deliver(self, data: bytes) -> bool:
+        for msg in self.parser.parse_buffer(data) or []:
+            if msg.get_type() == "COMMAND_LONG" and msg.command == M.MAV_CMD_SET_MESSAGE_INTERVAL:
+                self.requested.append(int(msg.param1))
+                result = M.MAV_RESULT_FAILED if int(msg.param1) in self.refuse else M.MAV_RESULT_ACCEPTED
+                self.send(M.MAVLink_command_ack_message(msg.command, result, 0, 0, 245, 191))
+        return True
+
+    def send(self, msg):
+        self.peer._deliver(msg.pack(self.mav))
+
+    async def stream(self):
+        t = 0
+        while True:
+            self.send(M.MAVLink_heartbeat_message(2, 12, 1, custom_mode(4, 3), 3, 3))
+            self.send(M.MAVLink_local_position_ned_message(t, 0, 0, 0, 0, 0, 0))
+            self.send(M.MAVLink_debug_vect_message(b"PAYLOAD", t * 1000, 0.0, 0.0, 2.0))
+            t += 15
+            await asyncio.sleep(0.01)
+
+
+async def _connect(refuse):
+    link, _ = MemoryLink.pair()
+    px4 = RefusingPx4(refuse)
+    link.other, px4.peer = px4, link
+    task = asyncio.create_task(px4.stream())
+    try:
+        async with LinkVehicle(link) as v:
+            await v.connect(timeout_s=2.0)
+            return v.warnings, px4.requested
+    finally:
+        task.cancel()
+
+
+def test_a_refused_stream_is_a_warning_unless_the_flights_need_it():
+    warnings, requested = asyncio.run(_connect({M.MAVLINK_MSG_ID_ATTITUDE}))
+    assert M.MAVLINK_MSG_ID_HEARTBEAT not in requested  # PX4 answers that one with FAILED
+    assert len(warnings) == 1 and "stream ATTITUDE at 66.6667 Hz: MAV_RESULT_FAILED" in warnings[0]
+    with pytest.raises(CommandRefused, match="stream LOCAL_POSITION_NED at 66.6667 Hz: MAV_RESULT_FAILED"):
+        asyncio.run(_connect({M.MAVLINK_MSG_ID_LOCAL_POSITION_NED}))
+    with pytest.raises(CommandRefused, match="stream DEBUG_VECT"):  # the payload sensor the plan needs
+        asyncio.run(_connect({M.MAVLINK_MSG_ID_DEBUG_VECT}))
