@@ -120,6 +120,8 @@ def _load_plan_with_overrides(args):
         changes["connection"] = args.connect
     if args.payload_angles:
         changes["payload_angles"] = parse_payload_source(args.payload_angles, "--payload-angles")
+    if getattr(args, "signing_key_file", None):
+        changes["signing_key_file"] = args.signing_key_file
     plan = dataclasses.replace(plan, **changes)
     reason = not_flyable(plan)
     if reason is not None:
@@ -148,13 +150,29 @@ def _link_vehicle(plan):
     from companion.link import open_link
     from companion.vehicle import LinkVehicle
 
+    key = signing_key_of(plan)
+
     async def make():
         try:
             link = await open_link(plan.connection)
         except (ConnectionError, OSError) as exc:
             raise BadInput(f"--connect / connection.url: {exc}") from None
-        return LinkVehicle(link, payload_vector=plan.payload_vector, sample_time_s=plan.sample_time_s)
+        return LinkVehicle(link, payload_vector=plan.payload_vector, sample_time_s=plan.sample_time_s,
+                           signing_key=key, provision_signing=plan.provision_signing)
     return make
+
+
+def signing_key_of(plan) -> bytes | None:
+    """The plan's MAVLink 2 signing key (read from its file), or None; PlanError if unreadable."""
+    from companion.plans import PlanError
+    from mavsign import KeyFileError, read_key_file
+
+    if not plan.signing_key_file:
+        return None
+    try:
+        return read_key_file(plan.signing_key_file)
+    except KeyFileError as exc:
+        raise PlanError(str(exc)) from None
 
 
 def output_folder(path: str | Path) -> Path:
@@ -182,12 +200,13 @@ def _cmd_fly(args: argparse.Namespace) -> int:
         plan = _load_plan_with_overrides(args)
         models = _load_models(args.model)
         out = output_folder(args.out)
+        factory = _link_vehicle(plan)
     except (PlanError, ModelFileError) as exc:
         print(f"swingdamp fly: {exc}", file=sys.stderr)
         return EXIT_BAD_INPUT
     meta = {"connection": plan.connection}
     try:
-        result = asyncio.run(fly(_link_vehicle(plan), plan, out, meta=meta, models=models))
+        result = asyncio.run(fly(factory, plan, out, meta=meta, models=models))
     except BadInput as exc:
         print(f"swingdamp fly: {exc}", file=sys.stderr)
         return EXIT_BAD_INPUT
@@ -215,6 +234,7 @@ def _cmd_demo(args: argparse.Namespace) -> int:
         plan = _load_plan_with_overrides(args)
         scenario = _demo_scenario(args)
         out = output_folder(args.out or f"runs/demo-{time.strftime('%Y%m%d-%H%M%S')}")
+        key = signing_key_of(plan)
     except (PlanError, ScenarioError) as exc:
         print(f"swingdamp demo: {exc}", file=sys.stderr)
         return EXIT_BAD_INPUT
@@ -225,7 +245,7 @@ def _cmd_demo(args: argparse.Namespace) -> int:
         from companion.mission import lockstep_vehicle
 
         async def make():
-            return lockstep_vehicle(plan, scenario)
+            return lockstep_vehicle(plan, scenario, signing_key=key)
         result = asyncio.run(fly(make, plan, out, meta={**meta, "plant": "lockstep"}))
     else:
         result = _demo_over_udp(args, plan, out, meta)
@@ -241,6 +261,8 @@ def _demo_over_udp(args, plan, out: Path, meta: dict):
     client_port = free_udp_port()
     plan = dataclasses.replace(plan, connection=f"udpin://127.0.0.1:{client_port}")
     sim_args = ["--seed", str(args.seed)] if args.seed is not None else []
+    if plan.signing_key_file:  # the plant holds the same key, as a PX4 with it on its SD card
+        sim_args += ["--signing-key-file", plan.signing_key_file]
     if args.scenario:
         sim_args += ["--scenario", args.scenario]
     if args.payload_mass is not None:
@@ -353,6 +375,8 @@ def build_parser() -> argparse.ArgumentParser:
     demo.add_argument("--out", help="output folder (default runs/demo-<time>)")
     demo.add_argument("--payload-angles", help="override the plan's payload-angle source")
     demo.add_argument("--json", action="store_true", help="print one JSON summary as the last line")
+    demo.add_argument("--signing-key-file", metavar="FILE", help="fly with MAVLink 2 signing: the plant and the "
+                      "companion both hold this key (64 hex digits or a passphrase)")
     demo.set_defaults(func=_cmd_demo)
 
     fl = sub.add_parser("fly", help="fly a plan against a PX4 autopilot (or `swingdamp sim`)")
@@ -363,6 +387,8 @@ def build_parser() -> argparse.ArgumentParser:
     fl.add_argument("--model", action="append", help="fitted model JSON for the damping flights (repeatable: "
                                                      "a delay model for the MPC, a physical one for the LQR)")
     fl.add_argument("--json", action="store_true", help="print one JSON summary as the last line")
+    fl.add_argument("--signing-key-file", metavar="FILE", help="MAVLink 2 signing key file (64 hex digits or a "
+                    "passphrase); overrides the plan's connection.signing_key_file. Never the key itself")
     fl.set_defaults(func=_cmd_fly)
 
     fit = sub.add_parser("fit", help="fit a model to flight logs (ours, the real-flight CSV format, or ULog)")

@@ -20,6 +20,8 @@ import re
 import time
 from dataclasses import dataclass
 
+import mavsign
+
 from pymavlink.dialects.v20 import development as mavlink
 
 COMPANION_SYSID = 245
@@ -72,14 +74,28 @@ class LinkClosed(ConnectionError):
 
 
 class MavlinkCodec:
-    """pymavlink encoder and robust parser for one side (sysid, compid) of a link."""
+    """pymavlink encoder and robust parser for one side (sysid, compid) of a link; with a
+    signing key it signs what it sends and drops frames whose signature is missing or wrong
+    (unless ``accept_unsigned`` is on, for the moment of provisioning a key)."""
 
     def __init__(self, sysid: int, compid: int):
         self.mav = mavlink.MAVLink(None, srcSystem=sysid, srcComponent=compid)
         self.mav.robust_parsing = True
         self.parser = mavlink.MAVLink(None, srcSystem=sysid, srcComponent=compid)
         self.parser.robust_parsing = True
+        mavsign.harden(self.parser)
         self.bad = 0
+        self.signed_received = 0  # frames with a valid signature
+
+    def sign(self, key: bytes, link_id: int = 0) -> None:
+        for m in (self.mav, self.parser):
+            m.signing.secret_key = key
+            m.signing.link_id = link_id
+            m.signing.timestamp = mavsign.timestamp_now()
+        self.mav.signing.sign_outgoing = True
+
+    def accept_unsigned(self, allow: bool) -> None:
+        self.parser.signing.allow_unsigned_callback = (lambda mav, msg_id: True) if allow else None
 
     def encode(self, msg) -> bytes:
         return msg.pack(self.mav)
@@ -92,6 +108,7 @@ class MavlinkCodec:
             return []
         good = [m for m in msgs if m.get_type() != "BAD_DATA"]
         self.bad += len(msgs) - len(good)
+        self.signed_received += sum(1 for m in good if m.get_signed())
         return good
 
 
@@ -115,6 +132,10 @@ class Link:
     def mav(self):
         """The pymavlink codec object (for building messages with our ids)."""
         return self._codec.mav
+
+    @property
+    def codec(self) -> MavlinkCodec:
+        return self._codec
 
     def _deliver(self, data: bytes) -> bool:
         rx = time.perf_counter()

@@ -170,14 +170,16 @@ async def run_mission(vehicle, plan: FlightPlan, out_dir: Path, *, models: dict 
     return result
 
 
-def lockstep_vehicle(plan: FlightPlan, scenario):
-    """The plant of ``scenario`` (a :class:`sim.params.Scenario`) in this process, in lockstep."""
+def lockstep_vehicle(plan: FlightPlan, scenario, signing_key: bytes | None = None):
+    """The plant of ``scenario`` (a :class:`sim.params.Scenario`) in this process, in lockstep;
+    with ``signing_key`` both sides hold it and sign."""
     from companion.vehicle import LockstepVehicle
     from sim.plant import Plant
 
     plant = Plant(scenario)
     plant.warm_up()
-    return LockstepVehicle(plant, payload_vector=plan.payload_vector, sample_time_s=plan.sample_time_s)
+    return LockstepVehicle(plant, payload_vector=plan.payload_vector, sample_time_s=plan.sample_time_s,
+                           signing_key=signing_key, plant_signing_key=signing_key)
 
 
 def run_lockstep(plan: FlightPlan, scenario, out_dir: Path, **kw) -> MissionResult:

@@ -30,6 +30,10 @@ class PlanError(ValueError):
 class ConnectionSection:
     url: str = "udpin://0.0.0.0:14540"  # PX4 SITL's offboard port
     heartbeat_timeout_s: float = spec(10.0, ge=0.1, le=600.0)
+    # MAVLink 2 signing: a file holding the key (64 hex digits or a passphrase), relative to the
+    # plan's folder; "" = no signing. provision_signing: give the key to an autopilot that has none
+    signing_key_file: str = ""
+    provision_signing: bool = False
 
 
 @dataclass(frozen=True)
@@ -119,6 +123,8 @@ class FlightPlan:
     name: str = "plan"
     connection: str = ConnectionSection.url
     heartbeat_timeout_s: float = ConnectionSection.heartbeat_timeout_s
+    signing_key_file: str = ConnectionSection.signing_key_file
+    provision_signing: bool = ConnectionSection.provision_signing
     takeoff_altitude_m: float = FlightSection.takeoff_altitude_m
     sample_time_s: float = FlightSection.sample_time_s
     payload_angles: str = FlightSection.payload_angles
@@ -211,7 +217,11 @@ def _build_plan(data, default_name, source) -> FlightPlan:
                                                        f"[{safety.altitude_min_m}, {safety.altitude_max_m}] m")
     ident = _identification(data["identification"], safety) if "identification" in data else None
     damping = _damping(data["damping"], safety) if "damping" in data else None
+    key_file = conn.signing_key_file
+    if key_file and source is not None and not Path(key_file).is_absolute():
+        key_file = str(Path(source).parent / key_file)
     return FlightPlan(name=name, connection=conn.url, heartbeat_timeout_s=conn.heartbeat_timeout_s,
+                      signing_key_file=key_file, provision_signing=conn.provision_signing,
                       takeoff_altitude_m=alt, sample_time_s=flight.sample_time_s,
                       payload_angles=flight.payload_angles, safety=safety, identification=ident, damping=damping,
                       source=source)

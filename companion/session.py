@@ -558,6 +558,11 @@ class Px4Session:
         self._out.append(op.message(self.target))
         return self._start(op)
 
+    def setup_signing(self, key: bytes, timestamp: int) -> None:
+        """SETUP_SIGNING: give the autopilot our MAVLink 2 signing key (PX4 takes it when it has
+        none; send it over a trusted link only)."""
+        self._out.append(M.MAVLink_setup_signing_message(*self.target, list(key), timestamp))
+
     # ------------------------------------------------------------------ setpoints
     def _send_stream(self) -> None:
         t = self.state.t_s

@@ -25,6 +25,7 @@ import time
 from typing import AsyncIterator, Callable, Protocol
 
 from companion.link import Link, MavlinkCodec
+from mavsign import timestamp_now
 from companion.px4 import NAN, M, Mode, Setpoint
 from companion.session import (COMPANION_IDS, CommandRefused, LinkLost, NoHeartbeat, Operation, Px4Session,
                                Sample, VehicleError, VehicleState, stream_requests)
@@ -234,8 +235,11 @@ class SessionVehicle:
     description = "vehicle"
 
     def __init__(self, *, payload_vector: str | None = "PAYLOAD", sample_time_s: float = 0.03,
-                 watchdog_s: float = 0.5, command_retry_s: float = 0.5, own: tuple[int, int] = COMPANION_IDS):
+                 watchdog_s: float = 0.5, command_retry_s: float = 0.5, own: tuple[int, int] = COMPANION_IDS,
+                 signing_key: bytes | None = None, provision_signing: bool = False):
         self.sample_time_s = sample_time_s
+        self.signing_key = signing_key  # MAVLink 2 signing: sign everything, accept only signed frames
+        self.provision_signing = provision_signing  # give the key to an autopilot that has none
         self.session = Px4Session(own=own, payload_vector=payload_vector, sample_time_s=sample_time_s,
                                   watchdog_s=watchdog_s, command_retry_s=command_retry_s)
         self.session.description = self.description
@@ -263,6 +267,11 @@ class SessionVehicle:
         raise NotImplementedError
 
     def _flush(self) -> None:
+        raise NotImplementedError
+
+    @property
+    def codec(self) -> MavlinkCodec:
+        """The companion's own codec (signs what it sends, checks what it receives)."""
         raise NotImplementedError
 
     # shared -------------------------------------------------------------
@@ -293,11 +302,26 @@ class SessionVehicle:
         """Wait for the autopilot's heartbeat, then request the streams the flights need. A
         refused stream is a warning unless the flights cannot do without it."""
         st = self.session.state
+        codec = self.codec
+        if self.signing_key is not None:
+            codec.sign(self.signing_key)
+            codec.accept_unsigned(self.provision_signing)
         try:
             await self._wait_until(lambda: st.sysid is not None, timeout_s, "a heartbeat")
         except VehicleError:
+            hint = " (with signing on: does the autopilot have this key?)" if self.signing_key is not None else ""
             raise NoHeartbeat(f"no autopilot heartbeat on {self.description} within {timeout_s:g} s "
-                              f"(is PX4 or `swingdamp sim` running and sending there?)") from None
+                              f"(is PX4 or `swingdamp sim` running and sending there?){hint}") from None
+        if self.signing_key is not None and self.provision_signing:
+            if codec.signed_received == 0:  # the autopilot does not sign yet: give it the key
+                self.session.setup_signing(self.signing_key, timestamp_now())
+                self._flush()
+                try:
+                    await self._wait_until(lambda: codec.signed_received > 0, 5.0, "signed messages")
+                except VehicleError:
+                    raise VehicleError("the autopilot did not start signing after SETUP_SIGNING (it may hold "
+                                       "another key, or not support signing)") from None
+            codec.accept_unsigned(False)
         for req in stream_requests(self.sample_time_s, st.payload_vector):
             name = M.mavlink_map[req.msg_id].msgname if req.msg_id in M.mavlink_map else str(req.msg_id)
             try:
@@ -373,6 +397,10 @@ class LinkVehicle(SessionVehicle):
     def _now(self) -> float:
         return time.monotonic()
 
+    @property
+    def codec(self) -> MavlinkCodec:
+        return self.link.codec
+
     def _wake(self) -> None:
         waiters, self._waiters = self._waiters, []
         for f in waiters:
@@ -435,14 +463,13 @@ class LockstepVehicle(SessionVehicle):
     YIELD_EVERY_S = 0.1  # vehicle time between yields to the event loop (signals, other tasks)
     POLL_TICKS = 5  # plant ticks (2 ms) between polls of the session's timers: 10 ms
 
-    def __init__(self, plant, **kw):
+    def __init__(self, plant, *, plant_signing_key: bytes | None = None, **kw):
         from sim.px4_protocol import Px4Protocol
 
         super().__init__(**kw)
         self.plant = plant
-        self.protocol = Px4Protocol(plant)
-        self._codec = MavlinkCodec(*self.session.own)
-        self._plant_codec = MavlinkCodec(0, 0)  # decodes the plant's frames
+        self.protocol = Px4Protocol(plant, signing_key=plant_signing_key)
+        self._codec = MavlinkCodec(*self.session.own)  # encodes ours, decodes the plant's frames
         self._next_yield = 0.0
 
     async def __aenter__(self) -> "LockstepVehicle":
@@ -454,8 +481,12 @@ class LockstepVehicle(SessionVehicle):
     def _now(self) -> float:
         return self.plant.time_s
 
+    @property
+    def codec(self) -> MavlinkCodec:
+        return self._codec
+
     def _deliver(self, frames: list[bytes]) -> None:
-        session, now, decode = self.session, self.plant.time_s, self._plant_codec.decode
+        session, now, decode = self.session, self.plant.time_s, self._codec.decode
         for frame in frames:
             for msg in decode(frame):
                 session.on_message(msg, now)

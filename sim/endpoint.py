@@ -53,11 +53,11 @@ class SimEndpoint:
     """Serve one plant over UDP until :meth:`stop` or ``duration_s`` of vehicle time."""
 
     def __init__(self, plant: Plant, bind: tuple[str, int] = DEFAULT_BIND,
-                 target: tuple[str, int] = DEFAULT_TARGET, speed: float = 1.0):
+                 target: tuple[str, int] = DEFAULT_TARGET, speed: float = 1.0, signing_key: bytes | None = None):
         if not speed > 0:
             raise ValueError(f"speed must be > 0, got {speed}")
         self.plant = plant
-        self.protocol = Px4Protocol(plant)
+        self.protocol = Px4Protocol(plant, signing_key=signing_key)
         self.speed = float(speed)
         self.target = target
         self.stats = PaceStats()
@@ -73,7 +73,8 @@ class SimEndpoint:
         p = s.payload
         return (f"swingdamp sim: listening on udp {self.bound[0]}:{self.bound[1]}, sending to "
                 f"{self.target[0]}:{self.target[1]} (replies go to whoever talks to it); speed {self.speed:g}x; "
-                f"scenario {s.name!r}: payload {p.kind.name.lower()} {p.mass_kg} kg on {p.cable_length_m} m")
+                f"scenario {s.name!r}: payload {p.kind.name.lower()} {p.mass_kg} kg on {p.cable_length_m} m"
+                + ("; MAVLink 2 signing required" if self.protocol.signing_key is not None else ""))
 
     def stop(self) -> None:
         if self._stop is not None:

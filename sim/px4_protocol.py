@@ -24,6 +24,7 @@ from dataclasses import dataclass
 import numpy as np
 from pymavlink.dialects.v20 import development as mavlink
 
+import mavsign
 from sim import px4_params
 from sim.autopilot import AttitudeTarget, NavState, PositionTarget, Result
 from sim.cascade import quat_to_euler
@@ -39,6 +40,8 @@ EARTH_RADIUS_M = 6_371_000.0
 FORCE_DISARM_MAGIC = 21196.0
 
 M = mavlink
+
+UNSIGNED_ACCEPTED = {M.MAVLINK_MSG_ID_RADIO_STATUS}  # taken without a signature when signing is on
 
 # PX4's default rates on an onboard link (Hz), DESIGN.md section 4.
 DEFAULT_RATES_HZ: dict[int, float] = {
@@ -107,7 +110,8 @@ class Px4Protocol:
     payload_vector_name : DEBUG_VECT name carrying (theta_N, theta_E, tension).
     """
 
-    def __init__(self, plant: Plant, home: HomeParams | None = None, payload_vector_name: str = "PAYLOAD"):
+    def __init__(self, plant: Plant, home: HomeParams | None = None, payload_vector_name: str = "PAYLOAD",
+                 signing_key: bytes | None = None):
         self.plant = plant
         self.home = home or plant.scenario.home
         self.payload_name = payload_vector_name.encode()[:10]
@@ -121,12 +125,31 @@ class Px4Protocol:
         self._mode_seen = plant.autopilot.nav_state
         self._param_names = list(px4_params.PARAMS)
         self._log_budget: Counter[str] = Counter()
+        # MAVLink 2 signing as PX4 (main of 2026) does it: with a key (PX4 keeps it on the SD card)
+        # every frame sent is signed and every frame received must carry a valid signature, but
+        # for RADIO_STATUS; without one, a SETUP_SIGNING on the link provisions it.
+        self._signing_in = mavlink.MAVLinkSigning()  # replay protection persists across datagrams
+        self.signing_key: bytes | None = None
+        if signing_key is not None:
+            self._set_signing_key(signing_key)
+
+    def _set_signing_key(self, key: bytes | None) -> None:
+        self.signing_key = key
+        for sig in (self._mav.signing, self._signing_in):
+            sig.secret_key = key
+            sig.link_id = 0
+            sig.timestamp = max(sig.timestamp, mavsign.timestamp_now())
+        self._mav.signing.sign_outgoing = key is not None
+        self._signing_in.allow_unsigned_callback = (lambda mav, msg_id: msg_id in UNSIGNED_ACCEPTED) \
+            if key is not None else None
 
     # ------------------------------------------------------------------ input
     def receive_datagram(self, data: bytes) -> list[bytes]:
         """Handle one datagram from the companion; returns frames to send back."""
         parser = mavlink.MAVLink(None, srcSystem=SYSID, srcComponent=COMPID)
         parser.robust_parsing = True
+        parser.signing = self._signing_in
+        mavsign.harden(parser)
         out: list[bytes] = []
         try:
             msgs = parser.parse_buffer(data) or []
@@ -137,7 +160,7 @@ class Px4Protocol:
             self.stats["incomplete"] += 1
         for msg in msgs:
             if msg.get_type() == "BAD_DATA":
-                self.stats["bad_data"] += 1
+                self.stats["bad_signature" if "signature" in str(getattr(msg, "reason", "")) else "bad_data"] += 1
                 continue
             self.stats["received"] += 1
             try:
@@ -198,10 +221,28 @@ class Px4Protocol:
             if msg.tc1 == 0:
                 return [self._pack(M.MAVLink_timesync_message(self.plant.time_us * 1000, msg.ts1))]
             return []
-        if t in ("HEARTBEAT", "SYSTEM_TIME", "PING"):
+        if t == "SETUP_SIGNING":
+            if self._for_us(msg.target_system, msg.target_component):
+                self._setup_signing(msg)
+            return []
+        if t in ("HEARTBEAT", "SYSTEM_TIME", "PING", "RADIO_STATUS"):
             return []
         self._refuse("unhandled", f"ignored {t}")
         return []
+
+    def _setup_signing(self, msg) -> None:
+        """PX4's rules: without a key any SETUP_SIGNING provisions one; with a key only a signed
+        one (it could not be parsed otherwise) changes it, and an all-zero key with timestamp 0
+        turns signing off."""
+        key = bytes(msg.secret_key)
+        blank = not any(key) and msg.initial_timestamp == 0
+        if self.signing_key is None and blank:
+            self._refuse("signing", "SETUP_SIGNING with a blank key while signing is off: ignored")
+            return
+        self._set_signing_key(None if blank else key)
+        if not blank:
+            self._mav.signing.timestamp = max(self._mav.signing.timestamp, msg.initial_timestamp)
+        log.info("signing %s", "disabled" if blank else "key set")
 
     # ------------------------------------------------------------------ commands
     def _ack(self, command: int, result: int, msg) -> bytes:

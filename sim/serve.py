@@ -11,6 +11,7 @@ import sys
 from sim.endpoint import DEFAULT_BIND, DEFAULT_TARGET, SimEndpoint, parse_hostport
 from sim.params import Scenario
 from sim.plant import Plant
+from mavsign import read_key_file
 from sim.scenario import ScenarioError, load_scenario, with_overrides
 
 
@@ -26,6 +27,9 @@ def build_parser(prog: str = "python -m sim") -> argparse.ArgumentParser:
     ap.add_argument("--target", default=f"{DEFAULT_TARGET[0]}:{DEFAULT_TARGET[1]}",
                     help="where to send until a peer talks to us")
     ap.add_argument("--duration", type=float, metavar="S", help="stop after this much vehicle time")
+    ap.add_argument("--signing-key-file", metavar="FILE",
+                    help="MAVLink 2 signing key (64 hex digits, or a passphrase hashed with SHA-256), as PX4 "
+                         "keeps it on its SD card: every frame is signed and unsigned ones are ignored")
     ap.add_argument("-v", "--verbose", action="count", default=0, help="log more (-v info, -vv debug)")
     return ap
 
@@ -62,13 +66,14 @@ def main(argv: list[str] | None = None, prog: str = "python -m sim") -> int:
         target = parse_hostport(args.target, "--target")
         if not args.speed > 0:
             raise ValueError(f"--speed: must be > 0, got {args.speed}")
+        key = read_key_file(args.signing_key_file) if args.signing_key_file else None
     except (ScenarioError, ValueError) as exc:
         print(f"{prog}: {exc}", file=sys.stderr)
         return 2
     try:
         plant = Plant(scenario)
         plant.warm_up()
-        endpoint = SimEndpoint(plant, bind=bind, target=target, speed=args.speed)
+        endpoint = SimEndpoint(plant, bind=bind, target=target, speed=args.speed, signing_key=key)
     except OSError as exc:
         print(f"{prog}: cannot listen on {args.bind}: {exc.strerror}", file=sys.stderr)
         return 1
