@@ -66,3 +66,35 @@ def test_a_crash_in_the_reader_task_ends_the_flight_with_its_own_message(tmp_pat
     assert result.status is MissionStatus.FAILED
     assert result.reason == "RuntimeError: injected reader crash", result.reason
     assert "injected reader crash" in (tmp_path / "traceback.txt").read_text()
+
+
+def test_ticks_missed_on_the_link_are_filled_from_the_autopilots_samples(tmp_path):
+    """LOCAL_POSITION_NED lost for 0.1 s mid-flight: the log stays on the Ts grid, the missed
+    ticks are interpolated from the samples around them and flagged, and the fit takes the log."""
+    import numpy as np
+
+    from companion.logs import read_log
+    from companion.mission import lockstep_vehicle
+    from companion.plans import plan_from_mapping
+    from sim.params import Scenario
+
+    plan = plan_from_mapping({"name": "lossy", "identification": {
+        "settle_s": 1.0, "steps": [[1.0, 4.0], [0.0, 4.0], [-1.0, 4.0], [0.0, 4.0]]}})
+    vehicle = lockstep_vehicle(plan, Scenario())
+    deliver = vehicle._deliver
+    lost = []
+
+    def lossy(frames):  # the plant's frames; LOCAL_POSITION_NED vanishes for 0.1 s at t = 12 s
+        if 12.0 <= vehicle.plant.time_s < 12.1:
+            kept = [f for f in frames if f[7] != 32]  # MAVLink 2 msgid low byte: 32 = LOCAL_POSITION_NED
+            lost.extend(f for f in frames if f[7] == 32)
+            frames = kept
+        deliver(frames)
+    vehicle._deliver = lossy
+    result = asyncio.run(run_mission(vehicle, plan, tmp_path))
+    assert result.status is MissionStatus.OK and len(lost) >= 6
+    log = read_log(result.log)
+    assert np.allclose(np.diff(log["t"]), 0.03) and 3 <= log["filled"].sum() <= 4
+    assert result.identification.filled == log["filled"].sum()
+    filled = log["filled"] == 1
+    assert np.all(np.abs(np.diff(log["v_n"])[filled[1:]]) < 0.1)  # interpolated, not held or zero
