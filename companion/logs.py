@@ -27,7 +27,8 @@ VERSION = 1
 
 # name -> unit; the core columns every log has (NaN where unknown).
 COLUMNS: dict[str, str] = {
-    "t": "s (vehicle time)",
+    "t": "s (vehicle time, the Ts grid)",
+    "t_meas": "s (vehicle time of the autopilot's sample used: its own timestamp)",
     "v_n": "m/s", "v_e": "m/s", "v_d": "m/s",
     "p_n": "m", "p_e": "m", "p_d": "m",
     "theta_n": "rad", "theta_e": "rad",
@@ -203,7 +204,7 @@ def read_log(path: str | Path, ts: float = 0.03) -> FlightLog:
     if not header:
         raise LogFormatError(f"{path}: empty file")
     try:
-        if header[:2] == ["t", "v_n"]:
+        if header[0] == "t" and "v_n" in header:
             return read_swingdamp_csv(path)
         if "angle.x" in header and "vel.x" in header:
             return read_real_flight_csv(path)

@@ -19,17 +19,19 @@ from companion.plans import FlightPlan, not_flyable
 from companion.stages.common import Progress, SafetyAbort, UserAbort
 from companion.stages.damping import ControllerRun, fly_damping
 from companion.stages.identification import IdentificationResult, fly_identification
-from companion.session import VehicleError
+from companion.session import LinkLost, VehicleError
 
 
 class MissionStatus(enum.Enum):
     OK = "ok"
+    DEGRADED = "degraded"  # flown to the end, but a damping controller did not damp (or was handed back)
     FAILED = "failed"
     INTERRUPTED = "interrupted"
 
     @property
     def exit_code(self) -> int:
-        return {MissionStatus.OK: 0, MissionStatus.FAILED: 1, MissionStatus.INTERRUPTED: 130}[self]
+        return {MissionStatus.OK: 0, MissionStatus.FAILED: 1, MissionStatus.DEGRADED: 3,
+                MissionStatus.INTERRUPTED: 130}[self]
 
 
 @dataclass
@@ -44,6 +46,7 @@ class MissionResult:
     fits: dict[str, dict] = field(default_factory=dict)  # model kind -> fit summary
     damping: list[ControllerRun] = field(default_factory=list)
     warnings: list[str] = field(default_factory=list)
+    loop_latency_s: float = math.nan  # measured one way, vehicle time
 
     @property
     def status_text(self) -> str:
@@ -58,14 +61,15 @@ class MissionResult:
         """The JSON summary: ``status``, ``log``, ``rows``, identification figures, ``damping``
         (per controller: log, rows, every step's figures) and ``controllers`` (first step)."""
         out = {"status": self.status_text, "log": self.log, "rows": self.rows, "plan": self.plan,
-               "out_dir": self.out_dir, "warnings": self.warnings}
+               "out_dir": self.out_dir, "warnings": self.warnings, "loop_latency_ms": self.loop_latency_s * 1e3}
         if self.identification is not None:
             i = self.identification
             out.update(steps=i.steps, planned_s=i.planned_s, flown_s=i.flown_s, peak_swing_deg=i.peak_swing_deg)
         if self.fits:
             out["fits"] = self.fits
         if self.damping:
-            out["damping"] = {r.name: {"log": r.log, "rows": r.rows, "steps": r.steps, "completed": r.completed}
+            out["damping"] = {r.name: {"log": r.log, "rows": r.rows, "steps": r.steps, "completed": r.completed,
+                                       "settled": r.settled, "handed_back": r.handed_back, "filled": r.filled}
                               for r in self.damping}
             out["controllers"] = self.controllers
         return out
@@ -125,37 +129,49 @@ async def run_mission(vehicle, plan: FlightPlan, out_dir: Path, *, models: dict 
         return result
     try:
         async with vehicle:
-            say(f"waiting for the autopilot on {vehicle.description}")
-            await vehicle.connect(plan.heartbeat_timeout_s)
-            st = vehicle.telemetry.state
-            say(f"connected to system {st.sysid} in {st.mode_name}, vehicle time {st.t_s:.1f} s")
-            for w in vehicle.warnings:
-                say(f"warning: {w}")
-            result.warnings = list(vehicle.warnings)
-            needs_models = plan.damping is not None and any(c != "PID" for c in plan.damping.controllers)
-            if plan.identification is not None and not (needs_models and models):
-                path = out_dir / "identification.csv"
-                writer = FlightLogWriter(path, {**meta, "stage": "identification"})
-                result.log = str(path)
-                result.identification = await fly_identification(vehicle, plan, writer, progress=progress,
-                                                                  report=say, abort=abort)
-                result.rows = writer.rows
-                writer.close(status="ok")
-                writer = None
-            if plan.damping is not None:
-                if needs_models and not models:
-                    if result.log is None:
-                        raise ModelMissing("the damping controllers need models: fly an identification first "
-                                           "or give fitted models")
-                    say("fitting the models from the identification flight")
-                    # in a worker thread: on a real link the event loop keeps reading telemetry
-                    # and sending our heartbeat meanwhile
-                    loop = asyncio.get_running_loop()
-                    models, result.fits = await loop.run_in_executor(None, fit_for_damping, plan,
-                                                                     Path(result.log), out_dir, say)
-                controllers = [build_controller(name, models, plan) for name in plan.damping.controllers]
-                await fly_damping(vehicle, plan, controllers, out_dir, meta, result.damping, progress=progress,
-                                  report=say, abort=abort, swing_period_s=swing_period_of(models))
+            try:
+                say(f"waiting for the autopilot on {vehicle.description}")
+                await vehicle.connect(plan.heartbeat_timeout_s)
+                st = vehicle.telemetry.state
+                say(f"connected to system {st.sysid} in {st.mode_name}, vehicle time {st.t_s:.1f} s")
+                for w in vehicle.warnings:
+                    say(f"warning: {w}")
+                result.warnings = list(vehicle.warnings)
+                needs_models = plan.damping is not None and any(c != "PID" for c in plan.damping.controllers)
+                if plan.identification is not None and not (needs_models and models):
+                    path = out_dir / "identification.csv"
+                    writer = FlightLogWriter(path, {**meta, "stage": "identification"})
+                    result.log = str(path)
+                    result.identification = await fly_identification(vehicle, plan, writer, progress=progress,
+                                                                      report=say, abort=abort)
+                    result.rows = writer.rows
+                    writer.close(status="ok")
+                    writer = None
+                if plan.damping is not None:
+                    if needs_models and not models:
+                        if result.log is None:
+                            raise ModelMissing("the damping controllers need models: fly an identification first "
+                                               "or give fitted models")
+                        say("fitting the models from the identification flight")
+                        # in a worker thread: on a real link the event loop keeps reading telemetry
+                        # and sending our heartbeat meanwhile
+                        loop = asyncio.get_running_loop()
+                        models, result.fits = await loop.run_in_executor(None, fit_for_damping, plan,
+                                                                         Path(result.log), out_dir, say)
+                    latency, rtt = vehicle.session.one_way_latency_s, vehicle.session.rtt_p90_s
+                    result.loop_latency_s = latency
+                    say(f"measured link latency {latency * 1e3:.1f} ms each way, round trip p90 "
+                        f"{rtt * 1e3:.1f} ms (TIMESYNC); the controllers are designed for it")
+                    controllers = [build_controller(name, models, plan, rtt) for name in plan.damping.controllers]
+                    await fly_damping(vehicle, plan, controllers, out_dir, meta, result.damping, progress=progress,
+                                      report=say, abort=abort, swing_period_s=swing_period_of(models))
+                    undamped = [r for r in result.damping if r.name != "PID" and not r.settled]
+                    if undamped:
+                        result.status = MissionStatus.DEGRADED
+                        result.reason = "; ".join(r.handed_back or f"{r.name} did not settle the swing within its steps"
+                                                  for r in undamped)
+            except LinkLost as exc:  # what did the autopilot do? (its failsafe, if the link comes back)
+                raise LinkLost(f"{exc}; {await _after_link_loss(vehicle)}") from None
     except UserAbort as exc:
         result.status, result.reason = MissionStatus.INTERRUPTED, str(exc)
     except (SafetyAbort, VehicleError, ConnectionError, ModelMissing, IdentificationError) as exc:
@@ -168,6 +184,18 @@ async def run_mission(vehicle, plan: FlightPlan, out_dir: Path, *, models: dict 
             result.rows = writer.rows
             writer.close(status=result.status_text)
     return result
+
+
+async def _after_link_loss(vehicle, wait_s: float = 5.0) -> str:
+    """What the autopilot was doing once it was heard from again after the link was lost."""
+    st = vehicle.telemetry.state
+    lost_at = vehicle._now()
+    try:
+        await vehicle._wait_until(lambda: st.heartbeat_at > lost_at, wait_s, "the autopilot", allow_lost=True)
+    except VehicleError:
+        return f"the autopilot was not heard from again within {wait_s:g} s"
+    return (f"the link came back: the autopilot was in {st.mode_name}"
+            + (" (its offboard-loss failsafe)" if st.mode_name in ("RTL", "HOLD", "LAND") else ""))
 
 
 def lockstep_vehicle(plan: FlightPlan, scenario, signing_key: bytes | None = None):

@@ -53,6 +53,9 @@ class SafetyLimits:
     max_swing_deg: float = spec(35.0, gt=0.0)  # payload angle beyond which a flight is aborted (hold, land)
     # a damping controller's measurement older than this is a controller failure (velocity hold, land)
     max_measurement_age_s: float = spec(0.2, gt=0.0)
+    # a damping controller whose payload swing passes this hands the vehicle back to the
+    # autopilot's velocity hold (before max_swing_deg aborts the flight); the run is degraded
+    handback_swing_deg: float = spec(25.0, gt=0.0)
 
 
 @dataclass(frozen=True)

@@ -21,6 +21,8 @@ import dataclasses
 import math
 from dataclasses import dataclass, field
 
+import numpy as np
+
 from companion.px4 import (NAN, PRESTREAM_MIN_HZ, PRESTREAM_S, M, Mode, Setpoint, custom_mode,
                            decode_custom_mode, mode_name, param_from_wire, param_to_wire, result_name)
 
@@ -95,8 +97,20 @@ class VehicleState:
     prearm_ok: bool | None = None  # SYS_STATUS health bit; None until a SYS_STATUS arrived
     n_positions: int = 0
     n_payload: int = 0  # DEBUG_VECTs of the payload sensor received
+    n_stale: int = 0  # samples that arrived after a newer one (reordered on the link), dropped
     # the autopilot's own recent samples, one per LOCAL_POSITION_NED (Sample.of at its time)
     history: collections.deque = field(default_factory=lambda: collections.deque(maxlen=64))
+    # (arrival in the session's clock, vehicle time) of recent LOCAL_POSITION_NEDs
+    arrivals: collections.deque = field(default_factory=lambda: collections.deque(maxlen=200))
+
+    @property
+    def time_rate(self) -> float:
+        """Vehicle seconds per second of the session's clock (a SITL's speed factor; 1 for a
+        real vehicle and in lockstep), from the recent positions' arrivals."""
+        if len(self.arrivals) < 10:
+            return 1.0
+        (w0, v0), (w1, v1) = self.arrivals[0], self.arrivals[-1]
+        return (v1 - v0) / (w1 - w0) if w1 > w0 else 1.0
 
     @property
     def mode(self) -> tuple[int, int]:
@@ -134,12 +148,16 @@ class VehicleState:
         elif self.sysid is None or msg.get_srcSystem() != self.sysid:
             return "OTHER_SYSTEM"
         elif t == "LOCAL_POSITION_NED":
+            if msg.time_boot_ms / 1000.0 <= self.t_s:  # overtaken on the link: older than what we have
+                self.n_stale += 1
+                return "STALE"
             self.t_s = msg.time_boot_ms / 1000.0
             self.position_at = now
             self.position_ned = (msg.x, msg.y, msg.z)
             self.velocity_ned = (msg.vx, msg.vy, msg.vz)
             self.n_positions += 1
             self.history.append(Sample.of(self, self.t_s))
+            self.arrivals.append((now, self.t_s))
         elif t == "CURRENT_MODE":
             self.custom_mode = msg.custom_mode
             self.mode_seen_at = now
@@ -154,6 +172,9 @@ class VehicleState:
             self.vel_sp_ned = (msg.vx, msg.vy, msg.vz)
         elif t == "DEBUG_VECT":
             if self.payload_vector is not None and msg.name == self.payload_vector:
+                if msg.time_usec * 1e-6 <= self.payload_t_s:  # overtaken on the link
+                    self.n_stale += 1
+                    return "STALE"
                 self.payload_angles = (msg.x, msg.y)
                 self.cable_tension = msg.z
                 self.payload_t_s = msg.time_usec * 1e-6
@@ -444,7 +465,7 @@ class Px4Session:
 
     def __init__(self, own: tuple[int, int] = COMPANION_IDS, payload_vector: str | None = "PAYLOAD",
                  sample_time_s: float = 0.03, watchdog_s: float = 0.5, command_retry_s: float = 0.5,
-                 command_attempts: int = 4, heartbeat_period_s: float = 1.0):
+                 command_attempts: int = 8, heartbeat_period_s: float = 1.0):
         self.own = own
         self.description = "link"  # named in the watchdog's verdict
         self.sample_time_s = sample_time_s
@@ -460,6 +481,28 @@ class Px4Session:
         self._stream: Setpoint | None = None
         self._stream_times: list[float] = []
         self._last_sent_t = -math.inf
+        self.timesync_period_s = 0.2
+        self._clock = -math.inf  # the latest ``now`` seen
+        self._next_timesync = -math.inf
+        self._timesync_sent: dict[int, float] = {}  # ts1 (ns) -> when sent
+        self.rtt_samples: collections.deque[float] = collections.deque(maxlen=21)  # session clock, s
+
+    @property
+    def rtt_s(self) -> float:
+        """Median round trip of our TIMESYNC requests (session clock), NaN before any answer."""
+        return float(np.median(self.rtt_samples)) if self.rtt_samples else NAN
+
+    @property
+    def rtt_p90_s(self) -> float:
+        """The 90th percentile of the recent round trips, in vehicle seconds (jitter included)."""
+        if not self.rtt_samples:
+            return NAN
+        return float(np.percentile(self.rtt_samples, 90)) * self.state.time_rate
+
+    @property
+    def one_way_latency_s(self) -> float:
+        """Half the median round trip, in vehicle seconds: the link's latency each way."""
+        return self.rtt_s * self.state.time_rate / 2.0
 
     @property
     def target(self) -> tuple[int, int]:
@@ -472,9 +515,12 @@ class Px4Session:
     # ------------------------------------------------------------------ input
     def on_message(self, msg, now: float) -> str:
         """Feed one decoded message that arrived at ``now``; returns its type."""
+        self._clock = max(self._clock, now)
         t = self.state.apply(msg, now)
         if t == "COMMAND_ACK":
             self.tracker.on_ack(msg, now)
+        elif t == "TIMESYNC":
+            self._on_timesync(msg, now)
         elif t == "LOCAL_POSITION_NED" and self._stream is not None and self.lost is None \
                 and self.state.t_s - self._last_sent_t >= self.sample_time_s - 1e-6:
             self._send_stream()  # keep the stream alive between the stage's ticks
@@ -486,17 +532,36 @@ class Px4Session:
     def poll(self, now: float) -> list:
         """Messages to send now: our HEARTBEAT, command and parameter retries, keep-alive, and
         whatever the operations started since the last poll. Also runs the watchdog."""
+        self._clock = max(self._clock, now)
         if now >= self._next_heartbeat:
             self._out.append(M.MAVLink_heartbeat_message(M.MAV_TYPE_ONBOARD_CONTROLLER, M.MAV_AUTOPILOT_INVALID,
                                                          0, 0, M.MAV_STATE_ACTIVE, 3))
             self._next_heartbeat = now + self.heartbeat_period_s
         self._out.extend(self.tracker.poll(now))
+        if self.state.sysid is not None and now >= self._next_timesync:
+            ts1 = int(round(now * 1e9))
+            self._timesync_sent[ts1] = now
+            while len(self._timesync_sent) > 20:
+                del self._timesync_sent[next(iter(self._timesync_sent))]
+            self._out.append(M.MAVLink_timesync_message(0, ts1))
+            self._next_timesync = now + self.timesync_period_s
         self._update_ops(now)
         st = self.state
+        if self._stream is not None and self.lost is None and st.n_positions \
+                and self.vehicle_now() - self._last_sent_t >= self.sample_time_s - 1e-6:
+            self._send_stream()  # keep-alive on our own clock: a lossy link's gaps do not stop the stream
         if self.lost is None and st.n_positions and now - st.position_at > self.watchdog_s:
             self.declare_lost(f"no LOCAL_POSITION_NED for {now - st.position_at:.2f} s on {self.description}")
         out, self._out = self._out, []
         return out
+
+    def _on_timesync(self, msg, now: float) -> None:
+        if msg.tc1 == 0:  # the autopilot's own request: answer with our clock
+            self._out.append(M.MAVLink_timesync_message(int(round(now * 1e9)), msg.ts1))
+            return
+        sent = self._timesync_sent.pop(msg.ts1, None)
+        if sent is not None:
+            self.rtt_samples.append(now - sent)
 
     def has_output(self) -> bool:
         return bool(self._out)
@@ -564,8 +629,13 @@ class Px4Session:
         self._out.append(M.MAVLink_setup_signing_message(*self.target, list(key), timestamp))
 
     # ------------------------------------------------------------------ setpoints
+    def vehicle_now(self) -> float:
+        """The vehicle time now, from the latest position and the time since it arrived."""
+        st = self.state
+        return st.t_s + max(0.0, self._clock - st.position_at) * st.time_rate
+
     def _send_stream(self) -> None:
-        t = self.state.t_s
+        t = self.vehicle_now()
         self._out.append(self._stream.message(self.target, int(t * 1000)))
         self._last_sent_t = t
         self._stream_times.append(t)
@@ -588,7 +658,7 @@ class Px4Session:
         self._stream = None
 
     def prestream_ok(self) -> bool:
-        return prestream_ok(self._stream_times, self.state.t_s)
+        return prestream_ok(self._stream_times, self.vehicle_now())
 
 
 __all__ = ["COMPANION_IDS", "CommandOp", "CommandRefused", "CommandTracker", "LinkLost", "ModeOp", "NoHeartbeat",

@@ -20,6 +20,7 @@ from __future__ import annotations
 import asyncio
 import collections
 import contextlib
+import dataclasses
 import math
 import time
 from typing import AsyncIterator, Callable, Protocol
@@ -463,12 +464,19 @@ class LockstepVehicle(SessionVehicle):
     YIELD_EVERY_S = 0.1  # vehicle time between yields to the event loop (signals, other tasks)
     POLL_TICKS = 5  # plant ticks (2 ms) between polls of the session's timers: 10 ms
 
-    def __init__(self, plant, *, plant_signing_key: bytes | None = None, **kw):
+    def __init__(self, plant, *, plant_signing_key: bytes | None = None, faults=None, **kw):
+        from sim.faults import DelayLine
         from sim.px4_protocol import Px4Protocol
 
         super().__init__(**kw)
         self.plant = plant
         self.protocol = Px4Protocol(plant, signing_key=plant_signing_key)
+        # a faulty link between the two (sim.faults.LinkFaults, or a (down, up) pair), in vehicle time
+        if faults is not None and not isinstance(faults, tuple):
+            faults = (faults, dataclasses.replace(faults, seed=faults.seed + 1))
+        self.link_faults = faults
+        self._down = DelayLine(faults[0], 0) if faults else None  # plant -> companion
+        self._up = DelayLine(faults[1], 1) if faults else None  # companion -> plant
         self._codec = MavlinkCodec(*self.session.own)  # encodes ours, decodes the plant's frames
         self._next_yield = 0.0
 
@@ -492,18 +500,36 @@ class LockstepVehicle(SessionVehicle):
                 session.on_message(msg, now)
 
     def _flush(self) -> None:
-        encode, proto = self._codec.encode, self.protocol
-        msgs = self.session.poll(self.plant.time_s)
+        encode, now = self._codec.encode, self.plant.time_s
+        msgs = self.session.poll(now)
         while msgs:
             for msg in msgs:
-                self._deliver(proto.receive_datagram(encode(msg)))
-            msgs = self.session.poll(self.plant.time_s) if self.session.has_output() else []
+                self._to_plant(encode(msg))
+            msgs = self.session.poll(now) if self.session.has_output() else []
+
+    def _to_plant(self, frame: bytes) -> None:
+        if self._up is None:
+            self._deliver(self.protocol.receive_datagram(frame))
+        else:
+            self._up.push(frame, self.plant.time_s)
+
+    def _to_companion(self, frames: list[bytes]) -> None:
+        if self._down is None:
+            self._deliver(frames)
+        else:
+            for f in frames:
+                self._down.push(f, self.plant.time_s)
 
     def _step(self) -> None:
         plant, proto = self.plant, self.protocol
         plant.step()
+        if self._up is not None:  # what the faulty link delivers now, each way
+            now = plant.time_s
+            for frame in self._up.due(now):
+                self._to_companion(proto.receive_datagram(frame))
+            self._deliver(self._down.due(now))
         if proto.pending():
-            self._deliver(proto.poll())
+            self._to_companion(proto.poll())
         # what the messages just delivered asked for (the keep-alive setpoint) goes at once; the
         # session's own timers (heartbeat, retries, watchdog) are polled every POLL_TICKS
         if self.session.has_output() or plant.tick % self.POLL_TICKS == 0:

@@ -55,11 +55,12 @@ def test_command_retries_carry_the_confirmation_count_then_give_up():
     assert first.confirmation == 0
     assert sent(s, 0.3, "COMMAND_LONG") == []
     assert [m.confirmation for m in sent(s, 0.5, "COMMAND_LONG")] == [1]
-    sent(s, 1.0), sent(s, 1.5)
+    for t in (1.0, 1.5, 2.0, 2.5, 3.0, 3.5):  # 8 tries in all: enough for a link that loses 20 %
+        sent(s, t)
     assert not op.done
-    sent(s, 2.0)
+    sent(s, 4.0)
     assert op.done
-    with pytest.raises(CommandRefused, match="land: no answer .no COMMAND_ACK after 4 tries"):
+    with pytest.raises(CommandRefused, match="land: no answer .no COMMAND_ACK after 8 tries"):
         op.result()
 
 

@@ -35,6 +35,7 @@ class SetpointKind(enum.Enum):
 class AxisController(Protocol):
     def reset(self) -> None: ...
     def step(self, v: float, theta: float, v_sp: float) -> float: ...
+    def observe(self, v: float, theta: float, v_sp: float) -> None: ...
     def state(self) -> dict: ...
 
 
@@ -45,6 +46,9 @@ class Controller(Protocol):
 
     def reset(self) -> None: ...
     def step(self, m: Measurement, reference: tuple[float, float]) -> tuple[float, float]: ...
+    def observe(self, m: Measurement, reference: tuple[float, float]) -> None:
+        """A tick at which nothing can be sent (missed, filled from the autopilot's samples):
+        update what estimates and integrates; the last output stays in effect."""
     def state(self) -> dict: ...
 
 
@@ -72,6 +76,10 @@ class TwoAxis:
             a_n, a_e = a_n * self.max_acc / norm, a_e * self.max_acc / norm
         self.last_compute_s = time.perf_counter() - t0
         return a_n, a_e
+
+    def observe(self, m: Measurement, reference: tuple[float, float]) -> None:
+        self.north.observe(m.v_n, m.theta_n, reference[0])
+        self.east.observe(m.v_e, m.theta_e, reference[1])
 
     def state(self) -> dict:
         out = {f"n_{k}": v for k, v in self.north.state().items()}

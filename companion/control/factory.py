@@ -19,7 +19,22 @@ class ModelMissing(ValueError):
     pass
 
 
-def build_controller(name: str, models: dict[str, LinearModel], plan: FlightPlan):
+LOOPBACK_RTT_S = 0.02  # round trips below this (vehicle time) are a local link
+
+
+def input_delay_steps(ts: float, round_trip_s: float) -> int:
+    """Ticks from a measurement to the autopilot acting on the move computed from it: one on a
+    local link (the autopilot's 50 Hz loop and the tick's phase), and over a real link one more
+    than the round trip's 90th percentile covers. Measured in lockstep over 25 +- 10 ms with 20 %
+    loss (default payload): 2 and 3 ticks never settled the swing or did so in only some seeds,
+    4 did in every one; erring long costs little, erring short oscillates."""
+    if not math.isfinite(round_trip_s) or round_trip_s < LOOPBACK_RTT_S:
+        return 1
+    return 1 + math.ceil(round_trip_s / ts)
+
+
+def build_controller(name: str, models: dict[str, LinearModel], plan: FlightPlan,
+                     round_trip_s: float = 0.0):
     """PID -> the autopilot's own velocity PID (velocity setpoints); LQR, MPC -> TwoAxis
     acceleration controllers.
 
@@ -36,8 +51,9 @@ def build_controller(name: str, models: dict[str, LinearModel], plan: FlightPlan
             raise ModelMissing("the LQR needs a white- or grey-box model (fit --method greybox)")
         p = params_from_model(m)
         bias = float(m.y_trim[1])
-        return TwoAxis("LQR", AxisLQR(p, ts, d.lqr.Q, d.lqr.R, theta_trim=bias), AxisLQR(p, ts, d.lqr.Q, d.lqr.R),
-                       max_acc_mps2=amax)
+        extra = input_delay_steps(ts, round_trip_s) - 1  # beyond what a local link already has
+        return TwoAxis("LQR", AxisLQR(p, ts, d.lqr.Q, d.lqr.R, theta_trim=bias, delay_steps=extra),
+                       AxisLQR(p, ts, d.lqr.Q, d.lqr.R, delay_steps=extra), max_acc_mps2=amax)
     if name == "MPC":
         m = models.get(ModelKind.DELAY)
         if m is None:
@@ -52,7 +68,8 @@ def build_controller(name: str, models: dict[str, LinearModel], plan: FlightPlan
         s = d.mpc
         settings = MPCSettings(Np=s.Np, Nc=s.Nc, w_y=s.w_y, w_u=s.w_u, w_du=s.w_du, b_ud=s.b_ud,
                                a_max_mps2=amax if s.constrained else math.inf,
-                               slew_mps3=s.slew_mps3 if s.constrained else math.inf)
+                               slew_mps3=s.slew_mps3 if s.constrained else math.inf,
+                               input_delay_steps=input_delay_steps(ts, round_trip_s))
         return TwoAxis("MPC", AxisMPC(m, settings), AxisMPC(m, settings, u_trim=0.0, y_trim=np.zeros(2)),
                        max_acc_mps2=amax)
     raise ValueError(f"unknown controller {name!r}")

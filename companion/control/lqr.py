@@ -13,7 +13,7 @@ import numpy as np
 from scipy.linalg import solve_continuous_are
 
 from companion.control import defaults
-from companion.ident.physical import PendulumParams, continuous_matrices
+from companion.ident.physical import PendulumParams, continuous_matrices, discrete_matrices
 
 DEFAULT_Q, DEFAULT_R = defaults.LQR_Q, defaults.LQR_R
 
@@ -49,12 +49,20 @@ def lqr_gain(p: PendulumParams, Q=DEFAULT_Q, R=DEFAULT_R) -> np.ndarray:
 
 
 class AxisLQR:
-    """One axis. theta_dot from a low-passed backward difference (``theta_dot_cutoff_hz``)."""
+    """One axis. theta_dot from a low-passed backward difference (``theta_dot_cutoff_hz``).
+
+    ``delay_steps`` > 0: a predictor for a link's round trip. The measured [v, theta, theta_dot]
+    (with the autopilot's acceleration lag) is carried ``delay_steps`` ticks ahead through the
+    discrete planar model with the setpoints already sent and not yet acting, and the gain acts
+    on that prediction (a Smith predictor)."""
 
     def __init__(self, params: PendulumParams, ts: float, Q=DEFAULT_Q, R=DEFAULT_R,
-                 theta_dot_cutoff_hz: float = 3.0, integral_limit: float = 5.0, theta_trim: float = 0.0):
+                 theta_dot_cutoff_hz: float = 3.0, integral_limit: float = 5.0, theta_trim: float = 0.0,
+                 delay_steps: int = 0):
         self.params = params
         self.ts = ts
+        self.delay_steps = int(delay_steps)
+        self.Ad, self.Bd, _ = discrete_matrices(params, ts)
         self.K = lqr_gain(params, Q, R)[0]
         self.force_per_acc = params.input_gain * (params.vehicle_mass_kg + params.payload_mass_kg)
         self.alpha = ts / (ts + 1.0 / (2 * math.pi * theta_dot_cutoff_hz))
@@ -67,18 +75,46 @@ class AxisLQR:
         self.theta_prev = None
         self.theta_dot = 0.0
         self.a = 0.0
+        self.a_f = 0.0  # the autopilot's lagged acceleration, from the setpoints that acted
+        self._pending = [0.0] * self.delay_steps  # sent, not acting yet (oldest first)
 
     def step(self, v: float, theta: float, v_sp: float) -> float:
         theta = theta - self.theta_trim
+        self._update(v, theta, v_sp)
+        theta_dot = self.theta_dot
+        if self.delay_steps:
+            X = np.array([v, theta, theta_dot, self.a_f])
+            for u in self._pending:
+                X = self.Ad @ X + self.Bd[:, 0] * u
+            v, theta, theta_dot = X[:3]
+        k = self.K
+        force = k[0] * (0.0 - self.z) + k[1] * (v_sp - v) + k[2] * (0.0 - theta) + k[3] * (0.0 - theta_dot)
+        self.a = force / self.force_per_acc
+        self._act(self.a)
+        return self.a
+
+    def _act(self, a: float) -> None:
+        """The setpoint just sent joins the pipe; the one leaving it acts on the lag state."""
+        if self.delay_steps:
+            self._pending.append(a)
+            acting = self._pending.pop(0)
+        else:
+            acting = a
+        lag = self.Ad[3, 3]
+        self.a_f = lag * self.a_f + (1.0 - lag) * acting
+
+    def observe(self, v: float, theta: float, v_sp: float) -> None:
+        """A tick at which no new setpoint can be sent: the filters and the integrator move on,
+        the last setpoint stays in effect."""
+        self._update(v, theta - self.theta_trim, v_sp)
+        self._act(self.a)
+
+    def _update(self, v: float, theta: float, v_sp: float) -> None:
         if self.theta_prev is not None:
             raw = (theta - self.theta_prev) / self.ts
             self.theta_dot += self.alpha * (raw - self.theta_dot)
         self.theta_prev = theta
         self.z = min(max(self.z + (v_sp - v) * self.ts, -self.integral_limit), self.integral_limit)
-        k = self.K
-        force = k[0] * (0.0 - self.z) + k[1] * (v_sp - v) + k[2] * (0.0 - theta) + k[3] * (0.0 - self.theta_dot)
-        self.a = force / self.force_per_acc
-        return self.a
 
     def state(self) -> dict:
         return {"z": self.z, "theta_dot": self.theta_dot, "a": self.a}

@@ -269,6 +269,13 @@ class AxisMPC:
         self.a = u0 + self.u_trim
         return self.a
 
+    def observe(self, v: float, theta: float, v_sp: float) -> None:
+        """A tick at which no new move can be sent (a missed tick, filled from the autopilot's
+        samples): the estimator takes the measurement, and the last move stays in effect."""
+        y = np.array([v - self.y_trim[0], theta - self.y_trim[1]])
+        self.kalman.step(self._applied[0], y)
+        self._applied = (self._applied + [self.u_prev])[-(self.settings.input_delay_steps + 1):]
+
     def _constrained_move(self, X, r: float, u_t: float) -> float:
         """The QP's first move; the whole unconstrained sequence is needed anyway to check the
         bounds, and its first element is the unconstrained move."""

@@ -21,5 +21,8 @@ class AutopilotPID:
         """The velocity reference (v_N, v_E) in m/s, unchanged: PX4 flies it."""
         return reference
 
+    def observe(self, m: Measurement, reference: tuple[float, float]) -> None:
+        pass
+
     def state(self) -> dict:
         return {}

@@ -102,7 +102,7 @@ async def gain_overrides(vehicle: Vehicle, gains, report=lambda msg: None):
 
 def log_row(s: Sample, sp: Setpoint, stage: str, step: int, **extra) -> dict:
     row = {
-        "t": s.t_s, "v_n": s.velocity_ned[0], "v_e": s.velocity_ned[1], "v_d": s.velocity_ned[2],
+        "t": s.t_s, "t_meas": s.t_meas_s, "v_n": s.velocity_ned[0], "v_e": s.velocity_ned[1], "v_d": s.velocity_ned[2],
         "p_n": s.position_ned[0], "p_e": s.position_ned[1], "p_d": s.position_ned[2],
         "theta_n": s.payload_angles[0], "theta_e": s.payload_angles[1],
         "a_n_sp": s.acc_sp_ned[0], "a_e_sp": s.acc_sp_ned[1], "a_d_sp": s.acc_sp_ned[2],

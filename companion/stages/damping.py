@@ -37,6 +37,13 @@ class ControllerRun:
     completed: bool = False
     compute_log: str | None = None  # compute time per tick, beside the log
     filled: int = 0  # ticks the companion missed, interpolated from the autopilot's samples
+    handed_back: str = ""  # why the autopilot's velocity hold took over from the controller, if it did
+
+    @property
+    def settled(self) -> bool:
+        """Every step it flew had its swing settle (and it was not handed back)."""
+        return not self.handed_back and bool(self.steps) and all(
+            math.isfinite(s.get("swing_settling_s", math.inf)) for s in self.steps)
 
 
 def damping_schedule(plan: FlightPlan) -> StepSchedule:
@@ -66,9 +73,8 @@ async def fly_damping(vehicle: Vehicle, plan: FlightPlan, controllers: list[Cont
     try:
         async with vehicle.offboard.session(Setpoint.velocity_ne(0.0, 0.0, p_d, yaw)):
             for ctl in controllers:
-                failure = await _fly_one(vehicle, ctl, schedule, i_ax, p_d, yaw, monitor,
-                                         plan.safety.max_measurement_age_s, abort, out_dir, meta,
-                                         runs, progress, report, swing_period_s)
+                failure = await _fly_one(vehicle, ctl, schedule, i_ax, p_d, yaw, monitor, plan.safety, abort,
+                                         out_dir, meta, runs, progress, report, swing_period_s)
                 if failure is not None:
                     break
         flown = True
@@ -79,7 +85,7 @@ async def fly_damping(vehicle: Vehicle, plan: FlightPlan, controllers: list[Cont
 
 
 async def _fly_one(vehicle, ctl: Controller, schedule: StepSchedule, i_ax: int, p_d: float, yaw: float,
-                   monitor: SafetyMonitor, max_age_s: float, abort, out_dir, meta, runs, progress, report, swing_period_s):
+                   monitor: SafetyMonitor, safety, abort, out_dir, meta, runs, progress, report, swing_period_s):
     name = ctl.name
     extra = sorted(ctl.state())
     writer = FlightLogWriter(Path(out_dir) / f"damping-{name}.csv", {**meta, "stage": "damping", "controller": name},
@@ -103,6 +109,8 @@ async def _fly_one(vehicle, ctl: Controller, schedule: StepSchedule, i_ax: int, 
             if s.filled:  # a missed tick: recorded from the autopilot's samples, the setpoint in force
                 a_axis = s.acc_sp_ned[i_ax] if sp.type_mask == hold.type_mask else sp.acc[i_ax]
                 run.filled += 1
+                if k and all(math.isfinite(a) for a in s.payload_angles):
+                    ctl.observe(_measurement(s), ref)  # its estimator keeps time
             else:
                 failure = stop_reason(abort, monitor, s, f" ({name})")
                 if failure is not None:
@@ -111,7 +119,7 @@ async def _fly_one(vehicle, ctl: Controller, schedule: StepSchedule, i_ax: int, 
                     sp = hold
                     a_axis = s.acc_sp_ned[i_ax]
                 else:
-                    failure = _stale(ctl, s, max_age_s)
+                    failure = _stale(ctl, s, safety.max_measurement_age_s)
                     out = ctl.step(_measurement(s), ref) if failure is None else (math.nan, math.nan)
                     compute, state = ctl.last_compute_s, ctl.state()
                     if failure is None and not all(math.isfinite(x) for x in out):
@@ -119,6 +127,15 @@ async def _fly_one(vehicle, ctl: Controller, schedule: StepSchedule, i_ax: int, 
                     if failure is not None:  # the autopilot's velocity hold takes over at once
                         vehicle.offboard.send_setpoint(hold)
                         report(f"{failure}; the autopilot's velocity hold has the vehicle")
+                        break
+                    swing = _swing_deg(s)
+                    if ctl.kind is SetpointKind.ACCELERATION and swing > safety.handback_swing_deg:
+                        run.handed_back = (f"{name} handed back to the autopilot's velocity hold at t = "
+                                           f"{s.t_s:.2f} s: swing {swing:.1f} deg above safety.handback_swing_deg "
+                                           f"= {safety.handback_swing_deg:g}")
+                        vehicle.offboard.send_setpoint(hold)
+                        report(run.handed_back)
+                        await _hold_until_calm(vehicle, hold, safety.handback_swing_deg, report)
                         break
                     if ctl.kind is SetpointKind.VELOCITY:
                         sp = Setpoint.velocity_ne(out[0], out[1], p_d, yaw)
@@ -160,6 +177,21 @@ def _write_compute_times(log_path: Path, t_s: np.ndarray, compute_s: np.ndarray)
     np.savetxt(path, np.column_stack([t_s, compute_s]), delimiter=",", header="t_from_start_s,compute_s",
                comments="", fmt="%.9g")
     return str(path)
+
+
+def _swing_deg(s) -> float:
+    return max((abs(math.degrees(a)) for a in s.payload_angles if a == a), default=0.0)
+
+
+async def _hold_until_calm(vehicle, hold: Setpoint, limit_deg: float, report, timeout_s: float = 30.0) -> None:
+    """After a hand-back: the autopilot's velocity hold until the swing is back under half the
+    limit (or ``timeout_s`` of vehicle time), so that the next controller starts from a hover."""
+    t0 = None
+    async for s in vehicle.telemetry.ticks():
+        t0 = s.t_s if t0 is None else t0
+        vehicle.offboard.send_setpoint(hold)
+        if _swing_deg(s) < 0.5 * limit_deg or s.t_s - t0 > timeout_s:
+            return
 
 
 def _stale(ctl: Controller, s, max_age_s: float) -> ControllerFailure | None:

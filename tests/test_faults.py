@@ -1,0 +1,145 @@
+"""Damping over a faulty link (DESIGN.md S8): the seeded fault line itself, and whole missions
+in lockstep through it (sensor noise on): latency with jitter and loss, long latency, a blackout."""
+
+import asyncio
+import math
+
+import numpy as np
+import pytest
+from hypothesis import given, strategies as st
+
+from companion.ident.model import ModelKind
+from companion.ident.pipeline import fit_logs
+from companion.logs import read_log
+from companion.mission import MissionStatus, run_mission
+from companion.plans import load_plan, plan_from_mapping
+from companion.vehicle import LockstepVehicle
+from sim.autopilot import NavState
+from sim.faults import DelayLine, LinkFaults
+from sim.params import PayloadParams, Scenario
+from sim.plant import Plant
+from sim.process import ROOT
+from tests.id_flights import id_flight
+
+MQ, G = 0.796, 9.80665
+
+
+def period(mp, length):
+    return 2 * math.pi / math.sqrt(G * (MQ + mp) / (MQ * length))
+
+
+# ---------------------------------------------------------------------- the fault line
+
+def run_line(faults, n=20000, dt=0.001):
+    line = DelayLine(faults)
+    out = []
+    for i in range(n + int(1.0 / dt)):  # then a second more for the last ones to arrive
+        if i < n:
+            line.push(i.to_bytes(4, "little"), i * dt)
+        out += [(i * dt, int.from_bytes(d, "little")) for d in line.due(i * dt)]
+    return line, out
+
+
+def test_loss_latency_and_jitter_are_as_asked_and_seeded():
+    f = LinkFaults(latency_s=0.025, jitter_s=0.010, loss=0.2, seed=3)
+    line, out = run_line(f)
+    assert line.stats.lost / line.stats.pushed == pytest.approx(0.2, abs=0.015)
+    lat = np.array(line.stats.latencies_s)
+    assert 0.015 - 0.005 <= lat.min() and lat.max() <= 0.035 + 0.005 and np.median(lat) == pytest.approx(0.025, abs=0.002)
+    order = [i for _, i in out]
+    assert order != sorted(order)  # jitter reorders ...
+    assert run_line(f)[1] == out  # ... the same way for the same seed
+    _, kept = run_line(LinkFaults(latency_s=0.025, jitter_s=0.010, keep_order=True))
+    assert [i for _, i in kept] == sorted(i for _, i in kept)
+
+
+def test_bursty_loss_comes_in_bursts_of_the_asked_length():
+    line, out = run_line(LinkFaults(loss=0.2, burst=5.0, seed=1), n=50000)
+    got = sorted(i for _, i in out)
+    gaps = np.diff(got) - 1
+    bursts = gaps[gaps > 0]
+    assert line.stats.lost / line.stats.pushed == pytest.approx(0.2, abs=0.03)
+    assert bursts.mean() == pytest.approx(5.0, rel=0.15)
+
+
+def test_blackouts_lose_everything_inside_them():
+    line, out = run_line(LinkFaults(blackouts=((10.0, 2.0),)), n=4000, dt=0.005)
+    times = [i * 0.005 for _, i in out]
+    assert not any(10.0 <= t < 12.0 for t in times) and len(out) == 4000 - 400
+
+
+@given(st.floats(0, 0.1), st.floats(0, 0.05), st.floats(0, 0.9), st.floats(1, 10), st.floats(0, 0.5),
+       st.floats(0, 0.5), st.integers(0, 2 ** 16))
+def test_the_line_accounts_for_every_datagram(latency, jitter, loss, burst, dup, corrupt, seed):
+    f = LinkFaults(latency_s=latency, jitter_s=jitter, loss=loss, burst=burst, duplicate=dup, corrupt=corrupt,
+                   seed=seed)
+    line, out = run_line(f, n=300)
+    s = line.stats
+    assert s.delivered == len(out) == s.pushed - s.lost + s.duplicated
+    assert all(x >= -1e-12 for x in s.latencies_s) and max(s.latencies_s, default=0) <= latency + jitter + 0.005
+
+
+# ---------------------------------------------------------------------- missions through it
+
+def faulty(latency, jitter, loss=0.0, blackouts=(), seed=1):
+    return LinkFaults(latency_s=latency, jitter_s=jitter, loss=loss, blackouts=blackouts, seed=seed)
+
+
+def test_the_whole_mission_through_25_ms_jitter_and_20_percent_loss(tmp_path):
+    plan = load_plan(ROOT / "flightplans" / "id_then_damp.toml")
+    s1 = Scenario(payload=PayloadParams(mass_kg=0.3, cable_length_m=2.0), seed=4)
+    vehicle = LockstepVehicle(Plant(s1), faults=faulty(0.025, 0.010, 0.2))
+    result = asyncio.run(run_mission(vehicle, plan, tmp_path))
+    assert result.status is MissionStatus.OK, result.status_text
+    # the latency the companion measured (TIMESYNC round trips) is the one injected
+    assert abs(result.loop_latency_s - 0.025) <= 0.005, result.loop_latency_s
+    c = result.controllers
+    for name in ("LQR", "MPC"):
+        assert c[name]["swing_settling_s"] <= 2 * period(0.3, 2.0), (name, c[name])
+        assert c[name]["overshoot"] <= 0.20, (name, c[name])
+    log = read_log(result.log)  # identification through the loss: on the grid, gaps filled and flagged
+    assert np.allclose(np.diff(log["t"]), 0.03) and log["filled"].sum() > 10
+    lag = log["t_meas"] - log["t"]  # the autopilot's own timestamps, kept: at or just after each tick
+    assert np.all((lag >= -1e-9) & (lag < 0.1))
+    assert result.fits["delay"]["nmae"] < 0.04
+
+
+@pytest.fixture(scope="module")
+def default_models():
+    log = id_flight(0.2, 1.0)
+    return {ModelKind.DELAY: fit_logs([log], "dmdc")[0], ModelKind.PHYSICAL: fit_logs([log], "greybox")[0]}
+
+
+DAMP = {"name": "faulty", "safety": {"max_horizontal_speed_mps": 2.5, "geofence_radius_m": 60.0},
+        "damping": {"controllers": ["LQR", "MPC"], "settle_s": 5.0,
+                    "steps": [[1.0, 15.0], [0.0, 10.0], [-1.0, 15.0], [0.0, 10.0]]}}
+
+
+def test_the_default_payload_through_25_ms_and_20_percent_loss(tmp_path, default_models):
+    vehicle = LockstepVehicle(Plant(Scenario(seed=5)), faults=faulty(0.025, 0.010, 0.2))
+    result = asyncio.run(run_mission(vehicle, plan_from_mapping(DAMP), tmp_path, models=default_models))
+    assert result.status is MissionStatus.OK, result.status_text
+    for name, fig in result.controllers.items():
+        assert fig["swing_settling_s"] <= 2 * period(0.2, 1.0) and fig["overshoot"] <= 0.20, (name, fig)
+
+
+def test_50_ms_with_jitter_still_settles_or_hands_back_never_aborts(tmp_path, default_models):
+    vehicle = LockstepVehicle(Plant(Scenario(seed=6)), faults=faulty(0.050, 0.025))
+    result = asyncio.run(run_mission(vehicle, plan_from_mapping(DAMP), tmp_path, models=default_models))
+    assert result.status in (MissionStatus.OK, MissionStatus.DEGRADED), result.status_text
+    assert "safety" not in result.reason
+    for r in result.damping:
+        assert r.handed_back or result.controllers[r.name]["swing_settling_s"] <= 3 * period(0.2, 1.0), r
+
+
+def test_a_2_s_blackout_mid_damping_the_companion_and_the_autopilot_agree(tmp_path, default_models):
+    vehicle = LockstepVehicle(Plant(Scenario(seed=7)), faults=faulty(0.0, 0.0, blackouts=((40.0, 2.0),)))
+    plan = plan_from_mapping({**DAMP, "damping": {**DAMP["damping"], "controllers": ["MPC"]}})
+    result = asyncio.run(run_mission(vehicle, plan, tmp_path, models=default_models))
+    ap = vehicle.plant.autopilot
+    assert result.status is MissionStatus.FAILED and result.reason.startswith("link lost")
+    assert "the link came back: the autopilot was in RTL (its offboard-loss failsafe)" in result.reason
+    assert ap.failsafe and ap.nav_state == NavState.AUTO_RTL
+    assert any("offboard signal lost" in text for _, _, text in ap.events)
+    log = read_log(result.damping[0].log)
+    assert log["t"][-1] < 41.0  # the companion stopped commanding within the watchdog's 0.5 s
