@@ -47,6 +47,7 @@ class MissionResult:
     damping: list[ControllerRun] = field(default_factory=list)
     warnings: list[str] = field(default_factory=list)
     loop_latency_s: float = math.nan  # measured one way, vehicle time
+    designs: dict[str, dict] = field(default_factory=dict)  # per controller: gain, delay designed for/tolerated
 
     @property
     def status_text(self) -> str:
@@ -61,7 +62,8 @@ class MissionResult:
         """The JSON summary: ``status``, ``log``, ``rows``, identification figures, ``damping``
         (per controller: log, rows, every step's figures) and ``controllers`` (first step)."""
         out = {"status": self.status_text, "log": self.log, "rows": self.rows, "plan": self.plan,
-               "out_dir": self.out_dir, "warnings": self.warnings, "loop_latency_ms": self.loop_latency_s * 1e3}
+               "out_dir": self.out_dir, "warnings": self.warnings, "loop_latency_ms": self.loop_latency_s * 1e3,
+               "designs": self.designs}
         if self.identification is not None:
             i = self.identification
             out.update(steps=i.steps, planned_s=i.planned_s, flown_s=i.flown_s, peak_swing_deg=i.peak_swing_deg)
@@ -112,7 +114,7 @@ async def run_mission(vehicle, plan: FlightPlan, out_dir: Path, *, models: dict 
                       abort: asyncio.Event | None = None) -> MissionResult:
     """Fly ``plan`` with ``vehicle`` (entered here with ``async with``). Never raises for a
     flight that went wrong: the result's status and reason say what happened."""
-    from companion.control.factory import ModelMissing, build_controller, swing_period_of
+    from companion.control.factory import ModelMissing, build_controller, design_report, swing_period_of
     from companion.ident.signals import IdentificationError
     from companion.logs import FlightLogWriter
 
@@ -163,6 +165,13 @@ async def run_mission(vehicle, plan: FlightPlan, out_dir: Path, *, models: dict 
                     say(f"measured link latency {latency * 1e3:.1f} ms each way, round trip p90 "
                         f"{rtt * 1e3:.1f} ms (TIMESYNC); the controllers are designed for it")
                     controllers = [build_controller(name, models, plan, rtt) for name in plan.damping.controllers]
+                    loop = asyncio.get_running_loop()
+                    result.designs = await loop.run_in_executor(None, design_report, controllers, models, plan)
+                    for name, dsg in result.designs.items():
+                        gain = (f"K = [{', '.join(f'{k:.3f}' for k in dsg['gain'])}]" if "gain" in dsg
+                                else f"|K_x| = {dsg['gain_norm']:.3f}")
+                        say(f"{name}: {gain}, designed for {dsg['designed_for_s'] * 1e3:.0f} ms of loop delay, "
+                            f"tolerates {dsg['tolerates_s'] * 1e3:.0f} ms on its model")
                     await fly_damping(vehicle, plan, controllers, out_dir, meta, result.damping, progress=progress,
                                       report=say, abort=abort, swing_period_s=swing_period_of(models))
                     undamped = [r for r in result.damping if r.name != "PID" and not r.settled]

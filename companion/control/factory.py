@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import math
 
 import numpy as np
@@ -19,18 +20,20 @@ class ModelMissing(ValueError):
     pass
 
 
-LOOPBACK_RTT_S = 0.02  # round trips below this (vehicle time) are a local link
+LOOPBACK_RTT_S = 0.012  # round trips below this (vehicle time) are a local link
 
 
 def input_delay_steps(ts: float, round_trip_s: float) -> int:
     """Ticks from a measurement to the autopilot acting on the move computed from it: one on a
-    local link (the autopilot's 50 Hz loop and the tick's phase), and over a real link one more
-    than the round trip's 90th percentile covers. Measured in lockstep over 25 +- 10 ms with 20 %
-    loss (default payload): 2 and 3 ticks never settled the swing or did so in only some seeds,
-    4 did in every one; erring long costs little, erring short oscillates."""
+    local link (the autopilot's 50 Hz loop and the tick's phase); over a real link, two more than
+    the round trip's 90th percentile covers. Measured in lockstep (default payload, benchmarks/
+    fault_tolerance.py): at 25 +- 10 ms with 20 % loss, 2 and 3 ticks did not settle the swing in
+    every seed, 4 and 5 did; at 10 +- 5 ms and at 50 +- 25 ms with 30 % loss, the extra tick cut
+    the MPC's worst settling from 2.4 to 1.6 and from 2.7 to 1.7 periods. Erring long costs
+    little; erring short oscillates."""
     if not math.isfinite(round_trip_s) or round_trip_s < LOOPBACK_RTT_S:
         return 1
-    return 1 + math.ceil(round_trip_s / ts)
+    return 2 + math.ceil(round_trip_s / ts)
 
 
 def build_controller(name: str, models: dict[str, LinearModel], plan: FlightPlan,
@@ -73,6 +76,31 @@ def build_controller(name: str, models: dict[str, LinearModel], plan: FlightPlan
         return TwoAxis("MPC", AxisMPC(m, settings), AxisMPC(m, settings, u_trim=0.0, y_trim=np.zeros(2)),
                        max_acc_mps2=amax)
     raise ValueError(f"unknown controller {name!r}")
+
+
+def design_report(controllers: list, models: dict[str, LinearModel], plan: FlightPlan) -> dict[str, dict]:
+    """For each damping controller: its gain (the LQR's K; the MPC's first-move gain on the
+    state), the loop delay it was designed for and the delay it tolerates on its own model
+    (:mod:`companion.control.margins`). Takes a second or so: run it off the event loop."""
+    from companion.control.margins import lqr_delay_margin_s, mpc_delay_margin_s
+
+    ts = plan.sample_time_s
+    out = {}
+    for ctl in controllers:
+        axis = getattr(ctl, "north", None)
+        if isinstance(axis, AxisLQR):
+            p = axis.params
+            lqr = plan.damping.lqr
+            tolerated = lqr_delay_margin_s(lambda: AxisLQR(p, ts, lqr.Q, lqr.R, delay_steps=axis.delay_steps), p, ts)
+            out[ctl.name] = {"gain": [float(k) for k in axis.K], "designed_for_s": (1 + axis.delay_steps) * ts,
+                             "tolerates_s": tolerated}
+        elif isinstance(axis, AxisMPC):
+            m = models[ModelKind.DELAY]
+            st = dataclasses.replace(axis.settings, a_max_mps2=math.inf, slew_mps3=math.inf)  # the linear law
+            tolerated = mpc_delay_margin_s(lambda: AxisMPC(m, st), m)
+            out[ctl.name] = {"gain_norm": float(np.linalg.norm(axis.gain_x)),
+                             "designed_for_s": st.input_delay_steps * ts, "tolerates_s": tolerated}
+    return out
 
 
 def swing_period_of(models: dict[str, LinearModel]) -> float | None:
