@@ -160,10 +160,12 @@ async def run_mission(vehicle, plan: FlightPlan, out_dir: Path, *, models: dict 
                         loop = asyncio.get_running_loop()
                         models, result.fits = await loop.run_in_executor(None, fit_for_damping, plan,
                                                                          Path(result.log), out_dir, say)
-                    latency, rtt = vehicle.session.one_way_latency_s, vehicle.session.rtt_p90_s
+                    latency, rtt = vehicle.session.one_way_latency_s, vehicle.session.rtt_s * \
+                        vehicle.session.state.time_rate
                     result.loop_latency_s = latency
-                    say(f"measured link latency {latency * 1e3:.1f} ms each way, round trip p90 "
-                        f"{rtt * 1e3:.1f} ms (TIMESYNC); the controllers are designed for it")
+                    say(f"measured link latency {latency * 1e3:.1f} ms each way, round trip {rtt * 1e3:.1f} ms "
+                        f"(median, p90 {vehicle.session.rtt_p90_s * 1e3:.1f} ms; TIMESYNC); the controllers are "
+                        f"designed for it")
                     controllers = [build_controller(name, models, plan, rtt) for name in plan.damping.controllers]
                     loop = asyncio.get_running_loop()
                     result.designs = await loop.run_in_executor(None, design_report, controllers, models, plan)

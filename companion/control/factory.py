@@ -20,24 +20,24 @@ class ModelMissing(ValueError):
     pass
 
 
-LOOPBACK_RTT_S = 0.012  # round trips below this (vehicle time) are a local link
+LOCAL_RTT_S = 0.012  # a median round trip below this (vehicle time) is a local link
 
 
-def input_delay_steps(ts: float, round_trip_s: float) -> int:
+def input_delay_steps(ts: float, median_rtt_s: float) -> int:
     """Ticks from a measurement to the autopilot acting on the move computed from it: one on a
-    local link (the autopilot's 50 Hz loop and the tick's phase); over a real link, two more than
-    the round trip's 90th percentile covers. Measured in lockstep (default payload, benchmarks/
+    local link (the autopilot's 50 Hz loop and the tick's phase); over a real link, two plus the
+    median round trip in ticks. Measured in lockstep (default payload, benchmarks/
     fault_tolerance.py): at 25 +- 10 ms with 20 % loss, 2 and 3 ticks did not settle the swing in
-    every seed, 4 and 5 did; at 10 +- 5 ms and at 50 +- 25 ms with 30 % loss, the extra tick cut
-    the MPC's worst settling from 2.4 to 1.6 and from 2.7 to 1.7 periods. Erring long costs
-    little; erring short oscillates."""
-    if not math.isfinite(round_trip_s) or round_trip_s < LOOPBACK_RTT_S:
+    every seed, 4 and 5 did; at 10 +- 5 ms 3 beat 2. Erring a tick long costs little; erring short
+    oscillates, and so does erring several ticks long (a UDP plant at 10x on a loaded machine
+    whose round trips' tail was taken for the link's). The median, not a tail, sizes it."""
+    if not math.isfinite(median_rtt_s) or median_rtt_s < LOCAL_RTT_S:
         return 1
-    return 2 + math.ceil(round_trip_s / ts)
+    return 2 + int(round(median_rtt_s / ts))
 
 
 def build_controller(name: str, models: dict[str, LinearModel], plan: FlightPlan,
-                     round_trip_s: float = 0.0):
+                     median_rtt_s: float = 0.0):
     """PID -> the autopilot's own velocity PID (velocity setpoints); LQR, MPC -> TwoAxis
     acceleration controllers.
 
@@ -54,7 +54,7 @@ def build_controller(name: str, models: dict[str, LinearModel], plan: FlightPlan
             raise ModelMissing("the LQR needs a white- or grey-box model (fit --method greybox)")
         p = params_from_model(m)
         bias = float(m.y_trim[1])
-        extra = input_delay_steps(ts, round_trip_s) - 1  # beyond what a local link already has
+        extra = input_delay_steps(ts, median_rtt_s) - 1  # beyond what a local link already has
         return TwoAxis("LQR", AxisLQR(p, ts, d.lqr.Q, d.lqr.R, theta_trim=bias, delay_steps=extra),
                        AxisLQR(p, ts, d.lqr.Q, d.lqr.R, delay_steps=extra), max_acc_mps2=amax)
     if name == "MPC":
@@ -72,7 +72,7 @@ def build_controller(name: str, models: dict[str, LinearModel], plan: FlightPlan
         settings = MPCSettings(Np=s.Np, Nc=s.Nc, w_y=s.w_y, w_u=s.w_u, w_du=s.w_du, b_ud=s.b_ud,
                                a_max_mps2=amax if s.constrained else math.inf,
                                slew_mps3=s.slew_mps3 if s.constrained else math.inf,
-                               input_delay_steps=input_delay_steps(ts, round_trip_s))
+                               input_delay_steps=input_delay_steps(ts, median_rtt_s))
         return TwoAxis("MPC", AxisMPC(m, settings), AxisMPC(m, settings, u_trim=0.0, y_trim=np.zeros(2)),
                        max_acc_mps2=amax)
     raise ValueError(f"unknown controller {name!r}")
