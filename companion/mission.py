@@ -200,10 +200,7 @@ async def run_mission(vehicle, plan: FlightPlan, out_dir: Path, *, models: dict 
 async def _after_link_loss(vehicle, wait_s: float = 5.0) -> str:
     """What the autopilot was doing once it was heard from again after the link was lost."""
     st = vehicle.telemetry.state
-    lost_at = vehicle._now()
-    try:
-        await vehicle._wait_until(lambda: st.heartbeat_at > lost_at, wait_s, "the autopilot", allow_lost=True)
-    except VehicleError:
+    if not await vehicle.heard_from_again(wait_s):
         return f"the autopilot was not heard from again within {wait_s:g} s"
     return (f"the link came back: the autopilot was in {st.mode_name}"
             + (" (its offboard-loss failsafe)" if st.mode_name in ("RTL", "HOLD", "LAND") else ""))

@@ -295,6 +295,15 @@ class SessionVehicle:
         await self._wait_until(lambda: op.done, timeout_s, f"the answer to {op.what}")
         return op.result()
 
+    async def heard_from_again(self, timeout_s: float = 5.0) -> bool:
+        """After the link was lost: wait for a HEARTBEAT newer than now (True if one came)."""
+        st, since = self.session.state, self._now()
+        try:
+            await self._wait_until(lambda: st.heartbeat_at > since, timeout_s, "the autopilot", allow_lost=True)
+        except VehicleError:
+            return False
+        return True
+
     async def command(self, command: int, *params: float, what: str | None = None, timeout_s: float = 5.0) -> int:
         """COMMAND_LONG with retries; returns MAV_RESULT_ACCEPTED or raises CommandRefused."""
         return await self._run(self.session.command(command, *params, now=self._now(), what=what), timeout_s)
