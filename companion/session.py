@@ -508,10 +508,6 @@ class Px4Session:
     def target(self) -> tuple[int, int]:
         return (self.state.sysid or 1, M.MAV_COMP_ID_AUTOPILOT1)
 
-    @property
-    def streaming(self) -> bool:
-        return self._stream is not None
-
     # ------------------------------------------------------------------ input
     def on_message(self, msg, now: float) -> str:
         """Feed one decoded message that arrived at ``now``; returns its type."""
@@ -521,9 +517,8 @@ class Px4Session:
             self.tracker.on_ack(msg, now)
         elif t == "TIMESYNC":
             self._on_timesync(msg, now)
-        elif t == "LOCAL_POSITION_NED" and self._stream is not None and self.lost is None \
-                and self.state.t_s - self._last_sent_t >= self.sample_time_s - 1e-6:
-            self._send_stream()  # keep the stream alive between the stage's ticks
+        elif t == "LOCAL_POSITION_NED":
+            self._keep_alive()
         if t in ("COMMAND_ACK", "HEARTBEAT", "CURRENT_MODE", "PARAM_VALUE", "STATUSTEXT"):
             self._update_ops(now)
         return t
@@ -547,9 +542,7 @@ class Px4Session:
             self._next_timesync = now + self.timesync_period_s
         self._update_ops(now)
         st = self.state
-        if self._stream is not None and self.lost is None and st.n_positions \
-                and self.vehicle_now() - self._last_sent_t >= self.sample_time_s - 1e-6:
-            self._send_stream()  # keep-alive on our own clock: a lossy link's gaps do not stop the stream
+        self._keep_alive()
         if self.lost is None and st.n_positions and now - st.position_at > self.watchdog_s:
             self.declare_lost(f"no LOCAL_POSITION_NED for {now - st.position_at:.2f} s on {self.description}")
         out, self._out = self._out, []
@@ -629,6 +622,14 @@ class Px4Session:
         self._out.append(M.MAVLink_setup_signing_message(*self.target, list(key), timestamp))
 
     # ------------------------------------------------------------------ setpoints
+    def _keep_alive(self) -> None:
+        """Resend the current setpoint once per Ts of vehicle time between the stage's ticks;
+        run on each position and on each poll (our own clock), so a lossy link's gaps do not
+        stop the stream."""
+        if self._stream is not None and self.lost is None and self.state.n_positions \
+                and self.vehicle_now() - self._last_sent_t >= self.sample_time_s - 1e-6:
+            self._send_stream()
+
     def vehicle_now(self) -> float:
         """The vehicle time now, from the latest position and the time since it arrived."""
         st = self.state

@@ -54,10 +54,8 @@ class Offboard(Protocol):
 class Telemetry(Protocol):
     state: VehicleState
 
-    def sample(self, t_grid: float) -> Sample: ...
     def yaw_rad(self) -> float: ...
     def ticks(self) -> AsyncIterator[Sample]: ...
-    async def wait_vehicle_time(self, seconds: float) -> None: ...
 
 
 class Param(Protocol):
@@ -189,16 +187,9 @@ class _TelemetryPart:
         self._v = v
         self.state = v.session.state
 
-    def sample(self, t_grid: float) -> Sample:
-        return Sample.of(self.state, t_grid)
-
     def yaw_rad(self) -> float:
         yaw = self.state.attitude_rpy[2]
         return yaw if yaw == yaw else 0.0
-
-    async def wait_vehicle_time(self, seconds: float, timeout_s: float = 60.0) -> None:
-        end = self.state.t_s + seconds
-        await self._v._wait_until(lambda: self.state.t_s >= end, timeout_s, f"{seconds:g} s of vehicle time")
 
     async def ticks(self) -> AsyncIterator[Sample]:
         """One Sample per Ts of vehicle time, driven by LOCAL_POSITION_NED arrivals: the first
@@ -430,8 +421,7 @@ class LinkVehicle(SessionVehicle):
                 if session.on_message(msg, now) == "LOCAL_POSITION_NED":
                     self._position_rx = getattr(msg, "rx_time", None)
                 msg = link.recv_nowait()
-            if session.has_output():
-                self._flush()
+            self._flush()  # the session's timers (keep-alive, retries) run on every batch too
             self._wake()
 
     async def _housekeeping(self) -> None:
@@ -539,8 +529,8 @@ class LockstepVehicle(SessionVehicle):
             self._deliver(self._down.due(now))
         if proto.pending():
             self._to_companion(proto.poll())
-        # what the messages just delivered asked for (the keep-alive setpoint) goes at once; the
-        # session's own timers (heartbeat, retries, watchdog) are polled every POLL_TICKS
+        # what the messages just delivered asked for (a reply) goes at once; the session's timers
+        # (keep-alive, heartbeat, retries, watchdog) are polled every POLL_TICKS
         if self.session.has_output() or plant.tick % self.POLL_TICKS == 0:
             self._flush()
 

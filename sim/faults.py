@@ -60,11 +60,6 @@ class LinkFaults:
         if not self.burst >= 1:
             raise ValueError(f"burst must be >= 1 datagram, got {self.burst}")
 
-    @property
-    def none(self) -> bool:
-        return (self.latency_s == self.jitter_s == self.loss == self.duplicate == self.corrupt == 0
-                and not self.blackouts)
-
 
 @dataclass
 class LineStats:

@@ -14,7 +14,7 @@ import time
 import pytest
 
 from companion.link import MavlinkCodec
-from mavsign import read_key_file as read_signing_key
+from mavsign import read_key_file
 from companion.mission import MissionStatus, lockstep_vehicle, run_mission
 from companion.plans import plan_from_mapping
 from companion.session import NoHeartbeat
@@ -37,8 +37,8 @@ def key_file(tmp_path, text="correct horse battery staple"):
 
 
 def test_key_files_hold_hex_or_a_passphrase(tmp_path):
-    assert read_signing_key(key_file(tmp_path, KEY.hex())) == KEY
-    assert read_signing_key(key_file(tmp_path, "a passphrase")) == hashlib.sha256(b"a passphrase").digest()
+    assert read_key_file(key_file(tmp_path, KEY.hex())) == KEY
+    assert read_key_file(key_file(tmp_path, "a passphrase")) == hashlib.sha256(b"a passphrase").digest()
 
 
 def test_a_signed_companion_flies_a_signed_plant_in_lockstep(tmp_path):
