@@ -105,7 +105,7 @@ def run(speed: float) -> tuple[bool, str]:
             c.command(M.MAV_CMD_SET_MESSAGE_INTERVAL, mid, 20000)
         for mid in OFF:
             c.command(M.MAV_CMD_SET_MESSAGE_INTERVAL, mid, -1)
-        while c.t < 4.1:  # PX4 (and the plant) refuse arming for about 4 s after boot
+        while c.t < 2.1:  # PX4 (and the plant) refuse arming for about 2 s after boot
             c.pump()
         c.command(M.MAV_CMD_COMPONENT_ARM_DISARM, 1)
         c.command(M.MAV_CMD_NAV_TAKEOFF, NAN, 0, 0, NAN, NAN, NAN, NAN)

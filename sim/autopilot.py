@@ -95,10 +95,10 @@ _NOT_ARMABLE = {NavState.AUTO_RTL, NavState.AUTO_LAND}
 _OBL_ACTION = {3: NavState.AUTO_RTL, 4: NavState.AUTO_LAND, 5: NavState.AUTO_LOITER}
 _RCL_ACTION = {1: NavState.AUTO_LOITER, 2: NavState.AUTO_RTL, 3: NavState.AUTO_LAND}
 
-ESTIMATOR_READY_S = 2.0  # like EKF2 alignment after boot: arming refused before this
+ESTIMATOR_READY_S = 1.0  # like EKF2 alignment after boot: the pre-arm checks fail before this
 # PX4 SITL (main of 2026) refuses arming for about 2 s more ("heading estimate not stable")
 # although its pre-arm health bit is already set (DESIGN.md section 4)
-HEADING_STABLE_S = 4.0
+HEADING_STABLE_S = 2.0  # about 2 s after boot, as seen
 
 
 @dataclass

@@ -173,7 +173,7 @@ def test_arming_rules():
     plant.advance_to(0.5)
     assert ap.arm().result == Result.TEMPORARILY_REJECTED  # estimator not ready
     assert ap.arming_refusal(heading_check=False) == "Preflight Fail: ekf2 not ready"
-    plant.advance_to(2.5)
+    plant.advance_to(1.5)
     # as PX4 SITL: the pre-arm checks pass, but arming is denied for a while after boot
     assert ap.arming_refusal(heading_check=False) is None
     res = ap.arm()

@@ -48,7 +48,7 @@ def test_heartbeat_arming_takeoff_offboard_failsafes_and_landing(link):
 
     # Arming refused right after boot with PX4's text, in Land mode (PX4 does not arm in Land/Return),
     # accepted in Hold.
-    c.wait_vehicle_time(2.5 - c.time_s)
+    c.wait_vehicle_time(1.5 - c.time_s)
     assert c.command(M.MAV_CMD_COMPONENT_ARM_DISARM, 1) == M.MAV_RESULT_TEMPORARILY_REJECTED
     assert c.wait(lambda m: m.get_type() == "STATUSTEXT" and "heading estimate not stable" in m.text, 5.0,
                   "the heading refusal")
