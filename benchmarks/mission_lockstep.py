@@ -30,19 +30,20 @@ def one_run(plan, seed: int) -> tuple[float, float, float]:
         t0 = time.perf_counter()
         result = asyncio.run(run_mission(vehicle, plan, Path(out)))
         wall = time.perf_counter() - t0
-    if result.status.value != "ok":
+    if result.status.value not in ("ok", "degraded"):  # degraded: flown to the end, a step not damped
         raise SystemExit(f"the mission failed: {result.status_text}")
     vehicle_s = vehicle.plant.time_s
-    return vehicle_s, wall, vehicle_s / wall
+    return vehicle_s, wall, vehicle_s / wall, result.status_text
 
 
 def main() -> None:
     plan = load_plan(ROOT / "flightplans" / "id_then_damp.toml")
     factors = []
     for i in range(3):
-        vehicle_s, wall, factor = one_run(plan, seed=i)
+        vehicle_s, wall, factor, status = one_run(plan, seed=i)
         factors.append(factor)
-        print(f"run {i + 1}: {vehicle_s:.0f} s of vehicle time in {wall:.1f} s: {factor:.1f}x real time", flush=True)
+        print(f"run {i + 1}: {vehicle_s:.0f} s of vehicle time in {wall:.1f} s: {factor:.1f}x real time ({status})",
+              flush=True)
     print(f"median over {len(factors)} runs, min {min(factors):.1f}, max {max(factors):.1f}")
     print(f"lockstep real-time factor: {statistics.median(factors):.1f}")
 
