@@ -102,6 +102,8 @@ def _print_summary(result, as_json: bool) -> None:
         print(f"peak swing: {i.peak_swing_deg:.1f} deg")
     for r in result.damping:
         print(f"{r.name:7}: {r.log} ({r.rows} rows)")
+    if result.report:
+        print(f"report : {result.report}")
     if as_json:
         print(json.dumps(json_clean(result.summary()), default=str))
 
@@ -278,7 +280,7 @@ def _demo_over_udp(args, plan, out: Path, meta: dict):
         return None
     with sim:
         print(sim.banner, flush=True)
-        return asyncio.run(fly(_link_vehicle(plan), plan, out, meta={**meta, "plant": "udp",
+        return asyncio.run(fly(_link_vehicle(plan), plan, out, meta={**meta, "plant": "udp", "speed": args.speed,
                                                                      "command": sim.command[2:],
                                                                      "banner": sim.banner}))
 
@@ -350,6 +352,19 @@ def _print_fit(s: dict) -> None:
         print(f"model        : {s['model']}")
 
 
+def _cmd_report(args: argparse.Namespace) -> int:
+    from companion.report.html import write_report
+    from companion.report.run import RunFolderError
+
+    try:
+        path = write_report(args.run_dir, say=(lambda m: None) if args.quiet else (lambda m: print(m, flush=True)))
+    except RunFolderError as exc:
+        print(f"swingdamp report: {exc}", file=sys.stderr)
+        return EXIT_BAD_INPUT
+    print(f"report : {path}")
+    return EXIT_OK
+
+
 def _cmd_sim(args: argparse.Namespace) -> int:
     from sim.serve import main as serve
 
@@ -407,6 +422,11 @@ def build_parser() -> argparse.ArgumentParser:
     fit.add_argument("--table", action="store_true", help="include the (q, p) search table in --json output")
     fit.add_argument("--json", action="store_true", help="print one JSON summary as the last line")
     fit.set_defaults(func=_cmd_fit)
+
+    rep = sub.add_parser("report", help="write report.html and its figures for a run folder (also an aborted one)")
+    rep.add_argument("run_dir", help="a run folder (the --out of demo or fly)")
+    rep.add_argument("--quiet", action="store_true", help="print only the report's path")
+    rep.set_defaults(func=_cmd_report)
 
     sim = sub.add_parser("sim", help="serve the built-in plant over MAVLink/UDP like PX4 SITL",
                          add_help=False, prefix_chars="\0")

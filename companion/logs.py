@@ -100,7 +100,7 @@ def _fmt(v) -> str:
 def versions() -> dict[str, str]:
     from importlib import metadata
     out = {"python": platform.python_version()}
-    for dist in ("swingdamp", "pymavlink", "numpy", "scipy"):
+    for dist in ("swingdamp", "pymavlink", "numpy", "scipy", "osqp", "filterpy", "matplotlib"):
         try:
             out[dist] = metadata.version(dist)
         except metadata.PackageNotFoundError:

@@ -8,7 +8,9 @@ lockstep plant); the caller owns signals and printing (``companion/cli.py``).
 from __future__ import annotations
 
 import asyncio
+import dataclasses
 import enum
+import json
 import math
 import traceback
 from dataclasses import dataclass, field
@@ -19,6 +21,7 @@ from companion.plans import FlightPlan, not_flyable
 from companion.stages.common import Progress, SafetyAbort, UserAbort
 from companion.stages.damping import ControllerRun, fly_damping
 from companion.stages.identification import IdentificationResult, fly_identification
+from companion.report.run import SUMMARY
 from companion.session import LinkLost, VehicleError
 
 
@@ -48,6 +51,8 @@ class MissionResult:
     warnings: list[str] = field(default_factory=list)
     loop_latency_s: float = math.nan  # measured one way, vehicle time
     designs: dict[str, dict] = field(default_factory=dict)  # per controller: gain, delay designed for/tolerated
+    report: str | None = None  # report.html, written at the end
+    scenario: dict | None = None  # the plant's scenario, when the run flew the built-in plant
 
     @property
     def status_text(self) -> str:
@@ -64,6 +69,10 @@ class MissionResult:
         out = {"status": self.status_text, "log": self.log, "rows": self.rows, "plan": self.plan,
                "out_dir": self.out_dir, "warnings": self.warnings, "loop_latency_ms": self.loop_latency_s * 1e3,
                "designs": self.designs}
+        if self.report:
+            out["report"] = self.report
+        if self.scenario:
+            out["scenario"] = self.scenario
         if self.identification is not None:
             i = self.identification
             out.update(steps=i.steps, planned_s=i.planned_s, flown_s=i.flown_s, peak_swing_deg=i.peak_swing_deg)
@@ -111,9 +120,11 @@ def fit_for_damping(plan: FlightPlan, id_log_path: Path, out_dir: Path, say) -> 
 async def run_mission(vehicle, plan: FlightPlan, out_dir: Path, *, models: dict | None = None,
                       meta: dict | None = None, say: Callable[[str], None] = lambda m: None,
                       progress: Callable[[Progress], None] = lambda p: None,
-                      abort: asyncio.Event | None = None) -> MissionResult:
+                      abort: asyncio.Event | None = None, report: bool = True) -> MissionResult:
     """Fly ``plan`` with ``vehicle`` (entered here with ``async with``). Never raises for a
-    flight that went wrong: the result's status and reason say what happened."""
+    flight that went wrong: the result's status and reason say what happened. ``summary.json``
+    is kept up to date in ``out_dir`` as the stages end, and with ``report`` the run's
+    ``report.html`` is written at the end."""
     from companion.control.factory import ModelMissing, build_controller, design_report, swing_period_of
     from companion.ident.signals import IdentificationError
     from companion.logs import FlightLogWriter
@@ -125,6 +136,8 @@ async def run_mission(vehicle, plan: FlightPlan, out_dir: Path, *, models: dict 
     models = dict(models or {})
     meta = {"ts": plan.sample_time_s, "plan": plan.as_dict(), **(meta or {})}
     writer = None
+    scen = meta.get("scenario")
+    result.scenario = dataclasses.asdict(scen) if dataclasses.is_dataclass(scen) else scen
     reason = not_flyable(plan)
     if reason is not None:
         result.status, result.reason = MissionStatus.FAILED, reason
@@ -149,6 +162,7 @@ async def run_mission(vehicle, plan: FlightPlan, out_dir: Path, *, models: dict 
                     result.rows = writer.rows
                     writer.close(status="ok")
                     writer = None
+                    write_summary(result)
                 if plan.damping is not None:
                     if needs_models and not models:
                         if result.log is None:
@@ -160,6 +174,7 @@ async def run_mission(vehicle, plan: FlightPlan, out_dir: Path, *, models: dict 
                         loop = asyncio.get_running_loop()
                         models, result.fits = await loop.run_in_executor(None, fit_for_damping, plan,
                                                                          Path(result.log), out_dir, say)
+                        write_summary(result)
                     latency, rtt = vehicle.session.one_way_latency_s, vehicle.session.rtt_s * \
                         vehicle.session.state.time_rate
                     result.loop_latency_s = latency
@@ -194,7 +209,35 @@ async def run_mission(vehicle, plan: FlightPlan, out_dir: Path, *, models: dict 
         if writer is not None:
             result.rows = writer.rows
             writer.close(status=result.status_text)
+        write_summary(result)
+    if report:
+        loop = asyncio.get_running_loop()
+        await loop.run_in_executor(None, _write_report, result, say)
     return result
+
+
+def write_summary(result: MissionResult) -> Path:
+    """``summary.json`` in the run folder (atomically): the mission's figures so far."""
+    from companion.logs import versions
+
+    path = Path(result.out_dir) / SUMMARY
+    tmp = path.with_suffix(".json.tmp")
+    tmp.write_text(json.dumps(json_clean({**result.summary(), "versions": versions()}), default=str, indent=1))
+    tmp.replace(path)
+    return path
+
+
+def _write_report(result: MissionResult, say) -> None:
+    """The report at the end of the run; a report that cannot be drawn is a warning, never a
+    failed flight."""
+    from companion.report.html import write_report
+
+    try:
+        result.report = str(write_report(result.out_dir))
+        write_summary(result)
+    except Exception as exc:  # noqa: BLE001 - the flight is over; say why and keep its result
+        result.warnings.append(f"the report could not be written: {type(exc).__name__}: {exc}")
+        say(result.warnings[-1])
 
 
 async def _after_link_loss(vehicle, wait_s: float = 5.0) -> str:

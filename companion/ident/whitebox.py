@@ -37,19 +37,24 @@ def rls_total_mass(segments: list[Segment], ts: float, airframe: Airframe, forge
     return float(m), np.array(hist)
 
 
+def swing_spectrum(segments: list[Segment], ts: float, derivative: int = 2,
+                   nfft: int = 1 << 16) -> tuple[np.ndarray, np.ndarray]:
+    """(frequencies in Hz, power) of the swing angle's ``derivative``-th difference, Hann-windowed,
+    summed over the segments: the spectrum the FFT length estimate reads its peak from."""
+    spectra = []
+    for s in segments:
+        th = np.diff(s.y[:, 1], n=derivative) if derivative else s.y[:, 1]
+        th = th - th.mean()
+        spectra.append(np.abs(np.fft.rfft(th * np.hanning(len(th)), n=nfft)) ** 2)
+    return np.fft.rfftfreq(nfft, ts), np.sum(spectra, axis=0)
+
+
 def swing_frequency(segments: list[Segment], ts: float, f_band: tuple[float, float], derivative: int = 2) -> float:
     """Peak frequency (Hz) within ``f_band`` of the spectrum of the swing angle's ``derivative``-th
     difference. Differencing twice whitens the step excitation (whose spectrum falls as 1/f^2),
     which otherwise drags the peak of theta's own spectrum below the resonance."""
     best_f = None
-    spectra = []
-    nfft = 1 << 16
-    for s in segments:
-        th = np.diff(s.y[:, 1], n=derivative) if derivative else s.y[:, 1]
-        th = th - th.mean()
-        spectra.append(np.abs(np.fft.rfft(th * np.hanning(len(th)), n=nfft)) ** 2)
-    power = np.sum(spectra, axis=0)
-    freqs = np.fft.rfftfreq(nfft, ts)
+    freqs, power = swing_spectrum(segments, ts, derivative)
     band = (freqs >= f_band[0]) & (freqs <= f_band[1])
     if not band.any():
         raise IdentificationError("the frequency band of plausible cable lengths is empty at this Ts")

@@ -69,26 +69,49 @@ def step_metrics(t: np.ndarray, v: np.ndarray, theta: np.ndarray, a: np.ndarray,
     return out
 
 
+def schedule_metrics(t: np.ndarray, v: np.ndarray, theta: np.ndarray, a: np.ndarray, windows, lead_s: float,
+                     i_axis: int, swing_period_s: float | None = None,
+                     compute_s: np.ndarray | None = None) -> list[dict]:
+    """The figures of every step of a schedule that was flown to its end.
+
+    ``t`` is seconds from the end of the schedule's lead (the first step's start), ``windows``
+    the schedule's :class:`companion.schedule.StepWindow` s (times from the schedule's start),
+    ``i_axis`` 0 for North, 1 for East; steps with no change on that axis are skipped. Each
+    step's figures carry its 1-based ``step`` index."""
+    out = []
+    for w in windows:
+        if w.v_to[i_axis] == w.v_from[i_axis] or not len(t) or t[-1] < w.t1_s - lead_s - 0.1:
+            continue
+        m = step_metrics(t, v, theta, a, w.t0_s - lead_s, w.v_from[i_axis], w.v_to[i_axis], w.t1_s - lead_s,
+                         swing_period_s, compute_s)
+        out.append({"step": w.index, **m})
+    return out
+
+
+# (key, label, format) of every figure of merit, in the order the tables show them
+FIELDS = [("rise_time_s", "velocity rise 10-90 % (s)", "{:.2f}"), ("overshoot", "overshoot (%)", "{:.1%}"),
+          ("settling_s", "2 % settling (s)", "{:.1f}"), ("steady_state_error", "steady-state error (m/s)", "{:.3f}"),
+          ("peak_theta_deg", "peak |theta| (deg)", "{:.1f}"), ("swing_settling_s", "swing < 1 deg after (s)", "{:.1f}"),
+          ("swing_periods", "  in swing periods", "{:.1f}"), ("residual_swing_rms_deg", "residual swing RMS (deg)", "{:.2f}"),
+          ("acc_rms_mps2", "a_sp RMS (m/s^2)", "{:.2f}"), ("acc_peak_mps2", "a_sp peak (m/s^2)", "{:.2f}"),
+          ("acc_slew_peak_mps3", "a_sp slew peak (m/s^3)", "{:.1f}"), ("compute_median_us", "compute median (us)", "{:.0f}"),
+          ("compute_p99_us", "compute p99 (us)", "{:.0f}")]
+
+
+def format_value(v, fmt: str) -> str:
+    """One figure as the tables show it: '-' for none, 'never' for an infinite time."""
+    if v is None or (isinstance(v, float) and math.isnan(v)):
+        return "-"
+    if isinstance(v, float) and math.isinf(v):
+        return "never"
+    return fmt.format(v)
+
+
 def format_table(rows: dict[str, dict]) -> str:
     """A comparison table, one column per controller."""
-    fields = [("rise_time_s", "velocity rise 10-90 % (s)", "{:.2f}"), ("overshoot", "overshoot (%)", "{:.1%}"),
-              ("settling_s", "2 % settling (s)", "{:.1f}"), ("steady_state_error", "steady-state error (m/s)", "{:.3f}"),
-              ("peak_theta_deg", "peak |theta| (deg)", "{:.1f}"), ("swing_settling_s", "swing < 1 deg after (s)", "{:.1f}"),
-              ("swing_periods", "  in swing periods", "{:.1f}"), ("residual_swing_rms_deg", "residual swing RMS (deg)", "{:.2f}"),
-              ("acc_rms_mps2", "a_sp RMS (m/s^2)", "{:.2f}"), ("acc_peak_mps2", "a_sp peak (m/s^2)", "{:.2f}"),
-              ("acc_slew_peak_mps3", "a_sp slew peak (m/s^3)", "{:.1f}"), ("compute_median_us", "compute median (us)", "{:.0f}"),
-              ("compute_p99_us", "compute p99 (us)", "{:.0f}")]
     names = list(rows)
     lines = [f"{'':28}" + "".join(f"{n:>12}" for n in names)]
-    for key, label, fmt in fields:
-        cells = []
-        for n in names:
-            v = rows[n].get(key, math.nan)
-            if v is None or (isinstance(v, float) and math.isnan(v)):
-                cells.append(f"{'-':>12}")
-            elif isinstance(v, float) and math.isinf(v):
-                cells.append(f"{'never':>12}")
-            else:
-                cells.append(f"{fmt.format(v):>12}")
+    for key, label, fmt in FIELDS:
+        cells = [f"{format_value(rows[n].get(key, math.nan), fmt):>12}" for n in names]
         lines.append(f"{label:28}" + "".join(cells))
     return "\n".join(lines)

@@ -19,7 +19,7 @@ from companion.control.base import Controller, Measurement, SetpointKind
 from companion.logs import FlightLogWriter
 from companion.plans import FlightPlan
 from companion.px4 import Setpoint
-from companion.report.metrics import step_metrics
+from companion.report.metrics import schedule_metrics
 from companion.schedule import StepSchedule
 from companion.stages.common import (ControllerFailure, Progress, SafetyMonitor, land_after, log_row, progress_of,
                                      stop_reason)
@@ -160,13 +160,9 @@ async def _fly_one(vehicle, ctl: Controller, schedule: StepSchedule, i_ax: int, 
         run.rows = writer.rows
         arr = {k: np.asarray(v, dtype=float) for k, v in rows.items()}
         run.compute_log = _write_compute_times(writer.path, arr["t"] + schedule.lead_s, arr["compute_s"])
-        lead = schedule.lead_s
         has_compute = ctl.kind is SetpointKind.ACCELERATION
-        run.steps = [step_metrics(arr["t"], arr["v"], arr["theta"], arr["a"], w.t0_s - lead, w.v_from[i_ax],
-                                  w.v_to[i_ax], w.t1_s - lead, swing_period_s,
-                                  arr["compute_s"] if has_compute else None)
-                     for w in schedule.windows
-                     if w.v_to[i_ax] != w.v_from[i_ax] and len(arr["t"]) and arr["t"][-1] >= w.t1_s - lead - 0.1]
+        run.steps = schedule_metrics(arr["t"], arr["v"], arr["theta"], arr["a"], schedule.windows, schedule.lead_s,
+                                     i_ax, swing_period_s, arr["compute_s"] if has_compute else None)
     return failure
 
 

@@ -1,0 +1,238 @@
+"""The report's figures, drawn as the seed's chapter draws them (matplotlib, Agg backend: no
+screen, no network). Each function takes what it draws and returns a Figure, or None when the
+run has nothing to draw it from.
+
+Conventions: time in seconds from the step's start, velocities in m/s, swing angles and
+settling in degrees and swing periods, compute time in microseconds; one colour per controller
+across every figure.
+"""
+
+from __future__ import annotations
+
+import math
+
+import matplotlib
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt  # noqa: E402
+import numpy as np  # noqa: E402
+
+COLOURS = {"PID": "#7f7f7f", "LQR": "#1f77b4", "MPC": "#d62728"}
+EXTRA = ("#2ca02c", "#9467bd", "#8c564b", "#e377c2")
+
+
+def colour(name: str, i: int = 0) -> str:
+    return COLOURS.get(name, EXTRA[i % len(EXTRA)])
+
+
+def _windows(run):
+    i = 0 if run.axis == "N" else 1
+    return [w for w in (run.schedule.windows if run.schedule else ()) if w.v_to[i] != w.v_from[i]]
+
+
+def step_responses(run):
+    """Per step (columns): velocity with the reference, and the swing angle under it; every
+    controller overlaid (the seed's Figures 5.11-5.12)."""
+    wins = _windows(run)
+    if not wins or not run.controllers:
+        return None
+    lead = run.schedule.lead_s
+    fig, axes = plt.subplots(2, len(wins), figsize=(4.2 * len(wins), 5.6), sharex="col", squeeze=False)
+    for j, w in enumerate(wins):
+        t0, t1 = w.t0_s - lead, w.t1_s - lead
+        av, at = axes[0, j], axes[1, j]
+        for i, c in enumerate(run.controllers):
+            sel = (c.t_rel >= t0 - 1.0) & (c.t_rel < t1)
+            if not sel.any():
+                continue
+            tt = c.t_rel[sel] - t0
+            av.plot(tt, c.v[sel], color=colour(c.name, i), lw=1.2, label=c.name)
+            at.plot(tt, np.degrees(c.theta[sel]), color=colour(c.name, i), lw=1.2, label=c.name)
+        c0 = run.controllers[0]
+        sel = (c0.t_rel >= t0 - 1.0) & (c0.t_rel < t1)
+        av.plot(c0.t_rel[sel] - t0, c0.v_ref[sel], "k--", lw=0.9, label="reference")
+        vi = 0 if run.axis == "N" else 1
+        av.set_title(f"step {w.index}: {w.v_from[vi]:+g} -> {w.v_to[vi]:+g} m/s")
+        av.set_ylabel(f"v_{run.axis} (m/s)")
+        at.set_ylabel(f"theta_{run.axis} (deg)")
+        at.set_xlabel("time from the step (s)")
+        for ax in (av, at):
+            ax.grid(alpha=0.3)
+    axes[0, 0].legend(loc="best", fontsize=8)
+    fig.tight_layout()
+    return fig
+
+
+def acceleration_setpoints(run):
+    """Per step: the acceleration setpoint each controller gave (the PID's is the autopilot's
+    own, from its telemetry), the seed's Figure 5.13."""
+    wins = _windows(run)
+    if not wins or not run.controllers:
+        return None
+    lead = run.schedule.lead_s
+    fig, axes = plt.subplots(1, len(wins), figsize=(4.2 * len(wins), 3.0), squeeze=False)
+    for j, w in enumerate(wins):
+        t0, t1 = w.t0_s - lead, w.t1_s - lead
+        ax = axes[0, j]
+        for i, c in enumerate(run.controllers):
+            sel = (c.t_rel >= t0 - 1.0) & (c.t_rel < t1)
+            ax.plot(c.t_rel[sel] - t0, c.a[sel], color=colour(c.name, i), lw=1.0, label=c.name)
+        ax.set_title(f"step {w.index}")
+        ax.set_xlabel("time from the step (s)")
+        ax.set_ylabel(f"a_{run.axis} setpoint (m/s^2)")
+        ax.grid(alpha=0.3)
+    axes[0, 0].legend(loc="best", fontsize=8)
+    fig.tight_layout()
+    return fig
+
+
+def identification_fit(run, run_s: float = 20.0):
+    """Each fitted model against the identification flight's test data (the part it was not
+    fitted on): back-to-back open-loop runs of ``run_s`` seconds, each started from the
+    measured history, per output (velocity, swing angle)."""
+    from companion.ident.signals import IdentificationError, prepare
+
+    if run.identification is None or not run.models:
+        return None
+    fig, axes = plt.subplots(2, 1, figsize=(11, 5.6), sharex=True)
+    drawn = False
+    for i, (kind, m) in enumerate(sorted(run.models.items(), key=lambda kv: str(kv[0]))):
+        try:
+            data = prepare([run.identification], m.axis or "N")
+        except IdentificationError:
+            continue
+        seg = data.test[0]
+        h, L = m.history_needed, int(round(run_s / m.ts))
+        if not drawn:
+            t = seg.t - seg.t[0]
+            axes[0].plot(t, seg.y[:, 0] + data.y_trim[0], "k", lw=1.0, label="measured")
+            axes[1].plot(t, np.degrees(seg.y[:, 1] + data.y_trim[1]), "k", lw=1.0, label="measured")
+            drawn = True
+        label = f"{m.method} (open loop, {run_s:g} s runs)"
+        for k in range(h - 1, len(seg) - 2, L):
+            n = min(L, len(seg) - k - 1)
+            x0 = m.state_from_history(seg.y[k - h + 1:k + 1], seg.u[k - h + 1:k + 1])
+            pred = m.simulate(x0, seg.u[k:k + n])
+            tt = seg.t[k + 1:k + 1 + n] - seg.t[0]
+            col = EXTRA[i % len(EXTRA)]
+            axes[0].plot(tt, pred[:, 0] + data.y_trim[0], color=col, lw=1.0, label=label)
+            axes[1].plot(tt, np.degrees(pred[:, 1] + data.y_trim[1]), color=col, lw=1.0, label=label)
+            label = None
+    if not drawn:
+        plt.close(fig)
+        return None
+    axes[0].set_ylabel(f"v_{run.axis} (m/s)")
+    axes[1].set_ylabel(f"theta_{run.axis} (deg)")
+    axes[1].set_xlabel("time into the test data (s)")
+    axes[0].set_title("identification: models against the held-out test data")
+    for ax in axes:
+        ax.grid(alpha=0.3)
+        ax.legend(loc="upper right", fontsize=8)
+    fig.tight_layout()
+    return fig
+
+
+def swing_spectrum(run):
+    """The spectrum the FFT length estimate reads (the swing angle's second difference over the
+    identification flight), with its peak and the estimated cable length."""
+    from companion.ident.physical import Airframe, params_from_model
+    from companion.ident.pipeline import velocity_gains_of
+    from companion.ident.signals import IdentificationError, prepare
+    from companion.ident.whitebox import swing_spectrum as spectrum
+    from companion.ident.whitebox import whitebox_params
+
+    if run.identification is None:
+        return None
+    try:
+        data = prepare([run.identification], run.axis)
+    except IdentificationError:
+        return None
+    freqs, power = spectrum(data.train_full, data.ts)
+    band = (freqs > 0.05) & (freqs < 3.0)
+    fig, ax = plt.subplots(figsize=(8, 3.6))
+    ax.semilogy(freqs[band], power[band], "k", lw=0.9, label="swing spectrum (2nd difference of theta)")
+    try:
+        params, info = whitebox_params(data, Airframe(), None, velocity_gains=velocity_gains_of(run.identification))
+        f = info["swing_frequency_hz"]
+        ax.axvline(f, color="#d62728", ls="--", lw=1.0,
+                   label=f"FFT peak {f:.3f} Hz -> l = {params.cable_length_m:.2f} m (white box)")
+    except IdentificationError:
+        pass
+    from companion.ident.model import ModelKind
+
+    phys = run.models.get(ModelKind.PHYSICAL)
+    if phys is not None:
+        p = params_from_model(phys)
+        ax.axvline(p.swing_frequency_hz, color="#1f77b4", ls=":", lw=1.2,
+                   label=f"{phys.method}: {p.swing_frequency_hz:.3f} Hz, l = {p.cable_length_m:.2f} m, "
+                         f"m_p = {p.payload_mass_kg:.3f} kg")
+    ax.set_xlabel("frequency (Hz)")
+    ax.set_ylabel("power")
+    ax.set_title("payload swing spectrum (identification flight)")
+    ax.grid(alpha=0.3, which="both")
+    ax.legend(fontsize=8)
+    fig.tight_layout()
+    return fig
+
+
+def compute_times(run, speed: float | None):
+    """Histogram of each acceleration controller's compute time per tick, with Ts and (when
+    the plant ran at ``speed`` x real time) the wall-clock tick Ts / speed marked."""
+    ctls = [c for c in run.controllers if c.flies_acceleration and np.isfinite(c.compute_s).any()]
+    if not ctls:
+        return None
+    fig, ax = plt.subplots(figsize=(8, 3.6))
+    all_us = np.concatenate([c.compute_s[np.isfinite(c.compute_s)] * 1e6 for c in ctls])
+    lo, hi = max(all_us.min() * 0.8, 0.5), all_us.max() * 1.2
+    ts_us = (run.plan or {}).get("sample_time_s", 0.03) * 1e6
+    hi = max(hi, ts_us * 1.2)
+    bins = np.logspace(math.log10(lo), math.log10(hi), 60)
+    for i, c in enumerate(ctls):
+        us = c.compute_s[np.isfinite(c.compute_s)] * 1e6
+        ax.hist(us, bins=bins, histtype="step", lw=1.4, color=colour(c.name, i),
+                label=f"{c.name}: median {np.median(us):.0f} us, p99 {np.percentile(us, 99):.0f} us")
+    ax.axvline(ts_us, color="k", ls="--", lw=1.0, label=f"Ts = {ts_us / 1e3:g} ms")
+    if speed:
+        ax.axvline(ts_us / speed, color="k", ls=":", lw=1.0, label=f"Ts / speed = {ts_us / speed / 1e3:g} ms "
+                                                                  f"(the wall tick at {speed:g}x)")
+    ax.set_xscale("log")
+    ax.set_xlabel("compute time per tick (us, wall clock)")
+    ax.set_ylabel("ticks")
+    ax.set_title("controller compute time")
+    ax.grid(alpha=0.3, which="both")
+    ax.legend(fontsize=8)
+    fig.tight_layout()
+    return fig
+
+
+def settling_heatmaps(masses: list[float], lengths: list[float], values: dict[str, np.ndarray],
+                      title: str = "swing settling (swing periods)"):
+    """One heat map per controller over payload mass (rows) x cable length (columns): the swing
+    settling in swing periods ('never' where the swing never settled, '-' where the point failed)."""
+    names = list(values)
+    if not names or not masses or not lengths:
+        return None
+    finite = np.concatenate([v[np.isfinite(v)] for v in values.values()]) if values else np.array([])
+    vmax = float(finite.max()) if finite.size else 1.0
+    fig, axes = plt.subplots(1, len(names), figsize=(3.6 * len(names) + 0.8, 3.4), squeeze=False)
+    cmap = matplotlib.colormaps["viridis_r"].copy()
+    cmap.set_bad("#dddddd")
+    im = None
+    for ax, name in zip(axes[0], names):
+        v = values[name]
+        shown = np.where(np.isfinite(v), v, np.nan)
+        im = ax.imshow(shown, cmap=cmap, vmin=0.0, vmax=vmax, origin="lower", aspect="auto")
+        for r in range(len(masses)):
+            for c in range(len(lengths)):
+                x = v[r, c]
+                text = "never" if np.isposinf(x) else "-" if np.isnan(x) else f"{x:.1f}"
+                ax.text(c, r, text, ha="center", va="center", fontsize=9,
+                        color="w" if np.isfinite(x) and x < 0.6 * vmax else "k")
+        ax.set_xticks(range(len(lengths)), [f"{x:g}" for x in lengths])
+        ax.set_yticks(range(len(masses)), [f"{x:g}" for x in masses])
+        ax.set_xlabel("cable length (m)")
+        ax.set_ylabel("payload mass (kg)")
+        ax.set_title(name)
+    fig.suptitle(title)
+    fig.colorbar(im, ax=axes[0].tolist(), shrink=0.9, label="swing periods")
+    return fig

@@ -1,0 +1,142 @@
+"""A run folder read back from disk: the flight logs, the models and the summary a mission left
+there, and every step's figures recomputed from the logs themselves.
+
+The logs are the record: a run that was aborted, or whose process was killed before it wrote
+``summary.json``, still has its logs, so the report of any run folder is built from them (the
+mission's own figures are the same numbers, from the same function,
+:func:`companion.report.metrics.schedule_metrics`).
+"""
+
+from __future__ import annotations
+
+import json
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from companion.logs import FlightLog, LogFormatError, read_swingdamp_csv
+from companion.plans import Step
+from companion.report.metrics import schedule_metrics
+from companion.schedule import StepSchedule
+
+SUMMARY = "summary.json"
+CONTROLLER_ORDER = ("PID", "LQR", "MPC")
+
+
+class RunFolderError(ValueError):
+    """Not a run folder (or nothing in it can be read): one line for the user."""
+
+
+@dataclass
+class ControllerRecord:
+    """One damping controller's flight as read back: its log, compute times and step figures."""
+
+    name: str
+    log: FlightLog
+    t_rel: np.ndarray  # s from the first step's start (negative while settling)
+    v: np.ndarray  # m/s on the damping axis
+    theta: np.ndarray  # rad on the damping axis
+    a: np.ndarray  # m/s^2: the controller's acceleration setpoint, or the autopilot's (PID)
+    v_ref: np.ndarray  # m/s, the step schedule's reference
+    compute_s: np.ndarray | None  # wall seconds per tick (acceleration controllers)
+    steps: list[dict]
+    status: str
+
+    @property
+    def flies_acceleration(self) -> bool:
+        return self.compute_s is not None
+
+
+@dataclass
+class RunRecord:
+    path: Path
+    summary: dict = field(default_factory=dict)  # summary.json, {} when the run left none
+    identification: FlightLog | None = None
+    models: dict = field(default_factory=dict)  # ModelKind -> LinearModel
+    model_files: dict = field(default_factory=dict)  # ModelKind -> file name
+    controllers: list[ControllerRecord] = field(default_factory=list)
+    plan: dict | None = None  # FlightPlan.as_dict() from the logs' sidecars
+    meta: dict = field(default_factory=dict)  # the first log's sidecar
+    schedule: StepSchedule | None = None
+    axis: str = "N"
+    swing_period_s: float | None = None
+
+    @property
+    def status(self) -> str:
+        if self.summary.get("status"):
+            return self.summary["status"]
+        return "unknown: the run left no summary.json (it was stopped before its end)"
+
+
+def load_run(path: str | Path) -> RunRecord:
+    """Read a run folder (a demo, fly or campaign point's ``--out``); RunFolderError if it is none."""
+    from companion.control.factory import swing_period_of
+    from companion.ident.model import LinearModel, ModelFileError
+
+    path = Path(path)
+    if not path.is_dir():
+        raise RunFolderError(f"{path}: not a folder")
+    run = RunRecord(path)
+    if (path / SUMMARY).is_file():
+        try:
+            run.summary = json.loads((path / SUMMARY).read_text())
+        except (OSError, json.JSONDecodeError) as exc:
+            raise RunFolderError(f"{path / SUMMARY}: unreadable ({exc})") from None
+    if (path / "identification.csv").is_file():
+        run.identification = _read(path / "identification.csv")
+        run.meta = run.identification.meta
+    for f in sorted(path.glob("model-*.json")):
+        try:
+            m = LinearModel.load(f)
+        except ModelFileError:
+            continue
+        run.models[m.kind] = m
+        run.model_files[m.kind] = f.name
+    run.swing_period_s = swing_period_of(run.models) if run.models else None
+    logs = {p.stem[len("damping-"):]: p for p in path.glob("damping-*.csv") if not p.stem.endswith("-compute")}
+    order = sorted(logs, key=lambda n: (CONTROLLER_ORDER.index(n) if n in CONTROLLER_ORDER else 99, n))
+    for name in order:
+        log = _read(logs[name])
+        if not run.meta:
+            run.meta = log.meta
+        run.controllers.append(_controller(run, name, log))
+    if run.identification is None and not run.controllers and not run.summary:
+        raise RunFolderError(f"{path}: no flight logs and no {SUMMARY}: not a swingdamp run folder")
+    return run
+
+
+def _read(p: Path) -> FlightLog:
+    try:
+        return read_swingdamp_csv(p)
+    except (LogFormatError, OSError) as exc:
+        raise RunFolderError(f"{p}: {exc}") from None
+
+
+def _controller(run: RunRecord, name: str, log: FlightLog) -> ControllerRecord:
+    plan = log.meta.get("plan") or {}
+    run.plan = run.plan or plan
+    d = plan.get("damping") or {}
+    run.axis = d.get("axis", "N")
+    i = 0 if run.axis == "N" else 1
+    schedule = StepSchedule([Step(**s) for s in d.get("steps", [])], lead_s=float(d.get("settle_s", 0.0)))
+    run.schedule = run.schedule or schedule
+    ax = run.axis.lower()
+    t = log["t"]
+    t_rel = (t - t[0] - schedule.lead_s) if len(t) else t
+    sp_a = log[f"sp_a_{ax}"]
+    flies_acc = bool(np.isfinite(sp_a).any())
+    a = np.where(np.isfinite(sp_a), sp_a, log[f"a_{ax}_sp"])
+    compute = None
+    if flies_acc:
+        compute = np.full(len(t), np.nan)
+        cpath = Path(log.meta.get("source", "")).with_name(f"damping-{name}-compute.csv")
+        if cpath.is_file():
+            c = np.loadtxt(cpath, delimiter=",", skiprows=1, ndmin=2)
+            n = min(len(c), len(t))
+            compute[:n] = c[:n, 1]
+    v_ref = np.array([schedule.at(x + schedule.lead_s)[1][i] for x in t_rel])
+    steps = schedule_metrics(t_rel, log[f"v_{ax}"], log[f"theta_{ax}"], a, schedule.windows, schedule.lead_s, i,
+                             run.swing_period_s, compute)
+    return ControllerRecord(name, log, t_rel, log[f"v_{ax}"], log[f"theta_{ax}"], a, v_ref, compute, steps,
+                            str(log.meta.get("status", "")))
