@@ -53,12 +53,15 @@ def _sayer(quiet: bool):
 
 async def fly(vehicle_factory, plan, out_dir: Path, meta: dict | None = None, quiet: bool = False,
               models: dict | None = None):
-    """Run the mission with Ctrl-C wired to a hold-then-land abort (twice: quit at once).
+    """Run the mission with Ctrl-C wired to a hold-then-land abort (twice: quit at once), and
+    the plan's MQTT bridge (if any) publishing it and taking its commands.
     ``vehicle_factory`` is a coroutine function returning the (not yet entered) vehicle."""
-    from companion.mission import run_mission
+    from companion.mission import json_clean, run_mission
+    from companion.mqtt import MqttBridge
+    from companion.stages.common import AbortRequest
 
     say = _sayer(quiet)
-    abort = asyncio.Event()
+    abort, pause = AbortRequest(), asyncio.Event()
     loop = asyncio.get_running_loop()
     main_task = asyncio.current_task()
     interrupts = 0
@@ -68,20 +71,46 @@ async def fly(vehicle_factory, plan, out_dir: Path, meta: dict | None = None, qu
         interrupts += 1
         if interrupts == 1:
             print("\nswingdamp: Ctrl-C: holding, then landing (Ctrl-C again to quit at once)", flush=True)
-            abort.set()
+            abort.request("stopped by the pilot (Ctrl-C)")
         else:
             main_task.cancel()
     loop.add_signal_handler(signal.SIGINT, on_sigint)
     loop.add_signal_handler(signal.SIGTERM, on_sigint)
+    progress = (lambda p: None) if quiet else ProgressPrinter()
+    settings = plan.mqtt_settings()
     try:
-        vehicle = await vehicle_factory()
-        vehicle.on_link_lost = lambda reason: print(f"swingdamp: LINK LOST: {reason}; stopped commanding, asked "
-                                                    f"for Hold", file=sys.stderr, flush=True)
-        return await run_mission(vehicle, plan, out_dir, models=models, meta=meta, say=say,
-                                 progress=(lambda p: None) if quiet else ProgressPrinter(), abort=abort)
+        if settings is None:
+            vehicle = await vehicle_factory()
+            vehicle.on_link_lost = _link_lost_printer(None)
+            return await run_mission(vehicle, plan, out_dir, models=models, meta=meta, say=say, progress=progress,
+                                     abort=abort, pause=pause)
+        say(f"publishing to MQTT {settings.redacted_url()} under {settings.prefix}/ (commands on "
+            f"{settings.prefix}/cmd)")
+        async with MqttBridge(settings, abort=abort, pause=pause, warn=lambda m: print(f"swingdamp: {m}",
+                                                                                       file=sys.stderr,
+                                                                                       flush=True)) as bridge:
+            vehicle = await vehicle_factory()
+            vehicle.on_link_lost = _link_lost_printer(bridge)
+            result = await run_mission(vehicle, plan, out_dir, models=models, meta=meta,
+                                       say=lambda m: (say(m), bridge.say(m)),
+                                       progress=lambda p: (progress(p), bridge.progress(p)),
+                                       stage=bridge.stage, abort=abort, pause=pause)
+            bridge.result(json_clean({**result.summary(), "mqtt": {"published": bridge.published,
+                                                                     "dropped": bridge.dropped,
+                                                                     "connects": bridge.connects}}))
+            result.mqtt = bridge
+            return result
     finally:
         loop.remove_signal_handler(signal.SIGINT)
         loop.remove_signal_handler(signal.SIGTERM)
+
+
+def _link_lost_printer(bridge):
+    def lost(reason):
+        print(f"swingdamp: LINK LOST: {reason}; stopped commanding, asked for Hold", file=sys.stderr, flush=True)
+        if bridge is not None:
+            bridge.event("failure", f"link lost: {reason}; stopped commanding, asked for Hold")
+    return lost
 
 
 def _print_summary(result, as_json: bool) -> None:
@@ -104,6 +133,10 @@ def _print_summary(result, as_json: bool) -> None:
         print(f"{r.name:7}: {r.log} ({r.rows} rows)")
     if result.report:
         print(f"report : {result.report}")
+    bridge = getattr(result, "mqtt", None)
+    if bridge is not None:
+        print(f"mqtt   : {bridge.published} messages published, {bridge.dropped} dropped, "
+              f"{bridge.connects} connection(s)")
     if as_json:
         print(json.dumps(json_clean(result.summary()), default=str))
 
@@ -124,6 +157,13 @@ def _load_plan_with_overrides(args):
         changes["payload_angles"] = parse_payload_source(args.payload_angles, "--payload-angles")
     if getattr(args, "signing_key_file", None):
         changes["signing_key_file"] = args.signing_key_file
+    if getattr(args, "mqtt", None):
+        from companion.mqtt import MqttUrlError, parse_mqtt_url
+        try:
+            parse_mqtt_url(args.mqtt, vehicle_id=plan.mqtt.vehicle_id)
+        except MqttUrlError as exc:
+            raise PlanError(f"--mqtt: {exc}") from None
+        changes["mqtt"] = dataclasses.replace(plan.mqtt, url=args.mqtt)
     plan = dataclasses.replace(plan, **changes)
     reason = not_flyable(plan)
     if reason is not None:
@@ -392,6 +432,9 @@ def build_parser() -> argparse.ArgumentParser:
     demo.add_argument("--json", action="store_true", help="print one JSON summary as the last line")
     demo.add_argument("--signing-key-file", metavar="FILE", help="fly with MAVLink 2 signing: the plant and the "
                       "companion both hold this key (64 hex digits or a passphrase)")
+    demo.add_argument("--mqtt", metavar="URL", help="publish telemetry/status/events/result and take commands "
+                      "(abort, pause, resume) over MQTT: mqtt://[user:pass@]host[:port] or mqtts://... "
+                      "(overrides the plan's [mqtt] url)")
     demo.set_defaults(func=_cmd_demo)
 
     fl = sub.add_parser("fly", help="fly a plan against a PX4 autopilot (or `swingdamp sim`)")
@@ -404,6 +447,9 @@ def build_parser() -> argparse.ArgumentParser:
     fl.add_argument("--json", action="store_true", help="print one JSON summary as the last line")
     fl.add_argument("--signing-key-file", metavar="FILE", help="MAVLink 2 signing key file (64 hex digits or a "
                     "passphrase); overrides the plan's connection.signing_key_file. Never the key itself")
+    fl.add_argument("--mqtt", metavar="URL", help="publish telemetry/status/events/result and take commands "
+                      "(abort, pause, resume) over MQTT: mqtt://[user:pass@]host[:port] or mqtts://... "
+                      "(overrides the plan's [mqtt] url)")
     fl.set_defaults(func=_cmd_fly)
 
     fit = sub.add_parser("fit", help="fit a model to flight logs (ours, the real-flight CSV format, or ULog)")

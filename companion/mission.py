@@ -53,6 +53,7 @@ class MissionResult:
     designs: dict[str, dict] = field(default_factory=dict)  # per controller: gain, delay designed for/tolerated
     report: str | None = None  # report.html, written at the end
     scenario: dict | None = None  # the plant's scenario, when the run flew the built-in plant
+    mqtt: object | None = None  # the MQTT bridge's counters, when the run published over MQTT
 
     @property
     def status_text(self) -> str:
@@ -120,11 +121,14 @@ def fit_for_damping(plan: FlightPlan, id_log_path: Path, out_dir: Path, say) -> 
 async def run_mission(vehicle, plan: FlightPlan, out_dir: Path, *, models: dict | None = None,
                       meta: dict | None = None, say: Callable[[str], None] = lambda m: None,
                       progress: Callable[[Progress], None] = lambda p: None,
-                      abort: asyncio.Event | None = None, report: bool = True) -> MissionResult:
+                      abort: asyncio.Event | None = None, pause: asyncio.Event | None = None,
+                      stage: Callable[[str], None] = lambda name: None, report: bool = True) -> MissionResult:
     """Fly ``plan`` with ``vehicle`` (entered here with ``async with``). Never raises for a
     flight that went wrong: the result's status and reason say what happened. ``summary.json``
     is kept up to date in ``out_dir`` as the stages end, and with ``report`` the run's
-    ``report.html`` is written at the end."""
+    ``report.html`` is written at the end. ``pause`` (set/cleared by a ground station) holds the
+    step schedules; ``stage`` is told each stage as it starts ("connecting", "identification",
+    "fitting", "damping", "report") and the final status."""
     from companion.control.factory import ModelMissing, build_controller, design_report, swing_period_of
     from companion.ident.signals import IdentificationError
     from companion.logs import FlightLogWriter
@@ -145,6 +149,7 @@ async def run_mission(vehicle, plan: FlightPlan, out_dir: Path, *, models: dict 
     try:
         async with vehicle:
             try:
+                stage("connecting")
                 say(f"waiting for the autopilot on {vehicle.description}")
                 await vehicle.connect(plan.heartbeat_timeout_s)
                 st = vehicle.telemetry.state
@@ -157,8 +162,9 @@ async def run_mission(vehicle, plan: FlightPlan, out_dir: Path, *, models: dict 
                     path = out_dir / "identification.csv"
                     writer = FlightLogWriter(path, {**meta, "stage": "identification"})
                     result.log = str(path)
+                    stage("identification")
                     result.identification = await fly_identification(vehicle, plan, writer, progress=progress,
-                                                                      report=say, abort=abort)
+                                                                      report=say, abort=abort, pause=pause)
                     result.rows = writer.rows
                     writer.close(status="ok")
                     writer = None
@@ -168,6 +174,7 @@ async def run_mission(vehicle, plan: FlightPlan, out_dir: Path, *, models: dict 
                         if result.log is None:
                             raise ModelMissing("the damping controllers need models: fly an identification first "
                                                "or give fitted models")
+                        stage("fitting")
                         say("fitting the models from the identification flight")
                         # in a worker thread: on a real link the event loop keeps reading telemetry
                         # and sending our heartbeat meanwhile
@@ -189,8 +196,9 @@ async def run_mission(vehicle, plan: FlightPlan, out_dir: Path, *, models: dict 
                                 else f"|K_x| = {dsg['gain_norm']:.3f}")
                         say(f"{name}: {gain}, designed for {dsg['designed_for_s'] * 1e3:.0f} ms of loop delay, "
                             f"tolerates {dsg['tolerates_s'] * 1e3:.0f} ms on its model")
+                    stage("damping")
                     await fly_damping(vehicle, plan, controllers, out_dir, meta, result.damping, progress=progress,
-                                      report=say, abort=abort, swing_period_s=swing_period_of(models))
+                                      report=say, abort=abort, swing_period_s=swing_period_of(models), pause=pause)
                     undamped = [r for r in result.damping if r.name != "PID" and not r.settled]
                     if undamped:
                         result.status = MissionStatus.DEGRADED
@@ -211,8 +219,10 @@ async def run_mission(vehicle, plan: FlightPlan, out_dir: Path, *, models: dict 
             writer.close(status=result.status_text)
         write_summary(result)
     if report:
+        stage("report")
         loop = asyncio.get_running_loop()
         await loop.run_in_executor(None, _write_report, result, say)
+    stage(result.status_text)
     return result
 
 

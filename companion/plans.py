@@ -37,6 +37,18 @@ class ConnectionSection:
 
 
 @dataclass(frozen=True)
+class MqttSection:
+    """Telemetry, status, events and commands over MQTT (:mod:`companion.mqtt`); "" = off."""
+
+    url: str = ""  # mqtt://[user:pass@]host[:port] or mqtts://... (TLS)
+    vehicle_id: str = "1"  # topics under swingdamp/<vehicle_id>/
+    telemetry_hz: float = spec(10.0, gt=0.0, le=100.0)  # of vehicle time
+    ca_file: str = ""  # TLS: trust this CA (PEM), relative to the plan; "" = the system's
+    tls_insecure: bool = False  # TLS: do not check the broker's host name
+    queue_size: int = spec(2000, ge=10)  # messages held while the broker is away; more are dropped
+
+
+@dataclass(frozen=True)
 class FlightSection:
     takeoff_altitude_m: float = spec(2.5, ge=0.5, le=100.0)  # above home
     sample_time_s: float = spec(0.03, ge=0.005, le=0.1)  # Ts of the control ticks and logs
@@ -134,6 +146,7 @@ class FlightPlan:
     safety: SafetyLimits = field(default_factory=SafetyLimits)
     identification: IdentificationPlan | None = None
     damping: DampingPlan | None = None
+    mqtt: MqttSection = field(default_factory=MqttSection)
     source: str | None = None
 
     @property
@@ -142,7 +155,25 @@ class FlightPlan:
         return None if self.payload_angles == "none" else self.payload_angles.split(":", 1)[1]
 
     def as_dict(self) -> dict:
-        return dataclasses.asdict(self)
+        """The plan as plain data (for the logs' sidecars): a broker password is never in it."""
+        d = dataclasses.asdict(self)
+        if self.mqtt.url:
+            from companion.mqtt import MqttUrlError, parse_mqtt_url
+            try:
+                d["mqtt"]["url"] = parse_mqtt_url(self.mqtt.url).redacted_url()
+            except MqttUrlError:
+                d["mqtt"]["url"] = "(invalid)"
+        return d
+
+    def mqtt_settings(self):
+        """The :class:`companion.mqtt.MqttSettings` of the plan's [mqtt] section, or None (off)."""
+        from companion.mqtt import parse_mqtt_url
+
+        m = self.mqtt
+        if not m.url:
+            return None
+        return parse_mqtt_url(m.url, vehicle_id=m.vehicle_id, telemetry_hz=m.telemetry_hz,
+                              ca_file=m.ca_file or None, tls_insecure=m.tls_insecure, queue_size=m.queue_size)
 
 
 def not_flyable(plan: FlightPlan) -> str | None:
@@ -181,7 +212,7 @@ def plan_from_mapping(data: dict[str, Any], default_name: str = "plan", source: 
         raise PlanError(str(exc)) from None
 
 
-_TOP = ("name", "connection", "flight", "safety", "identification", "damping")
+_TOP = ("name", "connection", "flight", "safety", "identification", "damping", "mqtt")
 
 
 def _only(d: dict, allowed, prefix: str) -> None:
@@ -220,6 +251,15 @@ def _build_plan(data, default_name, source) -> FlightPlan:
                                                        f"[{safety.altitude_min_m}, {safety.altitude_max_m}] m")
     ident = _identification(data["identification"], safety) if "identification" in data else None
     damping = _damping(data["damping"], safety) if "damping" in data else None
+    mqtt = build(MqttSection, data.get("mqtt", {}), "mqtt")
+    if mqtt.url:
+        from companion.mqtt import MqttUrlError, parse_mqtt_url
+        try:
+            parse_mqtt_url(mqtt.url, vehicle_id=mqtt.vehicle_id)
+        except MqttUrlError as exc:
+            raise SchemaError("mqtt.url", str(exc)) from None
+    if mqtt.ca_file and source is not None and not Path(mqtt.ca_file).is_absolute():
+        mqtt = dataclasses.replace(mqtt, ca_file=str(Path(source).parent / mqtt.ca_file))
     key_file = conn.signing_key_file
     if key_file and source is not None and not Path(key_file).is_absolute():
         key_file = str(Path(source).parent / key_file)
@@ -227,7 +267,7 @@ def _build_plan(data, default_name, source) -> FlightPlan:
                       signing_key_file=key_file, provision_signing=conn.provision_signing,
                       takeoff_altitude_m=alt, sample_time_s=flight.sample_time_s,
                       payload_angles=flight.payload_angles, safety=safety, identification=ident, damping=damping,
-                      source=source)
+                      mqtt=mqtt, source=source)
 
 
 def _damping(d, safety: SafetyLimits) -> DampingPlan:

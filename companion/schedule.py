@@ -48,3 +48,23 @@ class StepSchedule:
             if w.t0_s <= t_s < w.t1_s:
                 return w.index, w.v_to
         return 0, (0.0, 0.0)
+
+
+class ScheduleClock:
+    """Schedule time from vehicle time, stopped while the schedule is paused (a ground station's
+    ``pause`` over MQTT), so that it resumes where it stopped. Without a pause it is exactly
+    ``t_s - t_first``; the report replays it over a log's rows to get the same times."""
+
+    def __init__(self) -> None:
+        self.t0: float | None = None
+        self.last = 0.0
+        self.paused_s = 0.0
+
+    def elapsed(self, t_s: float, paused: bool = False) -> float:
+        """Schedule seconds at vehicle time ``t_s`` (s); ``paused``: the schedule is held at this tick."""
+        if self.t0 is None:
+            self.t0 = self.last = t_s
+        if paused:
+            self.paused_s += t_s - self.last
+        self.last = t_s
+        return (t_s - self.t0) - self.paused_s

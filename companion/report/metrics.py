@@ -71,16 +71,16 @@ def step_metrics(t: np.ndarray, v: np.ndarray, theta: np.ndarray, a: np.ndarray,
 
 def schedule_metrics(t: np.ndarray, v: np.ndarray, theta: np.ndarray, a: np.ndarray, windows, lead_s: float,
                      i_axis: int, swing_period_s: float | None = None,
-                     compute_s: np.ndarray | None = None) -> list[dict]:
+                     compute_s: np.ndarray | None = None, skip: set[int] | frozenset = frozenset()) -> list[dict]:
     """The figures of every step of a schedule that was flown to its end.
 
     ``t`` is seconds from the end of the schedule's lead (the first step's start), ``windows``
     the schedule's :class:`companion.schedule.StepWindow` s (times from the schedule's start),
     ``i_axis`` 0 for North, 1 for East; steps with no change on that axis are skipped. Each
-    step's figures carry its 1-based ``step`` index."""
+    step's figures carry its 1-based ``step`` index; steps in ``skip`` (paused) are left out."""
     out = []
     for w in windows:
-        if w.v_to[i_axis] == w.v_from[i_axis] or not len(t) or t[-1] < w.t1_s - lead_s - 0.1:
+        if w.index in skip or w.v_to[i_axis] == w.v_from[i_axis] or not len(t) or t[-1] < w.t1_s - lead_s - 0.1:
             continue
         m = step_metrics(t, v, theta, a, w.t0_s - lead_s, w.v_from[i_axis], w.v_to[i_axis], w.t1_s - lead_s,
                          swing_period_s, compute_s)

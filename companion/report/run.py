@@ -18,7 +18,8 @@ import numpy as np
 from companion.logs import FlightLog, LogFormatError, read_swingdamp_csv
 from companion.plans import Step
 from companion.report.metrics import schedule_metrics
-from companion.schedule import StepSchedule
+from companion.schedule import ScheduleClock, StepSchedule
+from companion.stages.damping import paused_stage
 
 SUMMARY = "summary.json"
 CONTROLLER_ORDER = ("PID", "LQR", "MPC")
@@ -42,6 +43,7 @@ class ControllerRecord:
     compute_s: np.ndarray | None  # wall seconds per tick (acceleration controllers)
     steps: list[dict]
     status: str
+    paused_steps: list[int] = field(default_factory=list)  # steps a pause interrupted (no figures)
 
     @property
     def flies_acceleration(self) -> bool:
@@ -123,7 +125,9 @@ def _controller(run: RunRecord, name: str, log: FlightLog) -> ControllerRecord:
     run.schedule = run.schedule or schedule
     ax = run.axis.lower()
     t = log["t"]
-    t_rel = (t - t[0] - schedule.lead_s) if len(t) else t
+    paused = np.array([str(x) == paused_stage(name) for x in log["stage"]], dtype=bool)
+    clock = ScheduleClock()  # the stage's own schedule time: it stood still while paused
+    t_rel = np.array([clock.elapsed(x, p) for x, p in zip(t, paused)]) - schedule.lead_s
     sp_a = log[f"sp_a_{ax}"]
     flies_acc = bool(np.isfinite(sp_a).any())
     a = np.where(np.isfinite(sp_a), sp_a, log[f"a_{ax}_sp"])
@@ -135,8 +139,11 @@ def _controller(run: RunRecord, name: str, log: FlightLog) -> ControllerRecord:
             c = np.loadtxt(cpath, delimiter=",", skiprows=1, ndmin=2)
             n = min(len(c), len(t))
             compute[:n] = c[:n, 1]
-    v_ref = np.array([schedule.at(x + schedule.lead_s)[1][i] for x in t_rel])
-    steps = schedule_metrics(t_rel, log[f"v_{ax}"], log[f"theta_{ax}"], a, schedule.windows, schedule.lead_s, i,
-                             run.swing_period_s, compute)
+    v_ref = np.array([0.0 if p else schedule.at(x + schedule.lead_s)[1][i] for x, p in zip(t_rel, paused)])
+    keep = ~paused
+    skip = {int(k) for k in log["step"][paused]}
+    steps = schedule_metrics(t_rel[keep], log[f"v_{ax}"][keep], log[f"theta_{ax}"][keep], a[keep], schedule.windows,
+                             schedule.lead_s, i, run.swing_period_s, None if compute is None else compute[keep],
+                             skip=skip)
     return ControllerRecord(name, log, t_rel, log[f"v_{ax}"], log[f"theta_{ax}"], a, v_ref, compute, steps,
-                            str(log.meta.get("status", "")))
+                            str(log.meta.get("status", "")), sorted(skip))

@@ -21,6 +21,25 @@ class UserAbort(VehicleError):
     """The pilot asked to stop (Ctrl-C); the stage holds and lands."""
 
 
+class AbortRequest(asyncio.Event):
+    """Set to stop the mission (hold, then land); ``reason`` says who asked (the pilot's Ctrl-C,
+    a ground station's ``abort`` over MQTT)."""
+
+    def __init__(self) -> None:
+        super().__init__()
+        self.reason = "stopped by the pilot"
+
+    def request(self, reason: str) -> None:
+        if not self.is_set():
+            self.reason = reason
+            self.set()
+
+
+def is_paused(pause: asyncio.Event | None) -> bool:
+    """The step schedule is paused (set by a ground station's ``pause``, cleared by ``resume``)."""
+    return pause is not None and pause.is_set()
+
+
 class ControllerFailure(VehicleError):
     """A damping controller gave a non-finite setpoint or lacked a fresh measurement: the
     autopilot's velocity hold takes over, then the vehicle holds and lands."""
@@ -35,6 +54,7 @@ class Progress:
     v_sp: tuple  # commanded (v_N, v_E) m/s, or NaN
     velocity: tuple  # (v_N, v_E) m/s
     swing_deg: tuple  # (theta_N, theta_E) in degrees
+    mode: str = ""  # the autopilot's flight mode
 
 
 class SafetyMonitor:
@@ -73,7 +93,7 @@ class SafetyMonitor:
 def stop_reason(abort, monitor: SafetyMonitor, s: Sample, label: str = "") -> VehicleError | None:
     """The reason to stop at this tick (the pilot's Ctrl-C or a crossed safety limit), if any."""
     if abort.is_set():
-        return UserAbort("stopped by the pilot")
+        return UserAbort(getattr(abort, "reason", "stopped by the pilot"))
     reason = monitor.check(s)
     if reason is not None:
         return SafetyAbort(f"safety{label}: {reason}")
@@ -117,7 +137,7 @@ def log_row(s: Sample, sp: Setpoint, stage: str, step: int, **extra) -> dict:
 def progress_of(stage: str, s: Sample, sp: Setpoint, step: int, steps: int) -> Progress:
     deg = math.degrees
     return Progress(stage, step, steps, s.t_s, (sp.vel[0], sp.vel[1]), s.velocity_ned[:2],
-                    (deg(s.payload_angles[0]), deg(s.payload_angles[1])))
+                    (deg(s.payload_angles[0]), deg(s.payload_angles[1])), str(s.mode))
 
 
 async def land_after(vehicle: Vehicle, report, failing: bool) -> None:

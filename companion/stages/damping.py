@@ -20,9 +20,9 @@ from companion.logs import FlightLogWriter
 from companion.plans import FlightPlan
 from companion.px4 import Setpoint
 from companion.report.metrics import schedule_metrics
-from companion.schedule import StepSchedule
-from companion.stages.common import (ControllerFailure, Progress, SafetyMonitor, land_after, log_row, progress_of,
-                                     stop_reason)
+from companion.schedule import ScheduleClock, StepSchedule
+from companion.stages.common import (ControllerFailure, Progress, SafetyMonitor, is_paused, land_after, log_row,
+                                     progress_of, stop_reason)
 from companion.vehicle import Vehicle
 
 
@@ -46,6 +46,11 @@ class ControllerRun:
             math.isfinite(s.get("swing_settling_s", math.inf)) for s in self.steps)
 
 
+def paused_stage(name: str) -> str:
+    """The log's ``stage`` of a tick flown while the schedule was paused."""
+    return f"damping-{name}-paused"
+
+
 def damping_schedule(plan: FlightPlan) -> StepSchedule:
     """The plan's damping steps, after ``settle_s`` of hover under the autopilot's PID."""
     return StepSchedule(plan.damping.steps, lead_s=plan.damping.settle_s)
@@ -54,10 +59,12 @@ def damping_schedule(plan: FlightPlan) -> StepSchedule:
 async def fly_damping(vehicle: Vehicle, plan: FlightPlan, controllers: list[Controller], out_dir: Path,
                       meta: dict, runs: list[ControllerRun], progress: Callable[[Progress], None] = lambda p: None,
                       report: Callable[[str], None] = lambda m: None, abort: asyncio.Event | None = None,
-                      swing_period_s: float | None = None) -> None:
+                      swing_period_s: float | None = None, pause: asyncio.Event | None = None) -> None:
     """Fly every controller in turn; each finished (or interrupted) run is appended to ``runs``
-    as it ends, so that a failure later keeps what was flown. Raises SafetyAbort, UserAbort,
-    LinkLost or VehicleError after landing."""
+    as it ends, so that a failure later keeps what was flown. While ``pause`` is set the step
+    schedule stops and the controller holds a zero-velocity reference (the paused step's
+    figures are left out). Raises SafetyAbort, UserAbort, LinkLost or VehicleError after
+    landing."""
     d = plan.damping
     abort = abort or asyncio.Event()
     i_ax = 0 if d.axis == "N" else 1
@@ -74,7 +81,7 @@ async def fly_damping(vehicle: Vehicle, plan: FlightPlan, controllers: list[Cont
         async with vehicle.offboard.session(Setpoint.velocity_ne(0.0, 0.0, p_d, yaw)):
             for ctl in controllers:
                 failure = await _fly_one(vehicle, ctl, schedule, i_ax, p_d, yaw, monitor, plan.safety, abort,
-                                         out_dir, meta, runs, progress, report, swing_period_s)
+                                         out_dir, meta, runs, progress, report, swing_period_s, pause)
                 if failure is not None:
                     break
         flown = True
@@ -85,7 +92,8 @@ async def fly_damping(vehicle: Vehicle, plan: FlightPlan, controllers: list[Cont
 
 
 async def _fly_one(vehicle, ctl: Controller, schedule: StepSchedule, i_ax: int, p_d: float, yaw: float,
-                   monitor: SafetyMonitor, safety, abort, out_dir, meta, runs, progress, report, swing_period_s):
+                   monitor: SafetyMonitor, safety, abort, out_dir, meta, runs, progress, report, swing_period_s,
+                   pause=None):
     name = ctl.name
     extra = sorted(ctl.state())
     writer = FlightLogWriter(Path(out_dir) / f"damping-{name}.csv", {**meta, "stage": "damping", "controller": name},
@@ -94,17 +102,20 @@ async def _fly_one(vehicle, ctl: Controller, schedule: StepSchedule, i_ax: int, 
     runs.append(run)
     report(f"{name}: settling for {schedule.lead_s:g} s, then {len(schedule)} steps")
     rows = {k: [] for k in ("t", "v", "theta", "a", "compute_s")}
-    t_start = None
+    clock = ScheduleClock()
+    paused_steps: set[int] = set()
     failure = None
     hold = Setpoint.velocity_ne(0.0, 0.0, p_d, yaw)  # the autopilot's own velocity hold
     sp = hold
     ctl.reset()
     try:
         async for s in vehicle.telemetry.ticks():
-            if t_start is None:
-                t_start = s.t_s
-            el = s.t_s - t_start
+            paused = is_paused(pause)
+            el = clock.elapsed(s.t_s, paused)
             k, ref = schedule.at(el)
+            if paused:
+                paused_steps.add(k)
+                ref = (0.0, 0.0)
             compute, state = math.nan, {}
             if s.filled:  # a missed tick: recorded from the autopilot's samples, the setpoint in force
                 a_axis = s.acc_sp_ned[i_ax] if sp.type_mask == hold.type_mask else sp.acc[i_ax]
@@ -144,14 +155,16 @@ async def _fly_one(vehicle, ctl: Controller, schedule: StepSchedule, i_ax: int, 
                         sp = Setpoint.acceleration_ne(out[0], out[1], p_d, yaw)
                         a_axis = out[i_ax]
                 vehicle.offboard.send_setpoint(sp)
-            writer.append(log_row(s, sp, f"damping-{name}", k, **state))
+            writer.append(log_row(s, sp, paused_stage(name) if paused else f"damping-{name}", k, **state))
+            progress(progress_of(f"damping {name}" + (" (paused)" if paused else ""), s,
+                                 Setpoint.velocity_ne(ref[0], ref[1], p_d, yaw), k, len(schedule)))
+            if paused:  # the schedule stands still: these ticks belong to no step
+                continue
             rows["t"].append(el - schedule.lead_s)
             rows["v"].append(s.velocity_ned[i_ax])
             rows["theta"].append(s.payload_angles[i_ax])
             rows["a"].append(a_axis)
             rows["compute_s"].append(compute)
-            progress(progress_of(f"damping {name}", s, Setpoint.velocity_ne(ref[0], ref[1], p_d, yaw), k,
-                                 len(schedule)))
             if el >= schedule.total_s:
                 run.completed = True
                 break
@@ -162,7 +175,8 @@ async def _fly_one(vehicle, ctl: Controller, schedule: StepSchedule, i_ax: int, 
         run.compute_log = _write_compute_times(writer.path, arr["t"] + schedule.lead_s, arr["compute_s"])
         has_compute = ctl.kind is SetpointKind.ACCELERATION
         run.steps = schedule_metrics(arr["t"], arr["v"], arr["theta"], arr["a"], schedule.windows, schedule.lead_s,
-                                     i_ax, swing_period_s, arr["compute_s"] if has_compute else None)
+                                     i_ax, swing_period_s, arr["compute_s"] if has_compute else None,
+                                     skip=paused_steps)
     return failure
 
 

@@ -14,9 +14,9 @@ from typing import Callable
 from companion.logs import FlightLogWriter
 from companion.plans import FlightPlan
 from companion.px4 import Setpoint
-from companion.schedule import StepSchedule
-from companion.stages.common import (Progress, SafetyMonitor, gain_overrides, land_after, log_row, progress_of,
-                                     stop_reason)
+from companion.schedule import ScheduleClock, StepSchedule
+from companion.stages.common import (Progress, SafetyMonitor, gain_overrides, is_paused, land_after, log_row,
+                                     progress_of, stop_reason)
 from companion.vehicle import Vehicle
 
 STAGE = "identification"
@@ -34,9 +34,11 @@ class IdentificationResult:
 async def fly_identification(vehicle: Vehicle, plan: FlightPlan, writer: FlightLogWriter,
                              progress: Callable[[Progress], None] = lambda p: None,
                              report: Callable[[str], None] = lambda m: None,
-                             abort: asyncio.Event | None = None) -> IdentificationResult:
-    """Fly the plan's identification steps. Raises SafetyAbort, UserAbort, LinkLost or
-    VehicleError (after holding and landing where the link allows)."""
+                             abort: asyncio.Event | None = None,
+                             pause: asyncio.Event | None = None) -> IdentificationResult:
+    """Fly the plan's identification steps. While ``pause`` is set the schedule stops and the
+    vehicle hovers (velocity 0); the rows stay identification data. Raises SafetyAbort,
+    UserAbort, LinkLost or VehicleError (after holding and landing where the link allows)."""
     ident = plan.identification
     if ident is None:
         raise ValueError("the plan has no [identification] section")
@@ -57,12 +59,11 @@ async def fly_identification(vehicle: Vehicle, plan: FlightPlan, writer: FlightL
         try:
             sp = Setpoint.velocity_ne(0.0, 0.0, p_d, yaw)
             async with vehicle.offboard.session(sp):
-                t_start = None
+                clock = ScheduleClock()
                 peak = 0.0
                 async for s in vehicle.telemetry.ticks():
-                    if t_start is None:
-                        t_start = s.t_s
-                    elapsed = s.t_s - t_start
+                    paused = is_paused(pause)
+                    elapsed = clock.elapsed(s.t_s, paused)
                     if s.filled:  # a missed tick: recorded from the autopilot's samples, the setpoint in force
                         writer.append(log_row(s, sp, STAGE, schedule.at(elapsed)[0]))
                         result.filled += 1
@@ -72,13 +73,15 @@ async def fly_identification(vehicle: Vehicle, plan: FlightPlan, writer: FlightL
                     if failure is not None:
                         break
                     k, (vn, ve) = schedule.at(elapsed)
+                    if paused:
+                        vn = ve = 0.0
                     sp = Setpoint.velocity_ne(vn, ve, p_d, yaw)
                     vehicle.offboard.send_setpoint(sp)
                     writer.append(log_row(s, sp, STAGE, k))
                     if not math.isnan(s.payload_angles[0]):
                         peak = max(peak, abs(s.payload_angles[0]), abs(s.payload_angles[1]))
                         result.peak_swing_deg = math.degrees(peak)
-                    progress(progress_of(STAGE, s, sp, k, len(schedule)))
+                    progress(progress_of(STAGE + (" (paused)" if paused else ""), s, sp, k, len(schedule)))
                     if elapsed >= schedule.total_s:
                         break
             flown = True

@@ -1,0 +1,307 @@
+"""MQTT with a real mosquitto: telemetry, status, events and the result arrive in order and at
+rate; ``abort`` over MQTT lands the vehicle (over UDP); a broker that is down at the start or
+killed mid-flight changes nothing in the flight log (lockstep: byte for byte); an
+unauthenticated client's command is refused by the broker; the bounded queue counts its drops."""
+
+import asyncio
+import hashlib
+import json
+import math
+import tomllib
+
+import aiomqtt
+import pytest
+from hypothesis import given, strategies as st
+
+from companion.cli import _link_vehicle, fly
+from companion.mission import MissionStatus, lockstep_vehicle
+from companion.mqtt import COMMANDS, MqttBridge, MqttUrlError, parse_command, parse_mqtt_url, telemetry_payload
+from companion.plans import PlanError, plan_from_mapping
+from companion.stages.common import AbortRequest, Progress
+from sim.params import Scenario
+from sim.process import ROOT, SimProcess, free_udp_port
+from tests.mqtt_broker import Broker, free_tcp_port, needs_mosquitto
+
+SEED = 5
+
+
+def short_plan(mqtt_url: str | None = None, count: int = 8, connection: str | None = None):
+    data = tomllib.loads((ROOT / "flightplans" / "id_only.toml").read_text())
+    data["identification"]["generated"]["count"] = count
+    if mqtt_url:
+        data["mqtt"] = {"url": mqtt_url}
+    if connection:
+        data["connection"]["url"] = connection
+    return plan_from_mapping(data, "short_id")
+
+
+def lockstep_factory(plan):
+    async def make():
+        return lockstep_vehicle(plan, Scenario(seed=SEED))
+    return make
+
+
+def sha256(path) -> str:
+    return hashlib.sha256(path.read_bytes()).hexdigest()
+
+
+class Subscriber:
+    """A test client on ``swingdamp/1/#`` keeping every message as (topic suffix, payload)."""
+
+    def __init__(self, port: int, on_message=None, **auth):
+        self.port, self.auth, self.on_message = port, auth, on_message
+        self.messages: list[tuple[str, bytes]] = []
+        self.ready = asyncio.Event()
+        self.client = None
+
+    async def run(self):
+        async with aiomqtt.Client("127.0.0.1", self.port, **self.auth) as c:
+            self.client = c
+            await c.subscribe("swingdamp/1/#", qos=1)
+            self.ready.set()
+            async for m in c.messages:
+                item = (str(m.topic).split("/", 2)[2], bytes(m.payload))
+                self.messages.append(item)
+                if self.on_message is not None:
+                    await self.on_message(self, *item)
+
+    def of(self, suffix: str) -> list[bytes]:
+        return [p for t, p in self.messages if t == suffix]
+
+    async def wait_for(self, suffix: str, timeout_s: float = 10.0) -> bytes:
+        for _ in range(int(timeout_s / 0.05)):
+            if self.of(suffix):
+                return self.of(suffix)[-1]
+            await asyncio.sleep(0.05)
+        raise AssertionError(f"no {suffix} message within {timeout_s} s: {self.messages[-5:]}")
+
+
+async def retained_result(port: int, timeout_s: float = 10.0, **auth) -> dict:
+    sub = Subscriber(port, **auth)
+    task = asyncio.create_task(sub.run())
+    try:
+        return json.loads(await sub.wait_for("result", timeout_s))
+    finally:
+        task.cancel()
+
+
+@pytest.fixture(scope="module")
+def baseline(tmp_path_factory):
+    """The same short identification flight in lockstep without MQTT: the reference log."""
+    out = tmp_path_factory.mktemp("mqtt-baseline")
+    plan = short_plan()
+    result = asyncio.run(fly(lockstep_factory(plan), plan, out, quiet=True))
+    assert result.status is MissionStatus.OK, result.status_text
+    return sha256(out / "identification.csv")
+
+
+# ---------------------------------------------------------------- plain values
+
+
+def test_broker_urls():
+    s = parse_mqtt_url("mqtt://pilot:p%40ss@broker.local:1999")
+    assert (s.host, s.port, s.username, s.password, s.tls) == ("broker.local", 1999, "pilot", "p@ss", False)
+    assert parse_mqtt_url("mqtts://h").port == 8883 and parse_mqtt_url("mqtt://h").port == 1883
+    assert s.redacted_url() == "mqtt://pilot:***@broker.local:1999"
+    for bad in ("http://h", "mqtt://", "mqtt://h:99999", "mqtt://h/topic", "h:1883"):
+        with pytest.raises(MqttUrlError):
+            parse_mqtt_url(bad)
+    with pytest.raises(MqttUrlError):
+        parse_mqtt_url("mqtt://h", vehicle_id="a/b")
+
+
+def test_a_plan_never_logs_the_broker_password():
+    plan = short_plan("mqtt://pilot:s3cret@127.0.0.1:1883")
+    assert "s3cret" not in json.dumps(plan.as_dict()) and plan.mqtt_settings().password == "s3cret"
+    with pytest.raises(PlanError, match="mqtt.url"):
+        short_plan("mqtt://127.0.0.1:notaport")
+
+
+@given(st.binary(max_size=64))
+def test_any_command_payload_parses_to_a_command_or_none(payload):
+    assert parse_command(payload) in (*COMMANDS, None)
+
+
+def test_command_forms():
+    assert parse_command(b" ABORT\n") == "abort" and parse_command(b'{"command": "pause"}') == "pause"
+    assert parse_command(b"land now") is None and parse_command(b'{"cmd": 1}') is None
+
+
+def test_telemetry_is_strict_json():
+    p = Progress("damping LQR", 2, 4, 12.3456, (1.0, math.nan), (0.98, 0.01), (3.2, -0.1), "OFFBOARD")
+    d = json.loads(telemetry_payload(p, 7))
+    assert d["v_sp_mps"] == [1.0, None] and d["seq"] == 7 and d["mode"] == "OFFBOARD"
+
+
+def test_the_bounded_queue_counts_what_it_drops():
+    """No broker at all: nothing waits, the queue holds queue_size messages and counts the rest."""
+    warnings = []
+
+    async def main():
+        settings = parse_mqtt_url(f"mqtt://127.0.0.1:{free_tcp_port()}", queue_size=10)
+        bridge = MqttBridge(settings, warn=warnings.append)
+        bridge.FLUSH_S = 0.2
+        async with bridge:
+            for i in range(100):
+                bridge.progress(Progress("identification", 1, 8, i * 0.1, (0, 0), (0, 0), (0, 0), "OFFBOARD"))
+            await asyncio.sleep(0.3)
+            assert bridge.dropped == 100 - 8  # the 'online' and 'identification' statuses hold two places
+        return bridge
+    bridge = asyncio.run(main())
+    assert any("unreachable" in w for w in warnings) and bridge.published == 0
+
+
+# ---------------------------------------------------------------- a real broker
+
+
+@needs_mosquitto
+def test_telemetry_status_events_and_result_arrive_in_order_and_at_rate(tmp_path):
+    broker = Broker(tmp_path / "broker").start()
+    plan = short_plan(broker.url)
+    try:
+        async def main():
+            sub = Subscriber(broker.port)
+            task = asyncio.create_task(sub.run())
+            await sub.ready.wait()
+            result = await fly(lockstep_factory(plan), plan, tmp_path / "run", quiet=True)
+            await sub.wait_for("result")
+            task.cancel()
+            return result, sub
+        result, sub = asyncio.run(main())
+    finally:
+        broker.stop()
+    assert result.status is MissionStatus.OK
+    tel = [json.loads(p) for p in sub.of("telemetry")]
+    assert [d["seq"] for d in tel] == list(range(1, len(tel) + 1))  # in order, none lost
+    t = [d["t_s"] for d in tel]
+    assert all(b > a for a, b in zip(t, t[1:]))
+    rate = (len(t) - 1) / (t[-1] - t[0])
+    assert 9.7 <= rate <= 10.3, rate  # 10 Hz of vehicle time
+    assert len(tel) >= 10 * result.identification.flown_s * 0.95
+    status = [p.decode() for p in sub.of("status")]
+    order = ["online", "connecting", "identification", "report", "ok", "offline"]
+    it = iter(status)
+    assert all(any(s == want for s in it) for want in order), status
+    texts = [json.loads(p)["text"] for p in sub.of("events")]
+    assert any("arming" in x for x in texts) and any("landed and disarmed" in x for x in texts)
+    summary = json.loads(sub.of("result")[-1])
+    assert summary["status"] == "ok" and summary["mqtt"]["dropped"] == 0 and summary["rows"] == result.rows
+
+
+@needs_mosquitto
+def test_abort_over_mqtt_lands_the_vehicle_over_udp(tmp_path):
+    broker = Broker(tmp_path / "broker").start()
+    port = free_udp_port()
+    plan = short_plan(broker.url, count=12, connection=f"udpin://127.0.0.1:{port}")
+    sent = []
+
+    async def on_message(sub, topic, payload):
+        if topic == "telemetry" and not sent and json.loads(payload)["step"] >= 2:
+            sent.append(json.loads(payload)["t_s"])
+            await sub.client.publish("swingdamp/1/cmd", b"abort", qos=1)
+    try:
+        with SimProcess(port, "--seed", str(SEED), speed=10.0):
+            async def main():
+                sub = Subscriber(broker.port, on_message=on_message)
+                task = asyncio.create_task(sub.run())
+                await sub.ready.wait()
+                result = await fly(_link_vehicle(plan), plan, tmp_path / "run", quiet=True)
+                await sub.wait_for("result")
+                task.cancel()
+                return result, sub
+            result, sub = asyncio.run(main())
+    finally:
+        broker.stop()
+    assert sent, "the flight never reached step 2"
+    assert result.status is MissionStatus.INTERRUPTED and "aborted over MQTT" in result.reason
+    assert result.identification is None or result.identification.flown_s < 40.0
+    texts = [json.loads(p)["text"] for p in sub.of("events")]
+    assert any("abort" in x for x in texts) and any("landed and disarmed" in x for x in texts), texts
+    assert json.loads(sub.of("result")[-1])["status"].startswith("interrupted")
+
+
+@needs_mosquitto
+def test_a_broker_killed_mid_flight_changes_nothing_in_the_flight_log(tmp_path, baseline, capfd):
+    broker = Broker(tmp_path / "broker").start()
+    plan = short_plan(broker.url)
+    killed = []
+
+    async def on_message(sub, topic, payload):
+        if topic == "telemetry" and not killed and json.loads(payload)["step"] >= 3:
+            killed.append(json.loads(payload)["t_s"])
+            broker.kill()
+            await asyncio.sleep(0.3)
+            broker.start()  # back on the same port: the bridge reconnects with backoff
+
+    async def main():
+        sub = Subscriber(broker.port, on_message=on_message)
+        task = asyncio.create_task(sub.run())
+        await sub.ready.wait()
+        result = await fly(lockstep_factory(plan), plan, tmp_path / "run", quiet=True)
+        task.cancel()
+        return result, await retained_result(broker.port)
+    try:
+        result, summary = asyncio.run(main())
+    finally:
+        broker.stop()
+    assert killed and result.status is MissionStatus.OK
+    assert sha256(tmp_path / "run" / "identification.csv") == baseline
+    assert summary["status"] == "ok" and result.mqtt.connects >= 2  # the result came through the new broker
+    err = capfd.readouterr().err
+    assert "unreachable" in err and "reconnected" in err
+
+
+@needs_mosquitto
+def test_a_broker_down_at_the_start_changes_nothing_in_the_flight_log(tmp_path, baseline, capfd):
+    broker = Broker(tmp_path / "broker")
+    plan = short_plan(broker.url)
+
+    async def main():
+        async def later():
+            await asyncio.sleep(1.0)
+            broker.start()
+        starter = asyncio.create_task(later())
+        result = await fly(lockstep_factory(plan), plan, tmp_path / "run", quiet=True)
+        await starter
+        return result, await retained_result(broker.port)
+    try:
+        result, summary = asyncio.run(main())
+    finally:
+        broker.stop()
+    assert result.status is MissionStatus.OK
+    assert sha256(tmp_path / "run" / "identification.csv") == baseline
+    assert summary["status"] == "ok"
+    assert "unreachable" in capfd.readouterr().err
+
+
+@needs_mosquitto
+def test_an_unauthenticated_clients_command_is_refused_by_the_broker(tmp_path):
+    broker = Broker(tmp_path / "broker", users={"pilot": "s3cret"}).start()
+    plan = short_plan(f"mqtt://pilot:s3cret@127.0.0.1:{broker.port}")
+    refusals = []
+
+    async def intruder(**auth):
+        try:
+            async with aiomqtt.Client("127.0.0.1", broker.port, timeout=5, **auth) as c:
+                await c.publish("swingdamp/1/cmd", b"abort", qos=1)
+        except aiomqtt.MqttError as exc:
+            refusals.append(str(exc))
+
+    async def main():
+        sub = Subscriber(broker.port, username="pilot", password="s3cret")
+        task = asyncio.create_task(sub.run())
+        await sub.ready.wait()
+        flight = asyncio.create_task(fly(lockstep_factory(plan), plan, tmp_path / "run", quiet=True))
+        await sub.wait_for("telemetry")
+        await intruder()
+        await intruder(username="pilot", password="wrong")
+        result = await flight
+        await sub.wait_for("result")
+        task.cancel()
+        return result
+    try:
+        result = asyncio.run(main())
+    finally:
+        broker.stop()
+    assert len(refusals) == 2 and all("authori" in r.lower() for r in refusals), refusals
+    assert result.status is MissionStatus.OK and result.mqtt.commands == []
