@@ -1,7 +1,8 @@
 """MQTT with a real mosquitto: telemetry, status, events and the result arrive in order and at
 rate; ``abort`` over MQTT lands the vehicle (over UDP); a broker that is down at the start or
 killed mid-flight changes nothing in the flight log (lockstep: byte for byte); an
-unauthenticated client's command is refused by the broker; the bounded queue counts its drops."""
+unauthenticated client's command is refused by the broker; pause/resume hold the step schedule;
+the bounded queue counts its drops."""
 
 import asyncio
 import hashlib
@@ -305,3 +306,46 @@ def test_an_unauthenticated_clients_command_is_refused_by_the_broker(tmp_path):
         broker.stop()
     assert len(refusals) == 2 and all("authori" in r.lower() for r in refusals), refusals
     assert result.status is MissionStatus.OK and result.mqtt.commands == []
+
+
+@needs_mosquitto
+def test_pause_and_resume_over_mqtt_hold_the_step_schedule(tmp_path):
+    """Over UDP (in lockstep the plant outruns the broker's round trip by tens of vehicle seconds)."""
+    broker = Broker(tmp_path / "broker").start()
+    port = free_udp_port()
+    plan = short_plan(broker.url, connection=f"udpin://127.0.0.1:{port}")
+    marks = {}
+
+    async def on_message(sub, topic, payload):
+        if topic != "telemetry":
+            return
+        d = json.loads(payload)
+        if "pause" not in marks and d["step"] >= 2:
+            marks["pause"] = d["t_s"]
+            await sub.client.publish("swingdamp/1/cmd", b"pause", qos=1)
+        elif "pause" in marks and "resume" not in marks and d["stage"].endswith("(paused)") and \
+                d["t_s"] >= marks.setdefault("held", d["t_s"]) + 3.0:
+            marks["resume"] = d["t_s"]
+            await sub.client.publish("swingdamp/1/cmd", json.dumps({"command": "resume"}).encode(), qos=1)
+    try:
+        with SimProcess(port, "--seed", str(SEED), speed=10.0):
+            async def main():
+                sub = Subscriber(broker.port, on_message=on_message)
+                task = asyncio.create_task(sub.run())
+                await sub.ready.wait()
+                result = await fly(_link_vehicle(plan), plan, tmp_path / "run", quiet=True)
+                await sub.wait_for("result")
+                task.cancel()
+                return result, sub
+            result, sub = asyncio.run(main())
+    finally:
+        broker.stop()
+    assert result.status is MissionStatus.OK and result.mqtt.commands == ["pause", "resume"]
+    paused = [json.loads(p) for p in sub.of("telemetry") if json.loads(p)["stage"].endswith("(paused)")]
+    assert paused and all(d["v_sp_mps"] == [0.0, 0.0] for d in paused)  # hovering while paused
+    held = paused[-1]["t_s"] - paused[0]["t_s"]
+    assert held >= 3.0
+    # the schedule resumed where it stood: every step was flown, the flight took the pause longer
+    assert result.identification.flown_s == pytest.approx(result.identification.planned_s, abs=0.2)
+    log_s = result.rows * plan.sample_time_s
+    assert log_s >= result.identification.planned_s + held - 0.5

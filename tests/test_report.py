@@ -140,3 +140,48 @@ def test_the_report_renders_in_headless_chromium(mission):
     assert rows == 13  # every figure of merit of DESIGN.md section 8
     assert all(u.startswith(("file:", "data:")) for u in requests), requests  # no network at view time
     assert (ARTEFACTS / "report-page.png").stat().st_size > 50_000
+
+
+def test_a_paused_step_is_left_out_and_the_report_replays_the_pause(mission, tmp_path):
+    """A pause (as a ground station's MQTT ``pause``) during the LQR's first step: the schedule
+    stands still for 4 s of hover, resumes, and that step's figures are left out, by the
+    mission and by the report (which replays the schedule clock over the log)."""
+    import asyncio
+
+    from companion.cli import _load_models
+    from companion.mission import lockstep_vehicle, run_mission
+
+    _, done = mission
+    out = tmp_path / "paused"
+    models = _load_models([done / "model-dmdc.json", done / "model-greybox.json"])
+    pause = asyncio.Event()
+    marks = {}
+
+    def progress(p):
+        if p.stage == "damping LQR" and p.step == 1 and "on" not in marks and p.t_s > marks.setdefault("t1", p.t_s) + 3:
+            marks["on"] = p.t_s
+            pause.set()
+        if pause.is_set() and p.t_s >= marks["on"] + 4.0:
+            pause.clear()
+
+    async def fly():
+        plan = short_plan(controllers=["PID", "LQR"])
+        return await run_mission(lockstep_vehicle(plan, Scenario(seed=3)), plan, out, models=models,
+                                 progress=progress, pause=pause)
+    result = asyncio.run(fly())
+    assert result.status is MissionStatus.OK, result.status_text
+    lqr = next(r for r in result.damping if r.name == "LQR")
+    assert [s["step"] for s in lqr.steps] == [2]
+    run = load_run(out)
+    c = next(c for c in run.controllers if c.name == "LQR")
+    assert c.paused_steps == [1]
+    for x, y in zip(c.steps, lqr.steps):
+        for k in x:
+            assert x[k] == pytest.approx(y[k], rel=1e-8, nan_ok=True), (k, x[k], y[k])
+    assert len(c.steps) == len(lqr.steps)
+    assert 130 <= sum(1 for x in c.log["stage"] if x.endswith("paused")) <= 136  # 4 s at Ts = 0.03 s
+
+
+def _same(a, b):
+    return all(x.keys() == y.keys() and all(x[k] == pytest.approx(y[k], rel=1e-8, nan_ok=True) for k in x)
+               for x, y in zip(a, b)) and len(a) == len(b)

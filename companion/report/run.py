@@ -102,6 +102,8 @@ def load_run(path: str | Path) -> RunRecord:
         log = _read(logs[name])
         if not run.meta:
             run.meta = log.meta
+        if run.swing_period_s is None and log.meta.get("swing_period_s"):  # flown with given models
+            run.swing_period_s = float(log.meta["swing_period_s"])
         run.controllers.append(_controller(run, name, log))
     if run.identification is None and not run.controllers and not run.summary:
         raise RunFolderError(f"{path}: no flight logs and no {SUMMARY}: not a swingdamp run folder")

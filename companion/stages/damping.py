@@ -96,12 +96,14 @@ async def _fly_one(vehicle, ctl: Controller, schedule: StepSchedule, i_ax: int, 
                    pause=None):
     name = ctl.name
     extra = sorted(ctl.state())
-    writer = FlightLogWriter(Path(out_dir) / f"damping-{name}.csv", {**meta, "stage": "damping", "controller": name},
+    writer = FlightLogWriter(Path(out_dir) / f"damping-{name}.csv", {**meta, "stage": "damping", "controller": name,
+                                                                      "swing_period_s": swing_period_s},
                              extra_columns=extra)
     run = ControllerRun(name, str(writer.path))
     runs.append(run)
     report(f"{name}: settling for {schedule.lead_s:g} s, then {len(schedule)} steps")
-    rows = {k: [] for k in ("t", "v", "theta", "a", "compute_s")}
+    rows = {k: [] for k in ("t", "v", "theta", "a", "compute_s")}  # the ticks of the steps' figures
+    ticks = {"t": [], "compute_s": []}  # every logged tick: the compute log, row for row with the flight log
     clock = ScheduleClock()
     paused_steps: set[int] = set()
     failure = None
@@ -158,6 +160,8 @@ async def _fly_one(vehicle, ctl: Controller, schedule: StepSchedule, i_ax: int, 
             writer.append(log_row(s, sp, paused_stage(name) if paused else f"damping-{name}", k, **state))
             progress(progress_of(f"damping {name}" + (" (paused)" if paused else ""), s,
                                  Setpoint.velocity_ne(ref[0], ref[1], p_d, yaw), k, len(schedule)))
+            ticks["t"].append(s.t_s)
+            ticks["compute_s"].append(compute)
             if paused:  # the schedule stands still: these ticks belong to no step
                 continue
             rows["t"].append(el - schedule.lead_s)
@@ -172,7 +176,9 @@ async def _fly_one(vehicle, ctl: Controller, schedule: StepSchedule, i_ax: int, 
         writer.close(status="ok" if run.completed else f"failed: {failure}" if failure else "incomplete")
         run.rows = writer.rows
         arr = {k: np.asarray(v, dtype=float) for k, v in rows.items()}
-        run.compute_log = _write_compute_times(writer.path, arr["t"] + schedule.lead_s, arr["compute_s"])
+        t_all = np.asarray(ticks["t"], dtype=float)
+        run.compute_log = _write_compute_times(writer.path, t_all - (t_all[0] if len(t_all) else 0.0),
+                                               np.asarray(ticks["compute_s"], dtype=float))
         has_compute = ctl.kind is SetpointKind.ACCELERATION
         run.steps = schedule_metrics(arr["t"], arr["v"], arr["theta"], arr["a"], schedule.windows, schedule.lead_s,
                                      i_ax, swing_period_s, arr["compute_s"] if has_compute else None,
