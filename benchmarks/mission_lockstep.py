@@ -3,7 +3,8 @@
 The companion's stages fly ``flightplans/id_then_damp.toml`` (identification, fits, PID / LQR /
 MPC damping) against the default plant (0.2 kg on 1 m, sensor noise on) in this process through
 :class:`companion.vehicle.LockstepVehicle`: real MAVLink bytes both ways, no sockets, no pacing.
-The fits (in a worker thread, vehicle time frozen) count in the wall time. Three runs; prints
+The fits (in a worker thread, vehicle time frozen) count in the wall time, the report at the end
+does not (benchmarks/campaign.py counts it). Three runs; prints
 each, and as the last line ``lockstep real-time factor: X`` (the median).
 """
 
@@ -28,7 +29,7 @@ def one_run(plan, seed: int) -> tuple[float, float, float]:
     vehicle = lockstep_vehicle(plan, Scenario(seed=seed))  # compiles or loads the kernels first
     with tempfile.TemporaryDirectory() as out:
         t0 = time.perf_counter()
-        result = asyncio.run(run_mission(vehicle, plan, Path(out)))
+        result = asyncio.run(run_mission(vehicle, plan, Path(out), report=False))  # the flight, not the figures
         wall = time.perf_counter() - t0
     if result.status.value not in ("ok", "degraded"):  # degraded: flown to the end, a step not damped
         raise SystemExit(f"the mission failed: {result.status_text}")

@@ -8,6 +8,7 @@ import asyncio
 import dataclasses
 import json
 import math
+import os
 import signal
 import sys
 import time
@@ -392,6 +393,42 @@ def _print_fit(s: dict) -> None:
         print(f"model        : {s['model']}")
 
 
+def _cmd_campaign(args: argparse.Namespace) -> int:
+    """The whole mission in lockstep for every grid point (and seed), locally or on Dask."""
+    from companion.campaign import CampaignError, parse_grid, run_campaign
+    from companion.mission import json_clean
+    from companion.plans import PlanError, load_plan
+    from sim.params import Scenario
+    from sim.scenario import ScenarioError, load_scenario
+
+    try:
+        plan = load_plan(find_plan(args.plan))
+        base = load_scenario(args.scenario) if args.scenario else Scenario()
+        axes = [parse_grid(g) for g in args.grid or []]
+        if not axes:
+            raise CampaignError("give at least one --grid NAME=V1,V2,... (e.g. --grid payload_mass=0.1,0.2,0.3)")
+        if args.seeds < 1:
+            raise CampaignError(f"--seeds {args.seeds}: at least 1")
+        if args.workers < 1:
+            raise CampaignError(f"--workers {args.workers}: at least 1")
+        out = output_folder(args.out or f"runs/campaign-{time.strftime('%Y%m%d-%H%M%S')}")
+        seeds = range(base.seed, base.seed + args.seeds)
+        result = run_campaign(plan, base, axes, seeds, out, workers=args.workers, dask=args.dask,
+                              point_reports=not args.no_point_reports,
+                              say=lambda m: print(f"swingdamp {m}", flush=True))
+    except (PlanError, ScenarioError, CampaignError) as exc:
+        print(f"swingdamp campaign: {exc}", file=sys.stderr)
+        return EXIT_BAD_INPUT
+    print()
+    print(f"status : {result.status}")
+    print(f"points : {len(result.points)} ({result.flown} flown in {result.seconds:.0f} s, {result.reused} resumed)")
+    print(f"results: {out / 'campaign.csv'}, {out / 'campaign.json'}")
+    print(f"report : {result.report}")
+    if args.json:
+        print(json.dumps(json_clean(result.summary()), default=str))
+    return result.exit_code
+
+
 def _cmd_report(args: argparse.Namespace) -> int:
     from companion.report.html import write_report
     from companion.report.run import RunFolderError
@@ -468,6 +505,26 @@ def build_parser() -> argparse.ArgumentParser:
     fit.add_argument("--table", action="store_true", help="include the (q, p) search table in --json output")
     fit.add_argument("--json", action="store_true", help="print one JSON summary as the last line")
     fit.set_defaults(func=_cmd_fit)
+
+    camp = sub.add_parser("campaign", help="the whole mission in lockstep for every point of a grid of payloads "
+                                           "(local process pool or a Dask cluster); resumable")
+    camp.add_argument("--grid", action="append", metavar="NAME=V1,V2,...",
+                      help="a scenario setting and its values (repeatable): payload_mass, cable_length, "
+                           "vehicle_mass, cable_damping, payload_drag, or any numeric dotted scenario key "
+                           "(payload.mass2_kg)")
+    camp.add_argument("--plan", default="id_then_damp.toml", help="flight plan (default: id_then_damp.toml)")
+    camp.add_argument("--scenario", help="the base scenario TOML (default: the built-in plant's)")
+    camp.add_argument("--seeds", type=int, default=1, help="plant seeds per point: the base scenario's seed "
+                                                          "and the next ones (default 1)")
+    camp.add_argument("--workers", type=int, default=max(1, (os.cpu_count() or 1)),
+                      help="local worker processes (default: one per core)")
+    camp.add_argument("--dask", metavar="ADDRESS", help="run the points on this Dask scheduler "
+                                                        "(tcp://host:8786) instead of a local pool")
+    camp.add_argument("--out", help="campaign folder (default runs/campaign-<time>); run again on the same "
+                                    "folder to resume: finished points are kept")
+    camp.add_argument("--no-point-reports", action="store_true", help="skip each point's own report.html")
+    camp.add_argument("--json", action="store_true", help="print one JSON summary as the last line")
+    camp.set_defaults(func=_cmd_campaign)
 
     rep = sub.add_parser("report", help="write report.html and its figures for a run folder (also an aborted one)")
     rep.add_argument("run_dir", help="a run folder (the --out of demo or fly)")

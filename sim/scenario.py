@@ -10,6 +10,7 @@ a file, its line), e.g. ``bad.toml:3: payload.mass_kg: must be > 0, got -0.2``.
 from __future__ import annotations
 
 import dataclasses
+import enum
 from pathlib import Path
 from typing import Any
 
@@ -98,6 +99,34 @@ def with_overrides(s: Scenario, payload_mass_kg: float | None = None, cable_leng
         if seed is not None:
             seed = convert(int, seed, "--seed", _field_meta(Scenario, "seed"))
         out = dataclasses.replace(s, payload=payload, wind=wind, seed=s.seed if seed is None else seed)
+        _check_consistency(out)
+    except SchemaError as exc:
+        raise ScenarioError(str(exc)) from None
+    return out
+
+
+def with_setting(s: Scenario, key: str, value: Any) -> Scenario:
+    """``s`` with one numeric entry set by its dotted key (``payload.mass_kg``), validated like a
+    file entry (bounds, the vehicle able to hover); ScenarioError otherwise."""
+    parts = key.split(".")
+    try:
+        def set_in(obj, path, prefix):
+            if not dataclasses.is_dataclass(obj):
+                raise SchemaError(prefix, "is not a table")
+            names = {f.name for f in dataclasses.fields(obj)}
+            if path[0] not in names:
+                raise SchemaError(".".join(filter(None, (prefix, path[0]))),
+                                  f"unknown key (expected one of {', '.join(sorted(names))})")
+            full = ".".join(filter(None, (prefix, path[0])))
+            cur = getattr(obj, path[0])
+            if len(path) > 1:
+                return dataclasses.replace(obj, **{path[0]: set_in(cur, path[1:], full)})
+            if isinstance(cur, bool) or not isinstance(cur, (int, float)):
+                raise SchemaError(full, "is not a number (only numbers can be varied)")
+            new = convert(type(cur) if not isinstance(cur, enum.Enum) else int, value, full,
+                          _field_meta(type(obj), path[0]))
+            return dataclasses.replace(obj, **{path[0]: type(cur)(new) if isinstance(cur, enum.Enum) else new})
+        out = set_in(s, parts, "")
         _check_consistency(out)
     except SchemaError as exc:
         raise ScenarioError(str(exc)) from None

@@ -206,17 +206,19 @@ def compute_times(run, speed: float | None):
 
 
 def settling_heatmaps(masses: list[float], lengths: list[float], values: dict[str, np.ndarray],
-                      title: str = "swing settling (swing periods)"):
-    """One heat map per controller over payload mass (rows) x cable length (columns): the swing
-    settling in swing periods ('never' where the swing never settled, '-' where the point failed)."""
+                      title: str = "swing settling (swing periods)", row_label: str = "payload mass (kg)",
+                      col_label: str = "cable length (m)"):
+    """One heat map per controller over the grid's first key (rows, payload mass) x its second
+    (columns, cable length): the swing settling in swing periods ('never' where the swing never
+    settled, '-' where there is no figure)."""
     names = list(values)
     if not names or not masses or not lengths:
         return None
     finite = np.concatenate([v[np.isfinite(v)] for v in values.values()]) if values else np.array([])
     vmax = float(finite.max()) if finite.size else 1.0
-    fig, axes = plt.subplots(1, len(names), figsize=(3.6 * len(names) + 0.8, 3.4), squeeze=False)
-    cmap = matplotlib.colormaps["viridis_r"].copy()
-    cmap.set_bad("#dddddd")
+    fig, axes = plt.subplots(1, len(names), figsize=(3.8 * len(names) + 1.0, 3.6), squeeze=False,
+                             layout="constrained")
+    cmap = matplotlib.colormaps["viridis_r"].with_extremes(bad="#dddddd")
     im = None
     for ax, name in zip(axes[0], names):
         v = values[name]
@@ -227,11 +229,12 @@ def settling_heatmaps(masses: list[float], lengths: list[float], values: dict[st
                 x = v[r, c]
                 text = "never" if np.isposinf(x) else "-" if np.isnan(x) else f"{x:.1f}"
                 ax.text(c, r, text, ha="center", va="center", fontsize=9,
-                        color="w" if np.isfinite(x) and x < 0.6 * vmax else "k")
+                        color="w" if np.isfinite(x) and x > 0.5 * vmax else "k")
         ax.set_xticks(range(len(lengths)), [f"{x:g}" for x in lengths])
         ax.set_yticks(range(len(masses)), [f"{x:g}" for x in masses])
-        ax.set_xlabel("cable length (m)")
-        ax.set_ylabel("payload mass (kg)")
+        ax.set_xlabel(col_label)
+        if ax is axes[0][0]:
+            ax.set_ylabel(row_label)
         ax.set_title(name)
     fig.suptitle(title)
     fig.colorbar(im, ax=axes[0].tolist(), shrink=0.9, label="swing periods")
