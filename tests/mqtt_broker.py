@@ -27,12 +27,16 @@ def free_tcp_port() -> int:
 class Broker:
     """mosquitto on 127.0.0.1:``port``; with ``users`` {name: password} anonymous clients are refused."""
 
-    def __init__(self, folder: Path, port: int | None = None, users: dict[str, str] | None = None):
+    def __init__(self, folder: Path, port: int | None = None, users: dict[str, str] | None = None,
+                 tls: bool = False):
         self.folder = Path(folder)
         self.folder.mkdir(parents=True, exist_ok=True)
         self.port = port or free_tcp_port()
         self.users = users
+        self.tls = tls
         self.proc: subprocess.Popen | None = None
+        if tls:
+            make_certificates(self.folder)
 
     def start(self) -> "Broker":
         conf = [f"listener {self.port} 127.0.0.1", "persistence false", "log_dest stderr",
@@ -47,6 +51,9 @@ class Broker:
                                check=True, capture_output=True)
             os.chmod(pw, 0o644)
             conf.append(f"password_file {pw}")
+        if self.tls:
+            conf += [f"cafile {self.folder / 'ca.pem'}", f"certfile {self.folder / 'server.pem'}",
+                     f"keyfile {self.folder / 'server.key'}"]
         (self.folder / "mosquitto.conf").write_text("\n".join(conf) + "\n")
         self.log = open(self.folder / "mosquitto.log", "ab")
         self.proc = subprocess.Popen([MOSQUITTO, "-c", str(self.folder / "mosquitto.conf")], stdout=self.log,
@@ -80,4 +87,26 @@ class Broker:
 
     @property
     def url(self) -> str:
-        return f"mqtt://127.0.0.1:{self.port}"
+        return f"{'mqtts' if self.tls else 'mqtt'}://127.0.0.1:{self.port}"
+
+    @property
+    def ca_file(self) -> Path:
+        return self.folder / "ca.pem"
+
+
+OPENSSL = shutil.which("openssl")
+
+
+def make_certificates(folder: Path) -> None:
+    """A throw-away CA and a server certificate for 127.0.0.1 signed by it (openssl)."""
+    def run(*args):
+        subprocess.run([OPENSSL, *args], cwd=folder, check=True, capture_output=True)
+    run("req", "-x509", "-newkey", "rsa:2048", "-nodes", "-days", "2", "-subj", "/CN=swingdamp test CA",
+        "-keyout", "ca.key", "-out", "ca.pem")
+    run("req", "-newkey", "rsa:2048", "-nodes", "-subj", "/CN=127.0.0.1", "-keyout", "server.key", "-out",
+        "server.csr")
+    (folder / "san.ext").write_text("subjectAltName = IP:127.0.0.1\n")
+    run("x509", "-req", "-in", "server.csr", "-CA", "ca.pem", "-CAkey", "ca.key", "-CAcreateserial", "-days", "2",
+        "-extfile", "san.ext", "-out", "server.pem")
+    for f in ("server.key", "ca.key"):
+        os.chmod(folder / f, 0o644)

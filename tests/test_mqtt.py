@@ -21,7 +21,7 @@ from companion.plans import PlanError, plan_from_mapping
 from companion.stages.common import AbortRequest, Progress
 from sim.params import Scenario
 from sim.process import ROOT, SimProcess, free_udp_port
-from tests.mqtt_broker import Broker, free_tcp_port, needs_mosquitto
+from tests.mqtt_broker import OPENSSL, Broker, free_tcp_port, needs_mosquitto
 
 SEED = 5
 
@@ -349,3 +349,37 @@ def test_pause_and_resume_over_mqtt_hold_the_step_schedule(tmp_path):
     assert result.identification.flown_s == pytest.approx(result.identification.planned_s, abs=0.2)
     log_s = result.rows * plan.sample_time_s
     assert log_s >= result.identification.planned_s + held - 0.5
+
+
+@needs_mosquitto
+@pytest.mark.skipif(OPENSSL is None, reason="openssl is not installed (it makes the test broker's certificate)")
+def test_mqtt_over_tls_with_the_brokers_ca(tmp_path):
+    import ssl
+
+    broker = Broker(tmp_path / "broker", tls=True).start()
+    data = tomllib.loads((ROOT / "flightplans" / "id_only.toml").read_text())
+    data["identification"]["generated"]["count"] = 6
+    data["mqtt"] = {"url": broker.url, "ca_file": str(broker.ca_file)}
+    plan = plan_from_mapping(data, "tls")
+    ctx = ssl.create_default_context(cafile=str(broker.ca_file))
+
+    async def main():
+        sub = Subscriber(broker.port, tls_context=ctx)
+        task = asyncio.create_task(sub.run())
+        await sub.ready.wait()
+        result = await fly(lockstep_factory(plan), plan, tmp_path / "run", quiet=True)
+        summary = json.loads(await sub.wait_for("result"))
+        task.cancel()
+        plain = None
+        try:  # a client that does not speak TLS gets nowhere
+            async with aiomqtt.Client("127.0.0.1", broker.port, timeout=3):
+                pass
+        except aiomqtt.MqttError as exc:
+            plain = exc
+        return result, summary, plain
+    try:
+        result, summary, plain = asyncio.run(main())
+    finally:
+        broker.stop()
+    assert result.status is MissionStatus.OK and summary["status"] == "ok"
+    assert summary["mqtt"]["connects"] == 1 and plain is not None
