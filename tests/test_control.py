@@ -1,11 +1,13 @@
 """Controllers against independent computations: python-control's LQR, OSQP's QP solution,
 offset-free disturbance rejection on the identified model."""
 
+import dataclasses
+
 import control
 import numpy as np
 import pytest
 
-from companion.control.lqr import augmented_model, lqr, lqr_gain
+from companion.control.lqr import augmented_model, lagged_model, lqr, lqr_gain
 from companion.control.mpc import AxisMPC, MPCSettings
 from companion.ident.physical import PendulumParams
 from companion.ident.pipeline import fit_logs
@@ -24,13 +26,30 @@ def test_lqr_gain_matches_python_control():
     assert K[0] == pytest.approx([-0.088, 0.885, -1.894, -2.162], abs=0.01)
 
 
+def test_without_lag_the_gain_is_the_seeds_per_unit_of_force():
+    p = CORRECTED
+    K = lqr_gain(p)
+    assert K.shape == (1, 5) and K[0, 4] == 0.0
+    assert K[0, :4] * (p.input_gain * (p.vehicle_mass_kg + p.payload_mass_kg)) == pytest.approx(
+        [-0.088, 0.885, -1.894, -2.162], abs=0.01)
+
+
 @pytest.mark.parametrize("mp", [0.1, 0.2, 0.3])
 @pytest.mark.parametrize("l", [0.5, 1.0, 1.5, 2.0])
 def test_lqr_closed_loop_is_stable_over_the_payload_grid(mp, l):
-    p = PendulumParams(0.796, mp, l, 0.001, 0.12)
-    A, B = augmented_model(p)
+    """On the model with the attitude loop's lag (tau 0.095 s, as the grey box identifies it):
+    the lag-aware design is stable and damps the swing at least as well as the seed's at short
+    cables, where the lag costs the most phase."""
+    p = PendulumParams(0.796, mp, l, 0.005, 0.077, input_gain=0.985, lag_s=0.095)
+    A, B = lagged_model(p)
     K = lqr_gain(p)
-    assert np.max(np.linalg.eigvals(A - B @ K).real) < -1e-3
+    eig = np.linalg.eigvals(A - B @ K)
+    assert np.max(eig.real) < -1e-3
+    seed_design = lqr_gain(dataclasses.replace(p, lag_s=0.0))
+    eig_seed = np.linalg.eigvals(A - B @ seed_design)
+    zeta = lambda e: min(-x.real / abs(x) for x in e if abs(x.imag) > 0.1)
+    if l <= 0.5:
+        assert zeta(eig) >= zeta(eig_seed) + 0.1, (zeta(eig), zeta(eig_seed))
 
 
 def test_the_seeds_sign_error_would_destabilise_the_plant():

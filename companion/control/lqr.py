@@ -1,8 +1,13 @@
 """LQR with integral action on the planar pendulum model (seed section 5.3, DESIGN.md 7).
 
-State x = [integral of (v_sp - v), v, theta, theta_dot], input F (N) on the vehicle;
-u = K (x_sp - x) with x_sp = [0, v_sp, 0, 0]; the setpoint sent is a = F / (k (m_Q + m_p_hat)).
-Defaults (:mod:`companion.control.defaults`) Q = diag(0.1, 10, 0, 100), R = 13.
+State x = [integral of (v_sp - v), v, theta, theta_dot, a_f], where a_f is the acceleration the
+autopilot is producing: it follows the setpoint a with the attitude loop's first-order lag tau
+(the grey box identifies it, about 0.1 s). The input is the setpoint a (m/s^2);
+a = K (x_sp - x) with x_sp = [0, v_sp, 0, 0, 0]. Defaults (:mod:`companion.control.defaults`)
+Q = diag(0.1, 10, 0, 100) (no weight on a_f) and R = 13 on the force F = k (m_Q + m_p) a, as the
+seed's design on F: with tau = 0 the gain is the seed's, divided by k (m_Q + m_p). Designing
+without the lag (the seed) is what made the LQR ring on short cables, whose swing (0.8 Hz at
+0.5 m) the lag delays by about 25 degrees.
 """
 
 from __future__ import annotations
@@ -41,11 +46,31 @@ def augmented_model(p: PendulumParams) -> tuple[np.ndarray, np.ndarray]:
     return A, B
 
 
+def lagged_model(p: PendulumParams) -> tuple[np.ndarray, np.ndarray]:
+    """(A, B) on x = [integral of (v_sp - v), v, theta, theta_dot, a_f], input the acceleration
+    setpoint a (m/s^2): F = k (m_Q + m_p) a_f and a_f' = (a - a_f) / tau."""
+    A4, B4 = augmented_model(p)
+    gain = p.input_gain * (p.vehicle_mass_kg + p.payload_mass_kg)
+    A = np.zeros((5, 5))
+    A[:4, :4] = A4
+    A[:4, 4] = B4[:, 0] * gain
+    A[4, 4] = -1.0 / p.lag_s
+    B = np.zeros((5, 1))
+    B[4, 0] = 1.0 / p.lag_s
+    return A, B
+
+
 def lqr_gain(p: PendulumParams, Q=DEFAULT_Q, R=DEFAULT_R) -> np.ndarray:
-    """K (1 x 4) such that F = K (x_sp - x)."""
+    """K (1 x 5) such that the acceleration setpoint a = K (x_sp - x), x = [z, v, theta,
+    theta_dot, a_f]; R weighs the force F = k (m_Q + m_p) a."""
+    gain = p.input_gain * (p.vehicle_mass_kg + p.payload_mass_kg)
+    if p.lag_s > 1e-6:
+        A, B = lagged_model(p)
+        K, _, _ = lqr(A, B, np.diag([*Q, 0.0]), np.array([[R * gain * gain]]))
+        return K
     A, B = augmented_model(p)
     K, _, _ = lqr(A, B, np.diag(Q), np.array([[R]]))
-    return K
+    return np.hstack([K / gain, np.zeros((1, 1))])
 
 
 class AxisLQR:
@@ -64,7 +89,6 @@ class AxisLQR:
         self.delay_steps = int(delay_steps)
         self.Ad, self.Bd, _ = discrete_matrices(params, ts)
         self.K = lqr_gain(params, Q, R)[0]
-        self.force_per_acc = params.input_gain * (params.vehicle_mass_kg + params.payload_mass_kg)
         self.alpha = ts / (ts + 1.0 / (2 * math.pi * theta_dot_cutoff_hz))
         self.integral_limit = integral_limit
         self.theta_trim = theta_trim
@@ -81,15 +105,15 @@ class AxisLQR:
     def step(self, v: float, theta: float, v_sp: float) -> float:
         theta = theta - self.theta_trim
         self._update(v, theta, v_sp)
-        theta_dot = self.theta_dot
+        theta_dot, a_f = self.theta_dot, self.a_f
         if self.delay_steps:
-            X = np.array([v, theta, theta_dot, self.a_f])
+            X = np.array([v, theta, theta_dot, a_f])
             for u in self._pending:
                 X = self.Ad @ X + self.Bd[:, 0] * u
-            v, theta, theta_dot = X[:3]
+            v, theta, theta_dot, a_f = X
         k = self.K
-        force = k[0] * (0.0 - self.z) + k[1] * (v_sp - v) + k[2] * (0.0 - theta) + k[3] * (0.0 - theta_dot)
-        self.a = force / self.force_per_acc
+        self.a = (k[0] * (0.0 - self.z) + k[1] * (v_sp - v) + k[2] * (0.0 - theta) + k[3] * (0.0 - theta_dot)
+                  + k[4] * (0.0 - a_f))
         self._act(self.a)
         return self.a
 
