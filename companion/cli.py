@@ -376,7 +376,11 @@ def _print_fit(s: dict) -> None:
         print(f"search       : {len(srch['table'])} (q, p) pairs in {srch['seconds']:.1f} s{note}; best validation "
               f"NMAE {srch['validation_nmae']:.4f}")
     if "cable_length" in s:
+        ratio = f", m_p/m_Q {s['mass_ratio']:.3f} from the swing's pull" if "mass_ratio" in s else ""
+        print(f"vehicle mass : {s['vehicle_mass']:.3f} kg (configured {s['configured_vehicle_mass']:g}{ratio})")
         print(f"payload mass : {s['payload_mass']:.3f} kg")
+        if "mass_warning" in s:
+            print(f"warning      : {s['mass_warning']}")
         print(f"cable length : {s['cable_length']:.3f} m (swing {s['swing_frequency_hz']:.3f} Hz)")
     per = ", ".join(f"{v:.4f}" for v in s["nmae_outputs"])
     print(f"test NMAE    : {s['nmae']:.4f} (per output: {per})")
@@ -500,7 +504,8 @@ def build_parser() -> argparse.ArgumentParser:
     fit.add_argument("--stabilise", action="store_true", help="contract an unstable DMDc/HAVOK model's "
                      "eigenvalues onto the unit circle (the MPC refuses unstable models); reports the NMAE cost")
     fit.add_argument("--payload-mass", type=float, help="known payload mass (kg), for logs without thrust")
-    fit.add_argument("--vehicle-mass", type=float, default=0.796, help="m_Q the white box assumes (kg)")
+    fit.add_argument("--vehicle-mass", type=float, default=0.796, help="the configured m_Q (kg): used when the log "
+                     "has no attitude; otherwise both masses come from the flight and a disagreement is reported")
     fit.add_argument("--out", help="write the model JSON here")
     fit.add_argument("--table", action="store_true", help="include the (q, p) search table in --json output")
     fit.add_argument("--json", action="store_true", help="print one JSON summary as the last line")

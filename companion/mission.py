@@ -111,8 +111,10 @@ def fit_for_damping(plan: FlightPlan, id_log_path: Path, out_dir: Path, say) -> 
         m, s = fit_logs([log], d.lqr.model, d.axis)
         models[ModelKind.PHYSICAL], fits["physical"] = m, s
         m.save(out_dir / f"model-{d.lqr.model}.json")
-        say(f"fitted {d.lqr.model}: m_p = {s['payload_mass']:.3f} kg, l = {s['cable_length']:.3f} m, "
-            f"test NMAE {s['nmae']:.4f}")
+        say(f"fitted {d.lqr.model}: m_Q = {s['vehicle_mass']:.3f} kg, m_p = {s['payload_mass']:.3f} kg, "
+            f"l = {s['cable_length']:.3f} m, test NMAE {s['nmae']:.4f}")
+        if "mass_warning" in s:
+            say(f"warning: {s['mass_warning']}")
     for s in fits.values():
         s.pop("search", None)
     return models, fits
@@ -181,6 +183,7 @@ async def run_mission(vehicle, plan: FlightPlan, out_dir: Path, *, models: dict 
                         loop = asyncio.get_running_loop()
                         models, result.fits = await loop.run_in_executor(None, fit_for_damping, plan,
                                                                          Path(result.log), out_dir, say)
+                        result.warnings += [f["mass_warning"] for f in result.fits.values() if "mass_warning" in f]
                         write_summary(result)
                     latency, rtt = vehicle.session.one_way_latency_s, vehicle.session.rtt_s * \
                         vehicle.session.state.time_rate

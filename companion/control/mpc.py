@@ -44,7 +44,10 @@ class MPCSettings:
     slew_mps3: float = math.inf  # bound on the setpoint's rate of change
     osqp_max_iter: int = 4000  # the QP's budget, in iterations (never in seconds: deterministic)
     process_noise: float = 1e-6  # Kalman: one-step model error variance of the outputs
-    disturbance_noise: float = 1e-4
+    # the input disturbance's random walk (per tick): 1e-4 tracked part of a short cable's swing
+    # (0.8 Hz at 0.5 m) as disturbance and rang (residual swing 0.4-0.8 deg); 1e-5 does not, and
+    # still takes out a 2 m/s wind step within 6 s
+    disturbance_noise: float = 1e-5
     bias_noise: float = 1e-8  # the swing-angle sensor's bias drifts very slowly
     measurement_noise: tuple[float, float] = (0.02 ** 2, math.radians(0.2) ** 2)
     # Ticks between computing a move and the autopilot acting on it. The identified model's

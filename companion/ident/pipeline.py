@@ -74,6 +74,12 @@ def fit_logs(logs: list[FlightLog], method: str = "dmdc", axis: str = "N", q: in
     else:
         gains = velocity_gains_of(logs[0])
         model, params = fit_whitebox(data, airframe, payload_mass_kg, velocity_gains=gains)
+        est = model.params.get("estimates", {})
+        summary.update(vehicle_mass=params.vehicle_mass_kg, configured_vehicle_mass=airframe.mass_kg)
+        if "mass_ratio" in est:
+            summary["mass_ratio"] = est["mass_ratio"]
+        if "warning" in est:
+            summary["mass_warning"] = est["warning"]
         if method == "greybox":
             model, params, _ = fit_greybox(data, params)
         model.axis, model.u_trim, model.y_trim = axis, data.u_trim, data.y_trim

@@ -33,6 +33,7 @@ class Segment:
     thrust: np.ndarray  # (n,) normalised collective (NaN if unknown)
     tilt_cos: np.ndarray  # (n,) cos(roll) cos(pitch)
     v_d: np.ndarray  # (n,) m/s
+    tilt_tan: np.ndarray  # (n,) the thrust's tilt toward the axis: its horizontal / upward component (NaN: no attitude)
     source: str = ""
 
     def __len__(self) -> int:
@@ -40,7 +41,7 @@ class Segment:
 
     def slice(self, a: int, b: int) -> "Segment":
         return Segment(self.t[a:b], self.y[a:b], self.u[a:b], self.thrust[a:b], self.tilt_cos[a:b],
-                       self.v_d[a:b], self.source)
+                       self.v_d[a:b], self.tilt_tan[a:b], self.source)
 
 
 @dataclass
@@ -69,7 +70,7 @@ class IdData:
 
 def _join(a: Segment, b: Segment) -> Segment:
     return Segment(*(np.concatenate([getattr(a, f), getattr(b, f)]) for f in
-                     ("t", "y", "u", "thrust", "tilt_cos", "v_d")), a.source)
+                     ("t", "y", "u", "thrust", "tilt_cos", "v_d", "tilt_tan")), a.source)
 
 
 def identification_rows(log: FlightLog) -> np.ndarray:
@@ -91,10 +92,19 @@ def segment_of(log: FlightLog, axis: str) -> Segment:
     if len(sel) == 0:
         raise IdentificationError(f"{log.meta.get('source', 'log')}: no identification rows")
     tilt = np.cos(sel["roll"]) * np.cos(sel["pitch"])
+    tan_n, tan_e = thrust_tilt_tangents(sel["roll"], sel["pitch"], sel["yaw"])
     return Segment(t=sel["t"].astype(float), y=np.column_stack([sel[v], sel[th]]).astype(float),
                    u=sel[a].astype(float).reshape(-1, 1), thrust=sel["thrust"].astype(float),
                    tilt_cos=tilt.astype(float), v_d=sel["v_d"].astype(float),
-                   source=str(log.meta.get("source", "")))
+                   tilt_tan=(tan_n if axis == "N" else tan_e).astype(float), source=str(log.meta.get("source", "")))
+
+
+def thrust_tilt_tangents(roll: np.ndarray, pitch: np.ndarray, yaw: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(tan toward N, tan toward E) of the thrust direction (the body's -z axis in NED, Euler
+    angles ZYX in rad): its N and E components over its upward component."""
+    cr, sr, cp, sp, cy, sy = np.cos(roll), np.sin(roll), np.cos(pitch), np.sin(pitch), np.cos(yaw), np.sin(yaw)
+    z_n, z_e, z_d = cy * sp * cr + sy * sr, sy * sp * cr - cy * sr, cp * cr  # body z in NED
+    return -z_n / z_d, -z_e / z_d
 
 
 def check_segment(seg: Segment, ts: float, min_samples: int) -> None:
@@ -146,6 +156,7 @@ def fill_gaps(seg: Segment, ts: float, max_missing: int = MAX_GAP_SAMPLES) -> tu
         return np.column_stack([np.interp(grid, k, x[:, j]) for j in range(x.shape[1])])
     t = seg.t[0] + grid * ts
     out = Segment(t, on_grid(seg.y), on_grid(seg.u), on_grid(seg.thrust), on_grid(seg.tilt_cos), on_grid(seg.v_d),
+                  on_grid(seg.tilt_tan),
                   seg.source)
     return out, int(len(grid) - len(seg))
 
@@ -176,7 +187,8 @@ def prepare(logs: list[FlightLog], axis: str = "N", ts: float | None = None, min
         segs.append(seg)
         filled += n
     if smoothing > 1:
-        segs = [Segment(s.t, smooth(s.y, smoothing), s.u, s.thrust, s.tilt_cos, s.v_d, s.source) for s in segs]
+        segs = [Segment(s.t, smooth(s.y, smoothing), s.u, s.thrust, s.tilt_cos, s.v_d, s.tilt_tan, s.source)
+                for s in segs]
     train, val, test = [], [], []
     for s in segs:
         n_train = int(round(train_fraction * len(s)))
@@ -191,7 +203,7 @@ def prepare(logs: list[FlightLog], axis: str = "N", ts: float | None = None, min
     y_range = y_all.max(axis=0) - y_all.min(axis=0)
 
     def detrend(s: Segment) -> Segment:
-        return Segment(s.t, s.y - y_trim, s.u - u_trim, s.thrust, s.tilt_cos, s.v_d, s.source)
+        return Segment(s.t, s.y - y_trim, s.u - u_trim, s.thrust, s.tilt_cos, s.v_d, s.tilt_tan, s.source)
     return IdData(axis=axis, ts=ts, train=[detrend(s) for s in train], validation=[detrend(s) for s in val],
                   test=[detrend(s) for s in test], u_trim=u_trim, y_trim=y_trim, y_range=y_range,
                   sources=[s.source for s in segs], filled=filled)

@@ -37,6 +37,37 @@ def rls_total_mass(segments: list[Segment], ts: float, airframe: Airframe, forge
     return float(m), np.array(hist)
 
 
+MASS_DISAGREEMENT = 0.10  # a configured vehicle mass this far (relative) from the flight's is reported
+
+
+def coupling_mass_ratio(segments: list[Segment], ts: float, window: int = 9) -> tuple[float, float] | None:
+    """(r = m_p / m_Q, its standard error) from the swing's pull on the vehicle, or None without
+    the attitude in the log.
+
+    Horizontally on the axis, m_Q a = T sin(phi) + T_c sin(theta) - drag, with the thrust T
+    carrying the weight of both (T cos(phi) ~ (m_Q + m_p) g) and the cable tension
+    T_c ~ m_p g; so a - g tan(phi) = r g (tan(phi) + sin(theta)) - (c/m_Q) v + const. The
+    acceleration is the derivative of the velocity, every signal smoothed by the same
+    ``window``-sample moving average (a linear filter keeps the linear relation); least squares
+    over the segments. No thrust model and no configured mass enter it."""
+    rows, ys = [], []
+    for s in segments:
+        if len(s) < 4 * window or not np.isfinite(s.tilt_tan).all():
+            return None
+        v = smooth(s.y[:, 0], window)
+        a = np.gradient(v, ts)
+        tan = smooth(s.tilt_tan, window)
+        th = smooth(s.y[:, 1], window)
+        k = slice(window, len(s) - window)
+        ys.append((a - G * tan)[k])
+        rows.append(np.column_stack([G * (tan + np.sin(th)), v, np.ones_like(v)])[k])
+    X, y = np.concatenate(rows), np.concatenate(ys)
+    coef, *_ = np.linalg.lstsq(X, y, rcond=None)
+    resid = y - X @ coef
+    cov = np.linalg.inv(X.T @ X) * (resid @ resid) / max(len(y) - X.shape[1], 1)
+    return float(coef[0]), float(math.sqrt(cov[0, 0]))
+
+
 def swing_spectrum(segments: list[Segment], ts: float, derivative: int = 2,
                    nfft: int = 1 << 16) -> tuple[np.ndarray, np.ndarray]:
     """(frequencies in Hz, power) of the swing angle's ``derivative``-th difference, Hann-windowed,
@@ -121,18 +152,29 @@ def whitebox_params(data: IdData, airframe: Airframe = Airframe(), payload_mass_
     frequency is inverted through the closed loop of the planar model and PX4's velocity PID;
     without them, the thesis's free-vehicle formula is used (biased high under a tight loop)."""
     segs = data.train_full
-    info = {}
+    info = {"configured_vehicle_mass_kg": airframe.mass_kg}
+    ratio = coupling_mass_ratio(segs, data.ts)
+    mq = airframe.mass_kg
+    if ratio is not None:
+        info["mass_ratio"], info["mass_ratio_stderr"] = ratio
     if payload_mass_kg is None:
         total, _ = rls_total_mass(segs, data.ts, airframe)
-        mp = total - airframe.mass_kg
         info["rls_total_mass_kg"] = total
+        if ratio is not None:  # both masses from the flight: m_Q = M / (1 + r), m_p = M r / (1 + r)
+            mq = total / (1.0 + ratio[0])
+        mp = total - mq
         if not 0.0 < mp < 5.0:
             raise IdentificationError(f"the RLS total mass {total:.3f} kg leaves an implausible payload mass "
                                       f"{mp:.3f} kg (is the airframe's mass {airframe.mass_kg} kg right?)")
     else:
         mp = float(payload_mass_kg)
         info["payload_mass_given"] = True
-    mq = airframe.mass_kg
+        if ratio is not None and ratio[0] > 0.01:
+            mq = mp / ratio[0]
+    info["vehicle_mass_kg"] = mq
+    if abs(mq - airframe.mass_kg) > MASS_DISAGREEMENT * airframe.mass_kg:
+        info["warning"] = (f"the flight shows a vehicle mass of {mq:.3f} kg, not the configured {airframe.mass_kg:g} kg "
+                           f"(payload mass {mp:.3f} kg): the models use the flight's")
     f_of = lambda l: math.sqrt(G * (mq + mp) / (mq * l)) / (2 * math.pi)
     f = swing_frequency(segs, data.ts, (f_of(length_band_m[1]), f_of(length_band_m[0])))
     info["swing_frequency_hz"] = f
