@@ -379,8 +379,9 @@ def _print_fit(s: dict) -> None:
         ratio = f", m_p/m_Q {s['mass_ratio']:.3f} from the swing's pull" if "mass_ratio" in s else ""
         print(f"vehicle mass : {s['vehicle_mass']:.3f} kg (configured {s['configured_vehicle_mass']:g}{ratio})")
         print(f"payload mass : {s['payload_mass']:.3f} kg")
-        if "mass_warning" in s:
-            print(f"warning      : {s['mass_warning']}")
+        for key in ("mass_warning", "mode_warning"):
+            if key in s:
+                print(f"warning      : {s[key]}")
         print(f"cable length : {s['cable_length']:.3f} m (swing {s['swing_frequency_hz']:.3f} Hz)")
     per = ", ".join(f"{v:.4f}" for v in s["nmae_outputs"])
     print(f"test NMAE    : {s['nmae']:.4f} (per output: {per})")

@@ -113,8 +113,9 @@ def fit_for_damping(plan: FlightPlan, id_log_path: Path, out_dir: Path, say) -> 
         m.save(out_dir / f"model-{d.lqr.model}.json")
         say(f"fitted {d.lqr.model}: m_Q = {s['vehicle_mass']:.3f} kg, m_p = {s['payload_mass']:.3f} kg, "
             f"l = {s['cable_length']:.3f} m, test NMAE {s['nmae']:.4f}")
-        if "mass_warning" in s:
-            say(f"warning: {s['mass_warning']}")
+        for key in ("mass_warning", "mode_warning"):
+            if key in s:
+                say(f"warning: {s[key]}")
     for s in fits.values():
         s.pop("search", None)
     return models, fits
@@ -183,7 +184,8 @@ async def run_mission(vehicle, plan: FlightPlan, out_dir: Path, *, models: dict 
                         loop = asyncio.get_running_loop()
                         models, result.fits = await loop.run_in_executor(None, fit_for_damping, plan,
                                                                          Path(result.log), out_dir, say)
-                        result.warnings += [f["mass_warning"] for f in result.fits.values() if "mass_warning" in f]
+                        result.warnings += [f[k] for f in result.fits.values() for k in ("mass_warning", "mode_warning")
+                                            if k in f]
                         write_summary(result)
                     latency, rtt = vehicle.session.one_way_latency_s, vehicle.session.rtt_s * \
                         vehicle.session.state.time_rate

@@ -34,7 +34,7 @@ def lti_segment(n=3000, seed=0):
     for k in range(1, n - 1):
         y[k + 1] = A0 @ y[k] + A1 @ y[k - 1] + B @ u[k]
     z = np.zeros(n)
-    return Segment(np.arange(n) * 0.03, y, u, z, z + 1, z), (A0, A1, B)
+    return Segment(np.arange(n) * 0.03, y, u, z, z + 1, z, np.full(n, np.nan)), (A0, A1, B)
 
 
 def test_dmdc_recovers_a_known_delay_system_exactly():
@@ -185,7 +185,7 @@ def test_fill_gaps_puts_samples_back_on_the_grid(missing):
     k = np.cumsum([0] + [m + 1 for m in missing])
     t = 10.0 + k * ts
     x = np.sin(t)
-    seg = Segment(t, np.column_stack([x, 2 * x]), x.reshape(-1, 1), x, x, x)
+    seg = Segment(t, np.column_stack([x, 2 * x]), x.reshape(-1, 1), x, x, x, x)
     out, n = fill_gaps(seg, ts)
     assert n == sum(missing) and len(out) == k[-1] + 1
     assert np.allclose(np.diff(out.t), ts) and np.allclose(out.y[k, 0], x)

@@ -12,7 +12,7 @@ from companion.control.lqr import AxisLQR
 from companion.control.pid import AutopilotPID
 from companion.control.mpc import AxisMPC, MPCSettings
 from companion.ident.model import LinearModel, ModelKind
-from companion.ident.physical import params_from_model
+from companion.ident.physical import PendulumParams, params_from_model
 from companion.plans import FlightPlan
 
 
@@ -53,6 +53,8 @@ def build_controller(name: str, models: dict[str, LinearModel], plan: FlightPlan
         if m is None:
             raise ModelMissing("the LQR needs a white- or grey-box model (fit --method greybox)")
         p = params_from_model(m)
+        if "lqr_design" in m.params:  # several swing modes: designed on the highest (ident.pipeline)
+            p = PendulumParams(**m.params["lqr_design"])
         bias = float(m.y_trim[1])
         extra = input_delay_steps(ts, median_rtt_s) - 1  # beyond what a local link already has
         return TwoAxis("LQR", AxisLQR(p, ts, d.lqr.Q, d.lqr.R, theta_trim=bias, delay_steps=extra),
@@ -104,7 +106,7 @@ def design_report(controllers: list, models: dict[str, LinearModel], plan: Fligh
 
 
 def swing_period_of(models: dict[str, LinearModel]) -> float | None:
-    """Free swing period (s) from the physical model, if there is one."""
+    """Free swing period (s) of the first mode, from the physical model, if there is one."""
     m = models.get(ModelKind.PHYSICAL)
     if m is None:
         return None

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import hashlib
 from pathlib import Path
 
@@ -20,6 +21,13 @@ from companion.logs import FlightLog
 
 METHODS = ("dmdc", "havok", "whitebox", "greybox")
 PX4_DEFAULT_VELOCITY_GAINS = {"MPC_XY_VEL_P_ACC": 1.8, "MPC_XY_VEL_I_ACC": 0.4, "MPC_XY_VEL_D_ACC": 0.2}
+
+
+# Measured on S4 (m1 0.2, m2 0.1 kg, l1 0.5, l2 0.6 m; modes 0.58 and 1.12 Hz), in lockstep: an
+# LQR designed on the first mode leaves the second undamped (its feedback rings at 1.35 Hz,
+# 1.5-2.4 deg, in 3 of 4 steps), and a notch at the second mode made it worse; designed on the
+# second mode's equivalent pendulum it damps both, in 1.7-2.0 first-mode periods.
+LQR_MODE_NOTE = "the LQR is designed on the highest swing mode"
 
 
 def velocity_gains_of(log: FlightLog) -> tuple[float, float, float] | None:
@@ -80,8 +88,20 @@ def fit_logs(logs: list[FlightLog], method: str = "dmdc", axis: str = "N", q: in
             summary["mass_ratio"] = est["mass_ratio"]
         if "warning" in est:
             summary["mass_warning"] = est["warning"]
+        if "mode_warning" in est:
+            summary["swing_modes_hz"] = est["swing_modes_hz"]
+            summary["mode_warning"] = est["mode_warning"]
         if method == "greybox":
             model, params, _ = fit_greybox(data, params)
+        if "swing_modes_hz" in est:
+            # several modes (a double pendulum): the model is the first mode's, and the LQR is
+            # designed on the highest mode's equivalent pendulum (LQR_MODE_NOTE)
+            model.params["swing_modes_hz"] = est["swing_modes_hz"]
+            _, top = fit_whitebox(data, airframe, payload_mass_kg, velocity_gains=gains, mode=-1)
+            if method == "greybox":
+                _, top, _ = fit_greybox(data, top)
+            model.params["lqr_design"] = dataclasses.asdict(top)
+            summary["lqr_design_cable_length"] = top.cable_length_m
         model.axis, model.u_trim, model.y_trim = axis, data.u_trim, data.y_trim
         model.output_names, model.input_names = common["output_names"], common["input_names"]
         model.provenance = common["provenance"]

@@ -80,24 +80,59 @@ def swing_spectrum(segments: list[Segment], ts: float, derivative: int = 2,
     return np.fft.rfftfreq(nfft, ts), np.sum(spectra, axis=0)
 
 
-def swing_frequency(segments: list[Segment], ts: float, f_band: tuple[float, float], derivative: int = 2) -> float:
-    """Peak frequency (Hz) within ``f_band`` of the spectrum of the swing angle's ``derivative``-th
-    difference. Differencing twice whitens the step excitation (whose spectrum falls as 1/f^2),
-    which otherwise drags the peak of theta's own spectrum below the resonance."""
-    best_f = None
+MODE_MIN_POWER = 0.2  # a spectral peak with this share of the largest one's power is a swing mode
+MODE_SEPARATION = 1.6  # peaks closer in frequency than this ratio are one mode (leakage; the closed loop
+# splits a single pendulum's peak by up to 1.4: S5, 0.1 kg on 2 m; S4's two modes are 1.9 apart)
+
+
+def swing_modes(segments: list[Segment], ts: float, f_band: tuple[float, float], derivative: int = 2,
+                smooth_hz: float = 0.025) -> list[tuple[float, float]]:
+    """The swing's modes inside ``f_band``: (frequency in Hz, power relative to the strongest),
+    lowest frequency first. Peaks of the (whitened, ``smooth_hz``-smoothed) spectrum with at
+    least MODE_MIN_POWER of the largest; peaks within MODE_SEPARATION of a stronger one are the
+    same mode. A single pendulum has one; a double pendulum two (S4: 0.58 and 1.12 Hz)."""
+    from scipy.signal import find_peaks
+
     freqs, power = swing_spectrum(segments, ts, derivative)
     band = (freqs >= f_band[0]) & (freqs <= f_band[1])
     if not band.any():
         raise IdentificationError("the frequency band of plausible cable lengths is empty at this Ts")
+    fb = freqs[band]
+    w = max(1, int(round(smooth_hz / (freqs[1] - freqs[0]))))
+    pb = np.convolve(power, np.ones(w) / w, mode="same")[band]
+    idx, _ = find_peaks(pb)
+    if not len(idx):
+        idx = np.array([int(np.argmax(pb))])
+    top = pb[idx].max()
+    strong = sorted((i for i in idx if pb[i] >= MODE_MIN_POWER * top), key=lambda i: -pb[i])
+    modes: list[int] = []
+    for i in strong:
+        if all(max(fb[i], fb[j]) / min(fb[i], fb[j]) >= MODE_SEPARATION for j in modes):
+            modes.append(i)
+    return sorted((float(fb[i]), float(pb[i] / top)) for i in modes)
+
+
+def swing_frequency(segments: list[Segment], ts: float, f_band: tuple[float, float], derivative: int = 2,
+                    mode: int = 0) -> float:
+    """A swing mode's frequency (Hz), the first by default (``mode`` indexes :func:`swing_modes`,
+    -1 the highest): the peak, within ``f_band``, of the spectrum of the swing angle's
+    ``derivative``-th difference, near that mode.
+    Differencing twice whitens the step excitation (whose spectrum falls as 1/f^2), which
+    otherwise drags the peak of theta's own spectrum below the resonance; it also favours a
+    double pendulum's second mode, which is why the mode is chosen first: the first mode is the
+    one that carries the payload's motion."""
+    modes = swing_modes(segments, ts, f_band, derivative)
+    first = modes[mode if -len(modes) <= mode < len(modes) else 0][0]
+    lo, hi = max(f_band[0], first / 1.15), min(f_band[1], first * 1.15)
+    freqs, power = swing_spectrum(segments, ts, derivative)
+    band = (freqs >= lo) & (freqs <= hi)
     idx = np.where(band)[0]
     i = idx[np.argmax(power[idx])]
     if 0 < i < len(power) - 1:  # parabolic interpolation of the log power
         a, b, c = np.log(power[i - 1:i + 2] + 1e-300)
         shift = 0.5 * (a - c) / (a - 2 * b + c) if (a - 2 * b + c) != 0 else 0.0
-        best_f = freqs[i] + shift * (freqs[1] - freqs[0])
-    else:
-        best_f = freqs[i]
-    return float(best_f)
+        return float(freqs[i] + shift * (freqs[1] - freqs[0]))
+    return float(freqs[i])
 
 
 def length_from_frequency(f_hz: float, mq: float, mp: float) -> float:
@@ -145,7 +180,8 @@ def length_from_closed_loop_frequency(f_hz: float, mq: float, mp: float, gains: 
 
 def whitebox_params(data: IdData, airframe: Airframe = Airframe(), payload_mass_kg: float | None = None,
                     length_band_m: tuple[float, float] = (0.2, 5.0),
-                    velocity_gains: tuple[float, float, float] | None = None) -> tuple[PendulumParams, dict]:
+                    velocity_gains: tuple[float, float, float] | None = None,
+                    mode: int = 0) -> tuple[PendulumParams, dict]:
     """RLS mass (unless ``payload_mass_kg`` is given) and FFT length -> PendulumParams.
 
     With the autopilot's velocity gains (P, I, D) of the identification flight known, the FFT
@@ -176,8 +212,15 @@ def whitebox_params(data: IdData, airframe: Airframe = Airframe(), payload_mass_
         info["warning"] = (f"the flight shows a vehicle mass of {mq:.3f} kg, not the configured {airframe.mass_kg:g} kg "
                            f"(payload mass {mp:.3f} kg): the models use the flight's")
     f_of = lambda l: math.sqrt(G * (mq + mp) / (mq * l)) / (2 * math.pi)
-    f = swing_frequency(segs, data.ts, (f_of(length_band_m[1]), f_of(length_band_m[0])))
+    band = (f_of(length_band_m[1]), f_of(length_band_m[0]))
+    f = swing_frequency(segs, data.ts, band, mode=mode)
     info["swing_frequency_hz"] = f
+    modes = swing_modes(segs, data.ts, band)
+    if len(modes) > 1:
+        info["swing_modes_hz"] = [m[0] for m in modes]
+        info["mode_warning"] = (f"the swing has {len(modes)} modes ({', '.join(f'{m[0]:.2f}' for m in modes)} Hz; a "
+                                f"double pendulum?): the grey box models the first, the LQR is designed on the highest "
+                                f"(which then damps both)")
     info["fft_length_free_formula_m"] = length_from_frequency(f, mq, mp)
     if velocity_gains is not None:
         l = length_from_closed_loop_frequency(f, mq, mp, velocity_gains)
@@ -188,8 +231,9 @@ def whitebox_params(data: IdData, airframe: Airframe = Airframe(), payload_mass_
 
 
 def fit_whitebox(data: IdData, airframe: Airframe = Airframe(), payload_mass_kg: float | None = None,
-                 velocity_gains: tuple[float, float, float] | None = None):
-    p, info = whitebox_params(data, airframe, payload_mass_kg, velocity_gains=velocity_gains)
+                 velocity_gains: tuple[float, float, float] | None = None, mode: int = 0):
+    """The white-box model of swing mode ``mode`` (the first by default)."""
+    p, info = whitebox_params(data, airframe, payload_mass_kg, velocity_gains=velocity_gains, mode=mode)
     model = physical_model(p, data.ts, "whitebox", axis=data.axis, u_trim=data.u_trim, y_trim=data.y_trim,
                            params={"estimates": info})
     return model, p
