@@ -86,6 +86,17 @@ async def retained_result(port: int, timeout_s: float = 10.0, **auth) -> dict:
         task.cancel()
 
 
+async def fly_watched(port: int, factory, plan, out, on_message=None, **auth):
+    """The mission flown with a subscriber on the broker from before takeoff until the result."""
+    sub = Subscriber(port, on_message=on_message, **auth)
+    task = asyncio.create_task(sub.run())
+    await sub.ready.wait()
+    result = await fly(factory, plan, out, quiet=True)
+    await sub.wait_for("result")
+    task.cancel()
+    return result, sub
+
+
 @pytest.fixture(scope="module")
 def baseline(tmp_path_factory):
     """The same short identification flight in lockstep without MQTT: the reference log."""
@@ -160,15 +171,7 @@ def test_telemetry_status_events_and_result_arrive_in_order_and_at_rate(tmp_path
     broker = Broker(tmp_path / "broker").start()
     plan = short_plan(broker.url)
     try:
-        async def main():
-            sub = Subscriber(broker.port)
-            task = asyncio.create_task(sub.run())
-            await sub.ready.wait()
-            result = await fly(lockstep_factory(plan), plan, tmp_path / "run", quiet=True)
-            await sub.wait_for("result")
-            task.cancel()
-            return result, sub
-        result, sub = asyncio.run(main())
+        result, sub = asyncio.run(fly_watched(broker.port, lockstep_factory(plan), plan, tmp_path / "run"))
     finally:
         broker.stop()
     assert result.status is MissionStatus.OK
@@ -202,15 +205,8 @@ def test_abort_over_mqtt_lands_the_vehicle_over_udp(tmp_path):
             await sub.client.publish("swingdamp/1/cmd", b"abort", qos=1)
     try:
         with SimProcess(port, "--seed", str(SEED), speed=10.0):
-            async def main():
-                sub = Subscriber(broker.port, on_message=on_message)
-                task = asyncio.create_task(sub.run())
-                await sub.ready.wait()
-                result = await fly(_link_vehicle(plan), plan, tmp_path / "run", quiet=True)
-                await sub.wait_for("result")
-                task.cancel()
-                return result, sub
-            result, sub = asyncio.run(main())
+            result, sub = asyncio.run(fly_watched(broker.port, _link_vehicle(plan), plan, tmp_path / "run",
+                                                  on_message))
     finally:
         broker.stop()
     assert sent, "the flight never reached step 2"
@@ -329,15 +325,8 @@ def test_pause_and_resume_over_mqtt_hold_the_step_schedule(tmp_path):
             await sub.client.publish("swingdamp/1/cmd", json.dumps({"command": "resume"}).encode(), qos=1)
     try:
         with SimProcess(port, "--seed", str(SEED), speed=10.0):
-            async def main():
-                sub = Subscriber(broker.port, on_message=on_message)
-                task = asyncio.create_task(sub.run())
-                await sub.ready.wait()
-                result = await fly(_link_vehicle(plan), plan, tmp_path / "run", quiet=True)
-                await sub.wait_for("result")
-                task.cancel()
-                return result, sub
-            result, sub = asyncio.run(main())
+            result, sub = asyncio.run(fly_watched(broker.port, _link_vehicle(plan), plan, tmp_path / "run",
+                                                  on_message))
     finally:
         broker.stop()
     assert result.status is MissionStatus.OK and result.mqtt.commands == ["pause", "resume"]

@@ -30,6 +30,17 @@ def _windows(run):
     return [w for w in (run.schedule.windows if run.schedule else ()) if w.v_to[i] != w.v_from[i]]
 
 
+def _finished(fig, ax, xlabel: str, ylabel: str, title: str):
+    """Labels, a log-friendly grid and the legend on a one-axes figure; returns the figure."""
+    ax.set_xlabel(xlabel)
+    ax.set_ylabel(ylabel)
+    ax.set_title(title)
+    ax.grid(alpha=0.3, which="both")
+    ax.legend(fontsize=8)
+    fig.tight_layout()
+    return fig
+
+
 def step_responses(run):
     """Per step (columns): velocity with the reference, and the swing angle under it; every
     controller overlaid (the seed's Figures 5.11-5.12)."""
@@ -166,13 +177,7 @@ def swing_spectrum(run):
         ax.axvline(p.swing_frequency_hz, color="#1f77b4", ls=":", lw=1.2,
                    label=f"{phys.method}: {p.swing_frequency_hz:.3f} Hz, l = {p.cable_length_m:.2f} m, "
                          f"m_p = {p.payload_mass_kg:.3f} kg")
-    ax.set_xlabel("frequency (Hz)")
-    ax.set_ylabel("power")
-    ax.set_title("payload swing spectrum (identification flight)")
-    ax.grid(alpha=0.3, which="both")
-    ax.legend(fontsize=8)
-    fig.tight_layout()
-    return fig
+    return _finished(fig, ax, "frequency (Hz)", "power", "payload swing spectrum (identification flight)")
 
 
 def compute_times(run, speed: float | None):
@@ -196,13 +201,7 @@ def compute_times(run, speed: float | None):
         ax.axvline(ts_us / speed, color="k", ls=":", lw=1.0, label=f"Ts / speed = {ts_us / speed / 1e3:g} ms "
                                                                   f"(the wall tick at {speed:g}x)")
     ax.set_xscale("log")
-    ax.set_xlabel("compute time per tick (us, wall clock)")
-    ax.set_ylabel("ticks")
-    ax.set_title("controller compute time")
-    ax.grid(alpha=0.3, which="both")
-    ax.legend(fontsize=8)
-    fig.tight_layout()
-    return fig
+    return _finished(fig, ax, "compute time per tick (us, wall clock)", "ticks", "controller compute time")
 
 
 def settling_heatmaps(masses: list[float], lengths: list[float], values: dict[str, np.ndarray],
