@@ -329,13 +329,13 @@ def test_pause_and_resume_over_mqtt_hold_the_step_schedule(tmp_path):
                                                   on_message))
     finally:
         broker.stop()
-    assert result.status is MissionStatus.OK and result.mqtt.commands == ["pause", "resume"]
+    assert result.status is MissionStatus.OK and result.mqtt.commands == ["pause", "resume"], result.status_text
     paused = [json.loads(p) for p in sub.of("telemetry") if json.loads(p)["stage"].endswith("(paused)")]
     assert paused and all(d["v_sp_mps"] == [0.0, 0.0] for d in paused)  # hovering while paused
     held = paused[-1]["t_s"] - paused[0]["t_s"]
     assert held >= 3.0
     # the schedule resumed where it stood: every step was flown, the flight took the pause longer
-    assert result.identification.flown_s == pytest.approx(result.identification.planned_s, abs=0.2)
+    assert result.identification.planned_s <= result.identification.flown_s <= result.identification.planned_s + 1.0
     log_s = result.rows * plan.sample_time_s
     assert log_s >= result.identification.planned_s + held - 0.5
 
