@@ -203,9 +203,12 @@ class LocalPool:
         except cf.process.BrokenProcessPool as exc:
             return None, f"its worker died ({exc})"
 
-    def after_failure(self):
+    def again(self, failed: list[str], running: dict, jobs: dict) -> dict:
+        """A dead worker broke the pool under every running point: rebuild it and resubmit the
+        failed and the running points. Returns what runs now (future -> point id)."""
         self.pool.shutdown(wait=False, cancel_futures=True)
         self._start()
+        return {self.submit(*jobs[pid]): pid for pid in [*failed, *running.values()]}
 
 
 class DaskPool:
@@ -248,8 +251,9 @@ class DaskPool:
         except Exception as exc:  # noqa: BLE001 - the cluster's account of a lost or failed task
             return None, f"{type(exc).__name__}: {exc}"
 
-    def after_failure(self):
-        pass
+    def again(self, failed: list[str], running: dict, jobs: dict) -> dict:
+        """Only the failed points go again; the others run on."""
+        return {**running, **{self.submit(*jobs[pid]): pid for pid in failed}}
 
 
 def run_campaign(plan, base_scenario, axes: list[GridAxis], seeds: Iterable[int], out_dir: Path, *,
@@ -307,34 +311,26 @@ def _drive(pool, jobs: dict, records: dict, total: int, retries: int, t0: float,
     flown = 0
     while running:
         done, _ = pool.wait(set(running))
-        broken = False
+        failed = []
         for fut in done:
             pid = running.pop(fut)
             rec, why = pool.outcome(fut)
             if rec is None:
                 attempts[pid] += 1
-                broken = True
-                if attempts[pid] > retries:
-                    rec = {"id": pid, "params": jobs[pid][4], "hash": jobs[pid][5],
-                           "folder": Path(jobs[pid][2]).name, "status": f"failed: {why}, {attempts[pid]} times",
-                           "controllers": {}, "fits": {}}
-                else:
+                if attempts[pid] <= retries:
                     say(f"campaign: point {pid}: {why}; flying it again (attempt {attempts[pid] + 1})")
+                    failed.append(pid)
                     continue
+                rec = {"id": pid, "params": jobs[pid][4], "hash": jobs[pid][5], "folder": Path(jobs[pid][2]).name,
+                       "status": f"failed: {why}, {attempts[pid]} times", "controllers": {}, "fits": {}}
             records[pid] = rec
             flown += 1
             elapsed = time.monotonic() - t0
-            left = total - len(records)
-            eta = elapsed / flown * left
+            eta = elapsed / flown * (total - len(records))
             say(f"campaign: {len(records)}/{total} points done ({pid}: {rec['status']}), "
                 f"{elapsed:.0f} s so far, ETA {eta:.0f} s")
-        if broken:
-            # a dead worker broke the local pool under every running point: rebuild it and
-            # resubmit what has no record yet (the Dask scheduler does this by itself)
-            unfinished = [pid for pid in jobs if pid not in records]
-            if isinstance(pool, LocalPool):
-                pool.after_failure()
-                running = {pool.submit(*jobs[pid]): pid for pid in unfinished}
+        if failed:
+            running = pool.again(failed, running, jobs)
 
 
 def write_results(result: CampaignResult) -> None:

@@ -237,13 +237,7 @@ class MqttBridge:
                     async with asyncio.TaskGroup() as tg:
                         tg.create_task(self._publish(client))
                         tg.create_task(self._listen(client))
-            except* aiomqtt.MqttError as group:
-                self.connected = False
-                if self._down_since is None:
-                    self._down_since = time.monotonic()
-                    self.warn(f"MQTT: broker {self.settings.redacted_url()} unreachable ({group.exceptions[0]}); "
-                              f"the flight goes on, reconnecting in the background")
-            except* OSError as group:
+            except* (aiomqtt.MqttError, OSError) as group:
                 self.connected = False
                 if self._down_since is None:
                     self._down_since = time.monotonic()

@@ -97,6 +97,16 @@ async def fly_watched(port: int, factory, plan, out, on_message=None, **auth):
     return result, sub
 
 
+def fly_over_udp(broker, plan, port: int, out, on_message):
+    """The mission against the plant as its own process (10x) over UDP, watched on ``broker``,
+    which is stopped afterwards."""
+    try:
+        with SimProcess(port, "--seed", str(SEED), speed=10.0):
+            return asyncio.run(fly_watched(broker.port, _link_vehicle(plan), plan, out, on_message))
+    finally:
+        broker.stop()
+
+
 @pytest.fixture(scope="module")
 def baseline(tmp_path_factory):
     """The same short identification flight in lockstep without MQTT: the reference log."""
@@ -203,12 +213,7 @@ def test_abort_over_mqtt_lands_the_vehicle_over_udp(tmp_path):
         if topic == "telemetry" and not sent and json.loads(payload)["step"] >= 2:
             sent.append(json.loads(payload)["t_s"])
             await sub.client.publish("swingdamp/1/cmd", b"abort", qos=1)
-    try:
-        with SimProcess(port, "--seed", str(SEED), speed=10.0):
-            result, sub = asyncio.run(fly_watched(broker.port, _link_vehicle(plan), plan, tmp_path / "run",
-                                                  on_message))
-    finally:
-        broker.stop()
+    result, sub = fly_over_udp(broker, plan, port, tmp_path / "run", on_message)
     assert sent, "the flight never reached step 2"
     assert result.status is MissionStatus.INTERRUPTED and "aborted over MQTT" in result.reason
     assert result.identification is None or result.identification.flown_s < 40.0
@@ -323,12 +328,7 @@ def test_pause_and_resume_over_mqtt_hold_the_step_schedule(tmp_path):
                 d["t_s"] >= marks.setdefault("held", d["t_s"]) + 3.0:
             marks["resume"] = d["t_s"]
             await sub.client.publish("swingdamp/1/cmd", json.dumps({"command": "resume"}).encode(), qos=1)
-    try:
-        with SimProcess(port, "--seed", str(SEED), speed=10.0):
-            result, sub = asyncio.run(fly_watched(broker.port, _link_vehicle(plan), plan, tmp_path / "run",
-                                                  on_message))
-    finally:
-        broker.stop()
+    result, sub = fly_over_udp(broker, plan, port, tmp_path / "run", on_message)
     assert result.status is MissionStatus.OK and result.mqtt.commands == ["pause", "resume"], result.status_text
     paused = [json.loads(p) for p in sub.of("telemetry") if json.loads(p)["stage"].endswith("(paused)")]
     assert paused and all(d["v_sp_mps"] == [0.0, 0.0] for d in paused)  # hovering while paused
