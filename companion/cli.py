@@ -177,11 +177,21 @@ def _load_plan_with_overrides(args):
 
 def _load_models(paths) -> dict:
     from companion.ident.model import LinearModel
+    from companion.plans import PlanError
+
+    from companion.control.factory import axis_key
 
     models = {}
     for p in paths or []:
         m = LinearModel.load(p)
-        models[m.kind] = m
+        first = models.get(m.kind)
+        if first is None:
+            models[m.kind] = m
+        elif (first.axis or "N") != (m.axis or "N") and axis_key(m.kind, m.axis) not in models:
+            models[axis_key(m.kind, m.axis)] = m  # the same kind on the other axis
+        else:
+            raise PlanError(f"{p}: a second {m.kind.value} model for axis {m.axis or 'N'} "
+                            f"(give at most one per kind and axis)")
     return models
 
 
@@ -485,7 +495,8 @@ def build_parser() -> argparse.ArgumentParser:
     fl.add_argument("--out", required=True, help="folder for the flight log")
     fl.add_argument("--payload-angles", help="none | debug_vect:NAME (overrides the plan)")
     fl.add_argument("--model", action="append", help="fitted model JSON for the damping flights (repeatable: "
-                                                     "a delay model for the MPC, a physical one for the LQR)")
+                                                     "a delay model for the MPC, a physical one for the LQR; one "
+                                                     "per axis to fly each axis on its own)")
     fl.add_argument("--json", action="store_true", help="print one JSON summary as the last line")
     fl.add_argument("--signing-key-file", metavar="FILE", help="MAVLink 2 signing key file (64 hex digits or a "
                     "passphrase); overrides the plan's connection.signing_key_file. Never the key itself")

@@ -87,9 +87,17 @@ class MissionResult:
         return out
 
 
+def identified_axes(plan: FlightPlan) -> tuple[str, ...]:
+    """The axes the plan's identification flight excites: its models are fitted on these."""
+    axis = plan.identification.axis if plan.identification is not None else "N"
+    return ("N", "E") if axis == "both" else (axis,)
+
+
 def fit_for_damping(plan: FlightPlan, id_log_path: Path, out_dir: Path, say) -> tuple[dict, dict]:
-    """Fit the models the plan's controllers need from the identification log; returns
-    (models by kind, fit summaries by kind)."""
+    """Fit the models the plan's controllers need from the identification log, on every axis it
+    excited; returns (models, fit summaries), both keyed by kind for the first axis and by
+    :func:`companion.control.factory.axis_key` for a second."""
+    from companion.control.factory import axis_key
     from companion.ident.model import ModelKind
     from companion.ident.pipeline import fit_logs
     from companion.logs import read_log
@@ -97,25 +105,30 @@ def fit_for_damping(plan: FlightPlan, id_log_path: Path, out_dir: Path, say) -> 
     log = read_log(id_log_path)
     d = plan.damping
     models, fits = {}, {}
-    if "MPC" in d.controllers:
-        m, s = fit_logs([log], d.mpc.model, d.axis, stabilise=True)
-        models[ModelKind.DELAY], fits["delay"] = m, s
-        if "stabilised" in s:
-            st = s["stabilised"]
-            say(f"the {d.mpc.model} model was unstable (spectral radius {st['spectral_radius_before']:.4f}); "
-                f"contracted onto the unit circle for the MPC: test NMAE {st['nmae_before']:.4f} -> {st['nmae_after']:.4f}")
-        m.save(out_dir / f"model-{d.mpc.model}.json")
-        say(f"fitted {d.mpc.model}: q = {s['q']}, p = {s['p']}, test NMAE {s['nmae']:.4f}, "
-            f"spectral radius {s['spectral_radius']:.4f}")
+    wanted = [(ModelKind.DELAY, d.mpc.model, True)] if "MPC" in d.controllers else []
     if "LQR" in d.controllers:
-        m, s = fit_logs([log], d.lqr.model, d.axis)
-        models[ModelKind.PHYSICAL], fits["physical"] = m, s
-        m.save(out_dir / f"model-{d.lqr.model}.json")
-        say(f"fitted {d.lqr.model}: m_Q = {s['vehicle_mass']:.3f} kg, m_p = {s['payload_mass']:.3f} kg, "
-            f"l = {s['cable_length']:.3f} m, test NMAE {s['nmae']:.4f}")
-        for key in ("mass_warning", "mode_warning"):
-            if key in s:
-                say(f"warning: {s[key]}")
+        wanted.append((ModelKind.PHYSICAL, d.lqr.model, False))
+    for i, axis in enumerate(identified_axes(plan)):
+        for kind, method, stabilise in wanted:
+            m, s = fit_logs([log], method, axis, stabilise=stabilise)
+            key = kind if i == 0 else axis_key(kind, axis)
+            models[key], fits[ModelKind(kind).value if i == 0 else key] = m, s
+            m.save(out_dir / (f"model-{method}.json" if i == 0 else f"model-{method}-{axis}.json"))
+            on = f" ({axis})" if len(identified_axes(plan)) > 1 else ""
+            if "stabilised" in s:
+                st = s["stabilised"]
+                say(f"the {method} model{on} was unstable (spectral radius {st['spectral_radius_before']:.4f}); "
+                    f"contracted onto the unit circle for the MPC: test NMAE {st['nmae_before']:.4f} -> "
+                    f"{st['nmae_after']:.4f}")
+            if kind is ModelKind.DELAY:
+                say(f"fitted {method}{on}: q = {s['q']}, p = {s['p']}, test NMAE {s['nmae']:.4f}, "
+                    f"spectral radius {s['spectral_radius']:.4f}")
+            else:
+                say(f"fitted {method}{on}: m_Q = {s['vehicle_mass']:.3f} kg, m_p = {s['payload_mass']:.3f} kg, "
+                    f"l = {s['cable_length']:.3f} m, test NMAE {s['nmae']:.4f}")
+                for w in ("mass_warning", "mode_warning"):
+                    if w in s:
+                        say(f"warning: {s[w]}")
     for s in fits.values():
         s.pop("search", None)
     return models, fits

@@ -19,6 +19,7 @@ from typing import Any
 import numpy as np
 
 from companion.control import defaults
+from companion.frames import heading_unit
 from tomlschema import SchemaError, build, check_number, convert, load_toml, spec
 
 
@@ -127,10 +128,16 @@ class MPCPlanSettings:
 class DampingPlan:
     controllers: tuple[str, ...] = CONTROLLERS
     axis: str = spec("N", choices=AXES)
+    direction_deg: float = 0.0  # the steps' heading from North toward East (deg): 0 for axis N, 90 for E
     steps: tuple[Step, ...] = ()
     settle_s: float = spec(5.0, ge=0.0, le=60.0)  # hover under the autopilot's PID before each controller's steps
     lqr: LQRSettings = field(default_factory=LQRSettings)
     mpc: MPCPlanSettings = field(default_factory=MPCPlanSettings)
+
+    @property
+    def unit(self) -> tuple[float, float]:
+        """(N, E) unit vector of the steps' direction."""
+        return heading_unit(self.direction_deg)
 
 
 @dataclass(frozen=True)
@@ -271,12 +278,20 @@ def _build_plan(data, default_name, source) -> FlightPlan:
 
 
 def _damping(d, safety: SafetyLimits) -> DampingPlan:
-    _only(_table(d, "damping"), {"controllers", "axis", "steps", "settle_s", "lqr", "mpc"}, "damping")
+    _only(_table(d, "damping"), {"controllers", "axis", "direction_deg", "steps", "settle_s", "lqr", "mpc"},
+          "damping")
     ctl = d.get("controllers", list(CONTROLLERS))
     if not isinstance(ctl, list) or not ctl or any(c not in CONTROLLERS for c in ctl) or len(set(ctl)) != len(ctl):
         raise SchemaError("damping.controllers", f"must be a list of distinct names from {', '.join(CONTROLLERS)}, "
                                                  f"got {ctl!r}")
     scalars = build(DampingPlan, {k: d[k] for k in ("axis", "settle_s", "lqr", "mpc") if k in d}, "damping")
+    if "direction_deg" in d:
+        if "axis" in d:
+            raise SchemaError("damping.direction_deg", "give either 'axis' or 'direction_deg', not both")
+        direction = check_number(d["direction_deg"], "damping.direction_deg", ge=-360.0, le=360.0)
+    else:
+        direction = 0.0 if scalars.axis == "N" else 90.0
+    c, s_ = heading_unit(direction)
     if "steps" not in d:
         raise SchemaError("damping", "needs 'steps': a list of [velocity_mps, dwell_s]")
     raw = d["steps"]
@@ -293,7 +308,7 @@ def _damping(d, safety: SafetyLimits) -> DampingPlan:
         if abs(v) > safety.max_horizontal_speed_mps:
             raise SchemaError(key, f"{abs(v):.2f} m/s is above safety.max_horizontal_speed_mps "
                                    f"= {safety.max_horizontal_speed_mps}")
-        steps.append(Step(v, 0.0, dwell) if scalars.axis == "N" else Step(0.0, v, dwell))
+        steps.append(Step(v * c, v * s_, dwell))
     reach = max_excursion(steps * len(ctl))  # the controllers fly the steps one after another
     if reach > safety.geofence_radius_m:
         raise SchemaError("damping.steps", f"the {len(ctl)} controllers' steps fly {reach:.1f} m from the start, "
@@ -302,7 +317,7 @@ def _damping(d, safety: SafetyLimits) -> DampingPlan:
     if scalars.mpc.Nc > scalars.mpc.Np:
         raise SchemaError("damping.mpc.Nc", f"the control horizon ({scalars.mpc.Nc}) cannot exceed the prediction "
                                             f"horizon ({scalars.mpc.Np})")
-    return dataclasses.replace(scalars, controllers=tuple(ctl), steps=tuple(steps))
+    return dataclasses.replace(scalars, controllers=tuple(ctl), steps=tuple(steps), direction_deg=direction)
 
 
 def _identification(d, safety: SafetyLimits) -> IdentificationPlan:

@@ -16,6 +16,7 @@ import pytest
 from companion.mission import MissionStatus, run_lockstep
 from companion.plans import plan_from_mapping
 from companion.report.html import write_report
+from companion.report.metrics import FIELDS
 from companion.report.run import load_run
 from sim.params import Scenario
 from sim.process import ROOT
@@ -137,7 +138,7 @@ def test_the_report_renders_in_headless_chromium(mission):
     assert len(images) == len(PNGS)
     assert all(complete and width > 0 for _, complete, width in images), images
     assert {"overview", "metrics-step-1", "metrics-step-2", "models", "provenance"} <= set(tables)
-    assert rows == 13  # every figure of merit of DESIGN.md section 8
+    assert rows == len(FIELDS)  # every figure of merit (DESIGN.md section 8, and the swing across the step)
     assert all(u.startswith(("file:", "data:")) for u in requests), requests  # no network at view time
     assert (ARTEFACTS / "report-page.png").stat().st_size > 50_000
 

@@ -36,47 +36,70 @@ def input_delay_steps(ts: float, median_rtt_s: float) -> int:
     return 2 + int(round(median_rtt_s / ts))
 
 
+def axis_key(kind: ModelKind | str, axis: str) -> str:
+    """The key under which a model of ``kind`` identified on ``axis`` is held beside the plain
+    ``kind`` key (the model of the first identified axis)."""
+    return f"{ModelKind(kind).value}/{axis}"
+
+
+def model_for(models: dict, kind: ModelKind, axis: str) -> tuple[LinearModel | None, bool]:
+    """(the model of ``kind`` for ``axis``, whether it was identified on that axis). Without a
+    model of its own an axis gets the first axis's (the vehicle is symmetric)."""
+    own = models.get(axis_key(kind, axis))
+    if own is not None:
+        return own, True
+    m = models.get(kind)
+    return m, m is not None and (m.axis or "N") == axis
+
+
 def build_controller(name: str, models: dict[str, LinearModel], plan: FlightPlan,
                      median_rtt_s: float = 0.0):
     """PID -> the autopilot's own velocity PID (velocity setpoints); LQR, MPC -> TwoAxis
     acceleration controllers.
 
-    ``models`` maps ModelKind.PHYSICAL and DELAY to fitted models. Both axes use the model of the
-    identified axis (the vehicle is symmetric); the other axis hovers at zero trims."""
+    ``models`` maps ModelKind.PHYSICAL and DELAY to fitted models, and :func:`axis_key` (kind,
+    axis) to a second axis's. An axis identified on its own flies its own model with its trims;
+    one that was not flies the other axis's model at zero trims."""
     d = plan.damping
     ts = plan.sample_time_s
     amax = plan.safety.max_acceleration_mps2
     if name == "PID":
         return AutopilotPID()
     if name == "LQR":
-        m = models.get(ModelKind.PHYSICAL)
-        if m is None:
+        if models.get(ModelKind.PHYSICAL) is None:
             raise ModelMissing("the LQR needs a white- or grey-box model (fit --method greybox)")
-        p = params_from_model(m)
-        if "lqr_design" in m.params:  # several swing modes: designed on the highest (ident.pipeline)
-            p = PendulumParams(**m.params["lqr_design"])
-        bias = float(m.y_trim[1])
         extra = input_delay_steps(ts, median_rtt_s) - 1  # beyond what a local link already has
-        return TwoAxis("LQR", AxisLQR(p, ts, d.lqr.Q, d.lqr.R, theta_trim=bias, delay_steps=extra),
-                       AxisLQR(p, ts, d.lqr.Q, d.lqr.R, delay_steps=extra), max_acc_mps2=amax)
+
+        def axis_lqr(axis: str) -> AxisLQR:
+            m, own = model_for(models, ModelKind.PHYSICAL, axis)
+            p = params_from_model(m)
+            if "lqr_design" in m.params:  # several swing modes: designed on the highest (ident.pipeline)
+                p = PendulumParams(**m.params["lqr_design"])
+            return AxisLQR(p, ts, d.lqr.Q, d.lqr.R, theta_trim=float(m.y_trim[1]) if own else 0.0,
+                           delay_steps=extra)
+
+        return TwoAxis("LQR", axis_lqr("N"), axis_lqr("E"), max_acc_mps2=amax)
     if name == "MPC":
-        m = models.get(ModelKind.DELAY)
-        if m is None:
+        if models.get(ModelKind.DELAY) is None:
             raise ModelMissing("the MPC needs a DMDc or HAVOK model (fit --method dmdc)")
-        rho = m.spectral_radius()
-        if rho > 1.0 + 1e-9:
-            raise ModelMissing(f"the MPC refuses the {m.method} model: it is unstable (spectral radius {rho:.4f}); "
-                               f"fit it with --stabilise (contracts its eigenvalues onto the unit circle, at an NMAE "
-                               f"cost that fit reports)")
-        if abs(m.ts - ts) > 1e-9:
-            raise ModelMissing(f"the model's Ts ({m.ts} s) differs from the plan's sample time ({ts} s)")
         s = d.mpc
         settings = MPCSettings(Np=s.Np, Nc=s.Nc, w_y=s.w_y, w_u=s.w_u, w_du=s.w_du, b_ud=s.b_ud,
                                a_max_mps2=amax if s.constrained else math.inf,
                                slew_mps3=s.slew_mps3 if s.constrained else math.inf,
                                input_delay_steps=input_delay_steps(ts, median_rtt_s))
-        return TwoAxis("MPC", AxisMPC(m, settings), AxisMPC(m, settings, u_trim=0.0, y_trim=np.zeros(2)),
-                       max_acc_mps2=amax)
+
+        def axis_mpc(axis: str) -> AxisMPC:
+            m, own = model_for(models, ModelKind.DELAY, axis)
+            rho = m.spectral_radius()
+            if rho > 1.0 + 1e-9:
+                raise ModelMissing(f"the MPC refuses the {m.method} model: it is unstable (spectral radius "
+                                   f"{rho:.4f}); fit it with --stabilise (contracts its eigenvalues onto the unit "
+                                   f"circle, at an NMAE cost that fit reports)")
+            if abs(m.ts - ts) > 1e-9:
+                raise ModelMissing(f"the model's Ts ({m.ts} s) differs from the plan's sample time ({ts} s)")
+            return AxisMPC(m, settings) if own else AxisMPC(m, settings, u_trim=0.0, y_trim=np.zeros(2))
+
+        return TwoAxis("MPC", axis_mpc("N"), axis_mpc("E"), max_acc_mps2=amax)
     raise ValueError(f"unknown controller {name!r}")
 
 

@@ -17,6 +17,8 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
+from companion.frames import along  # noqa: E402
+
 COLOURS = {"PID": "#7f7f7f", "LQR": "#1f77b4", "MPC": "#d62728"}
 EXTRA = ("#2ca02c", "#9467bd", "#8c564b", "#e377c2")
 
@@ -26,8 +28,8 @@ def colour(name: str, i: int = 0) -> str:
 
 
 def _windows(run):
-    i = 0 if run.axis == "N" else 1
-    return [w for w in (run.schedule.windows if run.schedule else ()) if w.v_to[i] != w.v_from[i]]
+    return [w for w in (run.schedule.windows if run.schedule else ())
+            if abs(along(*w.v_to, run.unit) - along(*w.v_from, run.unit)) > 1e-12]
 
 
 def _finished(fig, ax, xlabel: str, ylabel: str, title: str):
@@ -62,8 +64,7 @@ def step_responses(run):
         c0 = run.controllers[0]
         sel = (c0.t_rel >= t0 - 1.0) & (c0.t_rel < t1)
         av.plot(c0.t_rel[sel] - t0, c0.v_ref[sel], "k--", lw=0.9, label="reference")
-        vi = 0 if run.axis == "N" else 1
-        av.set_title(f"step {w.index}: {w.v_from[vi]:+g} -> {w.v_to[vi]:+g} m/s")
+        av.set_title(f"step {w.index}: {along(*w.v_from, run.unit):+g} -> {along(*w.v_to, run.unit):+g} m/s")
         av.set_ylabel(f"v_{run.axis} (m/s)")
         at.set_ylabel(f"theta_{run.axis} (deg)")
         at.set_xlabel("time from the step (s)")
@@ -107,7 +108,11 @@ def identification_fit(run, run_s: float = 20.0):
         return None
     fig, axes = plt.subplots(2, 1, figsize=(11, 5.6), sharex=True)
     drawn = False
-    for i, (kind, m) in enumerate(sorted(run.models.items(), key=lambda kv: str(kv[0]))):
+    from companion.ident.model import ModelKind
+
+    primary = [(k, m) for k, m in run.models.items() if isinstance(k, ModelKind)]  # the first identified axis
+    id_axis = primary[0][1].axis or "N" if primary else "N"
+    for i, (kind, m) in enumerate(sorted(primary, key=lambda kv: str(kv[0]))):
         try:
             data = prepare([run.identification], m.axis or "N")
         except IdentificationError:
@@ -132,8 +137,8 @@ def identification_fit(run, run_s: float = 20.0):
     if not drawn:
         plt.close(fig)
         return None
-    axes[0].set_ylabel(f"v_{run.axis} (m/s)")
-    axes[1].set_ylabel(f"theta_{run.axis} (deg)")
+    axes[0].set_ylabel(f"v_{id_axis} (m/s)")
+    axes[1].set_ylabel(f"theta_{id_axis} (deg)")
     axes[1].set_xlabel("time into the test data (s)")
     axes[0].set_title("identification: models against the held-out test data")
     for ax in axes:
@@ -152,10 +157,13 @@ def swing_spectrum(run):
     from companion.ident.whitebox import swing_spectrum as spectrum
     from companion.ident.whitebox import whitebox_params
 
+    from companion.ident.model import ModelKind
+
     if run.identification is None:
         return None
+    phys = run.models.get(ModelKind.PHYSICAL)
     try:
-        data = prepare([run.identification], run.axis)
+        data = prepare([run.identification], (phys.axis or "N") if phys is not None else "N")
     except IdentificationError:
         return None
     freqs, power = spectrum(data.train_full, data.ts)
@@ -169,9 +177,6 @@ def swing_spectrum(run):
                    label=f"FFT peak {f:.3f} Hz -> l = {params.cable_length_m:.2f} m (white box)")
     except IdentificationError:
         pass
-    from companion.ident.model import ModelKind
-
-    phys = run.models.get(ModelKind.PHYSICAL)
     if phys is not None:
         p = params_from_model(phys)
         ax.axvline(p.swing_frequency_hz, color="#1f77b4", ls=":", lw=1.2,

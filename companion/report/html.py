@@ -14,6 +14,7 @@ import json
 import math
 from pathlib import Path
 
+from companion.frames import along
 from companion.report import figures
 from companion.report.metrics import FIELDS, format_value
 from companion.report.run import RunRecord, load_run
@@ -95,9 +96,9 @@ def metrics_tables(run: RunRecord) -> list[str]:
         by = {c.name: next((s for s in c.steps if s["step"] == k), {}) for c in run.controllers}
         rows = [[label] + [format_value(by[n].get(key, math.nan), fmt) for n in names] for key, label, fmt in FIELDS]
         w = run.schedule.windows[k - 1]
-        i = 0 if run.axis == "N" else 1
         out.append(table_html(["figure of merit"] + names, rows, f"metrics-step-{k}",
-                              f"step {k}: {w.v_from[i]:+g} -> {w.v_to[i]:+g} m/s (axis {run.axis})"))
+                              f"step {k}: {along(*w.v_from, run.unit):+g} -> {along(*w.v_to, run.unit):+g} m/s "
+                              f"(along {run.axis})"))
     missing = [c.name for c in run.controllers if not c.steps]
     if missing:
         out.append(f"<p>No finished step for {', '.join(missing)} (the flight stopped before the end of a step).</p>")
@@ -110,8 +111,9 @@ def model_table(run: RunRecord) -> str:
 
     fits = run.summary.get("fits", {})
     rows = []
-    for kind, m in sorted(run.models.items(), key=lambda kv: str(kv[0])):
-        s = fits.get(kind.value, {})
+    for key, m in sorted(run.models.items(), key=lambda kv: str(kv[0])):
+        kind = m.kind
+        s = fits.get(key.value if isinstance(key, ModelKind) else key, {})
         v = m.validation or {}
         q = s.get("q", m.n_delays if kind is ModelKind.DELAY else "-")
         p = s.get("p", m.n_states if kind is ModelKind.DELAY else "-")
@@ -120,10 +122,10 @@ def model_table(run: RunRecord) -> str:
             pp = params_from_model(m)
             mp, l = f"{pp.payload_mass_kg:.3f}", f"{pp.cable_length_m:.3f}"
         nm = v.get("nmae", s.get("nmae"))
-        rows.append([m.method, kind.value, run.model_files.get(kind, ""), format_value(nm, "{:.4f}"), q, p, mp, l,
+        rows.append([m.method, kind.value, m.axis or "N", run.model_files.get(key, ""), format_value(nm, "{:.4f}"), q, p, mp, l,
                      format_value(v.get("spectral_radius", s.get("spectral_radius")), "{:.4f}"),
                      v.get("train_samples", "-"), v.get("test_samples", "-")])
-    return table_html(["method", "kind", "file", "test NMAE", "q", "p", "m_p (kg)", "l (m)", "spectral radius",
+    return table_html(["method", "kind", "axis", "file", "test NMAE", "q", "p", "m_p (kg)", "l (m)", "spectral radius",
                        "train samples", "test samples"], rows, "models", "identified models")
 
 

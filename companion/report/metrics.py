@@ -6,6 +6,8 @@ import math
 
 import numpy as np
 
+from companion.frames import along
+
 SWING_BAND_RAD = math.radians(1.0)
 
 
@@ -70,20 +72,27 @@ def step_metrics(t: np.ndarray, v: np.ndarray, theta: np.ndarray, a: np.ndarray,
 
 
 def schedule_metrics(t: np.ndarray, v: np.ndarray, theta: np.ndarray, a: np.ndarray, windows, lead_s: float,
-                     i_axis: int, swing_period_s: float | None = None,
-                     compute_s: np.ndarray | None = None, skip: set[int] | frozenset = frozenset()) -> list[dict]:
+                     unit: tuple[float, float], swing_period_s: float | None = None,
+                     compute_s: np.ndarray | None = None, skip: set[int] | frozenset = frozenset(),
+                     theta_cross: np.ndarray | None = None) -> list[dict]:
     """The figures of every step of a schedule that was flown to its end.
 
     ``t`` is seconds from the end of the schedule's lead (the first step's start), ``windows``
-    the schedule's :class:`companion.schedule.StepWindow` s (times from the schedule's start),
-    ``i_axis`` 0 for North, 1 for East; steps with no change on that axis are skipped. Each
-    step's figures carry its 1-based ``step`` index; steps in ``skip`` (paused) are left out."""
+    the schedule's :class:`companion.schedule.StepWindow` s (times from the schedule's start);
+    ``v``, ``theta`` and ``a`` are the components along the steps' direction ``unit`` (N, E),
+    ``theta_cross`` the swing across it (rad, 90 deg to the right), if given. Steps with no
+    change along ``unit`` are skipped. Each step's figures carry its 1-based ``step`` index;
+    steps in ``skip`` (paused) are left out."""
     out = []
     for w in windows:
-        if w.index in skip or w.v_to[i_axis] == w.v_from[i_axis] or not len(t) or t[-1] < w.t1_s - lead_s - 0.1:
+        v0, v1 = along(*w.v_from, unit), along(*w.v_to, unit)
+        if w.index in skip or abs(v1 - v0) < 1e-12 or not len(t) or t[-1] < w.t1_s - lead_s - 0.1:
             continue
-        m = step_metrics(t, v, theta, a, w.t0_s - lead_s, w.v_from[i_axis], w.v_to[i_axis], w.t1_s - lead_s,
-                         swing_period_s, compute_s)
+        m = step_metrics(t, v, theta, a, w.t0_s - lead_s, v0, v1, w.t1_s - lead_s, swing_period_s, compute_s)
+        if theta_cross is not None:
+            sel = (t >= w.t0_s - lead_s) & (t < w.t1_s - lead_s)
+            m["cross_peak_theta_deg"] = float(math.degrees(np.nanmax(np.abs(theta_cross[sel])))) if sel.any() \
+                else math.nan
         out.append({"step": w.index, **m})
     return out
 
@@ -91,7 +100,8 @@ def schedule_metrics(t: np.ndarray, v: np.ndarray, theta: np.ndarray, a: np.ndar
 # (key, label, format) of every figure of merit, in the order the tables show them
 FIELDS = [("rise_time_s", "velocity rise 10-90 % (s)", "{:.2f}"), ("overshoot", "overshoot (%)", "{:.1%}"),
           ("settling_s", "2 % settling (s)", "{:.1f}"), ("steady_state_error", "steady-state error (m/s)", "{:.3f}"),
-          ("peak_theta_deg", "peak |theta| (deg)", "{:.1f}"), ("swing_settling_s", "swing < 1 deg after (s)", "{:.1f}"),
+          ("peak_theta_deg", "peak |theta| (deg)", "{:.1f}"),
+          ("cross_peak_theta_deg", "peak |theta| across (deg)", "{:.1f}"), ("swing_settling_s", "swing < 1 deg after (s)", "{:.1f}"),
           ("swing_periods", "  in swing periods", "{:.1f}"), ("residual_swing_rms_deg", "residual swing RMS (deg)", "{:.2f}"),
           ("acc_rms_mps2", "a_sp RMS (m/s^2)", "{:.2f}"), ("acc_peak_mps2", "a_sp peak (m/s^2)", "{:.2f}"),
           ("acc_slew_peak_mps3", "a_sp slew peak (m/s^3)", "{:.1f}"), ("compute_median_us", "compute median (us)", "{:.0f}"),

@@ -15,6 +15,7 @@ from pathlib import Path
 
 import numpy as np
 
+from companion.frames import along, heading_label, heading_unit
 from companion.logs import FlightLog, LogFormatError, read_swingdamp_csv
 from companion.plans import Step
 from companion.report.metrics import schedule_metrics
@@ -36,8 +37,8 @@ class ControllerRecord:
     name: str
     log: FlightLog
     t_rel: np.ndarray  # s from the first step's start (negative while settling)
-    v: np.ndarray  # m/s on the damping axis
-    theta: np.ndarray  # rad on the damping axis
+    v: np.ndarray  # m/s along the damping steps' direction
+    theta: np.ndarray  # rad along the damping steps' direction
     a: np.ndarray  # m/s^2: the controller's acceleration setpoint, or the autopilot's (PID)
     v_ref: np.ndarray  # m/s, the step schedule's reference
     compute_s: np.ndarray | None  # wall seconds per tick (acceleration controllers)
@@ -55,13 +56,14 @@ class RunRecord:
     path: Path
     summary: dict = field(default_factory=dict)  # summary.json, {} when the run left none
     identification: FlightLog | None = None
-    models: dict = field(default_factory=dict)  # ModelKind -> LinearModel
-    model_files: dict = field(default_factory=dict)  # ModelKind -> file name
+    models: dict = field(default_factory=dict)  # ModelKind (or factory.axis_key for a second axis) -> LinearModel
+    model_files: dict = field(default_factory=dict)  # the same keys -> file name
     controllers: list[ControllerRecord] = field(default_factory=list)
     plan: dict | None = None  # FlightPlan.as_dict() from the logs' sidecars
     meta: dict = field(default_factory=dict)  # the first log's sidecar
     schedule: StepSchedule | None = None
-    axis: str = "N"
+    axis: str = "N"  # the damping steps' direction as labels show it: N, E or a heading
+    unit: tuple[float, float] = (1.0, 0.0)  # the damping steps' direction (N, E)
     swing_period_s: float | None = None
 
     @property
@@ -73,7 +75,7 @@ class RunRecord:
 
 def load_run(path: str | Path) -> RunRecord:
     """Read a run folder (a demo, fly or campaign point's ``--out``); RunFolderError if it is none."""
-    from companion.control.factory import swing_period_of
+    from companion.control.factory import axis_key, swing_period_of
     from companion.ident.model import LinearModel, ModelFileError
 
     path = Path(path)
@@ -93,8 +95,9 @@ def load_run(path: str | Path) -> RunRecord:
             m = LinearModel.load(f)
         except ModelFileError:
             continue
-        run.models[m.kind] = m
-        run.model_files[m.kind] = f.name
+        key = axis_key(m.kind, m.axis) if f.stem.endswith(("-N", "-E")) else m.kind
+        run.models[key] = m
+        run.model_files[key] = f.name
     run.swing_period_s = swing_period_of(run.models) if run.models else None
     logs = {p.stem[len("damping-"):]: p for p in path.glob("damping-*.csv") if not p.stem.endswith("-compute")}
     order = sorted(logs, key=lambda n: (CONTROLLER_ORDER.index(n) if n in CONTROLLER_ORDER else 99, n))
@@ -121,18 +124,21 @@ def _controller(run: RunRecord, name: str, log: FlightLog) -> ControllerRecord:
     plan = log.meta.get("plan") or {}
     run.plan = run.plan or plan
     d = plan.get("damping") or {}
-    run.axis = d.get("axis", "N")
-    i = 0 if run.axis == "N" else 1
+    direction = float(d.get("direction_deg", 0.0 if d.get("axis", "N") == "N" else 90.0))
+    run.axis, run.unit = heading_label(direction), heading_unit(direction)
+    u = run.unit
     schedule = StepSchedule([Step(**s) for s in d.get("steps", [])], lead_s=float(d.get("settle_s", 0.0)))
     run.schedule = run.schedule or schedule
-    ax = run.axis.lower()
     t = log["t"]
     paused = np.array([str(x) == paused_stage(name) for x in log["stage"]], dtype=bool)
     clock = ScheduleClock()  # the stage's own schedule time: it stood still while paused
     t_rel = np.array([clock.elapsed(x, p) for x, p in zip(t, paused)]) - schedule.lead_s
-    sp_a = log[f"sp_a_{ax}"]
+    sp_a = along(log["sp_a_n"], log["sp_a_e"], u)
     flies_acc = bool(np.isfinite(sp_a).any())
-    a = np.where(np.isfinite(sp_a), sp_a, log[f"a_{ax}_sp"])
+    a = np.where(np.isfinite(sp_a), sp_a, along(log["a_n_sp"], log["a_e_sp"], u))
+    v = along(log["v_n"], log["v_e"], u)
+    theta = along(log["theta_n"], log["theta_e"], u)
+    theta_cross = along(log["theta_n"], log["theta_e"], (-u[1], u[0]))
     compute = None
     if flies_acc:
         compute = np.full(len(t), np.nan)
@@ -141,11 +147,11 @@ def _controller(run: RunRecord, name: str, log: FlightLog) -> ControllerRecord:
             c = np.loadtxt(cpath, delimiter=",", skiprows=1, ndmin=2)
             n = min(len(c), len(t))
             compute[:n] = c[:n, 1]
-    v_ref = np.array([0.0 if p else schedule.at(x + schedule.lead_s)[1][i] for x, p in zip(t_rel, paused)])
+    v_ref = np.array([0.0 if p else along(*schedule.at(x + schedule.lead_s)[1], u) for x, p in zip(t_rel, paused)])
     keep = ~paused
     skip = {int(k) for k in log["step"][paused]}
-    steps = schedule_metrics(t_rel[keep], log[f"v_{ax}"][keep], log[f"theta_{ax}"][keep], a[keep], schedule.windows,
-                             schedule.lead_s, i, run.swing_period_s, None if compute is None else compute[keep],
-                             skip=skip)
-    return ControllerRecord(name, log, t_rel, log[f"v_{ax}"], log[f"theta_{ax}"], a, v_ref, compute, steps,
+    steps = schedule_metrics(t_rel[keep], v[keep], theta[keep], a[keep], schedule.windows, schedule.lead_s, u,
+                             run.swing_period_s, None if compute is None else compute[keep], skip=skip,
+                             theta_cross=theta_cross[keep])
+    return ControllerRecord(name, log, t_rel, v, theta, a, v_ref, compute, steps,
                             str(log.meta.get("status", "")), sorted(skip))

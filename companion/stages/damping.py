@@ -16,6 +16,7 @@ from typing import Callable
 import numpy as np
 
 from companion.control.base import Controller, Measurement, SetpointKind
+from companion.frames import along
 from companion.logs import FlightLogWriter
 from companion.plans import FlightPlan
 from companion.px4 import Setpoint
@@ -67,7 +68,7 @@ async def fly_damping(vehicle: Vehicle, plan: FlightPlan, controllers: list[Cont
     landing."""
     d = plan.damping
     abort = abort or asyncio.Event()
-    i_ax = 0 if d.axis == "N" else 1
+    unit = d.unit
     schedule = damping_schedule(plan)
     failure = None
     report("arming for the damping flights")
@@ -80,7 +81,7 @@ async def fly_damping(vehicle: Vehicle, plan: FlightPlan, controllers: list[Cont
     try:
         async with vehicle.offboard.session(Setpoint.velocity_ne(0.0, 0.0, p_d, yaw)):
             for ctl in controllers:
-                failure = await _fly_one(vehicle, ctl, schedule, i_ax, p_d, yaw, monitor, plan.safety, abort,
+                failure = await _fly_one(vehicle, ctl, schedule, unit, p_d, yaw, monitor, plan.safety, abort,
                                          out_dir, meta, runs, progress, report, swing_period_s, pause)
                 if failure is not None:
                     break
@@ -91,7 +92,7 @@ async def fly_damping(vehicle: Vehicle, plan: FlightPlan, controllers: list[Cont
         raise failure
 
 
-async def _fly_one(vehicle, ctl: Controller, schedule: StepSchedule, i_ax: int, p_d: float, yaw: float,
+async def _fly_one(vehicle, ctl: Controller, schedule: StepSchedule, unit: tuple[float, float], p_d: float, yaw: float,
                    monitor: SafetyMonitor, safety, abort, out_dir, meta, runs, progress, report, swing_period_s,
                    pause=None):
     name = ctl.name
@@ -102,7 +103,8 @@ async def _fly_one(vehicle, ctl: Controller, schedule: StepSchedule, i_ax: int, 
     run = ControllerRun(name, str(writer.path))
     runs.append(run)
     report(f"{name}: settling for {schedule.lead_s:g} s, then {len(schedule)} steps")
-    rows = {k: [] for k in ("t", "v", "theta", "a", "compute_s")}  # the ticks of the steps' figures
+    # the ticks of the steps' figures: components along the steps' direction ``unit`` (and the swing across it)
+    rows = {k: [] for k in ("t", "v", "theta", "theta_cross", "a", "compute_s")}
     ticks = {"t": [], "compute_s": []}  # every logged tick: the compute log, row for row with the flight log
     clock = ScheduleClock()
     paused_steps: set[int] = set()
@@ -120,7 +122,7 @@ async def _fly_one(vehicle, ctl: Controller, schedule: StepSchedule, i_ax: int, 
                 ref = (0.0, 0.0)
             compute, state = math.nan, {}
             if s.filled:  # a missed tick: recorded from the autopilot's samples, the setpoint in force
-                a_axis = s.acc_sp_ned[i_ax] if sp.type_mask == hold.type_mask else sp.acc[i_ax]
+                a_ne = s.acc_sp_ned[:2] if sp.type_mask == hold.type_mask else sp.acc[:2]
                 run.filled += 1
                 if k and all(math.isfinite(a) for a in s.payload_angles):
                     ctl.observe(_measurement(s), ref)  # its estimator keeps time
@@ -130,7 +132,7 @@ async def _fly_one(vehicle, ctl: Controller, schedule: StepSchedule, i_ax: int, 
                     break
                 if k == 0:  # settling: the autopilot's PID holds the hover
                     sp = hold
-                    a_axis = s.acc_sp_ned[i_ax]
+                    a_ne = s.acc_sp_ned[:2]
                 else:
                     failure = _stale(ctl, s, safety.max_measurement_age_s)
                     out = ctl.step(_measurement(s), ref) if failure is None else (math.nan, math.nan)
@@ -152,10 +154,10 @@ async def _fly_one(vehicle, ctl: Controller, schedule: StepSchedule, i_ax: int, 
                         break
                     if ctl.kind is SetpointKind.VELOCITY:
                         sp = Setpoint.velocity_ne(out[0], out[1], p_d, yaw)
-                        a_axis = s.acc_sp_ned[i_ax]
+                        a_ne = s.acc_sp_ned[:2]
                     else:
                         sp = Setpoint.acceleration_ne(out[0], out[1], p_d, yaw)
-                        a_axis = out[i_ax]
+                        a_ne = out
                 vehicle.offboard.send_setpoint(sp)
             writer.append(log_row(s, sp, paused_stage(name) if paused else f"damping-{name}", k, **state))
             progress(progress_of(f"damping {name}" + (" (paused)" if paused else ""), s,
@@ -165,9 +167,10 @@ async def _fly_one(vehicle, ctl: Controller, schedule: StepSchedule, i_ax: int, 
             if paused:  # the schedule stands still: these ticks belong to no step
                 continue
             rows["t"].append(el - schedule.lead_s)
-            rows["v"].append(s.velocity_ned[i_ax])
-            rows["theta"].append(s.payload_angles[i_ax])
-            rows["a"].append(a_axis)
+            rows["v"].append(along(*s.velocity_ned[:2], unit))
+            rows["theta"].append(along(*s.payload_angles, unit))
+            rows["theta_cross"].append(along(*s.payload_angles, (-unit[1], unit[0])))
+            rows["a"].append(along(*a_ne, unit))
             rows["compute_s"].append(compute)
             if el >= schedule.total_s:
                 run.completed = True
@@ -181,8 +184,8 @@ async def _fly_one(vehicle, ctl: Controller, schedule: StepSchedule, i_ax: int, 
                                                np.asarray(ticks["compute_s"], dtype=float))
         has_compute = ctl.kind is SetpointKind.ACCELERATION
         run.steps = schedule_metrics(arr["t"], arr["v"], arr["theta"], arr["a"], schedule.windows, schedule.lead_s,
-                                     i_ax, swing_period_s, arr["compute_s"] if has_compute else None,
-                                     skip=paused_steps)
+                                     unit, swing_period_s, arr["compute_s"] if has_compute else None,
+                                     skip=paused_steps, theta_cross=arr["theta_cross"])
     return failure
 
 
