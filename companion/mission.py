@@ -18,7 +18,7 @@ from pathlib import Path
 from typing import Callable
 
 from companion.plans import FlightPlan, not_flyable
-from companion.stages.common import Progress, SafetyAbort, UserAbort
+from companion.stages.common import ControllerFailure, Progress, SafetyAbort, UserAbort
 from companion.stages.damping import ControllerRun, fly_damping
 from companion.stages.identification import IdentificationResult, fly_identification
 from companion.report.run import SUMMARY
@@ -54,6 +54,7 @@ class MissionResult:
     report: str | None = None  # report.html, written at the end
     scenario: dict | None = None  # the plant's scenario, when the run flew the built-in plant
     mqtt: object | None = None  # the MQTT bridge's counters, when the run published over MQTT
+    reidentifications: list[dict] = field(default_factory=list)  # payload changes seen in flight and their re-fits
 
     @property
     def status_text(self) -> str:
@@ -79,9 +80,12 @@ class MissionResult:
             out.update(steps=i.steps, planned_s=i.planned_s, flown_s=i.flown_s, peak_swing_deg=i.peak_swing_deg)
         if self.fits:
             out["fits"] = self.fits
+        if self.reidentifications:
+            out["reidentifications"] = self.reidentifications
         if self.damping:
             out["damping"] = {r.name: {"log": r.log, "rows": r.rows, "steps": r.steps, "completed": r.completed,
-                                       "settled": r.settled, "handed_back": r.handed_back, "filled": r.filled}
+                                       "settled": r.settled, "handed_back": r.handed_back, "filled": r.filled,
+                                       "payload_change": r.payload_change}
                               for r in self.damping}
             out["controllers"] = self.controllers
         return out
@@ -96,7 +100,9 @@ def identified_axes(plan: FlightPlan) -> tuple[str, ...]:
 def fit_for_damping(plan: FlightPlan, id_log_path: Path, out_dir: Path, say) -> tuple[dict, dict]:
     """Fit the models the plan's controllers need from the identification log, on every axis it
     excited; returns (models, fit summaries), both keyed by kind for the first axis and by
-    :func:`companion.control.factory.axis_key` for a second."""
+    :func:`companion.control.factory.axis_key` for a second. A re-identification segment is
+    fitted the same way: (q, p) searched again, on its own validation part (a minute of data
+    wants a smaller rank than the first flight's three)."""
     from companion.control.factory import axis_key
     from companion.ident.model import ModelKind
     from companion.ident.pipeline import fit_logs
@@ -106,8 +112,9 @@ def fit_for_damping(plan: FlightPlan, id_log_path: Path, out_dir: Path, say) -> 
     d = plan.damping
     models, fits = {}, {}
     wanted = [(ModelKind.DELAY, d.mpc.model, True)] if "MPC" in d.controllers else []
-    if "LQR" in d.controllers:
+    if {"LQR", "PID+ZV", "PID+ZVD"} & set(d.controllers):
         wanted.append((ModelKind.PHYSICAL, d.lqr.model, False))
+    out_dir.mkdir(parents=True, exist_ok=True)
     for i, axis in enumerate(identified_axes(plan)):
         for kind, method, stabilise in wanted:
             m, s = fit_logs([log], method, axis, stabilise=stabilise)
@@ -132,6 +139,16 @@ def fit_for_damping(plan: FlightPlan, id_log_path: Path, out_dir: Path, say) -> 
     for s in fits.values():
         s.pop("search", None)
     return models, fits
+
+
+def reidentification_summary(change, n: int, log_path: Path, fits: dict) -> dict:
+    """What a re-identification saw and fitted, for the summary."""
+    out = {"n": n, "t_s": change.t_s, "mass_ratio": change.ratio, "reason": change.describe(),
+           "log": str(log_path), "fits": fits}
+    phys = fits.get("physical")
+    if phys is not None:
+        out.update(payload_mass=phys["payload_mass"], cable_length=phys["cable_length"])
+    return out
 
 
 async def run_mission(vehicle, plan: FlightPlan, out_dir: Path, *, models: dict | None = None,
@@ -215,9 +232,36 @@ async def run_mission(vehicle, plan: FlightPlan, out_dir: Path, *, models: dict 
                         say(f"{name}: {gain}, designed for {dsg['designed_for_s'] * 1e3:.0f} ms of loop delay, "
                             f"tolerates {dsg['tolerates_s'] * 1e3:.0f} ms on its model")
                     stage("damping")
+
+                    async def refit(log_path: Path, change, n: int, names: list[str]):
+                        nonlocal models
+                        stage(f"re-fitting {n}")
+                        say(f"re-fitting the models from {log_path.name}")
+                        try:
+                            models, fits = await loop.run_in_executor(None, fit_for_damping, plan, log_path,
+                                                                      out_dir / f"refit-{n}", say)
+                            ctls = [build_controller(name, models, plan, rtt) for name in names]
+                        except (IdentificationError, ModelMissing) as exc:
+                            raise ControllerFailure(f"re-identification {n} failed: {exc}") from None
+                        suffix = "-refit" if n == 1 else f"-refit{n}"
+                        for c in ctls:
+                            c.name = c.name.split("-refit")[0] + suffix
+                        result.reidentifications.append(reidentification_summary(change, n, log_path, fits))
+                        write_summary(result)
+                        stage("damping")
+                        return ctls, swing_period_of(models)
+
+                    reference = None
+                    if result.log is not None:
+                        from companion.ident.online import hover_thrust_of
+                        from companion.logs import read_log
+                        reference = hover_thrust_of(read_log(result.log))
                     await fly_damping(vehicle, plan, controllers, out_dir, meta, result.damping, progress=progress,
-                                      report=say, abort=abort, swing_period_s=swing_period_of(models), pause=pause)
-                    undamped = [r for r in result.damping if r.name != "PID" and not r.settled]
+                                      report=say, abort=abort, swing_period_s=swing_period_of(models), pause=pause,
+                                      refit=refit if plan.damping.reidentify and needs_models else None,
+                                      payload_reference=reference)
+                    undamped = [r for r in result.damping if not r.name.startswith("PID") and not r.settled
+                                and not r.payload_change]
                     if undamped:
                         result.status = MissionStatus.DEGRADED
                         result.reason = "; ".join(r.handed_back or f"{r.name} did not settle the swing within its steps"

@@ -101,7 +101,8 @@ class IdentificationPlan:
     generated: GeneratedSteps | None = None  # the generator settings the steps came from, if any
 
 
-CONTROLLERS = ("PID", "LQR", "MPC")
+CONTROLLERS = ("PID", "PID+ZV", "PID+ZVD", "LQR", "MPC")  # PID+ZV/ZVD: the PID on a shaped reference
+DEFAULT_CONTROLLERS = ("PID", "LQR", "MPC")
 
 
 @dataclass(frozen=True)
@@ -126,11 +127,13 @@ class MPCPlanSettings:
 
 @dataclass(frozen=True)
 class DampingPlan:
-    controllers: tuple[str, ...] = CONTROLLERS
+    controllers: tuple[str, ...] = DEFAULT_CONTROLLERS
     axis: str = spec("N", choices=AXES)
     direction_deg: float = 0.0  # the steps' heading from North toward East (deg): 0 for axis N, 90 for E
     steps: tuple[Step, ...] = ()
     settle_s: float = spec(5.0, ge=0.0, le=60.0)  # hover under the autopilot's PID before each controller's steps
+    reidentify: bool = True  # a payload change seen in flight: re-identify and re-design, without landing
+    shaper_frequency_scale: float = spec(1.0, gt=0.0)  # PID+ZV/ZVD tuned to this times the identified frequency
     lqr: LQRSettings = field(default_factory=LQRSettings)
     mpc: MPCPlanSettings = field(default_factory=MPCPlanSettings)
 
@@ -187,7 +190,7 @@ def not_flyable(plan: FlightPlan) -> str | None:
     """Why ``plan`` cannot fly as it is configured (checked before anything flies), or None."""
     if plan.identification is None and plan.damping is None:
         return "the plan has neither [identification] nor [damping]; nothing to fly"
-    needs_angles = [c for c in (plan.damping.controllers if plan.damping else ()) if c != "PID"]
+    needs_angles = [c for c in (plan.damping.controllers if plan.damping else ()) if not c.startswith("PID")]
     if needs_angles and plan.payload_vector is None:
         return (f"{' and '.join(needs_angles)} damping needs the payload's swing angles, but "
                 f"flight.payload_angles is 'none' (no payload sensor): fly the PID only, or give the angles' "
@@ -278,13 +281,14 @@ def _build_plan(data, default_name, source) -> FlightPlan:
 
 
 def _damping(d, safety: SafetyLimits) -> DampingPlan:
-    _only(_table(d, "damping"), {"controllers", "axis", "direction_deg", "steps", "settle_s", "lqr", "mpc"},
-          "damping")
-    ctl = d.get("controllers", list(CONTROLLERS))
+    _only(_table(d, "damping"), {"controllers", "axis", "direction_deg", "steps", "settle_s", "reidentify",
+                                 "shaper_frequency_scale", "lqr", "mpc"}, "damping")
+    ctl = d.get("controllers", list(DEFAULT_CONTROLLERS))
     if not isinstance(ctl, list) or not ctl or any(c not in CONTROLLERS for c in ctl) or len(set(ctl)) != len(ctl):
         raise SchemaError("damping.controllers", f"must be a list of distinct names from {', '.join(CONTROLLERS)}, "
                                                  f"got {ctl!r}")
-    scalars = build(DampingPlan, {k: d[k] for k in ("axis", "settle_s", "lqr", "mpc") if k in d}, "damping")
+    scalars = build(DampingPlan, {k: d[k] for k in ("axis", "settle_s", "reidentify", "shaper_frequency_scale",
+                                                     "lqr", "mpc") if k in d}, "damping")
     if "direction_deg" in d:
         if "axis" in d:
             raise SchemaError("damping.direction_deg", "give either 'axis' or 'direction_deg', not both")

@@ -38,6 +38,14 @@ class VehicleParams:
 
 
 @dataclass(frozen=True)
+class MassStep:
+    """At vehicle time t_s the (first) payload mass becomes mass_kg: a pick-up or a partial drop."""
+
+    t_s: float = spec(ge=0.0)
+    mass_kg: float = spec(gt=0.0)
+
+
+@dataclass(frozen=True)
 class PayloadParams:
     """Suspended payload. For DOUBLE, link 1 (mass_kg, cable_length_m) hangs from the vehicle
     and link 2 (mass2_kg, length2_m) hangs from the first mass."""
@@ -50,6 +58,7 @@ class PayloadParams:
     mass2_kg: float = spec(0.1, gt=0.0)
     length2_m: float = spec(0.6, gt=0.0)
     damping2_nms: float = spec(0.001, ge=0.0)
+    mass_steps: tuple[MassStep, ...] = ()  # [[payload.mass_steps]]: the mass changes mid-flight
 
     @property
     def total_mass_kg(self) -> float:

@@ -98,6 +98,7 @@ class Plant:
         self._dt_phys = 1.0 / scenario.physics_rate_hz
         self.tick = 0
         self._has_payload = scenario.payload.kind != PayloadKind.NONE
+        self._mass_steps = sorted(scenario.payload.mass_steps, key=lambda m: m.t_s) if self._has_payload else []
         self.estimate = self._sample_estimate()
         self._gyro = self.estimate.rates
 
@@ -125,6 +126,8 @@ class Plant:
         if k % ATTITUDE_DIV == 0:
             self.estimate = self._sample_estimate()
         if k % POSITION_DIV == 0:
+            while self._mass_steps and t >= self._mass_steps[0].t_s:  # the scenario's pick-ups and drops
+                self.change_payload_mass(self._mass_steps.pop(0).mass_kg)
             self._wind_v = self._wind.update(t, POSITION_DIV * TICK_US * 1e-6)
             ap.position_tick(t, self.estimate, POSITION_DIV * TICK_US * 1e-6)
             ap.check_auto_disarm(t)

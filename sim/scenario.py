@@ -1,7 +1,7 @@
 """Scenario files: TOML with defaults for everything, validated before anything starts.
 
 Sections mirror the dataclasses of :mod:`sim.params` (``[vehicle]``, ``[payload]``, ``[wind]``
-with ``[[wind.steps]]``, ``[noise]``, ``[initial]``, ``[home]``, ``[px4]``) plus top-level
+with ``[[wind.steps]]`` and ``[payload]`` with ``[[payload.mass_steps]]``, ``[noise]``, ``[initial]``, ``[home]``, ``[px4]``) plus top-level
 ``name``, ``seed`` and ``physics_rate_hz``. The dataclasses are the schema (the shared loader
 :mod:`tomlschema`); any bad entry raises :class:`ScenarioError` naming the dotted key (and, from
 a file, its line), e.g. ``bad.toml:3: payload.mass_kg: must be > 0, got -0.2``.
@@ -71,7 +71,8 @@ def _px4_overrides(table: Any) -> tuple[tuple[str, float], ...]:
 
 
 def _check_consistency(s: Scenario) -> None:
-    total = s.vehicle.mass_kg + s.payload.total_mass_kg
+    heaviest = max([s.payload.mass_kg] + [m.mass_kg for m in s.payload.mass_steps])
+    total = s.vehicle.mass_kg + s.payload.total_mass_kg - s.payload.mass_kg + heaviest
     hover = total * 9.80665 / (4 * s.vehicle.max_thrust_per_motor_n)
     if hover > 0.8:
         raise SchemaError("payload.mass_kg", f"vehicle cannot hover with {total:.3f} kg "

@@ -10,6 +10,7 @@ import numpy as np
 from companion.control.base import TwoAxis
 from companion.control.lqr import AxisLQR
 from companion.control.pid import AutopilotPID
+from companion.control.shaping import ShapedPID
 from companion.control.mpc import AxisMPC, MPCSettings
 from companion.ident.model import LinearModel, ModelKind
 from companion.ident.physical import PendulumParams, params_from_model
@@ -34,6 +35,23 @@ def input_delay_steps(ts: float, median_rtt_s: float) -> int:
     if not math.isfinite(median_rtt_s) or median_rtt_s < LOCAL_RTT_S:
         return 1
     return 2 + int(round(median_rtt_s / ts))
+
+
+SHAPED = {"PID+ZV": "ZV", "PID+ZVD": "ZVD"}  # the input-shaping baselines and their shapers
+
+
+def shaper_mode(m: LinearModel, frequency_scale: float = 1.0) -> tuple[float, float]:
+    """(damped frequency in Hz, damping ratio) a shaper is tuned to: the identified pendulum's
+    swing under PX4's default velocity PID (which flies the damping flights' velocity
+    setpoints), its frequency times ``frequency_scale`` (a deliberate error, for robustness runs)."""
+    from companion.ident.pipeline import PX4_DEFAULT_VELOCITY_GAINS as G
+    from companion.ident.whitebox import closed_loop_swing_mode
+
+    p = params_from_model(m)
+    gains = (G["MPC_XY_VEL_P_ACC"], G["MPC_XY_VEL_I_ACC"], G["MPC_XY_VEL_D_ACC"])
+    f_d, zeta = closed_loop_swing_mode(p.cable_length_m, p.vehicle_mass_kg, p.payload_mass_kg, gains,
+                                       c_air=p.c_air, c_theta=p.c_theta)
+    return f_d * frequency_scale, zeta
 
 
 def axis_key(kind: ModelKind | str, axis: str) -> str:
@@ -65,6 +83,12 @@ def build_controller(name: str, models: dict[str, LinearModel], plan: FlightPlan
     amax = plan.safety.max_acceleration_mps2
     if name == "PID":
         return AutopilotPID()
+    if name in SHAPED:
+        m = models.get(ModelKind.PHYSICAL)
+        if m is None:
+            raise ModelMissing(f"{name} needs a white- or grey-box model for the swing's frequency")
+        f_d, zeta = shaper_mode(m, d.shaper_frequency_scale)
+        return ShapedPID(SHAPED[name], f_d, zeta)
     if name == "LQR":
         if models.get(ModelKind.PHYSICAL) is None:
             raise ModelMissing("the LQR needs a white- or grey-box model (fit --method greybox)")
@@ -112,6 +136,10 @@ def design_report(controllers: list, models: dict[str, LinearModel], plan: Fligh
     ts = plan.sample_time_s
     out = {}
     for ctl in controllers:
+        if isinstance(ctl, ShapedPID):
+            out[ctl.name] = {"shaper": ctl.shaper, "f_d_hz": ctl.f_d_hz, "zeta": ctl.zeta,
+                             "impulses": list(zip(ctl.amplitudes, ctl.times))}
+            continue
         axis = getattr(ctl, "north", None)
         if isinstance(axis, AxisLQR):
             p = axis.params

@@ -78,6 +78,7 @@ def fit_logs(logs: list[FlightLog], method: str = "dmdc", axis: str = "N", q: in
                                  "seconds": result.seconds, "validation_nmae": result.validation_nmae}
         est = (DMDc if method == "dmdc" else HAVOK)(q, p).fit(data.train_full)
         model = est.to_model(data.ts, **common)
+        model.params["svd_rank"] = int(p)  # p: a re-fit at the same (q, p) needs it (n_states is q x outputs)
         summary.update(q=q, p=p)
     else:
         gains = velocity_gains_of(logs[0])

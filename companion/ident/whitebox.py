@@ -145,6 +145,13 @@ def closed_loop_swing_frequency(l: float, mq: float, mp: float, gains: tuple[flo
     """Damped frequency (Hz) of the pendulum mode when PX4's velocity PID (P, I, D; D on the
     measured acceleration) flies the planar model at a constant velocity setpoint, the thrust
     vector following the acceleration setpoint with a first-order lag (the attitude loop)."""
+    return closed_loop_swing_mode(l, mq, mp, gains, c_air, c_theta, lag_s)[0]
+
+
+def closed_loop_swing_mode(l: float, mq: float, mp: float, gains: tuple[float, float, float],
+                           c_air: float = 0.0, c_theta: float = 0.0, lag_s: float = 0.09) -> tuple[float, float]:
+    """(damped frequency in Hz, damping ratio) of the pendulum mode under PX4's velocity PID,
+    as in :func:`closed_loop_swing_frequency`."""
     P, I, D = gains
     r = mp / mq
     Ac, _ = continuous_matrices(PendulumParams(mq, mp, l, c_theta, c_air))
@@ -164,7 +171,8 @@ def closed_loop_swing_frequency(l: float, mq: float, mp: float, gains: tuple[flo
     A[4] = a_sp / lag_s
     A[4, 4] -= 1.0 / lag_s
     lam = np.linalg.eigvals(A)
-    return float(np.max(np.abs(lam.imag)) / (2 * math.pi))
+    mode = lam[np.argmax(np.abs(lam.imag))]
+    return float(abs(mode.imag) / (2 * math.pi)), float(-mode.real / abs(mode))
 
 
 def length_from_closed_loop_frequency(f_hz: float, mq: float, mp: float, gains: tuple[float, float, float],

@@ -116,7 +116,7 @@ def model_table(run: RunRecord) -> str:
         s = fits.get(key.value if isinstance(key, ModelKind) else key, {})
         v = m.validation or {}
         q = s.get("q", m.n_delays if kind is ModelKind.DELAY else "-")
-        p = s.get("p", m.n_states if kind is ModelKind.DELAY else "-")
+        p = s.get("p", m.params.get("svd_rank", m.n_states) if kind is ModelKind.DELAY else "-")
         mp = l = "-"
         if kind is ModelKind.PHYSICAL:
             pp = params_from_model(m)

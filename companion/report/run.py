@@ -23,7 +23,7 @@ from companion.schedule import ScheduleClock, StepSchedule
 from companion.stages.damping import paused_stage
 
 SUMMARY = "summary.json"
-CONTROLLER_ORDER = ("PID", "LQR", "MPC")
+CONTROLLER_ORDER = ("PID", "PID+ZV", "PID+ZVD", "LQR", "MPC")
 
 
 class RunFolderError(ValueError):

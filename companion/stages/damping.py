@@ -11,19 +11,23 @@ import asyncio
 import math
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Callable
+from typing import Awaitable, Callable
 
 import numpy as np
 
 from companion.control.base import Controller, Measurement, SetpointKind
 from companion.frames import along
+from companion.ident.online import PayloadChange, PayloadMonitor, hover_thrust_of
 from companion.logs import FlightLogWriter
 from companion.plans import FlightPlan
 from companion.px4 import Setpoint
 from companion.report.metrics import schedule_metrics
 from companion.schedule import ScheduleClock, StepSchedule
-from companion.stages.common import (ControllerFailure, Progress, SafetyMonitor, is_paused, land_after, log_row,
-                                     progress_of, stop_reason)
+from companion.session import VehicleError
+from companion.stages.common import (ControllerFailure, Progress, SafetyMonitor, gain_overrides, is_paused,
+                                     land_after, log_row, progress_of, stop_reason)
+from companion.stages.identification import (IdentificationResult, fly_steps, reidentification_schedule,
+                                             return_to)
 from companion.vehicle import Vehicle
 
 
@@ -39,6 +43,7 @@ class ControllerRun:
     compute_log: str | None = None  # compute time per tick, beside the log
     filled: int = 0  # ticks the companion missed, interpolated from the autopilot's samples
     handed_back: str = ""  # why the autopilot's velocity hold took over from the controller, if it did
+    payload_change: str = ""  # the payload change that interrupted it (it flies again after a re-fit)
 
     @property
     def settled(self) -> bool:
@@ -57,15 +62,30 @@ def damping_schedule(plan: FlightPlan) -> StepSchedule:
     return StepSchedule(plan.damping.steps, lead_s=plan.damping.settle_s)
 
 
+MAX_REFITS = 3  # re-identifications in one damping flight; a payload that keeps changing ends it
+
+
+Refit = Callable[[Path, PayloadChange, int, list], Awaitable[tuple[list, float | None]]]
+
+
 async def fly_damping(vehicle: Vehicle, plan: FlightPlan, controllers: list[Controller], out_dir: Path,
                       meta: dict, runs: list[ControllerRun], progress: Callable[[Progress], None] = lambda p: None,
                       report: Callable[[str], None] = lambda m: None, abort: asyncio.Event | None = None,
-                      swing_period_s: float | None = None, pause: asyncio.Event | None = None) -> None:
+                      swing_period_s: float | None = None, pause: asyncio.Event | None = None,
+                      refit: Refit | None = None, payload_reference: float | None = None) -> None:
     """Fly every controller in turn; each finished (or interrupted) run is appended to ``runs``
     as it ends, so that a failure later keeps what was flown. While ``pause`` is set the step
     schedule stops and the controller holds a zero-velocity reference (the paused step's
-    figures are left out). Raises SafetyAbort, UserAbort, LinkLost or VehicleError after
-    landing."""
+    figures are left out).
+
+    With ``refit``, a :class:`companion.ident.online.PayloadMonitor` (against the vertical
+    thrust ``payload_reference`` of the identification) watches every tick: when the payload
+    changes, the flying controller hands back to the autopilot's velocity hold, the vehicle
+    returns to the damping start and flies a short re-identification segment (logged to
+    ``reidentification-N.csv``), ``refit(log, change, N, names)`` fits it and builds the
+    controllers still to fly (the interrupted one again first), with the new swing period, and
+    the flight goes on without landing. Raises SafetyAbort, UserAbort, LinkLost or VehicleError
+    after landing."""
     d = plan.damping
     abort = abort or asyncio.Event()
     unit = d.unit
@@ -77,14 +97,40 @@ async def fly_damping(vehicle: Vehicle, plan: FlightPlan, controllers: list[Cont
     n0, e0, p_d = vehicle.telemetry.state.position_ned
     yaw = vehicle.telemetry.yaw_rad()
     monitor = SafetyMonitor(plan.safety, (n0, e0))
+    watch = PayloadMonitor(payload_reference, plan.sample_time_s) if refit is not None else None
+    queue, refits, i = list(controllers), 0, 0
     flown = False
     try:
         async with vehicle.offboard.session(Setpoint.velocity_ne(0.0, 0.0, p_d, yaw)):
-            for ctl in controllers:
-                failure = await _fly_one(vehicle, ctl, schedule, unit, p_d, yaw, monitor, plan.safety, abort,
-                                         out_dir, meta, runs, progress, report, swing_period_s, pause)
+            while i < len(queue):
+                outcome = await _fly_one(vehicle, queue[i], schedule, unit, p_d, yaw, monitor, plan.safety, abort,
+                                         out_dir, meta, runs, progress, report, swing_period_s, pause, watch)
+                if not isinstance(outcome, PayloadChange):
+                    failure = outcome
+                    if failure is not None:
+                        break
+                    i += 1
+                    continue
+                refits += 1
+                if refits > MAX_REFITS:
+                    failure = ControllerFailure(f"{outcome.describe()}; {MAX_REFITS} re-identifications already "
+                                                f"in this flight: stopping")
+                    break
+                report(f"{outcome.describe()}: returning to the start for re-identification {refits}")
+                log_path = Path(out_dir) / f"reidentification-{refits}.csv"
+                failure = await _reidentification(vehicle, plan, log_path, {**meta, "stage": "reidentification",
+                                                                            "payload_change": outcome.describe()},
+                                                  refits, (n0, e0), p_d, yaw, monitor, abort, progress, report)
                 if failure is not None:
                     break
+                try:
+                    queue[i:], swing_period_s = await refit(log_path, outcome, refits, [c.name for c in queue[i:]])
+                except VehicleError as exc:
+                    failure = exc
+                    break
+                from companion.logs import read_log
+
+                watch = PayloadMonitor(hover_thrust_of(read_log(log_path)), plan.sample_time_s)
         flown = True
     finally:
         await land_after(vehicle, report, failing=not flown or failure is not None)
@@ -92,9 +138,32 @@ async def fly_damping(vehicle: Vehicle, plan: FlightPlan, controllers: list[Cont
         raise failure
 
 
+async def _reidentification(vehicle, plan: FlightPlan, log_path: Path, meta: dict, n: int, origin, p_d, yaw,
+                            monitor, abort, progress, report) -> Exception | None:
+    """Back to the damping start, then the n-th re-identification segment under the autopilot's
+    PID (with the identification's gain overrides), into one log."""
+    schedule = reidentification_schedule(plan, n)
+    result = IdentificationResult(steps=len(schedule), planned_s=schedule.total_s)
+    gains = plan.identification.gains if plan.identification is not None else ()
+    writer = FlightLogWriter(log_path, meta)
+    failure = None
+    try:
+        failure = await return_to(vehicle, writer, origin, p_d, yaw, monitor, abort)
+        if failure is None:
+            async with gain_overrides(vehicle, gains, report):
+                report(f"re-identification {n}: {len(schedule)} steps, {schedule.total_s:.0f} s")
+                failure = await fly_steps(vehicle, schedule, writer, p_d, yaw, monitor, abort, result, progress)
+            vehicle.offboard.send_setpoint(Setpoint.velocity_ne(0.0, 0.0, p_d, yaw))
+    finally:
+        writer.close(status="ok" if failure is None else f"failed: {failure}")
+    return failure
+
+
 async def _fly_one(vehicle, ctl: Controller, schedule: StepSchedule, unit: tuple[float, float], p_d: float, yaw: float,
                    monitor: SafetyMonitor, safety, abort, out_dir, meta, runs, progress, report, swing_period_s,
-                   pause=None):
+                   pause=None, watch: PayloadMonitor | None = None):
+    """One controller's flight; returns the reason it stopped early, a PayloadChange that ``watch``
+    saw (the autopilot's velocity hold has the vehicle), or None when it flew to the end."""
     name = ctl.name
     extra = sorted(ctl.state())
     writer = FlightLogWriter(Path(out_dir) / f"damping-{name}.csv", {**meta, "stage": "damping", "controller": name,
@@ -129,6 +198,13 @@ async def _fly_one(vehicle, ctl: Controller, schedule: StepSchedule, unit: tuple
             else:
                 failure = stop_reason(abort, monitor, s, f" ({name})")
                 if failure is not None:
+                    break
+                change = watch.update(s.t_s, s.thrust, *s.attitude_rpy[:2]) if watch is not None else None
+                if change is not None:
+                    vehicle.offboard.send_setpoint(hold)
+                    run.payload_change = change.describe()
+                    report(f"{name}: {run.payload_change}; the autopilot's velocity hold has the vehicle")
+                    failure = change
                     break
                 if k == 0:  # settling: the autopilot's PID holds the hover
                     sp = hold
@@ -176,7 +252,8 @@ async def _fly_one(vehicle, ctl: Controller, schedule: StepSchedule, unit: tuple
                 run.completed = True
                 break
     finally:
-        writer.close(status="ok" if run.completed else f"failed: {failure}" if failure else "incomplete")
+        writer.close(status="ok" if run.completed else f"interrupted: {failure.describe()}"
+                     if isinstance(failure, PayloadChange) else f"failed: {failure}" if failure else "incomplete")
         run.rows = writer.rows
         arr = {k: np.asarray(v, dtype=float) for k, v in rows.items()}
         t_all = np.asarray(ticks["t"], dtype=float)
