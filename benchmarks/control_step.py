@@ -1,18 +1,25 @@
-"""Per-step compute time of the controllers (issue 6 targets: unconstrained MPC median <= 20 us,
-constrained p99 <= 0.5 ms, constrained >= 100x faster than do-mpc).
+"""Per-step compute time of the controllers (issue 6: unconstrained MPC median <= 20 us,
+constrained p99 <= 0.5 ms, >= 100x faster than do-mpc; issue 15: a benchmark that saturates,
+constrained p99 <= 200 us and median <= 50 us there, p99 <= 150 us on today's loop).
 
-A closed loop is recorded in lockstep on scenario S1 (l = 2 m, m_p = 0.3 kg, noise on): velocity
-steps flown by the constrained MPC through the damping stage (the product's flight loop); its
-measurements (v, theta, v_sp) from the flight log are then replayed through
-fresh controllers, one axis each, timing every step: LQR, unconstrained MPC, constrained MPC
-(Np = 166, Nc = 116, acceleration bound set so that it is active in a few per cent of the
-steps). do-mpc (``pip install do-mpc``, benchmark only) solves the same constrained problem
-on the same model with its default IPOPT solver for a sample of the same steps.
-Last line: ``constrained p99 us: X``.
+Today's loop: a closed loop recorded in lockstep on S1 (l = 2 m, m_p = 0.3 kg, noise on),
+velocity steps flown by the constrained MPC through the damping stage; its measurements (v,
+theta, v_sp) are replayed through fresh controllers, one axis each, timing every step: LQR,
+unconstrained MPC, constrained MPC (Np = 166, Nc = 116, the acceleration bound set so that it
+is active in a few per cent of the steps) with each QP solver.
+
+Saturating loops: 2 m/s steps flown with tight bounds (|a| <= 0.6 m/s^2, slew <= 1.5 m/s^3) on
+S1 and on S4 (the double pendulum), recorded the same way; a bound is active in about a third
+of the flown ticks. Closed loops: the MPC with each solver flies the demo's steps on S1 and S4
+(default bounds), for the figures the choice of solver must not cost.
+Replayed with OSQP, DAQP, and DAQP on 20 move blocks. do-mpc (``pip install -e '.[bench]'``)
+solves the same constrained problem with its default IPOPT for a sample of the same steps.
+Last line: ``saturating constrained p99 us: X`` for the MPC's default (DAQP on 20 move blocks).
 """
 
 from __future__ import annotations
 
+import dataclasses
 import sys
 import tempfile
 import time
@@ -31,23 +38,34 @@ from companion.logs import read_log  # noqa: E402
 from companion.mission import run_lockstep  # noqa: E402
 from companion.plans import plan_from_mapping  # noqa: E402
 from sim.params import PayloadParams, Scenario  # noqa: E402
-from tests.id_flights import id_flight  # noqa: E402
+from sim.scenario import load_scenario  # noqa: E402
+from tests.id_flights import id_flight, id_plan  # noqa: E402
 
 STEPS = [[1.0, 12.0], [0.0, 12.0], [-1.0, 12.0], [0.0, 12.0], [1.5, 12.0], [0.0, 12.0]]
+BIG_STEPS = [[2.0, 8.0], [0.0, 8.0], [-2.0, 8.0], [0.0, 8.0]]
+TIGHT = {"a_max_mps2": 0.6, "slew_mps3": 1.5}
 
 
-def recorded_loop(sc: Scenario, dmdc) -> dict[str, np.ndarray]:
-    """The constrained MPC (|a| <= 4, slew 20) flying STEPS in lockstep; (v, theta, v_sp, a)."""
-    plan = plan_from_mapping({"name": "control_step", "safety": {"geofence_radius_m": 60.0},
-                              "damping": {"controllers": ["MPC"], "steps": STEPS, "settle_s": 3.0}})
+def recorded_loop(sc: Scenario, dmdc, steps=STEPS, tight: bool = False) -> dict[str, np.ndarray]:
+    """The constrained MPC (|a| <= 4, slew 20; ``tight``: TIGHT) flying ``steps`` in lockstep;
+    (v, theta, v_sp, a) and the share of ticks at which a bound was active."""
+    safety = {"geofence_radius_m": 60.0}
+    mpc = {}
+    if tight:
+        safety["max_acceleration_mps2"] = TIGHT["a_max_mps2"]
+        mpc["slew_mps3"] = TIGHT["slew_mps3"]
+    plan = plan_from_mapping({"name": "control_step", "safety": safety,
+                              "damping": {"controllers": ["MPC"], "steps": steps, "settle_s": 3.0, "mpc": mpc}})
     with tempfile.TemporaryDirectory() as out:
-        result = run_lockstep(plan, sc, Path(out), models={ModelKind.DELAY: dmdc})
+        result = run_lockstep(plan, sc, Path(out), models={ModelKind.DELAY: dmdc}, report=False)
         if result.status.value != "ok":
             raise SystemExit(f"the recorded flight failed: {result.status_text}")
         log = read_log(result.damping[0].log)
-    refs = np.array([0.0] + [v for v, _ in STEPS])
+    refs = np.array([0.0] + [v for v, _ in steps])
+    flown = log["step"] > 0
     return {"v": log["v_n"], "theta": log["theta_n"], "v_sp": refs[log["step"].astype(int)],
-            "a": np.where(log["step"] > 0, log["sp_a_n"], log["a_n_sp"])}
+            "a": np.where(flown, log["sp_a_n"], log["a_n_sp"]),
+            "active": float(np.mean(log["n_qp"][flown] >= 2)) if "n_qp" in log.data else float("nan")}
 
 
 def timings(ctl, v, th, r) -> np.ndarray:
@@ -114,33 +132,82 @@ def do_mpc_times(model, settings: MPCSettings, v, th, r, n: int) -> np.ndarray |
     return np.array(out) * 1e6
 
 
+def constrained_runs(dmdc, settings: MPCSettings, v, th, r, label: str) -> dict[str, np.ndarray]:
+    """The constrained MPC with each solver on one recorded loop: timings per step."""
+    out = {}
+    for name, kw in (("OSQP", {"qp_solver": "osqp", "move_blocks": None}),
+                     ("DAQP", {"qp_solver": "daqp", "move_blocks": None}),
+                     ("DAQP, 20 move blocks", {"qp_solver": "daqp", "move_blocks": 20})):
+        ctl = AxisMPC(dmdc, dataclasses.replace(settings, **kw))
+        us = timings(ctl, v, th, r)
+        summary(f"{label}: {name}", us)
+        print(f"    QP solved in {ctl.qp_solves} of {len(v)} steps ({ctl.qp_solves / len(v):.1%}), "
+              f"fallbacks {ctl.fallbacks}", flush=True)
+        out[name] = us
+    return out
+
+
+def closed_loops(models: dict) -> None:
+    """The MPC with each solver flying the demo's first two steps on S1 and S4 in lockstep:
+    swing settling (periods of the first mode) and overshoot on the first step."""
+    for label, (scen, dmdc, period) in models.items():
+        for name, mpc in (("OSQP", {"solver": "osqp", "move_blocks": 0}), ("DAQP", {"solver": "daqp", "move_blocks": 0}),
+                          ("DAQP, 20 move blocks", {"solver": "daqp", "move_blocks": 20})):
+            plan = plan_from_mapping({"name": "closed_loop", "damping": {
+                "controllers": ["MPC"], "steps": [[1.0, 20.0], [-1.0, 20.0]], "settle_s": 5.0, "mpc": mpc}})
+            with tempfile.TemporaryDirectory() as out:
+                res = run_lockstep(plan, scen, Path(out), models={ModelKind.DELAY: dmdc}, report=False)
+            first = res.controllers["MPC"]
+            print(f"closed loop {label}, {name:21}: {res.status_text:3} swing settled in "
+                  f"{first['swing_settling_s'] / period:.2f} periods, overshoot {first['overshoot']:.1%}, "
+                  f"peak swing {first['peak_theta_deg']:.1f} deg", flush=True)
+
+
 def main() -> None:
     sc = Scenario(payload=PayloadParams(mass_kg=0.3, cable_length_m=2.0), seed=11)
     log = id_flight(0.3, 2.0, seed=11)
     dmdc, _ = fit_logs([log], "dmdc")
     grey, _ = fit_logs([log], "greybox")
-    print(f"models: DMDc q = {dmdc.params['q']}, p = {dmdc.params['p']} ({dmdc.n_states} states); grey box "
-          f"l = {grey.params['cable_length_m']:.3f} m")
+    print(f"models: DMDc q = {dmdc.n_delays}, p = {dmdc.params.get('svd_rank')} ({dmdc.n_states} states); grey box "
+          f"l = {grey.params['cable_length_m']:.3f} m", flush=True)
     run = recorded_loop(sc, dmdc)
     v, th, r = run["v"], run["theta"], run["v_sp"]
-    a_abs = np.abs(run["a"])
-    a_bound = float(np.percentile(a_abs, 96))
-    print(f"recorded closed loop: {len(v)} steps; bound for the constrained MPC: |a| <= {a_bound:.2f} m/s^2")
+    a_bound = float(np.percentile(np.abs(run["a"]), 96))
+    print(f"today's loop: {len(v)} steps; bound for the constrained MPC: |a| <= {a_bound:.2f} m/s^2", flush=True)
     lqr = AxisLQR(params_from_model(grey), 0.03, theta_trim=float(grey.y_trim[1]))
     summary("LQR", timings(lqr, v, th, r))
-    summary("MPC unconstrained", timings(AxisMPC(dmdc), v, th, r))
-    cons_settings = MPCSettings(a_max_mps2=a_bound, slew_mps3=1e3)
-    cons = AxisMPC(dmdc, cons_settings)
-    t_cons = timings(cons, v, th, r)
-    summary("MPC constrained (OSQP)", t_cons)
-    print(f"  OSQP called in {cons.osqp_solves} of {len(v)} steps ({cons.osqp_solves / len(v):.1%}), "
-          f"fallbacks {cons.fallbacks}")
-    peer = do_mpc_times(dmdc, cons_settings, v, th, r, n=60)
+    summary("MPC unconstrained", timings(AxisMPC(dmdc, MPCSettings(move_blocks=None)), v, th, r))
+    today = constrained_runs(dmdc, MPCSettings(a_max_mps2=a_bound, slew_mps3=1e3), v, th, r, "today")
+
+    s4 = load_scenario(Path(__file__).resolve().parent.parent / "scenarios" / "s4_double_pendulum.toml")
+    with tempfile.TemporaryDirectory() as out:
+        res = run_lockstep(id_plan(2021, 30), s4, Path(out), report=False)
+        dmdc4, _ = fit_logs([read_log(res.log)], "dmdc", stabilise=True)
+        grey4, _ = fit_logs([read_log(res.log)], "greybox")  # the first mode's pendulum
+    closed_loops({"S1": (sc, dmdc, 1.0 / params_from_model(grey).swing_frequency_hz),
+                  "S4": (s4, dmdc4, 1.0 / params_from_model(grey4).swing_frequency_hz)})
+    tight = MPCSettings(**TIGHT)  # the solver and the blocking are set per run
+    sat = {}
+    for label, scen, model in (("S1 saturating", sc, dmdc), ("S4 saturating", s4, dmdc4)):
+        loop = recorded_loop(scen, model, BIG_STEPS, tight=True)
+        print(f"{label}: {len(loop['v'])} steps, 2 m/s steps at |a| <= {TIGHT['a_max_mps2']} m/s^2, slew <= "
+              f"{TIGHT['slew_mps3']} m/s^3: a bound active in {loop['active']:.0%} of the flown ticks", flush=True)
+        for name, us in constrained_runs(model, tight, loop["v"], loop["theta"], loop["v_sp"], label).items():
+            sat.setdefault(name, []).append(us)
+        if label.startswith("S1"):
+            sat_loop = loop
+    sat = {k: np.concatenate(v) for k, v in sat.items()}
+    for name, us in sat.items():
+        summary(f"saturating, both loops: {name}", us)
+    peer = do_mpc_times(dmdc, tight, sat_loop["v"], sat_loop["theta"], sat_loop["v_sp"], n=60)
+    chosen = sat["DAQP, 20 move blocks"]  # the MPC's default (companion.control.defaults)
     if peer is not None:
         summary("do-mpc (IPOPT), same problem", peer)
-        print(f"constrained MPC vs do-mpc, median: {np.median(peer) / np.median(t_cons):.0f}x faster; "
-              f"p99 vs do-mpc median: {np.median(peer) / np.percentile(t_cons, 99):.0f}x")
-    print(f"constrained p99 us: {np.percentile(t_cons, 99):.1f}")
+        print(f"the default (DAQP, 20 blocks) vs do-mpc on the saturating loop: median {np.median(peer) / np.median(chosen):.0f}x faster; "
+              f"p99 vs do-mpc median: {np.median(peer) / np.percentile(chosen, 99):.0f}x", flush=True)
+    print(f"today's constrained p99 us (DAQP, 20 blocks): {np.percentile(today['DAQP, 20 move blocks'], 99):.1f}")
+    print(f"saturating constrained median us: {np.median(chosen):.1f}")
+    print(f"saturating constrained p99 us: {np.percentile(chosen, 99):.1f}")
 
 
 if __name__ == "__main__":

@@ -128,7 +128,8 @@ def run_point(plan, scenario, out_dir: str, point_id: str, params: dict, digest:
     record = json_clean({"id": point_id, "params": params, "hash": digest, "folder": out.name,
                          "status": result.status_text, "seconds": time.monotonic() - t0,
                          "controllers": {name: d["steps"] for name, d in summary.get("damping", {}).items()},
-                         "fits": summary.get("fits", {}), "report": summary.get("report")})
+                         "fits": summary.get("fits", {}), "report": summary.get("report"),
+                         "reidentifications": summary.get("reidentifications", [])})
     tmp = out / (POINT + ".tmp")
     tmp.write_text(json.dumps(record, indent=1))
     tmp.replace(out / POINT)

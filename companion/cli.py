@@ -170,7 +170,7 @@ def _load_plan_with_overrides(args):
     if reason is not None:
         raise PlanError(f"{plan.source}: {reason}")
     if plan.damping is not None and plan.identification is None and not getattr(args, "model", None) \
-            and any(c != "PID" for c in plan.damping.controllers):
+            and (any(c != "PID" for c in plan.damping.controllers) or plan.estimated_angles):
         raise PlanError(f"{plan.source}: a damping-only plan needs --model (fitted models to fly with)")
     return plan
 
@@ -493,7 +493,8 @@ def build_parser() -> argparse.ArgumentParser:
     fl.add_argument("--plan", required=True, help="flight plan TOML (or a name in flightplans/)")
     fl.add_argument("--connect", help="connection string, e.g. udpin://0.0.0.0:14540 (default: the plan's)")
     fl.add_argument("--out", required=True, help="folder for the flight log")
-    fl.add_argument("--payload-angles", help="none | debug_vect:NAME (overrides the plan)")
+    fl.add_argument("--payload-angles", help="none | debug_vect:NAME | estimated | estimated+debug_vect:NAME "
+                                             "(overrides the plan)")
     fl.add_argument("--model", action="append", help="fitted model JSON for the damping flights (repeatable: "
                                                      "a delay model for the MPC, a physical one for the LQR; one "
                                                      "per axis to fly each axis on its own)")

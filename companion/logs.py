@@ -36,6 +36,7 @@ COLUMNS: dict[str, str] = {
     "sp_v_n": "m/s (sent)", "sp_v_e": "m/s (sent)", "sp_a_n": "m/s^2 (sent)", "sp_a_e": "m/s^2 (sent)",
     "sp_p_d": "m (sent)",
     "thrust": "normalised", "roll": "rad", "pitch": "rad", "yaw": "rad",
+    "f_x": "m/s^2 (specific force, body FRD: HIGHRES_IMU)", "f_y": "m/s^2", "f_z": "m/s^2",
     "mode": "PX4 mode name", "stage": "flight stage", "step": "step index (0 = none)",
     "filled": "1 = a tick the companion missed, interpolated from the autopilot's own samples",
 }
@@ -100,7 +101,7 @@ def _fmt(v) -> str:
 def versions() -> dict[str, str]:
     from importlib import metadata
     out = {"python": platform.python_version()}
-    for dist in ("swingdamp", "pymavlink", "numpy", "scipy", "osqp", "filterpy", "matplotlib"):
+    for dist in ("swingdamp", "pymavlink", "numpy", "scipy", "daqp", "osqp", "filterpy", "matplotlib"):
         try:
             out[dist] = metadata.version(dist)
         except metadata.PackageNotFoundError:

@@ -112,7 +112,7 @@ def fit_for_damping(plan: FlightPlan, id_log_path: Path, out_dir: Path, say) -> 
     d = plan.damping
     models, fits = {}, {}
     wanted = [(ModelKind.DELAY, d.mpc.model, True)] if "MPC" in d.controllers else []
-    if {"LQR", "PID+ZV", "PID+ZVD"} & set(d.controllers):
+    if {"LQR", "PID+ZV", "PID+ZVD"} & set(d.controllers) or plan.estimated_angles:
         wanted.append((ModelKind.PHYSICAL, d.lqr.model, False))
     out_dir.mkdir(parents=True, exist_ok=True)
     for i, axis in enumerate(identified_axes(plan)):
@@ -162,7 +162,8 @@ async def run_mission(vehicle, plan: FlightPlan, out_dir: Path, *, models: dict 
     ``report.html`` is written at the end. ``pause`` (set/cleared by a ground station) holds the
     step schedules; ``stage`` is told each stage as it starts ("connecting", "identification",
     "fitting", "damping", "report") and the final status."""
-    from companion.control.factory import ModelMissing, build_controller, design_report, swing_period_of
+    from companion.control.factory import (ModelMissing, build_controller, build_estimator, design_report,
+                                           swing_period_of)
     from companion.ident.signals import IdentificationError
     from companion.logs import FlightLogWriter
 
@@ -190,7 +191,8 @@ async def run_mission(vehicle, plan: FlightPlan, out_dir: Path, *, models: dict 
                 for w in vehicle.warnings:
                     say(f"warning: {w}")
                 result.warnings = list(vehicle.warnings)
-                needs_models = plan.damping is not None and any(c != "PID" for c in plan.damping.controllers)
+                needs_models = plan.damping is not None and (any(c != "PID" for c in plan.damping.controllers)
+                                                             or plan.estimated_angles)
                 if plan.identification is not None and not (needs_models and models):
                     path = out_dir / "identification.csv"
                     writer = FlightLogWriter(path, {**meta, "stage": "identification"})
@@ -227,6 +229,11 @@ async def run_mission(vehicle, plan: FlightPlan, out_dir: Path, *, models: dict 
                     loop = asyncio.get_running_loop()
                     result.designs = await loop.run_in_executor(None, design_report, controllers, models, plan)
                     for name, dsg in result.designs.items():
+                        if "shaper" in dsg:
+                            say(f"{name}: {dsg['shaper']} shaper on the swing under PX4's velocity PID, f_d = "
+                                f"{dsg['f_d_hz']:.3f} Hz, zeta = {dsg['zeta']:.3f}, impulses at "
+                                f"{', '.join(f'{t:.2f}' for _, t in dsg['impulses'])} s")
+                            continue
                         gain = (f"K = [{', '.join(f'{k:.3f}' for k in dsg['gain'])}]" if "gain" in dsg
                                 else f"|K_x| = {dsg['gain_norm']:.3f}")
                         say(f"{name}: {gain}, designed for {dsg['designed_for_s'] * 1e3:.0f} ms of loop delay, "
@@ -249,7 +256,7 @@ async def run_mission(vehicle, plan: FlightPlan, out_dir: Path, *, models: dict 
                         result.reidentifications.append(reidentification_summary(change, n, log_path, fits))
                         write_summary(result)
                         stage("damping")
-                        return ctls, swing_period_of(models)
+                        return ctls, swing_period_of(models), build_estimator(models, plan)
 
                     reference = None
                     if result.log is not None:
@@ -259,7 +266,7 @@ async def run_mission(vehicle, plan: FlightPlan, out_dir: Path, *, models: dict 
                     await fly_damping(vehicle, plan, controllers, out_dir, meta, result.damping, progress=progress,
                                       report=say, abort=abort, swing_period_s=swing_period_of(models), pause=pause,
                                       refit=refit if plan.damping.reidentify and needs_models else None,
-                                      payload_reference=reference)
+                                      payload_reference=reference, estimator=build_estimator(models, plan))
                     undamped = [r for r in result.damping if not r.name.startswith("PID") and not r.settled
                                 and not r.payload_change]
                     if undamped:

@@ -53,7 +53,7 @@ class MqttSection:
 class FlightSection:
     takeoff_altitude_m: float = spec(2.5, ge=0.5, le=100.0)  # above home
     sample_time_s: float = spec(0.03, ge=0.005, le=0.1)  # Ts of the control ticks and logs
-    payload_angles: str = "debug_vect:PAYLOAD"  # or "none"
+    payload_angles: str = "debug_vect:PAYLOAD"  # or "none", "estimated", "estimated+debug_vect:NAME"
 
 
 @dataclass(frozen=True)
@@ -122,6 +122,8 @@ class MPCPlanSettings:
     b_ud: float = spec(defaults.MPC_B_UD, gt=0.0)
     constrained: bool = True  # bound |a| by safety.max_acceleration_mps2 and the slew by slew_mps3
     slew_mps3: float = spec(defaults.MPC_SLEW_MPS3, gt=0.0)
+    solver: str = spec(defaults.MPC_SOLVER, choices=("daqp", "osqp"))  # the constrained QP's solver
+    move_blocks: int = spec(defaults.MPC_MOVE_BLOCKS, ge=0, le=1000)  # the Nc moves in this many blocks; 0: all free
     model: str = spec("dmdc", choices=("dmdc", "havok"))
 
 
@@ -161,8 +163,14 @@ class FlightPlan:
 
     @property
     def payload_vector(self) -> str | None:
-        """The DEBUG_VECT name carrying the swing angles, or None."""
-        return None if self.payload_angles == "none" else self.payload_angles.split(":", 1)[1]
+        """The DEBUG_VECT name carrying a payload sensor's swing angles, or None (no sensor)."""
+        _, _, vector = self.payload_angles.partition("debug_vect:")
+        return vector or None
+
+    @property
+    def estimated_angles(self) -> bool:
+        """The controllers fly on the swing estimated from the IMU (a sensor, if named, is logged)."""
+        return self.payload_angles.startswith("estimated")
 
     def as_dict(self) -> dict:
         """The plan as plain data (for the logs' sidecars): a broker password is never in it."""
@@ -191,19 +199,22 @@ def not_flyable(plan: FlightPlan) -> str | None:
     if plan.identification is None and plan.damping is None:
         return "the plan has neither [identification] nor [damping]; nothing to fly"
     needs_angles = [c for c in (plan.damping.controllers if plan.damping else ()) if not c.startswith("PID")]
-    if needs_angles and plan.payload_vector is None:
+    if needs_angles and plan.payload_vector is None and not plan.estimated_angles:
         return (f"{' and '.join(needs_angles)} damping needs the payload's swing angles, but "
-                f"flight.payload_angles is 'none' (no payload sensor): fly the PID only, or give the angles' "
-                f"source (debug_vect:NAME)")
+                f"flight.payload_angles is 'none' (no payload sensor): fly the PID only, give the angles' "
+                f"source (debug_vect:NAME), or estimate them from the IMU ('estimated')")
     return None
 
 
 def parse_payload_source(value: str, key: str = "flight.payload_angles") -> str:
-    if value == "none":
+    """'none', 'debug_vect:NAME' (a sensor), 'estimated' (from the IMU) or
+    'estimated+debug_vect:NAME' (from the IMU, the sensor logged beside the estimate)."""
+    if value in ("none", "estimated"):
         return value
-    m = re.fullmatch(r"debug_vect:([A-Za-z0-9_]{1,10})", value)
+    m = re.fullmatch(r"(estimated\+)?debug_vect:([A-Za-z0-9_]{1,10})", value)
     if not m:
-        raise PlanError(f"{key}: expected 'none' or 'debug_vect:NAME' (NAME up to 10 characters), got {value!r}")
+        raise PlanError(f"{key}: expected 'none', 'debug_vect:NAME' (NAME up to 10 characters), 'estimated' or "
+                        f"'estimated+debug_vect:NAME', got {value!r}")
     return value
 
 

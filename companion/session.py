@@ -88,6 +88,7 @@ class VehicleState:
     payload_angles: tuple = (NAN, NAN)  # theta_N, theta_E
     cable_tension: float = NAN
     payload_t_s: float = NAN
+    specific_force: tuple = (NAN, NAN, NAN)  # the accelerometer (HIGHRES_IMU), m/s^2, body FRD
     statustexts: list = field(default_factory=list)  # (at, severity, text)
     params: dict = field(default_factory=dict)
     param_types: dict = field(default_factory=dict)
@@ -179,6 +180,8 @@ class VehicleState:
                 self.cable_tension = msg.z
                 self.payload_t_s = msg.time_usec * 1e-6
                 self.n_payload += 1
+        elif t == "HIGHRES_IMU":
+            self.specific_force = (msg.xacc, msg.yacc, msg.zacc)
         elif t == "STATUSTEXT":
             self.statustexts.append((now, msg.severity, msg.text))
             del self.statustexts[:-200]
@@ -211,13 +214,14 @@ class Sample:
     landed_state: int
     payload_t_s: float = NAN  # vehicle time of the payload angles used
     filled: bool = False  # a tick the companion missed, interpolated from the autopilot's samples
+    specific_force: tuple = (NAN, NAN, NAN)  # the accelerometer's latest (m/s^2, body FRD)
 
     @classmethod
     def of(cls, st: VehicleState, t_grid: float) -> "Sample":
         return cls(t_s=t_grid, t_meas_s=st.t_s, position_ned=st.position_ned, velocity_ned=st.velocity_ned,
                    attitude_rpy=st.attitude_rpy, thrust=st.thrust, acc_sp_ned=st.acc_sp_ned,
                    payload_angles=st.payload_angles, mode=st.mode_name, armed=st.armed,
-                   landed_state=st.landed_state, payload_t_s=st.payload_t_s)
+                   landed_state=st.landed_state, payload_t_s=st.payload_t_s, specific_force=st.specific_force)
 
     @classmethod
     def interpolated(cls, before: "Sample", after: "Sample", t_grid: float) -> "Sample":
@@ -446,6 +450,7 @@ def stream_requests(sample_time_s: float, payload_vector: str | None) -> list[St
             StreamRequest(M.MAVLINK_MSG_ID_ATTITUDE, fast, False),
             StreamRequest(M.MAVLINK_MSG_ID_ATTITUDE_TARGET, fast, False),
             StreamRequest(M.MAVLINK_MSG_ID_DEBUG_VECT, fast, payload_vector is not None),
+            StreamRequest(M.MAVLINK_MSG_ID_HIGHRES_IMU, fast, False),  # the swing estimator's accelerometer
             StreamRequest(M.MAVLINK_MSG_ID_EXTENDED_SYS_STATE, 100_000, False)]
 
 

@@ -99,6 +99,12 @@ class NoiseParams:
     accel_mps2: float = spec(0.05, ge=0.0)
     payload_angle_rad: float = spec(math.radians(0.2), ge=0.0)
     payload_angle_bias_rad: tuple[float, float] = (0.0, 0.0)  # constant sensor bias (N, E)
+    # HIGHRES_IMU's specific force (body FRD): white noise accel_mps2 plus the airframe's vibration
+    # left after PX4's IMU low-pass (broadband at the 50 Hz stream rate; 0.1 m/s^2 RMS is a well
+    # mounted flight controller, PX4's vibration guide calls several m/s^2 raw a problem) and the
+    # residual bias after calibration (EKF2 tracks biases of this size, a few 0.01 m/s^2)
+    imu_vibration_mps2: float = spec(0.1, ge=0.0)
+    accel_bias_mps2: tuple[float, float, float] = (0.03, -0.02, 0.05)
 
 
 @dataclass(frozen=True)

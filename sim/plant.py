@@ -57,6 +57,7 @@ class Telemetry:
     armed: bool
     landed_state: LandedState
     hover_thrust: float
+    specific_force_frd: tuple = (math.nan, math.nan, math.nan)  # the IMU's (m/s^2, body FRD): HIGHRES_IMU
 
 
 @dataclass(frozen=True)
@@ -85,8 +86,10 @@ class Plant:
             raise ValueError(f"physics_rate_hz must be a multiple of {RATE_LOOP_HZ}")
         self.P = dyn.pack_params(scenario)
         self.x = dyn.initial_state(scenario)
-        noise_seq, wind_seq = np.random.SeedSequence(scenario.seed).spawn(2)
+        noise_seq, wind_seq, imu_seq = np.random.SeedSequence(scenario.seed).spawn(3)
         self._noise = NoiseSource(np.random.default_rng(noise_seq), scenario.noise.enabled)
+        self._imu_noise = NoiseSource(np.random.default_rng(imu_seq), scenario.noise.enabled)  # its own stream
+        self._specific_force = (math.nan, math.nan, math.nan)
         self._wind = Wind(scenario.wind, np.random.default_rng(wind_seq))
         self.autopilot = Autopilot(scenario.vehicle, dict(scenario.px4))
         self.autopilot.home = tuple(scenario.initial.position_m)
@@ -172,6 +175,7 @@ class Plant:
         dq = (1.0, h * n[9], h * n[10], h * n[11])
         nq = math.sqrt(1.0 + dq[1] ** 2 + dq[2] ** 2 + dq[3] ** 2)
         q = quat_mul((x[6], x[7], x[8], x[9]), (1.0 / nq, dq[1] / nq, dq[2] / nq, dq[3] / nq))
+        self._specific_force = self._sample_imu()
         if self._has_payload:
             tn, te = dyn.projected_angles(x[17:20])
             b = nz.payload_angle_bias_rad
@@ -180,6 +184,19 @@ class Plant:
         else:
             self._payload_meas = (math.nan, math.nan)
         return Estimate(pos=pos, vel=vel, acc=acc, q=q, rates=(x[10], x[11], x[12]))
+
+    def _sample_imu(self) -> tuple:
+        """The accelerometer: true specific force in body FRD, R^T (a - g), with white noise,
+        vibration and a constant bias (scenario [noise]); rotations from the true attitude."""
+        x, nz = self.x, self.scenario.noise
+        n = self._imu_noise.take(3)
+        R = np.empty((3, 3))
+        dyn.quat_to_dcm(x[6:10], R)
+        a = self._aux
+        f = R.T @ np.array([a[0], a[1], a[2] - dyn.GRAVITY_MPS2])
+        sd = math.hypot(nz.accel_mps2, nz.imu_vibration_mps2) if nz.enabled else 0.0
+        b = nz.accel_bias_mps2
+        return tuple(float(f[i] + b[i] + sd * n[i]) for i in range(3))
 
     def telemetry(self) -> Telemetry:
         """The latest estimate and autopilot outputs, as PX4 would stream them."""
@@ -193,7 +210,8 @@ class Plant:
             payload_angles_rad=self._payload_meas, cable_tension_n=float(tension),
             thrust_sp=ap.thrust_sp, attitude_sp_q=ap.q_sp, body_rates_sp_radps=tuple(ap.rates_sp),
             velocity_sp_mps=pc.vel_sp, acceleration_sp_mps2=pc.acc_sp, mode=ap.nav_state,
-            armed=ap.armed, landed_state=ap.landed_state, hover_thrust=ap.hover_thrust)
+            armed=ap.armed, landed_state=ap.landed_state, hover_thrust=ap.hover_thrust,
+            specific_force_frd=self._specific_force)
 
     def truth(self) -> Truth:
         x = self.x

@@ -21,15 +21,13 @@ import time
 from collections import Counter
 from dataclasses import dataclass
 
-import numpy as np
 from pymavlink.dialects.v20 import development as mavlink
 
 import mavsign
 from sim import px4_params
 from sim.autopilot import AttitudeTarget, NavState, PositionTarget, Result
 from sim.cascade import quat_to_euler
-from sim.dynamics import quat_to_dcm
-from sim.params import GRAVITY_MPS2, HomeParams
+from sim.params import HomeParams
 from sim.plant import Plant, Telemetry
 
 log = logging.getLogger("sim.mavlink")
@@ -469,10 +467,7 @@ class Px4Protocol:
                 ms, M.MAV_FRAME_LOCAL_NED, 0, *t.pos, *vsp, *tm.acceleration_sp_mps2,
                 quat_to_euler(tm.attitude_sp_q)[2], NAN)
         elif mid == M.MAVLINK_MSG_ID_HIGHRES_IMU:
-            acc = tm.acceleration_mps2
-            R = np.empty((3, 3))
-            quat_to_dcm(np.array(tm.attitude_q), R)
-            f = R.T @ np.array([acc[0], acc[1], acc[2] - GRAVITY_MPS2])  # specific force, body FRD
+            f = tm.specific_force_frd  # the accelerometer: specific force, body FRD (noise, vibration, bias)
             alt = self.home.alt_m - tm.position_m[2]
             msg = M.MAVLink_highres_imu_message(tm.time_us, f[0], f[1], f[2], *tm.body_rates_radps,
                                                 0.2, 0.0, 0.4, 1013.25 * math.exp(-alt / 8434.0), 0.0, alt, 25.0,

@@ -64,6 +64,7 @@ def test_every_grid_point_completes_and_lqr_and_mpc_settle_in_about_two_periods(
     for mp, l, status, pid, lqr, mpc, ov_lqr, ov_mpc in rows:
         r = flights[f"{mp}/{l}"]
         assert status == "ok", (mp, l, status)
+        assert not r["reidentifications"] and set(r["controllers"]) == {"PID", "LQR", "MPC"}, (mp, l)  # no false alarm
         assert lqr <= 2.1 and mpc <= 2.1, (mp, l, lqr, mpc)
         assert ov_lqr <= 0.15 and ov_mpc <= 0.20, (mp, l, ov_lqr, ov_mpc)
         slowest = max(first(r, "LQR", "swing_settling_s"), first(r, "MPC", "swing_settling_s"))

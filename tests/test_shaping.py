@@ -49,3 +49,26 @@ def test_the_shaped_reference_is_the_step_split_into_its_impulses():
     pid.observe(m(1.8), (0.0, 0.0))  # a missed tick still records the reference change
     assert pid.step(m(1.83), (0.0, 0.0)) == pytest.approx((0.5, -1.0))
     assert pid.step(m(2.85), (0.0, 0.0)) == pytest.approx((0.0, 0.0))
+
+
+def test_pid_with_a_zv_shaper_flies_in_the_damping_flight_and_cuts_the_pid_swing(tmp_path):
+    from companion.ident.model import ModelKind
+    from companion.ident.pipeline import fit_logs
+    from companion.mission import MissionStatus, run_lockstep
+    from companion.plans import plan_from_mapping
+    from sim.params import PayloadParams, Scenario
+    from tests.id_flights import id_flight
+
+    grey, _ = fit_logs([id_flight(0.3, 2.0)], "greybox")
+    plan = plan_from_mapping({"name": "shapers", "damping": {
+        "controllers": ["PID", "PID+ZV", "PID+ZVD"], "steps": [[1.0, 20.0], [-1.0, 20.0]], "settle_s": 5.0}})
+    result = run_lockstep(plan, Scenario(payload=PayloadParams(mass_kg=0.3, cable_length_m=2.0), seed=4), tmp_path,
+                          models={ModelKind.PHYSICAL: grey})
+    assert result.status is MissionStatus.OK, result.status_text
+    f_d = result.designs["PID+ZV"]["f_d_hz"]
+    assert 0.3 < f_d < 0.45 and result.designs["PID+ZVD"]["shaper"] == "ZVD"  # the swing under the PID: 0.38 Hz
+    pid, zv, zvd = (result.controllers[n]["swing_settling_s"] for n in ("PID", "PID+ZV", "PID+ZVD"))
+    assert zv * 1.5 < pid and zvd * 1.5 < pid, (pid, zv, zvd)
+    assert result.controllers["PID+ZVD"]["peak_theta_deg"] < result.controllers["PID"]["peak_theta_deg"]
+    assert not result.warnings, result.warnings
+    assert "PID+ZVD" in (tmp_path / "report.html").read_text()

@@ -11,3 +11,8 @@ MPC_W_U = 0.1
 MPC_W_DU = 10.0
 MPC_B_UD = 0.1  # gain of the input disturbance on the v row
 MPC_SLEW_MPS3 = 20.0  # bound on the acceleration setpoint's rate of change when constrained
+# the Nc moves grouped into blocks of growing length (single ticks first): the constrained QP's
+# p99 on the saturating benchmark 214 -> 124 us (DAQP) with the same or better closed loops on S1
+# and S4 (benchmarks/control_step.py); 0 / None: every move free
+MPC_MOVE_BLOCKS = 20
+MPC_SOLVER = "daqp"  # the constrained QP's solver: "daqp" (dense active set) or "osqp"

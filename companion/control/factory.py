@@ -110,7 +110,8 @@ def build_controller(name: str, models: dict[str, LinearModel], plan: FlightPlan
         settings = MPCSettings(Np=s.Np, Nc=s.Nc, w_y=s.w_y, w_u=s.w_u, w_du=s.w_du, b_ud=s.b_ud,
                                a_max_mps2=amax if s.constrained else math.inf,
                                slew_mps3=s.slew_mps3 if s.constrained else math.inf,
-                               input_delay_steps=input_delay_steps(ts, median_rtt_s))
+                               input_delay_steps=input_delay_steps(ts, median_rtt_s), qp_solver=s.solver,
+                               move_blocks=s.move_blocks or None)
 
         def axis_mpc(axis: str) -> AxisMPC:
             m, own = model_for(models, ModelKind.DELAY, axis)
@@ -162,3 +163,17 @@ def swing_period_of(models: dict[str, LinearModel]) -> float | None:
     if m is None:
         return None
     return 1.0 / params_from_model(m).swing_frequency_hz
+
+
+def build_estimator(models: dict, plan: FlightPlan):
+    """The swing estimator (:mod:`companion.control.swing_estimator`) on the physical models, for
+    a plan whose controllers fly on ``estimated`` angles; None otherwise."""
+    from companion.control.swing_estimator import SwingEstimator
+
+    if not plan.estimated_angles:
+        return None
+    if models.get(ModelKind.PHYSICAL) is None:
+        raise ModelMissing("estimated swing angles need a white- or grey-box model (the pendulum the "
+                           "estimator runs on): fit --method greybox")
+    north, east = (params_from_model(model_for(models, ModelKind.PHYSICAL, axis)[0]) for axis in ("N", "E"))
+    return SwingEstimator(north, east, plan.sample_time_s)

@@ -9,10 +9,12 @@ Cost over the prediction horizon Np, with Nc free moves and the input held after
 sum (w_y (r - y))^2 + (w_u (u - u_target))^2 + (w_du du)^2, outputs [v, theta, theta_dot].
 u_target is the steady-state input that holds v = r against the estimated disturbance
 (offset-free target). Unconstrained: a precomputed condensed gain (the first row of the
-solution). Constrained (|a| <= a_max, |du| <= slew * Ts): OSQP, warm-started; when the
-unconstrained move already satisfies every bound it is the QP's solution and OSQP is skipped;
-if OSQP fails or does not converge within osqp_max_iter iterations, the clipped unconstrained move
-is sent (counted). Nothing is decided on wall time, so a run is the same on any machine.
+solution). Constrained (|a| <= a_max, |du| <= slew * Ts): the dense QP with its fixed Hessian,
+solved by DAQP (or OSQP, :mod:`companion.control.qp`), warm-started; when the unconstrained
+move sequence already satisfies every bound it is the QP's solution and no solver runs; if the
+solver fails within its iteration budget, the clipped unconstrained move is sent (counted).
+Optional move blocking groups the Nc moves into fewer blocks of growing length (single ticks
+first). Nothing is decided on wall time, so a run is the same on any machine.
 """
 
 from __future__ import annotations
@@ -22,10 +24,9 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
-import osqp
-from scipy import sparse
 
 from companion.control import defaults
+from companion.control.qp import blocking_matrix, make_solver, move_blocks
 from companion.control.estimator import SteadyKalman
 from companion.ident.model import LinearModel, ModelKind
 
@@ -42,6 +43,8 @@ class MPCSettings:
     b_ud: float = defaults.MPC_B_UD
     a_max_mps2: float = math.inf  # input bound (absolute setpoint); inf = unconstrained
     slew_mps3: float = math.inf  # bound on the setpoint's rate of change
+    qp_solver: str = defaults.MPC_SOLVER  # the constrained QP's solver (companion.control.qp): "daqp" or "osqp"
+    move_blocks: int | None = defaults.MPC_MOVE_BLOCKS  # the Nc moves grouped into this many blocks (None: all free)
     osqp_max_iter: int = 4000  # the QP's budget, in iterations (never in seconds: deterministic)
     process_noise: float = 1e-6  # Kalman: one-step model error variance of the outputs
     # the input disturbance's random walk (per tick): 1e-4 tracked part of a short cable's swing
@@ -117,15 +120,13 @@ def condensed(Aa, Ba, Cc, Np: int, Nc: int):
     return Phi, Gamma
 
 
-OSQP_SETTINGS = {"rho": 0.3, "adaptive_rho": False, "eps_abs": 1e-4, "eps_rel": 1e-4, "check_termination": 5,
-                 "time_limit": 1e10}  # no wall-clock limit (OSQP's default): the budget is max_iter
 class QPStatus(enum.IntEnum):
     """How the last move was found (logged as its number in the ``qp`` column)."""
 
     UNCONSTRAINED = 0  # no bounds: the precomputed gain
     INACTIVE = 1  # bounds set, none active: the unconstrained optimum is the QP's solution
-    OSQP = 2  # OSQP solved the QP
-    FALLBACK = 3  # OSQP did not solve within osqp_max_iter: the clipped unconstrained move
+    OSQP = 2  # the QP solver (DAQP or OSQP; the name is the column's history) solved the QP
+    FALLBACK = 3  # the solver did not solve within its iteration budget: the clipped unconstrained move
 
 
 class AxisMPC:
@@ -144,12 +145,16 @@ class AxisMPC:
         Aa, Ba, Cm, Cc, Bd = augment(model, s.b_ud)
         self.Aa, self.Ba, self.Cm, self.Cc = Aa, Ba, Cm, Cc
         Np, Nc = s.Np, s.Nc
+        self.blocks = move_blocks(Nc, s.move_blocks)
+        T = blocking_matrix(self.blocks)  # the Nc per-tick moves from the block values
         Phi, Gamma = condensed(Aa, Ba, Cc, Np, Nc)
+        Gamma = Gamma @ T
         wy2 = np.tile(np.square(s.w_y), Np)
         S = np.zeros((Np, Nc))  # full input sequence from the moves
         for i in range(Np):
             S[i, min(i, Nc - 1)] = 1.0
-        D = np.eye(Nc) - np.eye(Nc, k=-1)  # du_i = u_i - u_{i-1}
+        S = S @ T
+        D = (np.eye(Nc) - np.eye(Nc, k=-1)) @ T  # du_i = u_i - u_{i-1}, per tick
         e1 = np.zeros(Nc)
         e1[0] = 1.0
         GW = Gamma.T * wy2
@@ -183,7 +188,7 @@ class AxisMPC:
         self.m_r, self.m_d = float(sol_r[n]), float(sol_d[n])
         self.kalman = SteadyKalman(Aa, Ba, Cm, self._process_noise(n), np.diag(s.measurement_noise))
         self.fallbacks = 0
-        self.osqp_solves = 0
+        self.qp_solves = 0
         self._qp = None
         if s.constrained:
             self._setup_qp()
@@ -200,44 +205,28 @@ class AxisMPC:
     # ------------------------------------------------------------------ QP
     def _setup_qp(self) -> None:
         s = self.settings
-        Nc = s.Nc
-        D = sparse.eye(Nc) - sparse.eye(Nc, k=-1)
-        self._A_qp = sparse.vstack([sparse.eye(Nc), D]).tocsc()
-        self._qp = osqp.OSQP()
-        big = 1e9
-        # Tuned on the recorded S1 closed loop (benchmarks/control_step.py): a fixed rho avoids
-        # refactorising the dense KKT matrix, and 1e-4 m/s^2 is accuracy enough for a move.
-        self._qp.setup(P=sparse.csc_matrix(np.triu(self.H)), q=np.zeros(Nc), A=self._A_qp,
-                       l=-big * np.ones(2 * Nc), u=big * np.ones(2 * Nc), verbose=False, warm_starting=True,
-                       polishing=False, **OSQP_SETTINGS, max_iter=s.osqp_max_iter)
+        self._qp = make_solver(s.qp_solver, self.H, s.osqp_max_iter)
         self._U_prev = None
 
     def solve_qp(self, f: np.ndarray, u_prev: float, tight: bool = False) -> tuple[np.ndarray | None, str]:
-        """Solve the constrained QP for the linear term f; returns (U or None, status)."""
+        """Solve the constrained QP for the linear term f (block values of the moves, deviation
+        coordinates); returns (U or None, status). ``tight``: OSQP to 1e-10 (tests)."""
         s = self.settings
-        Nc = s.Nc
+        n = len(self.blocks)
         amax = s.a_max_mps2 if math.isfinite(s.a_max_mps2) else 1e9
         du = s.slew_mps3 * self.ts if math.isfinite(s.slew_mps3) else 1e9
-        lo_u, hi_u = -amax - self.u_trim, amax - self.u_trim
-        l = np.concatenate([np.full(Nc, lo_u), np.full(Nc, -du)])
-        u = np.concatenate([np.full(Nc, hi_u), np.full(Nc, du)])
-        l[Nc] -= -u_prev  # du_0 = u_0 - u_prev
-        u[Nc] -= -u_prev
-        self._qp.update(q=f, l=l, u=u)
-        if tight:
-            self._qp.update_settings(eps_abs=1e-10, eps_rel=1e-10, max_iter=200000)
-        if self._U_prev is not None:
-            self._qp.warm_start(x=np.append(self._U_prev[1:], self._U_prev[-1]))
-        res = self._qp.solve(raise_error=False)
-        if tight:
-            self._qp.update_settings(eps_abs=OSQP_SETTINGS["eps_abs"], eps_rel=OSQP_SETTINGS["eps_rel"],
-                                     max_iter=self.settings.osqp_max_iter)
-        status = res.info.status
-        self.osqp_solves += 1
-        if status not in ("solved", "solved inaccurate") or res.x is None or not np.all(np.isfinite(res.x)):
-            return None, status
-        self._U_prev = res.x
-        return res.x, status
+        lo_du, hi_du = np.full(n, -du), np.full(n, du)
+        lo_du[0] += u_prev  # du_0 = U_0 - u_prev
+        hi_du[0] += u_prev
+        warm = self._U_prev
+        if warm is not None and len(warm) == s.Nc:  # no blocking: the last plan, one tick on
+            warm = np.append(warm[1:], warm[-1])
+        kw = {"tight": True} if tight and s.qp_solver == "osqp" else {}
+        U, status = self._qp.solve(f, -amax - self.u_trim, amax - self.u_trim, lo_du, hi_du, warm, **kw)
+        self.qp_solves += 1
+        if U is not None:
+            self._U_prev = U
+        return U, status
 
     # ------------------------------------------------------------------ stepping
     def reset(self) -> None:
@@ -247,7 +236,7 @@ class AxisMPC:
         self._applied = [0.0] * (self.settings.input_delay_steps + 1)
         self.a = self.u_trim
         self.last_status = QPStatus.UNCONSTRAINED
-        self.last_solver_status = ""  # OSQP's own status text of the last fallback
+        self.last_solver_status = ""  # the solver's own status text of the last fallback
         self._U_prev = None
 
     def linear_term(self, X: np.ndarray, r: float, u_t: float, u_prev: float) -> np.ndarray:

@@ -160,6 +160,11 @@ def overview_table(run: RunRecord) -> str:
         rows.append([f"damping {c.name}", f"{Path(c.log.meta.get('source', '')).name} ({len(c.log)} rows, "
                                           f"{c.status})"])
     for name, d in (s.get("designs") or {}).items():
+        if "shaper" in d:
+            rows.append([f"{name} design", f"{d['shaper']} shaper: f_d {d['f_d_hz']:.3f} Hz, zeta {d['zeta']:.3f} "
+                                           f"(the swing under PX4's velocity PID), impulses at "
+                                           f"{', '.join(f'{t:.2f}' for _, t in d['impulses'])} s"])
+            continue
         rows.append([f"{name} design", f"designed for {d['designed_for_s'] * 1e3:.0f} ms of loop delay, tolerates "
                                        f"{format_value(d.get('tolerates_s', math.nan) * 1e3, '{:.0f}')} ms"])
     if run.swing_period_s:

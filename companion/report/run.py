@@ -137,8 +137,12 @@ def _controller(run: RunRecord, name: str, log: FlightLog) -> ControllerRecord:
     flies_acc = bool(np.isfinite(sp_a).any())
     a = np.where(np.isfinite(sp_a), sp_a, along(log["a_n_sp"], log["a_e_sp"], u))
     v = along(log["v_n"], log["v_e"], u)
-    theta = along(log["theta_n"], log["theta_e"], u)
-    theta_cross = along(log["theta_n"], log["theta_e"], (-u[1], u[0]))
+    tn, te = log["theta_n"], log["theta_e"]  # what the controllers flew on: a sensor's, or an estimate
+    if "sensor_theta_n" in log.data:  # flown on an estimate: the figures' swing is the sensor's where it has one
+        has = np.isfinite(log["sensor_theta_n"]) & np.isfinite(log["sensor_theta_e"])  # (damping.figures_angles)
+        tn, te = np.where(has, log["sensor_theta_n"], tn), np.where(has, log["sensor_theta_e"], te)
+    theta = along(tn, te, u)
+    theta_cross = along(tn, te, (-u[1], u[0]))
     compute = None
     if flies_acc:
         compute = np.full(len(t), np.nan)

@@ -128,6 +128,7 @@ def log_row(s: Sample, sp: Setpoint, stage: str, step: int, **extra) -> dict:
         "a_n_sp": s.acc_sp_ned[0], "a_e_sp": s.acc_sp_ned[1], "a_d_sp": s.acc_sp_ned[2],
         "sp_v_n": sp.vel[0], "sp_v_e": sp.vel[1], "sp_a_n": sp.acc[0], "sp_a_e": sp.acc[1], "sp_p_d": sp.pos[2],
         "thrust": s.thrust, "roll": s.attitude_rpy[0], "pitch": s.attitude_rpy[1], "yaw": s.attitude_rpy[2],
+        "f_x": s.specific_force[0], "f_y": s.specific_force[1], "f_z": s.specific_force[2],
         "mode": s.mode, "stage": stage, "step": step, "filled": int(s.filled),
     }
     row.update(extra)

@@ -65,14 +65,15 @@ def damping_schedule(plan: FlightPlan) -> StepSchedule:
 MAX_REFITS = 3  # re-identifications in one damping flight; a payload that keeps changing ends it
 
 
-Refit = Callable[[Path, PayloadChange, int, list], Awaitable[tuple[list, float | None]]]
+Refit = Callable[[Path, PayloadChange, int, list], Awaitable[tuple[list, float | None, object]]]
 
 
 async def fly_damping(vehicle: Vehicle, plan: FlightPlan, controllers: list[Controller], out_dir: Path,
                       meta: dict, runs: list[ControllerRun], progress: Callable[[Progress], None] = lambda p: None,
                       report: Callable[[str], None] = lambda m: None, abort: asyncio.Event | None = None,
                       swing_period_s: float | None = None, pause: asyncio.Event | None = None,
-                      refit: Refit | None = None, payload_reference: float | None = None) -> None:
+                      refit: Refit | None = None, payload_reference: float | None = None,
+                      estimator=None) -> None:
     """Fly every controller in turn; each finished (or interrupted) run is appended to ``runs``
     as it ends, so that a failure later keeps what was flown. While ``pause`` is set the step
     schedule stops and the controller holds a zero-velocity reference (the paused step's
@@ -83,9 +84,11 @@ async def fly_damping(vehicle: Vehicle, plan: FlightPlan, controllers: list[Cont
     changes, the flying controller hands back to the autopilot's velocity hold, the vehicle
     returns to the damping start and flies a short re-identification segment (logged to
     ``reidentification-N.csv``), ``refit(log, change, N, names)`` fits it and builds the
-    controllers still to fly (the interrupted one again first), with the new swing period, and
-    the flight goes on without landing. Raises SafetyAbort, UserAbort, LinkLost or VehicleError
-    after landing."""
+    controllers still to fly (the interrupted one again first), with the new swing period and
+    swing estimator, and the flight goes on without landing. With ``estimator``
+    (:class:`companion.control.swing_estimator.SwingEstimator`) the controllers fly on the swing
+    it estimates from the IMU on every tick; a sensor's angles, if any, are logged beside it and
+    give the step figures. Raises SafetyAbort, UserAbort, LinkLost or VehicleError after landing."""
     d = plan.damping
     abort = abort or asyncio.Event()
     unit = d.unit
@@ -104,7 +107,8 @@ async def fly_damping(vehicle: Vehicle, plan: FlightPlan, controllers: list[Cont
         async with vehicle.offboard.session(Setpoint.velocity_ne(0.0, 0.0, p_d, yaw)):
             while i < len(queue):
                 outcome = await _fly_one(vehicle, queue[i], schedule, unit, p_d, yaw, monitor, plan.safety, abort,
-                                         out_dir, meta, runs, progress, report, swing_period_s, pause, watch)
+                                         out_dir, meta, runs, progress, report, swing_period_s, pause, watch,
+                                         estimator)
                 if not isinstance(outcome, PayloadChange):
                     failure = outcome
                     if failure is not None:
@@ -124,7 +128,9 @@ async def fly_damping(vehicle: Vehicle, plan: FlightPlan, controllers: list[Cont
                 if failure is not None:
                     break
                 try:
-                    queue[i:], swing_period_s = await refit(log_path, outcome, refits, [c.name for c in queue[i:]])
+                    queue[i:], swing_period_s, new_estimator = await refit(log_path, outcome, refits,
+                                                                           [c.name for c in queue[i:]])
+                    estimator = new_estimator if estimator is not None else None
                 except VehicleError as exc:
                     failure = exc
                     break
@@ -161,11 +167,11 @@ async def _reidentification(vehicle, plan: FlightPlan, log_path: Path, meta: dic
 
 async def _fly_one(vehicle, ctl: Controller, schedule: StepSchedule, unit: tuple[float, float], p_d: float, yaw: float,
                    monitor: SafetyMonitor, safety, abort, out_dir, meta, runs, progress, report, swing_period_s,
-                   pause=None, watch: PayloadMonitor | None = None):
+                   pause=None, watch: PayloadMonitor | None = None, estimator=None):
     """One controller's flight; returns the reason it stopped early, a PayloadChange that ``watch``
     saw (the autopilot's velocity hold has the vehicle), or None when it flew to the end."""
     name = ctl.name
-    extra = sorted(ctl.state())
+    extra = sorted(ctl.state()) + (sorted(ESTIMATE_COLUMNS) if estimator is not None else [])
     writer = FlightLogWriter(Path(out_dir) / f"damping-{name}.csv", {**meta, "stage": "damping", "controller": name,
                                                                       "swing_period_s": swing_period_s},
                              extra_columns=extra)
@@ -183,6 +189,9 @@ async def _fly_one(vehicle, ctl: Controller, schedule: StepSchedule, unit: tuple
     ctl.reset()
     try:
         async for s in vehicle.telemetry.ticks():
+            est = {}
+            if estimator is not None:  # the controllers fly on the estimate; the sensor, if any, is logged
+                s, est = estimator.apply(s)
             paused = is_paused(pause)
             el = clock.elapsed(s.t_s, paused)
             k, ref = schedule.at(el)
@@ -235,7 +244,7 @@ async def _fly_one(vehicle, ctl: Controller, schedule: StepSchedule, unit: tuple
                         sp = Setpoint.acceleration_ne(out[0], out[1], p_d, yaw)
                         a_ne = out
                 vehicle.offboard.send_setpoint(sp)
-            writer.append(log_row(s, sp, paused_stage(name) if paused else f"damping-{name}", k, **state))
+            writer.append(log_row(s, sp, paused_stage(name) if paused else f"damping-{name}", k, **state, **est))
             progress(progress_of(f"damping {name}" + (" (paused)" if paused else ""), s,
                                  Setpoint.velocity_ne(ref[0], ref[1], p_d, yaw), k, len(schedule)))
             ticks["t"].append(s.t_s)
@@ -244,8 +253,9 @@ async def _fly_one(vehicle, ctl: Controller, schedule: StepSchedule, unit: tuple
                 continue
             rows["t"].append(el - schedule.lead_s)
             rows["v"].append(along(*s.velocity_ned[:2], unit))
-            rows["theta"].append(along(*s.payload_angles, unit))
-            rows["theta_cross"].append(along(*s.payload_angles, (-unit[1], unit[0])))
+            angles = figures_angles(s, est)
+            rows["theta"].append(along(*angles, unit))
+            rows["theta_cross"].append(along(*angles, (-unit[1], unit[0])))
             rows["a"].append(along(*a_ne, unit))
             rows["compute_s"].append(compute)
             if el >= schedule.total_s:
@@ -264,6 +274,16 @@ async def _fly_one(vehicle, ctl: Controller, schedule: StepSchedule, unit: tuple
                                      unit, swing_period_s, arr["compute_s"] if has_compute else None,
                                      skip=paused_steps, theta_cross=arr["theta_cross"])
     return failure
+
+
+ESTIMATE_COLUMNS = ("sensor_theta_n", "sensor_theta_e", "est_sd_n", "est_sd_e", "pseudo_theta_n", "pseudo_theta_e")
+
+
+def figures_angles(s, est: dict) -> tuple[float, float]:
+    """The swing the step figures are taken on: a sensor's when there is one (also under an
+    estimator: the figures must not grade the estimate by itself), else what the controllers had."""
+    sensor = (est.get("sensor_theta_n", math.nan), est.get("sensor_theta_e", math.nan))
+    return sensor if est and all(math.isfinite(a) for a in sensor) else s.payload_angles
 
 
 def _write_compute_times(log_path: Path, t_s: np.ndarray, compute_s: np.ndarray) -> str:

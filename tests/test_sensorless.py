@@ -1,0 +1,106 @@
+"""Damping without a payload-angle sensor (issue 16): the IMU's specific force from the plant,
+the cable-angle inversion, the estimator in the damping flight against the sensor."""
+
+import math
+
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from companion.control.swing_estimator import body_to_ned, cable_angles
+from companion.ident.model import ModelKind
+from companion.ident.pipeline import fit_logs
+from companion.ident.signals import thrust_tilt_tangents
+from companion.logs import read_log
+from companion.mission import MissionStatus, run_lockstep
+from companion.plans import PlanError, plan_from_mapping
+from sim.dynamics import unit_from_angles
+from sim.params import GRAVITY_MPS2, NoiseParams, PayloadParams, Scenario
+from sim.plant import Plant
+from tests.id_flights import id_flight
+
+angle = st.floats(-0.5, 0.5)
+
+
+@settings(max_examples=100, deadline=None)
+@given(angle, angle, st.floats(-0.3, 0.3), st.floats(-0.3, 0.3), st.floats(-3.0, 3.0),
+       st.floats(-2.0, 2.0), st.floats(-2.0, 2.0), st.floats(0.0, 0.2))
+def test_the_inversion_recovers_the_cable_angles_from_the_specific_force(tn, te, roll, pitch, yaw, vn, ve, c):
+    """f_body = R^T (T_c r - c v) / m_Q with T_c = m_p g: inverted, the projected angles come back."""
+    mq, mp = 0.8, 0.2
+    R = body_to_ned(roll, pitch, yaw)
+    r = unit_from_angles(tn, te)
+    v = np.array([vn, ve, 0.0])
+    f = R.T @ (mp * GRAVITY_MPS2 * r - c * v) / mq + np.array([0.0, 0.0, -15.0])  # thrust along body z
+    scale = mq / (mp * GRAVITY_MPS2)
+    got = cable_angles(f, (roll, pitch, yaw), v, (scale, scale), (c / mq, c / mq))
+    assert got == pytest.approx((tn, te), abs=1e-9)
+
+
+def test_body_to_ned_is_a_rotation_whose_z_axis_is_the_thrust_line():
+    R = body_to_ned(0.2, -0.3, 1.1)
+    assert R @ R.T == pytest.approx(np.eye(3)) and np.linalg.det(R) == pytest.approx(1.0)
+    tn, te = thrust_tilt_tangents(np.array([0.2]), np.array([-0.3]), np.array([1.1]))
+    assert (-R[0, 2] / R[2, 2], -R[1, 2] / R[2, 2]) == pytest.approx((tn[0], te[0]))
+
+
+def test_the_plant_streams_the_specific_force_with_the_scenario_bias():
+    noise = NoiseParams(accel_mps2=0.0, imu_vibration_mps2=0.0, accel_bias_mps2=(0.03, -0.02, 0.05))
+    plant = Plant(Scenario(noise=noise))
+    plant.advance(0.5)  # on the ground: the ground holds the weight, the IMU feels -g along body z
+    f = plant.telemetry().specific_force_frd
+    assert f == pytest.approx((0.03, -0.02, -GRAVITY_MPS2 + 0.05), abs=1e-3)
+
+
+def test_the_angle_sources_parse_and_bad_ones_are_refused():
+    for src in ("estimated", "estimated+debug_vect:PAYLOAD"):
+        p = plan_from_mapping({"flight": {"payload_angles": src}, "damping": {"steps": [[1.0, 5.0], [-1.0, 5.0]]}})
+        assert p.estimated_angles and p.payload_vector == (None if src == "estimated" else "PAYLOAD")
+    with pytest.raises(PlanError, match="estimated"):
+        plan_from_mapping({"flight": {"payload_angles": "estimated+none"}})
+
+
+def plan(angles):
+    return plan_from_mapping({"name": "sensorless", "flight": {"payload_angles": angles},
+                              "damping": {"controllers": ["LQR", "MPC"], "steps": [[1.0, 20.0], [-1.0, 20.0]],
+                                          "settle_s": 5.0}})
+
+
+@pytest.fixture(scope="module")
+def flights(tmp_path_factory):
+    log = id_flight(0.2, 1.0)
+    models = {ModelKind.PHYSICAL: fit_logs([log], "greybox")[0],
+              ModelKind.DELAY: fit_logs([log], "dmdc", stabilise=True)[0]}
+    sc = Scenario(payload=PayloadParams(mass_kg=0.2, cable_length_m=1.0), seed=4)
+    out = tmp_path_factory.mktemp("sensorless")
+    return (run_lockstep(plan("debug_vect:PAYLOAD"), sc, out / "sensor", models=models, report=False),
+            run_lockstep(plan("estimated+debug_vect:PAYLOAD"), sc, out / "estimated", models=models), out)
+
+
+def test_the_estimate_tracks_the_sensor_within_a_degree(flights):
+    _, est, out = flights
+    assert est.status is MissionStatus.OK, est.status_text
+    for run in est.damping:
+        log = read_log(run.log)
+        e = np.column_stack([log["theta_n"] - log["sensor_theta_n"], log["theta_e"] - log["sensor_theta_e"]])
+        rms = math.degrees(math.sqrt(np.nanmean(e ** 2)))
+        assert rms <= 1.0, (run.name, rms)
+        assert np.all(np.isfinite(log["est_sd_n"])) and np.isfinite(log["pseudo_theta_n"]).mean() > 0.99
+
+
+def test_lqr_and_mpc_on_the_estimate_settle_within_one_and_a_half_times_the_sensor_figure(flights):
+    sensor, est, out = flights
+    for name in ("LQR", "MPC"):
+        a, b = sensor.controllers[name]["swing_periods"], est.controllers[name]["swing_periods"]
+        assert b <= 1.5 * a, (name, a, b)
+    assert "LQR" in (out / "estimated" / "report.html").read_text()
+
+
+def test_estimated_angles_need_a_physical_model(tmp_path):
+    log = id_flight(0.2, 1.0)
+    dmdc = fit_logs([log], "dmdc", stabilise=True)[0]
+    p = plan_from_mapping({"name": "x", "flight": {"payload_angles": "estimated"},
+                           "damping": {"controllers": ["MPC"], "steps": [[1.0, 5.0], [-1.0, 5.0]]}})
+    result = run_lockstep(p, Scenario(), tmp_path, models={ModelKind.DELAY: dmdc}, report=False)
+    assert result.status is MissionStatus.FAILED and "estimated swing angles need" in result.reason
