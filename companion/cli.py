@@ -395,6 +395,10 @@ def _print_fit(s: dict) -> None:
         print(f"cable length : {s['cable_length']:.3f} m (swing {s['swing_frequency_hz']:.3f} Hz)")
     per = ", ".join(f"{v:.4f}" for v in s["nmae_outputs"])
     print(f"test NMAE    : {s['nmae']:.4f} (per output: {per})")
+    if "horizon_nmae" in s:
+        per = ", ".join(f"{v:.4f}" for v in s["horizon_nmae_outputs"])
+        print(f"MPC-horizon  : {s['horizon_nmae']:.4f} (per output: {per}; predictions over the MPC's horizon "
+              f"from its Kalman filter's estimate of state and disturbance)")
     print(f"free-run MAE : {', '.join(f'{v:.4f}' for v in s['freerun_mae'])} (v m/s, theta rad)")
     rho = s.get("spectral_radius")
     if rho is not None:

@@ -105,6 +105,17 @@ def projected_angles(r):
 
 
 @njit(cache=True)
+def specific_force_body(q, acc, out):
+    """The accelerometer's specific force R^T (a - g) in body FRD (m/s^2) of a vehicle with
+    attitude q (w, x, y, z; body -> NED) and NED acceleration acc; written into out (3)."""
+    w, x, y, z = q[0], q[1], q[2], q[3]
+    a0, a1, a2 = acc[0], acc[1], acc[2] - GRAVITY_MPS2
+    out[0] = (1 - 2 * (y * y + z * z)) * a0 + 2 * (x * y + w * z) * a1 + 2 * (x * z - w * y) * a2
+    out[1] = 2 * (x * y - w * z) * a0 + (1 - 2 * (x * x + z * z)) * a1 + 2 * (y * z + w * x) * a2
+    out[2] = 2 * (x * z + w * y) * a0 + 2 * (y * z - w * x) * a1 + (1 - 2 * (x * x + y * y)) * a2
+
+
+@njit(cache=True)
 def quat_to_dcm(q, R):
     """Fill R (3x3) with the rotation body FRD -> NED of the unit quaternion q = (w, x, y, z)."""
     w, x, y, z = q[0], q[1], q[2], q[3]

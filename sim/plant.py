@@ -90,6 +90,9 @@ class Plant:
         self._noise = NoiseSource(np.random.default_rng(noise_seq), scenario.noise.enabled)
         self._imu_noise = NoiseSource(np.random.default_rng(imu_seq), scenario.noise.enabled)  # its own stream
         self._specific_force = (math.nan, math.nan, math.nan)
+        self._f_scratch = np.zeros(3)
+        nz = scenario.noise
+        self._imu_sd = math.hypot(nz.accel_mps2, nz.imu_vibration_mps2) if nz.enabled else 0.0
         self._wind = Wind(scenario.wind, np.random.default_rng(wind_seq))
         self.autopilot = Autopilot(scenario.vehicle, dict(scenario.px4))
         self.autopilot.home = tuple(scenario.initial.position_m)
@@ -188,15 +191,13 @@ class Plant:
     def _sample_imu(self) -> tuple:
         """The accelerometer: true specific force in body FRD, R^T (a - g), with white noise,
         vibration and a constant bias (scenario [noise]); rotations from the true attitude."""
-        x, nz = self.x, self.scenario.noise
+        nz = self.scenario.noise
         n = self._imu_noise.take(3)
-        R = np.empty((3, 3))
-        dyn.quat_to_dcm(x[6:10], R)
-        a = self._aux
-        f = R.T @ np.array([a[0], a[1], a[2] - dyn.GRAVITY_MPS2])
-        sd = math.hypot(nz.accel_mps2, nz.imu_vibration_mps2) if nz.enabled else 0.0
+        f = self._f_scratch
+        dyn.specific_force_body(self.x[6:10], self._aux[0:3], f)
+        sd = self._imu_sd
         b = nz.accel_bias_mps2
-        return tuple(float(f[i] + b[i] + sd * n[i]) for i in range(3))
+        return (float(f[0] + b[0] + sd * n[0]), float(f[1] + b[1] + sd * n[1]), float(f[2] + b[2] + sd * n[2]))
 
     def telemetry(self) -> Telemetry:
         """The latest estimate and autopilot outputs, as PX4 would stream them."""

@@ -146,6 +146,19 @@ def test_real_flights(path, limit, nominal):
           f"NMAE {wb['nmae']:.4f}; grey box l {gb['cable_length']:.3f} m NMAE {gb['nmae']:.4f}; nominal l {nominal}")
     assert gb["nmae"] < wb["nmae"]
     assert s["nmae"] <= limit
+    # the error the MPC sees (issue 14): its horizon, from its own Kalman estimate; 0.023-0.024 measured
+    assert s["horizon_nmae"] <= 0.03, s["horizon_nmae"]
+
+
+def test_the_mpc_horizon_metric_is_small_where_the_open_loop_one_compounds():
+    """On our plant the 166-tick predictions from the MPC's own estimate beat the 20 s open-loop
+    runs; and they are the same numbers on a second computation (deterministic)."""
+    log = id_flight(0.2, 1.0)
+    _, s = fit_logs([log], "dmdc", q=20, p=30)
+    assert 0 < s["horizon_nmae"] < s["nmae"] and len(s["horizon_nmae_outputs"]) == 2
+    assert fit_logs([log], "dmdc", q=20, p=30)[1]["horizon_nmae"] == s["horizon_nmae"]
+    _, g = fit_logs([log], "greybox")
+    assert "horizon_nmae" not in g  # the MPC flies delay models only
 
 
 def test_gaps_of_up_to_three_ticks_are_filled_and_longer_ones_refused_naming_where(tmp_path):

@@ -129,6 +129,39 @@ class QPStatus(enum.IntEnum):
     FALLBACK = 3  # the solver did not solve within its iteration budget: the clipped unconstrained move
 
 
+def mpc_estimator(Aa: np.ndarray, Ba: np.ndarray, Cm: np.ndarray, n: int, s: MPCSettings) -> SteadyKalman:
+    """The MPC's Kalman filter on the augmented model of a delay model with ``n`` states."""
+    Q = np.zeros((n + 3, n + 3))
+    Q[0, 0] = Q[1, 1] = s.process_noise  # the newest outputs; delay rows are exact shifts
+    Q[n + 1, n + 1] = s.disturbance_noise
+    Q[n + 2, n + 2] = s.bias_noise
+    return SteadyKalman(Aa, Ba, Cm, Q, np.diag(s.measurement_noise))
+
+
+def horizon_errors(model: LinearModel, seg, settings: MPCSettings = MPCSettings(), stride: int = 10,
+                   warmup: int = 100) -> list[np.ndarray]:
+    """What the MPC's predictions get wrong: its Kalman filter runs over the segment (deviation
+    coordinates), and every ``stride`` ticks after ``warmup`` the augmented model predicts the
+    measured outputs Np ticks ahead from the filter's estimate of state and disturbances, with
+    the inputs that were applied. Absolute errors (Np, ny) per prediction."""
+    Aa, Ba, Cm, _, _ = augment(model, settings.b_ud)
+    kf = mpc_estimator(Aa, Ba, Cm, model.n_states, settings)
+    Np = settings.Np
+    u, y = seg.u[:, 0], seg.y
+    out = []
+    for k in range(len(seg)):
+        X = kf.step(u[k - 1] if k else 0.0, y[k])
+        if k < warmup or (k - warmup) % stride or k + Np >= len(seg):
+            continue
+        Xp = X.copy()
+        pred = np.empty((Np, y.shape[1]))
+        for j in range(Np):
+            Xp = Aa @ Xp + Ba[:, 0] * u[k + j]
+            pred[j] = Cm @ Xp
+        out.append(np.abs(pred - y[k + 1:k + 1 + Np]))
+    return out
+
+
 class AxisMPC:
     """One axis. ``step(v, theta, v_sp)`` takes measurements (absolute units) and returns the
     acceleration setpoint (m/s^2); trims convert to and from the model's deviation coordinates."""
@@ -186,21 +219,13 @@ class AxisMPC:
         sol_r = np.linalg.lstsq(M, rhs_r, rcond=None)[0]
         sol_d = np.linalg.lstsq(M, rhs_d, rcond=None)[0]
         self.m_r, self.m_d = float(sol_r[n]), float(sol_d[n])
-        self.kalman = SteadyKalman(Aa, Ba, Cm, self._process_noise(n), np.diag(s.measurement_noise))
+        self.kalman = mpc_estimator(Aa, Ba, Cm, n, s)
         self.fallbacks = 0
         self.qp_solves = 0
         self._qp = None
         if s.constrained:
             self._setup_qp()
         self.reset()
-
-    def _process_noise(self, n: int) -> np.ndarray:
-        s = self.settings
-        Q = np.zeros((n + 3, n + 3))
-        Q[0, 0] = Q[1, 1] = s.process_noise  # the newest outputs; delay rows are exact shifts
-        Q[n + 1, n + 1] = s.disturbance_noise
-        Q[n + 2, n + 2] = s.bias_noise
-        return Q
 
     # ------------------------------------------------------------------ QP
     def _setup_qp(self) -> None:

@@ -1,8 +1,11 @@
-"""The validation metric of the thesis (NMAE) and the free-run error.
+"""The validation metric of the thesis (NMAE), the error the MPC sees, and the free-run error.
 
 NMAE: ``n_runs`` open-loop simulations of ``run_s`` seconds, spread evenly over the held-out
 data, each started from the true state (the true delay vector); the mean absolute error of each
 output divided by that output's range on the training data; averaged over runs and outputs.
+Over 20 s a constant disturbance compounds; the MPC never predicts from the bare state:
+:func:`horizon_nmae` starts each prediction from the MPC's own Kalman estimate of state and
+disturbance and runs it over the MPC's horizon only (normalised the same way).
 """
 
 from __future__ import annotations
@@ -58,3 +61,19 @@ def freerun_mae(model: LinearModel, segments: list[Segment]) -> np.ndarray:
         errs.append(np.abs(pred - seg.y[h:]))
     e = np.concatenate(errs)
     return e.mean(axis=0) if np.all(np.isfinite(e)) else np.full(e.shape[1], np.inf)
+
+
+def horizon_nmae(model: LinearModel, segments: list[Segment], y_range: np.ndarray, settings=None,
+                 stride: int = 10) -> tuple[float, np.ndarray]:
+    """(NMAE over outputs, per output) of the MPC's own predictions over its horizon
+    (:func:`companion.control.mpc.horizon_errors`, default MPC settings) on the held-out data."""
+    from companion.control.mpc import MPCSettings, horizon_errors
+
+    settings = settings or MPCSettings()
+    per_run = [e.mean(axis=0) / y_range for seg in segments for e in horizon_errors(model, seg, settings, stride)]
+    if not per_run:
+        raise ValueError("held-out data too short for a prediction over the MPC's horizon")
+    per_output = np.mean(per_run, axis=0)
+    if not np.all(np.isfinite(per_output)):
+        per_output = np.full_like(per_output, np.inf)
+    return float(per_output.mean()), per_output

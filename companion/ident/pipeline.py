@@ -11,8 +11,8 @@ import numpy as np
 from companion.ident.dmdc import DMDc
 from companion.ident.greybox import fit_greybox
 from companion.ident.havok import HAVOK
-from companion.ident.metrics import freerun_mae, nmae
-from companion.ident.model import LinearModel
+from companion.ident.metrics import freerun_mae, horizon_nmae, nmae
+from companion.ident.model import LinearModel, ModelKind
 from companion.ident.physical import Airframe
 from companion.ident.search import search
 from companion.ident.signals import IdentificationError, prepare
@@ -120,6 +120,12 @@ def fit_logs(logs: list[FlightLog], method: str = "dmdc", axis: str = "N", q: in
                                  "how": "every eigenvalue scaled by one factor, the largest onto the unit "
                                         "circle (companion form kept)"}
     free = freerun_mae(model, data.test)
+    if model.kind is ModelKind.DELAY:
+        try:  # the error the MPC sees: its horizon, from its own estimate of state and disturbance
+            h, h_per = horizon_nmae(model, data.test, data.y_range)
+            summary.update(horizon_nmae=h, horizon_nmae_outputs=h_per.tolist())
+        except ValueError:
+            pass
     model.validation = {"nmae": score, "nmae_outputs": per.tolist(), "freerun_mae": free.tolist(),
                         "test_samples": int(sum(len(s) for s in data.test)),
                         "train_samples": int(sum(len(s) for s in data.train_full)),
