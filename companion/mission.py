@@ -141,6 +141,28 @@ def fit_for_damping(plan: FlightPlan, id_log_path: Path, out_dir: Path, say) -> 
     return models, fits
 
 
+def _fit_collecting(plan: FlightPlan, log_path: Path, out_dir: Path) -> tuple[dict, dict, list[str]]:
+    said: list[str] = []
+    models, fits = fit_for_damping(plan, log_path, out_dir, said.append)
+    return models, fits, said
+
+
+async def fit_in_process(plan: FlightPlan, log_path: Path, out_dir: Path, say) -> tuple[dict, dict]:
+    """:func:`fit_for_damping` in a worker process, for a fit while the vehicle flies: the (q, p)
+    search is Python loops that hold the GIL, and in a thread they starved the event loop that
+    streams the setpoints (over UDP at 10x PX4's offboard-loss failsafe took the vehicle into
+    RTL). Measured: about 1 s to start the process; the same models as in process."""
+    import concurrent.futures as cf
+    import multiprocessing
+
+    loop = asyncio.get_running_loop()
+    with cf.ProcessPoolExecutor(1, mp_context=multiprocessing.get_context("spawn")) as pool:
+        models, fits, said = await loop.run_in_executor(pool, _fit_collecting, plan, log_path, out_dir)
+    for line in said:
+        say(line)
+    return models, fits
+
+
 def reidentification_summary(change, n: int, log_path: Path, fits: dict) -> dict:
     """What a re-identification saw and fitted, for the summary."""
     out = {"n": n, "t_s": change.t_s, "mass_ratio": change.ratio, "reason": change.describe(),
@@ -245,9 +267,9 @@ async def run_mission(vehicle, plan: FlightPlan, out_dir: Path, *, models: dict 
                         stage(f"re-fitting {n}")
                         say(f"re-fitting the models from {log_path.name}")
                         try:
-                            models, fits = await loop.run_in_executor(None, fit_for_damping, plan, log_path,
-                                                                      out_dir / f"refit-{n}", say)
-                            ctls = [build_controller(name, models, plan, rtt) for name in names]
+                            models, fits = await fit_in_process(plan, log_path, out_dir / f"refit-{n}", say)
+                            ctls = await loop.run_in_executor(  # off the loop: the MPC's design takes a second
+                                None, lambda: [build_controller(name, models, plan, rtt) for name in names])
                         except (IdentificationError, ModelMissing) as exc:
                             raise ControllerFailure(f"re-identification {n} failed: {exc}") from None
                         suffix = "-refit" if n == 1 else f"-refit{n}"

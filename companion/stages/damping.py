@@ -85,7 +85,8 @@ async def fly_damping(vehicle: Vehicle, plan: FlightPlan, controllers: list[Cont
     returns to the damping start and flies a short re-identification segment (logged to
     ``reidentification-N.csv``), ``refit(log, change, N, names)`` fits it and builds the
     controllers still to fly (the interrupted one again first), with the new swing period and
-    swing estimator, and the flight goes on without landing. With ``estimator``
+    swing estimator, while PX4's Hold keeps the vehicle (the OFFBOARD session is left for the
+    fit and entered again after it), and the flight goes on without landing. With ``estimator``
     (:class:`companion.control.swing_estimator.SwingEstimator`) the controllers fly on the swing
     it estimates from the IMU on every tick; a sensor's angles, if any, are logged beside it and
     give the step figures. Raises SafetyAbort, UserAbort, LinkLost or VehicleError after landing."""
@@ -104,39 +105,46 @@ async def fly_damping(vehicle: Vehicle, plan: FlightPlan, controllers: list[Cont
     queue, refits, i = list(controllers), 0, 0
     flown = False
     try:
-        async with vehicle.offboard.session(Setpoint.velocity_ne(0.0, 0.0, p_d, yaw)):
-            while i < len(queue):
-                outcome = await _fly_one(vehicle, queue[i], schedule, unit, p_d, yaw, monitor, plan.safety, abort,
-                                         out_dir, meta, runs, progress, report, swing_period_s, pause, watch,
-                                         estimator)
-                if not isinstance(outcome, PayloadChange):
-                    failure = outcome
-                    if failure is not None:
+        while i < len(queue) and failure is None:
+            change = log_path = None
+            # one OFFBOARD session until a payload change; its exit asks PX4 for Hold, which keeps
+            # the vehicle while the models are fitted again (no setpoint stream to keep up)
+            async with vehicle.offboard.session(Setpoint.velocity_ne(0.0, 0.0, p_d, yaw)):
+                while i < len(queue):
+                    outcome = await _fly_one(vehicle, queue[i], schedule, unit, p_d, yaw, monitor, plan.safety,
+                                             abort, out_dir, meta, runs, progress, report, swing_period_s, pause,
+                                             watch, estimator)
+                    if not isinstance(outcome, PayloadChange):
+                        failure = outcome
+                        if failure is not None:
+                            break
+                        i += 1
+                        continue
+                    change, refits = outcome, refits + 1
+                    if refits > MAX_REFITS:
+                        failure = ControllerFailure(f"{change.describe()}; {MAX_REFITS} re-identifications "
+                                                    f"already in this flight: stopping")
                         break
-                    i += 1
-                    continue
-                refits += 1
-                if refits > MAX_REFITS:
-                    failure = ControllerFailure(f"{outcome.describe()}; {MAX_REFITS} re-identifications already "
-                                                f"in this flight: stopping")
+                    report(f"{change.describe()}: returning to the start for re-identification {refits}")
+                    log_path = Path(out_dir) / f"reidentification-{refits}.csv"
+                    failure = await _reidentification(vehicle, plan, log_path,
+                                                      {**meta, "stage": "reidentification",
+                                                       "payload_change": change.describe()},
+                                                      refits, (n0, e0), p_d, yaw, monitor, abort, progress, report)
                     break
-                report(f"{outcome.describe()}: returning to the start for re-identification {refits}")
-                log_path = Path(out_dir) / f"reidentification-{refits}.csv"
-                failure = await _reidentification(vehicle, plan, log_path, {**meta, "stage": "reidentification",
-                                                                            "payload_change": outcome.describe()},
-                                                  refits, (n0, e0), p_d, yaw, monitor, abort, progress, report)
-                if failure is not None:
-                    break
-                try:
-                    queue[i:], swing_period_s, new_estimator = await refit(log_path, outcome, refits,
-                                                                           [c.name for c in queue[i:]])
-                    estimator = new_estimator if estimator is not None else None
-                except VehicleError as exc:
-                    failure = exc
-                    break
-                from companion.logs import read_log
+            if change is None or failure is not None:
+                break
+            report("holding (PX4 Hold) while the models are fitted again")
+            try:
+                queue[i:], swing_period_s, new_estimator = await refit(log_path, change, refits,
+                                                                       [c.name for c in queue[i:]])
+                estimator = new_estimator if estimator is not None else None
+            except VehicleError as exc:
+                failure = exc
+                break
+            from companion.logs import read_log
 
-                watch = PayloadMonitor(hover_thrust_of(read_log(log_path)), plan.sample_time_s)
+            watch = PayloadMonitor(hover_thrust_of(read_log(log_path)), plan.sample_time_s)
         flown = True
     finally:
         await land_after(vehicle, report, failing=not flown or failure is not None)
