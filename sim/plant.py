@@ -80,8 +80,12 @@ class Truth:
 class Plant:
     """Quadrotor + payload + PX4-like autopilot, advanced in vehicle time."""
 
-    def __init__(self, scenario: Scenario | None = None):
+    def __init__(self, scenario: Scenario | None = None, external_motors: bool = False):
+        """``external_motors``: no autopilot of ours; the rotor thrust commands (N) are set with
+        :meth:`set_motors` (real PX4 flying the plant as its external simulator, sim/hil.py)."""
         self.scenario = scenario = scenario or Scenario()
+        self.external_motors = external_motors
+        self._motor_ext = [0.0, 0.0, 0.0, 0.0]
         if scenario.physics_rate_hz % RATE_LOOP_HZ:
             raise ValueError(f"physics_rate_hz must be a multiple of {RATE_LOOP_HZ}")
         self.P = dyn.pack_params(scenario)
@@ -131,23 +135,40 @@ class Plant:
         t = k * TICK_US * 1e-6
         if k % ATTITUDE_DIV == 0:
             self.estimate = self._sample_estimate()
+        ext = self.external_motors
         if k % POSITION_DIV == 0:
             while self._mass_steps and t >= self._mass_steps[0].t_s:  # the scenario's pick-ups and drops
                 self.change_payload_mass(self._mass_steps.pop(0).mass_kg)
             self._wind_v = self._wind.update(t, POSITION_DIV * TICK_US * 1e-6)
-            ap.position_tick(t, self.estimate, POSITION_DIV * TICK_US * 1e-6)
-            ap.check_auto_disarm(t)
-        if k % ATTITUDE_DIV == 0:
+            if not ext:
+                ap.position_tick(t, self.estimate, POSITION_DIV * TICK_US * 1e-6)
+                ap.check_auto_disarm(t)
+        if k % ATTITUDE_DIV == 0 and not ext:
             ap.attitude_tick(self.estimate)
         gn = self._noise.take(3)
         s = self.scenario.noise.gyro_radps
         x = self.x
         self._gyro = (x[10] + s * gn[0], x[11] + s * gn[1], x[12] + s * gn[2])
-        cmd = ap.rate_tick(self._gyro, TICK_US * 1e-6)
+        cmd = self._motor_ext if ext else ap.rate_tick(self._gyro, TICK_US * 1e-6)
         m = self._motor
         m[0], m[1], m[2], m[3] = cmd
         dyn.rk4_steps(x, m, self._wind_v, self.f_ext, self.P, self._dt_phys, self._substeps, self._aux)
         self.tick = k + 1
+
+    def set_motors(self, thrusts_n) -> None:
+        """The rotor thrust commands (N, PX4 quad-X order) in force until the next call
+        (``external_motors`` only)."""
+        self._motor_ext = [float(t) for t in thrusts_n]
+
+    @property
+    def gyro(self) -> tuple:
+        """The gyro's latest sample (rad/s, body FRD, with the scenario's noise)."""
+        return self._gyro
+
+    @property
+    def specific_force(self) -> tuple:
+        """The accelerometer's latest sample (m/s^2, body FRD; noise, vibration, bias)."""
+        return self._specific_force
 
     def advance_to(self, t_s: float) -> None:
         """Run until vehicle time reaches t_s (to the next 2 ms tick)."""

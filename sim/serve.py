@@ -5,6 +5,7 @@ from __future__ import annotations
 import argparse
 import asyncio
 import logging
+import os
 import signal
 import sys
 
@@ -30,6 +31,12 @@ def build_parser(prog: str = "python -m sim") -> argparse.ArgumentParser:
     ap.add_argument("--signing-key-file", metavar="FILE",
                     help="MAVLink 2 signing key (64 hex digits, or a passphrase hashed with SHA-256), as PX4 "
                          "keeps it on its SD card: every frame is signed and unsigned ones are ignored")
+    ap.add_argument("--px4-sitl", action="store_true",
+                    help="be real PX4 SITL's external simulator instead of our own autopilot: listen on TCP 4560 "
+                         "for PX4's simulator_mavlink (airframe none_iris), in lockstep")
+    ap.add_argument("--px4-dir", metavar="DIR", default=os.environ.get("PX4_SITL_DIR"),
+                    help="with --px4-sitl: start PX4 SITL from this PX4 tree (build/px4_sitl_default; default "
+                         "$PX4_SITL_DIR) and stop it at the end")
     ap.add_argument("-v", "--verbose", action="count", default=0, help="log more (-v info, -vv debug)")
     return ap
 
@@ -70,6 +77,8 @@ def main(argv: list[str] | None = None, prog: str = "python -m sim") -> int:
     except (ScenarioError, ValueError) as exc:
         print(f"{prog}: {exc}", file=sys.stderr)
         return 2
+    if args.px4_sitl:
+        return _serve_px4_sitl(scenario, args, prog)
     try:
         plant = Plant(scenario)
         plant.warm_up()
@@ -85,4 +94,42 @@ def main(argv: list[str] | None = None, prog: str = "python -m sim") -> int:
     st = endpoint.stats
     print(f"swingdamp sim: stopped at vehicle time {endpoint.plant.time_s:.2f} s "
           f"({st.datagrams_in} datagrams in, {st.datagrams_out} out, max lag {st.max_lag_s:.3f} s)", flush=True)
+    return 0
+
+
+def _serve_px4_sitl(scenario: Scenario, args, prog: str) -> int:
+    """The plant as PX4 SITL's simulator; with --px4-dir PX4 itself is started (and stopped) too."""
+    import tempfile
+
+    from sim.px4_sitl import LockstepStats, Px4SitlError, serve_px4, start_px4, stop
+
+    proc = None
+    stats = LockstepStats()
+    say = lambda m: print(f"{prog}: {m}", flush=True)  # noqa: E731
+    try:
+        if args.px4_dir:
+            work = tempfile.mkdtemp(prefix="swingdamp-px4-")
+            proc = start_px4(args.px4_dir, work, scenario, speed=args.speed)
+            say(f"started PX4 SITL (pid {proc.pid}) in {work}; its log: {work}/px4.log")
+
+        async def run():
+            ev = asyncio.Event()
+            loop = asyncio.get_running_loop()
+            for sig in (signal.SIGINT, signal.SIGTERM):
+                loop.add_signal_handler(sig, ev.set)
+            serve = asyncio.create_task(serve_px4(scenario, say=say, stop=ev, stats=stats))
+            if args.duration:
+                loop.call_later(args.duration, ev.set)
+            await serve
+        asyncio.run(run())
+    except (Px4SitlError, ConnectionError) as exc:
+        print(f"{prog}: {exc}", file=sys.stderr)
+        return 1
+    except OSError as exc:
+        print(f"{prog}: cannot serve PX4 SITL: {exc.strerror or exc}", file=sys.stderr)
+        return 1
+    finally:
+        if proc is not None:
+            stop(proc)
+    say(f"stopped after {stats.steps} lockstep steps ({stats.answered} answered by PX4)")
     return 0

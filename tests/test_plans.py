@@ -54,7 +54,7 @@ BAD = [
     (with_("flight.takeoff_altitude_m", "high"), "flight.takeoff_altitude_m: must be a number"),
     (with_("flight.takeoff_altitude_m", 30.0), "outside the safety altitude band"),
     (with_("flight.sample_time_s", 0.5), "flight.sample_time_s: must be <= 0.1"),
-    (with_("flight.payload_angles", "joystick"), "flight.payload_angles: expected 'none' or 'debug_vect:NAME'"),
+    (with_("flight.payload_angles", "joystick"), "flight.payload_angles: expected 'none', 'debug_vect:NAME'"),
     (with_("connection.url", "tcp://x:1"), "connection.url: unknown scheme 'tcp'"),
     (with_("safety.geofence_radius_m", 0), "safety.geofence_radius_m: must be > 0"),
     (with_("safety.altitude_min_m", 30.0), "safety.altitude_min_m: must be below safety.altitude_max_m"),
