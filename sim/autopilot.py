@@ -417,7 +417,7 @@ class Autopilot:
             return self.motor_cmd
         landed = self.landed_state == LandedState.ON_GROUND
         self.torque_sp = self.rate_ctl.update(self.rates_sp, rates, dt, landed)
-        self.motor_cmd = self.mixer.mix(self.torque_sp, self.thrust_sp)
+        self.motor_cmd = self.mixer.mix_normalized(self.torque_sp, self.thrust_sp)
         return self.motor_cmd
 
     # ------------------------------------------------------------------ internals

@@ -313,7 +313,8 @@ class RateControl:
 
 
 class Mixer:
-    """Quad-X allocation: torques (N m) and collective thrust (normalised) -> rotor thrusts (N).
+    """Quad-X allocation: torques (N m, or PX4's normalised ones via :meth:`mix_normalized`) and
+    collective thrust (normalised) -> rotor thrusts (N).
 
     Roll/pitch have priority: the collective is shifted, then roll/pitch scaled, to stay within
     [0, T_max] on every rotor; yaw takes what is left.
@@ -322,10 +323,20 @@ class Mixer:
     def __init__(self, arm_length_m: float, yaw_moment_per_thrust_m: float, max_thrust_n: float):
         a = arm_length_m / math.sqrt(2.0)
         self.tmax = max_thrust_n
+        # PX4's normalised torque (the rate controller's output) in N m: its control allocation
+        # scales the pseudo-inverse's roll/pitch columns to sqrt(|col|^2 / (n/2)) and yaw's to its
+        # largest entry, so that on a quad X a unit roll or pitch torque moves each rotor by
+        # +-sqrt(2)/2 of its range and a unit yaw torque by its whole range, whatever the size
+        self.unit_torque = (2.0 * math.sqrt(2.0) * a * max_thrust_n, 2.0 * math.sqrt(2.0) * a * max_thrust_n,
+                            4.0 * yaw_moment_per_thrust_m * max_thrust_n)
         # thrust per rotor for unit torque about each axis, with zero net thrust
         self.roll = [-ROTOR_Y[i] / (4 * a) for i in range(4)]
         self.pitch = [ROTOR_X[i] / (4 * a) for i in range(4)]
         self.yaw = [ROTOR_YAW[i] / (4 * yaw_moment_per_thrust_m) for i in range(4)]
+
+    def mix_normalized(self, torque_norm, collective: float):
+        """As :meth:`mix` for PX4's normalised torques (the rate controller's outputs, [-1, 1])."""
+        return self.mix(tuple(u * k for u, k in zip(torque_norm, self.unit_torque)), collective)
 
     def mix(self, torque, collective: float):
         tm = self.tmax

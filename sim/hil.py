@@ -55,6 +55,7 @@ class HilSimulator:
         self.plant = Plant(scenario, external_motors=True)
         self.plant.warm_up()
         self.step_us = step_us
+        self.plant.advance_to(step_us * 1e-6)  # PX4 refuses a first IMU sample stamped 0
         self.mav = mav or M.MAVLink(None, srcSystem=1, srcComponent=M.MAV_COMP_ID_ALL)
         self._rng = np.random.default_rng(np.random.SeedSequence(scenario.seed).spawn(4)[3])
         self._next_gps_us = 0

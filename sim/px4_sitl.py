@@ -51,8 +51,11 @@ class LockstepStats:
 
 
 async def serve_px4(scenario: Scenario, port: int = HIL_PORT, payload_port: int = PX4_PAYLOAD_PORT,
-                    say=print, stop: asyncio.Event | None = None, stats: LockstepStats | None = None) -> None:
-    """Serve one PX4 connection until it closes (or ``stop`` is set)."""
+                    say=print, stop: asyncio.Event | None = None, stats: LockstepStats | None = None,
+                    speed: float | None = None) -> None:
+    """Serve one PX4 connection until it closes (or ``stop`` is set). ``speed``: at most this
+    much vehicle time per wall time (the companion and PX4's own timeouts, stretched by
+    PX4_SIM_SPEED_FACTOR, assume a pace); None: as fast as PX4 answers."""
     stop = stop or asyncio.Event()
     stats = stats or LockstepStats()
     done = asyncio.Event()
@@ -60,7 +63,7 @@ async def serve_px4(scenario: Scenario, port: int = HIL_PORT, payload_port: int 
     async def handle(reader: asyncio.StreamReader, writer: asyncio.StreamWriter) -> None:
         say(f"PX4 connected from {writer.get_extra_info('peername')}")
         try:
-            await lockstep(reader, writer, scenario, payload_port, say, stop, stats)
+            await lockstep(reader, writer, scenario, payload_port, say, stop, stats, speed)
         finally:
             writer.close()
             done.set()
@@ -76,7 +79,7 @@ async def serve_px4(scenario: Scenario, port: int = HIL_PORT, payload_port: int 
 
 
 async def lockstep(reader, writer, scenario: Scenario, payload_port: int, say, stop: asyncio.Event,
-                   stats: LockstepStats) -> None:
+                   stats: LockstepStats, speed: float | None = None) -> None:
     sim = HilSimulator(scenario)
     mav = M.MAVLink(None, srcSystem=1, srcComponent=M.MAV_COMP_ID_ALL)
     parser = M.MAVLink(None)
@@ -96,6 +99,7 @@ async def lockstep(reader, writer, scenario: Scenario, payload_port: int, say, s
         return pending.pop(0)
 
     await next_message(30.0)  # PX4's HEARTBEAT: it is ready for sensor data
+    stats.started_wall = time.monotonic()  # the pace counts from here
     answering = False
     last_report = time.monotonic()
     while not stop.is_set():
@@ -119,6 +123,10 @@ async def lockstep(reader, writer, scenario: Scenario, payload_port: int, say, s
         if not answered:
             sim.step()
         stats.steps += 1
+        if speed:  # pace: vehicle time never runs ahead of speed x wall time
+            ahead = sim.time_us * 1e-6 / speed - (time.monotonic() - stats.started_wall)
+            if ahead > 0.002:
+                await asyncio.sleep(ahead)
         if time.monotonic() - last_report > 10.0:
             last_report = time.monotonic()
             x = sim.plant.x

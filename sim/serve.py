@@ -117,7 +117,7 @@ def _serve_px4_sitl(scenario: Scenario, args, prog: str) -> int:
             loop = asyncio.get_running_loop()
             for sig in (signal.SIGINT, signal.SIGTERM):
                 loop.add_signal_handler(sig, ev.set)
-            serve = asyncio.create_task(serve_px4(scenario, say=say, stop=ev, stats=stats))
+            serve = asyncio.create_task(serve_px4(scenario, say=say, stop=ev, stats=stats, speed=args.speed))
             if args.duration:
                 loop.call_later(args.duration, ev.set)
             await serve
