@@ -37,6 +37,9 @@ def build_parser(prog: str = "python -m sim") -> argparse.ArgumentParser:
     ap.add_argument("--px4-dir", metavar="DIR", default=os.environ.get("PX4_SITL_DIR"),
                     help="with --px4-sitl: start PX4 SITL from this PX4 tree (build/px4_sitl_default; default "
                          "$PX4_SITL_DIR) and stop it at the end")
+    ap.add_argument("--fly", metavar="PLAN", help="with --px4-sitl: also fly this plan with the companion "
+                                                  "(swingdamp fly, udpin://0.0.0.0:14540), then stop everything")
+    ap.add_argument("--out", metavar="DIR", help="with --fly: the mission's run folder (default runs/px4-sitl-<time>)")
     ap.add_argument("-v", "--verbose", action="count", default=0, help="log more (-v info, -vv debug)")
     return ap
 
@@ -79,6 +82,9 @@ def main(argv: list[str] | None = None, prog: str = "python -m sim") -> int:
         return 2
     if args.px4_sitl:
         return _serve_px4_sitl(scenario, args, prog)
+    if args.fly or args.out:
+        print(f"{prog}: --fly and --out go with --px4-sitl", file=sys.stderr)
+        return 2
     try:
         plant = Plant(scenario)
         plant.warm_up()
@@ -95,6 +101,17 @@ def main(argv: list[str] | None = None, prog: str = "python -m sim") -> int:
     print(f"swingdamp sim: stopped at vehicle time {endpoint.plant.time_s:.2f} s "
           f"({st.datagrams_in} datagrams in, {st.datagrams_out} out, max lag {st.max_lag_s:.3f} s)", flush=True)
     return 0
+
+
+async def _fly_companion(plan: str, out: str | None, say) -> int:
+    """The companion's mission against the PX4 SITL just started (its output passes through)."""
+    import time as _time
+
+    out = out or f"runs/px4-sitl-{_time.strftime('%Y%m%d-%H%M%S')}"
+    say(f"flying {plan} with the companion; run folder {out}")
+    proc = await asyncio.create_subprocess_exec(sys.executable, "-m", "companion.cli", "fly", "--plan", plan,
+                                                "--connect", "udpin://0.0.0.0:14540", "--out", out)
+    return await proc.wait()
 
 
 def _serve_px4_sitl(scenario: Scenario, args, prog: str) -> int:
@@ -120,6 +137,10 @@ def _serve_px4_sitl(scenario: Scenario, args, prog: str) -> int:
             serve = asyncio.create_task(serve_px4(scenario, say=say, stop=ev, stats=stats, speed=args.speed))
             if args.duration:
                 loop.call_later(args.duration, ev.set)
+            if args.fly:
+                rc = await _fly_companion(args.fly, args.out, say)
+                say(f"the mission ended with exit code {rc}")
+                ev.set()
             await serve
         asyncio.run(run())
     except (Px4SitlError, ConnectionError) as exc:

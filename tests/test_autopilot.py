@@ -32,7 +32,12 @@ def offboard_attitude(plant, target, seconds, record):
 
 @pytest.mark.parametrize("axis", [0, 1])
 def test_rate_loop_step_response(axis):
-    """1 rad/s body-rate step: overshoot 2-6 %, rise 0.015-0.04 s (seed 5.2.1: 3.6 %, 0.024 s)."""
+    """1 rad/s body-rate step: overshoot 2-6 %, rise 0.01-0.04 s (seed 5.2.1: 3.6 %, 0.024 s).
+
+    The rate controller's output is PX4's normalised torque, allocated as PX4 does (real PX4 SITL
+    showed the difference); on the Honeybee that is 1.5 times the authority of the newton-metre
+    reading it had before, and the step rises in 0.014 s where the seed's vehicle took 0.024 s:
+    what its motors and ESCs add is not modelled (the motors here are a first-order lag)."""
     plant = hover(Plant(QUIET_HIGH))
     ap = plant.autopilot
     h = ap.hover_thrust
@@ -44,7 +49,7 @@ def test_rate_loop_step_response(axis):
     t, y = offboard_attitude(plant, AttitudeTarget(q=None, rates=tuple(rates), thrust=h), 0.3,
                              lambda p: p.x[10 + axis])
     assert 0.02 <= overshoot(y, 1.0) <= 0.06
-    assert 0.015 <= rise_time(t, y, 1.0) <= 0.04
+    assert 0.01 <= rise_time(t, y, 1.0) <= 0.04
 
 
 def test_angle_loop_step_response():
