@@ -39,13 +39,17 @@ def open_loop_errors(model: LinearModel, seg: Segment, n_runs: int = 10, run_s: 
 def nmae(model: LinearModel, segments: list[Segment], y_range: np.ndarray, n_runs: int = 10,
          run_s: float = 20.0) -> tuple[float, np.ndarray]:
     """(NMAE averaged over outputs, NMAE per output)."""
-    per_run = []
-    for seg in segments:
-        for e in open_loop_errors(model, seg, n_runs, run_s):
-            per_run.append(e.mean(axis=0) / y_range)
-    if not per_run:
-        raise ValueError("held-out data too short for an open-loop run")
-    per_output = np.mean(per_run, axis=0)
+    errors = [e for seg in segments for e in open_loop_errors(model, seg, n_runs, run_s)]
+    return normalised_mean(errors, y_range, "held-out data too short for an open-loop run")
+
+
+def normalised_mean(errors: list[np.ndarray], y_range: np.ndarray, too_short: str) -> tuple[float, np.ndarray]:
+    """(mean over outputs, per output) of the runs' absolute errors (length, ny), each run's mean
+    divided by the outputs' training ranges; inf for a run that diverged; ValueError(too_short)
+    without a run."""
+    if not errors:
+        raise ValueError(too_short)
+    per_output = np.mean([e.mean(axis=0) / y_range for e in errors], axis=0)
     if not np.all(np.isfinite(per_output)):
         per_output = np.full_like(per_output, np.inf)
     return float(per_output.mean()), per_output
@@ -70,10 +74,5 @@ def horizon_nmae(model: LinearModel, segments: list[Segment], y_range: np.ndarra
     from companion.control.mpc import MPCSettings, horizon_errors
 
     settings = settings or MPCSettings()
-    per_run = [e.mean(axis=0) / y_range for seg in segments for e in horizon_errors(model, seg, settings, stride)]
-    if not per_run:
-        raise ValueError("held-out data too short for a prediction over the MPC's horizon")
-    per_output = np.mean(per_run, axis=0)
-    if not np.all(np.isfinite(per_output)):
-        per_output = np.full_like(per_output, np.inf)
-    return float(per_output.mean()), per_output
+    errors = [e for seg in segments for e in horizon_errors(model, seg, settings, stride)]
+    return normalised_mean(errors, y_range, "held-out data too short for a prediction over the MPC's horizon")
