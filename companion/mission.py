@@ -115,13 +115,14 @@ def fit_for_damping(plan: FlightPlan, id_log_path: Path, out_dir: Path, say) -> 
     if {"LQR", "PID+ZV", "PID+ZVD"} & set(d.controllers) or plan.estimated_angles:
         wanted.append((ModelKind.PHYSICAL, d.lqr.model, False))
     out_dir.mkdir(parents=True, exist_ok=True)
-    for i, axis in enumerate(identified_axes(plan)):
+    axes = identified_axes(plan)
+    for i, axis in enumerate(axes):
         for kind, method, stabilise in wanted:
             m, s = fit_logs([log], method, axis, stabilise=stabilise)
             key = kind if i == 0 else axis_key(kind, axis)
             models[key], fits[ModelKind(kind).value if i == 0 else key] = m, s
             m.save(out_dir / (f"model-{method}.json" if i == 0 else f"model-{method}-{axis}.json"))
-            on = f" ({axis})" if len(identified_axes(plan)) > 1 else ""
+            on = f" ({axis})" if len(axes) > 1 else ""
             if "stabilised" in s:
                 st = s["stabilised"]
                 say(f"the {method} model{on} was unstable (spectral radius {st['spectral_radius_before']:.4f}); "

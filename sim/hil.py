@@ -26,6 +26,7 @@ from pymavlink.dialects.v20 import common as mavlink
 from sim.dynamics import quat_to_dcm
 from sim.params import Scenario
 from sim.plant import Plant
+from sim.px4_protocol import geodetic
 
 M = mavlink
 STEP_US = 4000  # one lockstep step (jMAVSim's and Gazebo classic's 250 Hz)
@@ -89,15 +90,11 @@ class HilSimulator:
 
     def gps_message(self, n) -> M.MAVLink_hil_gps_message:
         """HIL_GPS from the true position and velocity, with the scenario's position and
-        velocity noise (lat/lon on a flat earth about home)."""
+        velocity noise (lat/lon as our own endpoint gives them, :func:`sim.px4_protocol.geodetic`)."""
         sc, x = self.scenario, self.plant.x
         nz = sc.noise
         sp, sv = (nz.position_m, nz.velocity_mps) if nz.enabled else (0.0, 0.0)
-        h = sc.home
-        north, east = x[0] + sp * n[0], x[1] + sp * n[1]
-        lat = h.lat_deg + math.degrees(north / 6378137.0)
-        lon = h.lon_deg + math.degrees(east / (6378137.0 * math.cos(math.radians(h.lat_deg))))
-        alt = h.alt_m - (x[2] + sp * n[2])
+        lat, lon, alt = geodetic(sc.home, (x[0] + sp * n[0], x[1] + sp * n[1], x[2] + sp * n[2]))
         vn, ve, vd = x[3] + sv * n[0], x[4] + sv * n[1], x[5] + sv * n[2]
         speed = math.hypot(vn, ve)
         cog = int(round(math.degrees(math.atan2(ve, vn)) % 360.0 * 100)) if speed > 0.1 else 65535

@@ -510,7 +510,11 @@ class Px4Protocol:
 
     def geodetic(self, ned) -> tuple[float, float, float]:
         """(lat deg, lon deg, alt m AMSL) of a local NED position (flat earth about home)."""
-        h = self.home
-        lat = h.lat_deg + math.degrees(ned[0] / EARTH_RADIUS_M)
-        lon = h.lon_deg + math.degrees(ned[1] / (EARTH_RADIUS_M * math.cos(math.radians(h.lat_deg))))
-        return lat, lon, h.alt_m - ned[2]
+        return geodetic(self.home, ned)
+
+
+def geodetic(home: HomeParams, ned) -> tuple[float, float, float]:
+    """(lat deg, lon deg, alt m AMSL) of a local NED position (flat earth about ``home``)."""
+    lat = home.lat_deg + math.degrees(ned[0] / EARTH_RADIUS_M)
+    lon = home.lon_deg + math.degrees(ned[1] / (EARTH_RADIUS_M * math.cos(math.radians(home.lat_deg))))
+    return lat, lon, home.alt_m - ned[2]

@@ -18,7 +18,7 @@ import numpy as np
 from companion.control.base import Controller, Measurement, SetpointKind
 from companion.frames import along
 from companion.ident.online import PayloadChange, PayloadMonitor, hover_thrust_of
-from companion.logs import FlightLogWriter
+from companion.logs import FlightLogWriter, read_log
 from companion.plans import FlightPlan
 from companion.px4 import Setpoint
 from companion.report.metrics import schedule_metrics
@@ -142,8 +142,6 @@ async def fly_damping(vehicle: Vehicle, plan: FlightPlan, controllers: list[Cont
             except VehicleError as exc:
                 failure = exc
                 break
-            from companion.logs import read_log
-
             watch = PayloadMonitor(hover_thrust_of(read_log(log_path)), plan.sample_time_s)
         flown = True
     finally:
