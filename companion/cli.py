@@ -391,7 +391,8 @@ def _print_fit(s: dict) -> None:
         print(f"search       : {len(srch['table'])} (q, p) pairs in {srch['seconds']:.1f} s{note}; best validation "
               f"NMAE {srch['validation_nmae']:.4f}")
     if "cable_length" in s:
-        ratio = f", m_p/m_Q {s['mass_ratio']:.3f} from the swing's pull" if "mass_ratio" in s else ""
+        ratio = (f", m_p/m_Q {s['mass_ratio']:.3f} from {s.get('mass_ratio_source', 'the swing')}"
+                 if "mass_ratio" in s else "")
         print(f"vehicle mass : {s['vehicle_mass']:.3f} kg (configured {s['configured_vehicle_mass']:g}{ratio})")
         print(f"payload mass : {s['payload_mass']:.3f} kg")
         for key in ("mass_warning", "mode_warning"):

@@ -17,7 +17,7 @@ from companion.logs import FlightLog, read_log
 from companion.mission import MissionStatus, run_lockstep
 from companion.plans import PlanError, plan_from_mapping
 from sim.dynamics import unit_from_angles
-from sim.params import GRAVITY_MPS2, NoiseParams, PayloadKind, PayloadParams, Scenario
+from sim.params import GRAVITY_MPS2, MassStep, NoiseParams, PayloadKind, PayloadParams, Scenario
 from sim.plant import Plant
 from tests.id_flights import id_flight, id_plan
 
@@ -88,6 +88,7 @@ def test_the_estimate_tracks_the_sensor_within_a_degree(flights):
         rms = math.degrees(math.sqrt(np.nanmean(e ** 2)))
         assert rms <= 1.0, (run.name, rms)
         assert np.all(np.isfinite(log["est_sd_n"])) and np.isfinite(log["pseudo_theta_n"]).mean() > 0.99
+        assert np.mean(log["payload_probability"] > 0.99) > 0.99, run.name  # the payload is there throughout
 
 
 def test_lqr_and_mpc_on_the_estimate_settle_within_one_and_a_half_times_the_sensor_figure(flights):
@@ -115,18 +116,74 @@ def _blind(log):
     return FlightLog(data, dict(log.meta))
 
 
-@pytest.mark.parametrize("mp,l", [(0.1, 0.5), (0.2, 1.0), (0.3, 2.0)])
+@pytest.mark.parametrize("mp,l", [(0.1, 0.5), (0.2, 1.0), (0.3, 2.0), (0.1, 2.0)])
 def test_sensorless_identification_finds_the_cable_from_the_accelerometer(mp, l):
     """Issue 16.2: no angle sensor; l and m_p / m_Q from the accelerometer, then the grey box on
-    the estimated angles. Measured over five grid points: l within 1.4 % from the IMU and 2 % from
-    the grey box; m_p / m_Q from the IMU 0.5-11 % low, the grey box's m_p 3-16 % low (the issue's
-    target is 10 %)."""
+    the estimated angles with the accelerometer's m_p / m_Q and the thrust's total mass. The
+    issue's targets: l within 5 %, m_p within 10 % (over the nine grid points, measured: l
+    within 1.1 %, m_p within 3.3 %)."""
     _, g = fit_logs([_blind(id_flight(mp, l))], "greybox")
     imu = g["sensorless"][0]
     assert abs(imu["cable_length"] / l - 1) <= 0.05, imu
     assert abs(g["cable_length"] / l - 1) <= 0.05, g["cable_length"]
-    assert abs(imu["mass_ratio"] / (mp / 0.796) - 1) <= 0.20, imu
-    assert abs(g["payload_mass"] / mp - 1) <= 0.20, g["payload_mass"]
+    assert abs(imu["mass_ratio"] / (mp / 0.796) - 1) <= 0.10, imu
+    assert abs(g["payload_mass"] / mp - 1) <= 0.10, g["payload_mass"]
+    assert g["mass_ratio_source"] == "the accelerometer" and g["accelerometer"]["from"] == "the accelerometer alone"
+
+
+def test_with_the_sensor_the_accelerometer_is_calibrated_on_its_angles():
+    """The grey box carries the inversion's calibration (one linear solve on the sensor's angles):
+    m_p / m_Q within 3 % of the plant's, the drag mostly quadratic (the plant's body drag is)."""
+    model, g = fit_logs([id_flight(0.2, 1.0)], "greybox")
+    cal = model.params["accelerometer"]
+    assert cal["from"] == "swing angles" and cal == g["accelerometer"]
+    assert abs(cal["mass_ratio"] / (0.2 / 0.796) - 1) <= 0.03, cal
+    assert cal["quadratic_drag_per_g"] > 3 * cal["drag_per_g"] > 0, cal
+    assert model.params["hover_thrust"] == pytest.approx(0.357, rel=0.05)
+
+
+def _no_swing_rms_deg(log) -> float:
+    return float(np.degrees(np.sqrt(np.nanmean(log["theta_n"] ** 2 + log["theta_e"] ** 2))))
+
+
+def test_an_empty_vehicle_flown_with_a_payloads_models_shows_no_swing(tmp_path):
+    """Issue 16's no-payload target: the default payload's models, a vehicle without a payload.
+    The thrust holding altitude is the bare vehicle's (1 / (1 + r) of the identification's), so
+    the estimator weighs the payload at ~0 from the first ticks and estimates no swing (target
+    0.5 deg RMS)."""
+    log = id_flight(0.2, 1.0)
+    models = {ModelKind.PHYSICAL: fit_logs([log], "greybox")[0]}
+    p = plan_from_mapping({"name": "bare", "flight": {"payload_angles": "estimated"},
+                           "damping": {"controllers": ["LQR"], "steps": [[1.0, 15.0], [-1.0, 15.0]], "settle_s": 3.0}})
+    result = run_lockstep(p, Scenario(payload=PayloadParams(kind=PayloadKind.NONE), seed=5), tmp_path, models=models,
+                          report=False)
+    assert result.status is MissionStatus.OK, result.status_text
+    flown = read_log(result.damping[0].log)
+    assert _no_swing_rms_deg(flown) <= 0.5
+    assert np.mean(flown["payload_probability"] < 0.01) > 0.95
+
+
+def test_a_dropped_payload_stops_being_estimated(tmp_path):
+    """The payload released mid-flight (0.2 kg -> 10 g at t = 20 s, on the first step), the
+    re-identification that would follow turned off: within a second the estimator weighs it at
+    ~0, and the controllers stop damping a swing that no longer exists. (With it on, the
+    re-identification finds no payload and ends the damping flights with that.)"""
+    log = id_flight(0.2, 1.0)
+    models = {ModelKind.PHYSICAL: fit_logs([log], "greybox")[0]}
+    p = plan_from_mapping({"name": "drop", "flight": {"payload_angles": "estimated"},  # no re-identification
+                           "damping": {"controllers": ["LQR"], "steps": [[1.0, 15.0], [-1.0, 15.0]], "settle_s": 3.0,
+                                       "reidentify": False}})
+    drop_s = 20.0
+    payload = PayloadParams(mass_kg=0.2, cable_length_m=1.0, mass_steps=(MassStep(t_s=drop_s, mass_kg=0.01),))
+    result = run_lockstep(p, Scenario(payload=payload, seed=6), tmp_path, models=models, report=False)
+    assert result.status is MissionStatus.OK, result.status_text
+    flown = read_log(result.damping[0].log)
+    t, prob = flown["t"], flown["payload_probability"]
+    assert t[0] < drop_s - 5 and t[-1] > drop_s + 10, (t[0], t[-1])
+    assert np.all(prob[(t > t[0] + 1.0) & (t < drop_s)] > 0.99)
+    after = t > drop_s + 1.0
+    assert np.all(prob[after] < 0.01)
+    assert np.degrees(np.nanmax(np.abs(flown["theta_n"][after]))) < 0.5
 
 
 def test_without_a_payload_the_identification_says_it_found_none(tmp_path):
@@ -155,3 +212,68 @@ def test_the_whole_mission_without_a_sensor(tmp_path):
     for name in ("LQR", "MPC"):
         assert result.controllers[name]["swing_periods"] <= 2.0, (name, result.controllers[name])
     assert result.controllers["PID"]["swing_periods"] >= 2 * result.controllers["LQR"]["swing_periods"]
+
+
+UDP_PLAN = """name = "sensorless_udp"
+[flight]
+payload_angles = "debug_vect:PAYLOAD"
+[safety]
+max_horizontal_speed_mps = 2.5
+geofence_radius_m = 40.0
+[damping]
+controllers = ["LQR", "MPC"]
+settle_s = 5.0
+steps = [[1.0, 20.0], [-1.0, 20.0]]
+"""
+
+
+def test_over_udp_the_estimate_flies_within_the_issues_bounds(tmp_path):
+    """The smaller tier over real UDP (`python -m sim` at 5x, `swingdamp fly`): the same damping
+    flights on the sensor and on the estimate (the sensor logged beside it). Targets: estimate
+    RMS error <= 1 deg, swing settling <= 1.5x the sensor's."""
+    import json
+    import subprocess
+    import sys
+
+    from sim.process import ROOT, SimProcess, free_udp_port
+
+    log = id_flight(0.2, 1.0)
+    paths = []
+    for kind, method in ((ModelKind.PHYSICAL, "greybox"), (ModelKind.DELAY, "dmdc")):
+        model = fit_logs([log], method, stabilise=method == "dmdc")[0]
+        paths += ["--model", str(model.save(tmp_path / f"model-{method}.json"))]
+    plan = tmp_path / "plan.toml"
+    plan.write_text(UDP_PLAN)
+    summaries = {}
+    for angles in ("debug_vect:PAYLOAD", "estimated+debug_vect:PAYLOAD"):
+        port = free_udp_port()
+        out = tmp_path / angles.split(":")[0]
+        with SimProcess(port, "--seed", "4", speed=5.0):  # at 10x a burst of missed ticks once let the MPC diverge
+            fly = subprocess.run([sys.executable, "-m", "companion.cli", "fly", "--plan", str(plan), "--connect",
+                                  f"udpin://127.0.0.1:{port}", "--out", str(out), "--payload-angles", angles, *paths,
+                                  "--json"], cwd=ROOT, capture_output=True, text=True, timeout=300)
+        assert fly.returncode == 0, fly.stdout[-2000:] + fly.stderr[-2000:]
+        summaries[angles] = json.loads(fly.stdout.strip().splitlines()[-1])
+    sensor, est = summaries["debug_vect:PAYLOAD"], summaries["estimated+debug_vect:PAYLOAD"]
+    for name in ("LQR", "MPC"):
+        a, b = sensor["controllers"][name]["swing_periods"], est["controllers"][name]["swing_periods"]
+        assert b <= 1.5 * a, (name, a, b)
+        flown = read_log(tmp_path / "estimated+debug_vect" / f"damping-{name}.csv")
+        e = np.column_stack([flown["theta_n"] - flown["sensor_theta_n"], flown["theta_e"] - flown["sensor_theta_e"]])
+        assert math.degrees(math.sqrt(np.nanmean(e ** 2))) <= 1.0, name
+        assert np.mean(flown["payload_probability"] > 0.99) > 0.99, name
+
+
+@settings(max_examples=50, deadline=None)
+@given(st.floats(0.3, 2.0), st.floats(0.0, 0.5), st.floats(0.5, 1.5), st.floats(0.0, 0.3), st.floats(0.2, 3.0))
+def test_the_bare_vehicle_model_is_the_pendulum_model_without_its_payload(mq, c_air, gain, lag, l):
+    """The no-payload hypothesis's [v, a_f] model is the grey box's as the payload's mass goes
+    to zero (no cable damping): the cable no longer pulls on the vehicle."""
+    from companion.ident.physical import PendulumParams, discrete_matrices, vehicle_matrices
+
+    p = PendulumParams(mq, 1e-9, l, 0.0, c_air, gain, lag)
+    A4, B4, _ = discrete_matrices(p, 0.03)
+    A2, B2 = vehicle_matrices(p, 0.03)
+    keep = [0, 3]
+    assert A4[np.ix_(keep, keep)] == pytest.approx(A2, abs=1e-7)
+    assert B4[keep] == pytest.approx(B2, abs=1e-9)

@@ -1,7 +1,9 @@
 """Kalman filter for the MPC's augmented model (state + input disturbance), with filterpy.
 
 The filter's covariance recursion runs at design time until the gain settles (the model is
-time-invariant); each control step then costs two small matrix-vector products:
+time-invariant), started from the discrete algebraic Riccati equation's solution (scipy) so
+that it settles in a few steps instead of thousands (0.1 s per filter otherwise, enough to
+stall the flight loop); each control step then costs two small matrix-vector products:
 x- = A x + B u;  x = x- + L (y - C x-).
 """
 
@@ -9,6 +11,20 @@ from __future__ import annotations
 
 import numpy as np
 from filterpy.kalman import KalmanFilter
+from scipy.linalg import LinAlgError, solve_discrete_are
+
+
+def _steady_posterior(A, C, Q, R) -> np.ndarray:
+    """The steady posterior covariance from the filter's Riccati equation, or the identity where
+    it has no stabilising solution (the recursion then starts from there)."""
+    try:
+        P = solve_discrete_are(A.T, C.T, Q, R)  # the prior's
+    except (LinAlgError, ValueError):
+        return np.eye(A.shape[0])
+    if not np.all(np.isfinite(P)):
+        return np.eye(A.shape[0])
+    S = C @ P @ C.T + R
+    return P - P @ C.T @ np.linalg.solve(S, C @ P)
 
 
 class SteadyKalman:
@@ -17,7 +33,7 @@ class SteadyKalman:
         n, m = A.shape[0], C.shape[0]
         kf = KalmanFilter(dim_x=n, dim_z=m, dim_u=B.shape[1])
         kf.F, kf.B, kf.H, kf.Q, kf.R = A, B, C, Q, R
-        kf.P = np.eye(n)
+        kf.P = _steady_posterior(A, C, Q, R)
         K_prev = None
         for i in range(max_iter):
             kf.predict(u=np.zeros(B.shape[1]))

@@ -194,5 +194,7 @@ def build_estimator(models: dict, plan: FlightPlan):
     if models.get(ModelKind.PHYSICAL) is None:
         raise ModelMissing("estimated swing angles need a white- or grey-box model (the pendulum the "
                            "estimator runs on): fit --method greybox")
-    north, east = (params_from_model(model_for(models, ModelKind.PHYSICAL, axis)[0]) for axis in ("N", "E"))
-    return SwingEstimator(north, east, plan.sample_time_s)
+    physical = [model_for(models, ModelKind.PHYSICAL, axis)[0] for axis in ("N", "E")]
+    north, east = (params_from_model(m) for m in physical)
+    return SwingEstimator(north, east, plan.sample_time_s, physical[0].params.get("accelerometer"),
+                          physical[0].params.get("hover_thrust"))

@@ -5,21 +5,40 @@ The cable pulls the vehicle toward the payload. The accelerometer measures the s
 f = (F_thrust + F_cable + F_drag) / m_Q in body FRD; the thrust acts along body z, so the body
 x and y components carry only the cable and the drag:
 
-    f_xy = (T_c / m_Q) r_xy - (c / m_Q) v_xy        (body frame; T_c ~ m_p g, the tension)
+    f_xy = (T_c / m_Q) r_xy - (c / m_Q) v_xy - (c2 / m_Q) |v| v_xy  (body frame; T_c ~ m_p g)
 
-with r the unit vector from the vehicle to the payload and c the vehicle's linear drag (grey
-box). Inverted: r_xy = (m_Q / (m_p g)) (f_xy + (c / m_Q) v_xy), r_z = sqrt(1 - |r_xy|^2); rotated
-to NED with the attitude, r gives the projected swing angles theta_N = atan2(r_N, r_D),
-theta_E = atan2(r_E, r_D) (the plant's and the sensor's convention). Accelerometer noise sigma_f
-becomes sigma_f m_Q / (m_p g) of swing: 2.6 deg at 0.11 m/s^2 for 0.2 kg under 0.8 kg, so this
-pseudo-measurement z is fused, per axis, with the identified pendulum (the grey box's
-x = [v, theta, theta_dot, a_f], DESIGN.md section 3, driven by the autopilot's acceleration
-setpoint) in a steady-state Kalman filter (filterpy) with the measured velocity and a bias state
-b on z (the accelerometer's bias, unmodelled drag and a steady wind): y = [v, theta + b].
+with r the unit vector from the vehicle to the payload and c, c2 the vehicle's linear and
+quadratic drag. Inverted: r_xy = (m_Q / (m_p g)) (f_xy - b + (c + c2 |v|) v_xy / m_Q), r_z =
+sqrt(1 - |r_xy|^2), with m_p / m_Q, c, c2 and the bias b calibrated on the identification flight
+(:func:`companion.ident.sensorless.calibrate_with_angles`; the grey box's masses and linear c
+when the model carries no calibration); rotated to NED with the attitude, r gives the projected
+swing angles theta_N = atan2(r_N, r_D), theta_E = atan2(r_E, r_D) (the plant's and the sensor's
+convention). Accelerometer noise sigma_f becomes sigma_f m_Q / (m_p g) of swing: 2.6 deg at
+0.11 m/s^2 for 0.2 kg under 0.8 kg, so this pseudo-measurement z is fused, per axis, with the
+identified pendulum (the grey box's x = [v, theta, theta_dot, a_f], DESIGN.md section 3, driven
+by the autopilot's acceleration setpoint) in a steady-state Kalman filter (filterpy) with the
+measured velocity and a bias state b on z (what the calibration leaves: drift, a steady wind):
+y = [v, theta + b].
+
+Is there a payload at all? A second filter per axis runs on the vehicle alone (x = [v, a_f, b],
+y = [v, z - theta_line]: with no cable pull across the thrust the inversion returns the thrust
+line's own angle, the vehicle's tilt), and the two hypotheses are weighed by their evidence
+(multiple-model adaptive estimation; a two-state Markov chain lets the payload vanish or appear
+with PAYLOAD_SWITCH_P per tick: a release, a pick-up). The estimate is the payload filter's
+theta times the payload's probability: where there is no payload the estimator says there is
+no swing instead of inventing one for the controllers to damp. The angle's evidence (each
+filter's innovation of z) separates them only when the vehicle moves, and a swing-free move
+(what the damping controllers fly) hardly at all: a payload that does not swing hangs along the
+thrust line. The weight separates them at once: holding altitude, the vertical thrust carries
+m_Q + m_p (:mod:`companion.ident.online`), so against the identification's (``hover_thrust``,
+the physical model's ``params["hover_thrust"]``) the ratio is 1 with the payload and 1 / (1 + r)
+without it, scored per tick with a Student-t (THRUST_SD, THRUST_DOF: one climb's spike does not
+decide alone). Measured on our plant: an empty vehicle flown with the default payload's models
+shows 0.001 deg of swing (0.63 deg on the angle's evidence alone).
 
 The estimate is good when m_p / m_Q is large enough that the cable force stands out of the
 accelerometer's noise and vibration (the pseudo-measurement's noise scales with m_Q / m_p), and
-degrades with heavy vibration, a gusty wind (drag the linear c does not model) and large swings
+degrades with heavy vibration, a gusty wind (drag beyond the calibration's) and large swings
 (the tension's dynamic part, m_p l theta_dot^2, is neglected).
 """
 
@@ -31,12 +50,17 @@ import math
 import numpy as np
 
 from companion.control.estimator import SteadyKalman
-from companion.ident.physical import G, PendulumParams, discrete_matrices
+from companion.ident.physical import G, PendulumParams, discrete_matrices, vehicle_matrices
 
 SPECIFIC_FORCE_SD = 0.15  # m/s^2: what the filter assumes of the accelerometer's noise and vibration
 VELOCITY_SD = 0.02  # m/s
 MODEL_SD = (1e-3, 1e-3, 1e-2, 1e-2)  # one-tick model error of [v, theta, theta_dot, a_f]
 BIAS_WALK_SD = 2e-4  # rad per tick: the pseudo-measurement's bias drifts (wind, drag) slowly
+PAYLOAD_SWITCH_P = 1e-3  # per tick: the prior chance that the payload vanishes or appears
+PAYLOAD_PRIOR = 0.5  # the payload's probability before any evidence
+PAYLOAD_FLOOR = 1e-6  # neither hypothesis is ever ruled out for good
+THRUST_SD = 0.02  # the vertical thrust's spread per tick over its hover value (1.4 % on our plant, identification)
+THRUST_DOF = 4.0  # the Student-t's degrees of freedom
 
 
 def body_to_ned(roll: float, pitch: float, yaw: float) -> np.ndarray:
@@ -48,13 +72,16 @@ def body_to_ned(roll: float, pitch: float, yaw: float) -> np.ndarray:
                      [-sp, sr * cp, cr * cp]])
 
 
-def cable_angles(f_frd, rpy, v_ned, force_scale: tuple[float, float], drag: tuple[float, float]) -> tuple:
+def cable_angles(f_frd, rpy, v_ned, force_scale: tuple[float, float], drag: tuple[float, float],
+                 quadratic_drag: tuple[float, float] = (0.0, 0.0)) -> tuple:
     """(theta_N, theta_E) in rad from one accelerometer sample (the static inversion above);
-    ``force_scale`` = m_Q / (m_p g) per body axis (s^2/m), ``drag`` = c / m_Q per body axis (1/s)."""
+    ``force_scale`` = m_Q / (m_p g) per body axis (s^2/m), ``drag`` = c / m_Q per body axis (1/s),
+    ``quadratic_drag`` = c2 / m_Q per body axis (1/m), the drag c2 |v| v_b."""
     R = body_to_ned(*rpy)
     v_b = R.T @ np.asarray(v_ned, dtype=float)
-    rx = force_scale[0] * (f_frd[0] + drag[0] * v_b[0])
-    ry = force_scale[1] * (f_frd[1] + drag[1] * v_b[1])
+    speed = float(np.linalg.norm(v_b))
+    rx = force_scale[0] * (f_frd[0] + (drag[0] + quadratic_drag[0] * speed) * v_b[0])
+    ry = force_scale[1] * (f_frd[1] + (drag[1] + quadratic_drag[1] * speed) * v_b[1])
     h2 = rx * rx + ry * ry
     if h2 > 0.98:  # beyond 80 deg: not a hanging payload (a jolt, a touchdown); cap the direction
         rx, ry = rx * math.sqrt(0.98 / h2), ry * math.sqrt(0.98 / h2)
@@ -63,49 +90,113 @@ def cable_angles(f_frd, rpy, v_ned, force_scale: tuple[float, float], drag: tupl
     return math.atan2(r[0], r[2]), math.atan2(r[1], r[2])
 
 
-class AxisSwingFilter:
-    """One axis: the grey box plus the pseudo-measurement's bias, steady-state Kalman gain."""
+def thrust_line_angles(rpy) -> tuple[float, float]:
+    """(theta_N, theta_E) in rad of the body z axis: where :func:`cable_angles` puts a cable that
+    pulls nothing across the thrust (no payload: the pseudo-measurement is the vehicle's tilt)."""
+    R = body_to_ned(*rpy)
+    return math.atan2(R[0, 2], R[2, 2]), math.atan2(R[1, 2], R[2, 2])
 
-    def __init__(self, p: PendulumParams, ts: float, force_sd: float = SPECIFIC_FORCE_SD):
+
+class _Steady:
+    """One steady-state Kalman filter (filterpy's recursion run to convergence) that also scores
+    the innovation of its last output (the pseudo-measured angle): its Gaussian log-likelihood.
+    Only that channel weighs the hypotheses: the velocity's innovations are dominated by what
+    neither model of the vehicle holds (the autopilot's response, the drag), and the payload's
+    model, with two more states, would always explain them better."""
+
+    def __init__(self, A: np.ndarray, B: np.ndarray, C: np.ndarray, Q: np.ndarray, R: np.ndarray):
+        self.kf = SteadyKalman(A, B, C, Q, R, n_model=0)
+        self.A, self.B, self.C, self.L = A, B[:, 0], C, self.kf.L
+        prior = A @ self.kf.P @ A.T + Q
+        S = C @ prior @ C.T + R
+        self._s_z = float(S[-1, -1])
+        self._log_norm = -0.5 * math.log(2 * math.pi * self._s_z)
+        self.x: np.ndarray | None = None
+
+    def step(self, u_prev: float, y: np.ndarray, x0) -> float:
+        """Advance and correct; returns the angle's log-likelihood (0 on the first call, which
+        starts the state at ``x0``)."""
+        if self.x is None:
+            self.x = np.array(x0, dtype=float)
+            return 0.0
+        x = self.A @ self.x + self.B * u_prev
+        nu = y - self.C @ x
+        self.x = x + self.L @ nu
+        return self._log_norm - 0.5 * float(nu[-1]) ** 2 / self._s_z
+
+
+class AxisSwingFilter:
+    """One axis: the grey box plus the pseudo-measurement's bias (the payload's hypothesis), and
+    the vehicle alone plus the bias (no payload's), each a steady-state Kalman filter."""
+
+    def __init__(self, p: PendulumParams, ts: float, force_scale: float, force_sd: float = SPECIFIC_FORCE_SD):
         A4, B4, _ = discrete_matrices(p, ts)
         A = np.eye(5)
         A[:4, :4] = A4
         B = np.zeros((5, 1))
         B[:4] = B4
-        C = np.array([[1.0, 0, 0, 0, 0], [0, 1.0, 0, 0, 1.0]])
-        z_sd = force_sd * p.vehicle_mass_kg / (p.payload_mass_kg * G)
+        z_sd = force_sd * force_scale
+        R = np.diag([VELOCITY_SD ** 2, z_sd ** 2])
         Q = np.diag([*(s * s for s in MODEL_SD), BIAS_WALK_SD ** 2])
-        self.kf = SteadyKalman(A, B, C, Q, np.diag([VELOCITY_SD ** 2, z_sd ** 2]), n_model=0)
-        self.A, self.B, self.C, self.L = A, B[:, 0], C, self.kf.L
-        self.theta_sd = float(math.sqrt(self.kf.P[1, 1]))  # the steady posterior's 1-sigma (rad)
+        C = np.array([[1.0, 0, 0, 0, 0], [0, 1.0, 0, 0, 1.0]])
+        self.payload = _Steady(A, B, C, Q, R)
+        self.theta_sd = float(math.sqrt(self.payload.kf.P[1, 1]))  # the steady posterior's 1-sigma (rad)
+        A2, B2 = vehicle_matrices(p, ts)
+        A0 = np.eye(3)
+        A0[:2, :2] = A2
+        B0 = np.zeros((3, 1))
+        B0[:2] = B2
+        Q0 = np.diag([MODEL_SD[0] ** 2, MODEL_SD[3] ** 2, BIAS_WALK_SD ** 2])
+        self.bare = _Steady(A0, B0, np.array([[1.0, 0, 0], [0, 0, 1.0]]), Q0, R)
         self.reset()
 
     def reset(self) -> None:
-        self.x: np.ndarray | None = None
+        self.payload.x = self.bare.x = None
 
-    def step(self, u_prev: float, v: float, z: float) -> float:
-        """Advance with the acceleration setpoint in effect since the last tick and correct
-        with the measured velocity and the pseudo-measured angle; returns theta (rad)."""
-        y = np.array([v, z])
-        if self.x is None:
-            self.x = np.array([v, z, 0.0, u_prev, 0.0])
-            return z
-        x = self.A @ self.x + self.B * u_prev
-        self.x = x + self.L @ (y - self.C @ x)
-        return float(self.x[1])
+    def step(self, u_prev: float, v: float, z: float, line: float) -> tuple[float, float, float]:
+        """Advance both hypotheses with the acceleration setpoint in effect since the last tick
+        and correct with the measured velocity and the pseudo-measured angle z (without a
+        payload, z is the thrust line's angle ``line`` plus the bias); returns (theta under the
+        payload's hypothesis in rad, the log-likelihoods of this tick's angle with the payload
+        and without)."""
+        with_payload = self.payload.step(u_prev, np.array([v, z]), (v, z, 0.0, u_prev, 0.0))
+        bare = self.bare.step(u_prev, np.array([v, z - line]), (v, u_prev, z - line))
+        return float(self.payload.x[1]), with_payload, bare
 
 
 class SwingEstimator:
-    """Both axes from one sample per tick (:class:`companion.session.Sample`)."""
+    """Both axes from one sample per tick (:class:`companion.session.Sample`).
 
-    def __init__(self, north: PendulumParams, east: PendulumParams, ts: float):
-        self.axes = (AxisSwingFilter(north, ts), AxisSwingFilter(east, ts))
-        self.force_scale = tuple(p.vehicle_mass_kg / (p.payload_mass_kg * G) for p in (north, east))
-        self.drag = tuple(p.c_air / p.vehicle_mass_kg for p in (north, east))
+    ``accelerometer``: the identification's calibration of the inversion (``mass_ratio`` m_p /
+    m_Q, ``drag_per_g`` s/m, ``quadratic_drag_per_g`` s^2/m^2, ``bias`` over g; the physical
+    model's ``params["accelerometer"]``, :func:`companion.ident.sensorless.calibrate_with_angles`).
+    Without it the inversion takes the grey box's masses and its linear drag c_air, and leaves
+    the bias to the filter."""
+
+    def __init__(self, north: PendulumParams, east: PendulumParams, ts: float, accelerometer: dict | None = None,
+                 hover_thrust: float | None = None):
+        self.hover_thrust = hover_thrust if hover_thrust is not None and math.isfinite(hover_thrust) else None
+        if accelerometer:
+            r = float(accelerometer["mass_ratio"])
+            self.force_scale = (1.0 / (r * G),) * 2
+            self.drag = (float(accelerometer["drag_per_g"]) * G,) * 2
+            self.quadratic_drag = (float(accelerometer["quadratic_drag_per_g"]) * G,) * 2
+            self.bias = tuple(float(b) * G for b in accelerometer["bias"])
+        else:
+            self.force_scale = tuple(p.vehicle_mass_kg / (p.payload_mass_kg * G) for p in (north, east))
+            self.drag = tuple(p.c_air / p.vehicle_mass_kg for p in (north, east))
+            self.quadratic_drag = (0.0, 0.0)
+            self.bias = (0.0, 0.0)
+        self.axes = tuple(AxisSwingFilter(p, ts, k) for p, k in zip((north, east), self.force_scale))
+        self.bare_thrust = 1.0 / (1.0 + 1.0 / (self.force_scale[0] * G))  # the thrust ratio without the payload
         self.last = (math.nan, math.nan)
         self.pseudo = (math.nan, math.nan)
+        self.payload_probability = PAYLOAD_PRIOR
+        self._sd = (math.nan, math.nan)
 
     def reset(self) -> None:
+        """A new flight segment: the filters start again from the next sample (whether there is
+        a payload is the vehicle's, and is kept)."""
         for a in self.axes:
             a.reset()
 
@@ -115,20 +206,43 @@ class SwingEstimator:
         if not all(math.isfinite(x) for x in (*f, *s.attitude_rpy[:3], *s.velocity_ned[:2], *s.acc_sp_ned[:2])):
             self.last = (math.nan, math.nan)
             return self.last
-        z = cable_angles(f, s.attitude_rpy, s.velocity_ned, self.force_scale, self.drag)
+        f = (f[0] - self.bias[0], f[1] - self.bias[1], f[2])
+        z = cable_angles(f, s.attitude_rpy, s.velocity_ned, self.force_scale, self.drag, self.quadratic_drag)
         self.pseudo = z
-        self.last = tuple(a.step(s.acc_sp_ned[i], s.velocity_ned[i], z[i]) for i, a in enumerate(self.axes))
+        line = thrust_line_angles(s.attitude_rpy)
+        steps = [a.step(s.acc_sp_ned[i], s.velocity_ned[i], z[i], line[i]) for i, a in enumerate(self.axes)]
+        mu = self.payload_probability
+        mu = (1.0 - PAYLOAD_SWITCH_P) * mu + PAYLOAD_SWITCH_P * (1.0 - mu)
+        log_ratio = sum(st[1] - st[2] for st in steps)  # the payload's likelihood over the bare vehicle's
+        log_ratio += self._thrust_evidence(s)
+        log_ratio = max(-50.0, min(50.0, log_ratio))
+        mu = mu / (mu + (1.0 - mu) * math.exp(-log_ratio))
+        self.payload_probability = min(1.0 - PAYLOAD_FLOOR, max(PAYLOAD_FLOOR, mu))
+        mu = self.payload_probability
+        self.last = tuple(mu * st[0] for st in steps)
+        # the mixture's spread: the payload's posterior spread and the hypotheses' disagreement
+        self._sd = tuple(math.sqrt(mu * a.theta_sd ** 2 + mu * (1.0 - mu) * st[0] ** 2)
+                         for a, st in zip(self.axes, steps))
         return self.last
+
+    def _thrust_evidence(self, s) -> float:
+        """log p(thrust | payload) - log p(thrust | none): the vertical thrust over the
+        identification's, against 1 and against 1 / (1 + r); 0 without a reference or a thrust."""
+        if self.hover_thrust is None or not math.isfinite(s.thrust):
+            return 0.0
+        ratio = s.thrust * math.cos(s.attitude_rpy[0]) * math.cos(s.attitude_rpy[1]) / self.hover_thrust
+        t = lambda x: -0.5 * (THRUST_DOF + 1.0) * math.log1p((x / THRUST_SD) ** 2 / THRUST_DOF)  # noqa: E731
+        return t(ratio - 1.0) - t(ratio - self.bare_thrust)
 
     def apply(self, s):
         """The sample with its payload angles replaced by the estimate (the controllers' input),
         and the columns to log beside it: the sensor's angles (NaN without one), the estimate's
-        1-sigma and the pseudo-measurement."""
+        1-sigma, the pseudo-measurement and the payload's probability."""
         sensor = s.payload_angles
         est = self.update(s)
         fresh = all(math.isfinite(a) for a in est)
         out = dataclasses.replace(s, payload_angles=est, payload_t_s=s.t_s if fresh else math.nan)
-        cols = {"sensor_theta_n": sensor[0], "sensor_theta_e": sensor[1], "est_sd_n": self.axes[0].theta_sd,
-                "est_sd_e": self.axes[1].theta_sd, "pseudo_theta_n": self.pseudo[0],
-                "pseudo_theta_e": self.pseudo[1]}
+        cols = {"sensor_theta_n": sensor[0], "sensor_theta_e": sensor[1], "est_sd_n": self._sd[0],
+                "est_sd_e": self._sd[1], "pseudo_theta_n": self.pseudo[0], "pseudo_theta_e": self.pseudo[1],
+                "payload_probability": self.payload_probability}
         return out, cols

@@ -81,6 +81,15 @@ def discrete_matrices(p: PendulumParams, ts: float) -> tuple[np.ndarray, np.ndar
     return A, B, C
 
 
+def vehicle_matrices(p: PendulumParams, ts: float) -> tuple[np.ndarray, np.ndarray]:
+    """(A, B) of the vehicle without its payload on x = [v, a_f], input the acceleration
+    setpoint (m/s^2): m_Q v' = k m_Q a_f - c_air v, a_f lagged as in :func:`discrete_matrices`."""
+    E = expm(np.array([[-p.c_air / p.vehicle_mass_kg, p.input_gain], [0.0, 0.0]]) * ts)
+    alpha = math.exp(-ts / p.lag_s) if p.lag_s > 1e-9 else 0.0
+    A = np.array([[E[0, 0], E[0, 1]], [0.0, alpha]])
+    return A, np.array([[0.0], [1.0 - alpha]])
+
+
 def physical_model(p: PendulumParams, ts: float, method: str, **kw) -> LinearModel:
     A, B, C = discrete_matrices(p, ts)
     Ac, Bc = continuous_matrices(p)

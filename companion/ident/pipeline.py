@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import dataclasses
 import hashlib
+import math
 from pathlib import Path
 
 import numpy as np
@@ -13,6 +14,7 @@ from companion.ident.greybox import fit_greybox
 from companion.ident.havok import HAVOK
 from companion.ident.metrics import freerun_mae, horizon_nmae, nmae
 from companion.ident.model import LinearModel, ModelKind
+from companion.ident.online import hover_thrust_of
 from companion.ident.physical import Airframe
 from companion.ident.search import search
 from companion.ident.signals import PROTOCOLS, IdData, IdentificationError, prepare, prepare_thesis
@@ -78,22 +80,52 @@ def same_payload(data: IdData) -> list[float]:
     return freqs
 
 
-def sensorless_logs(logs: list[FlightLog], axis: str) -> tuple[list[FlightLog], list[dict]]:
+def sensorless_logs(logs: list[FlightLog], axis: str,
+                    calibrate: bool = False) -> tuple[list[FlightLog], list[dict], list[dict]]:
     """The logs, those without swing angles given angles estimated from their accelerometer
-    (:mod:`companion.ident.sensorless`), and what that estimate found per log."""
-    from companion.ident.sensorless import has_swing_angles, with_estimated_angles
+    (:mod:`companion.ident.sensorless`); what that estimate found per log; and the
+    accelerometer's calibration (what the swing estimator inverts the specific force with) of
+    every log without angles and, with ``calibrate``, of those with them."""
+    from companion.ident.sensorless import calibrate_with_angles, calibration_of, has_swing_angles, \
+        with_estimated_angles
 
-    out, found = [], []
+    out, found, calibrations = [], [], []
     for log in logs:
         if has_swing_angles(log, axis):
             out.append(log)
+            cal = calibrate_with_angles(log) if calibrate else None
+            if cal is not None:
+                calibrations.append(cal)
             continue
         est, cable = with_estimated_angles(log)
         out.append(est)
         found.append({"source": str(log.meta.get("source", "")), "cable_length": cable.cable_length_m,
                       "swing_frequency_hz": cable.frequency_hz, "mass_ratio": cable.mass_ratio,
-                      "fit_rms": cable.rms_error})
-    return out, found
+                      "fit_rms": cable.rms_error, "samples": cable.samples})
+        calibrations.append(calibration_of(cable))
+    return out, found, calibrations
+
+
+def accelerometer_calibration(calibrations: list[dict]) -> dict | None:
+    """The logs' calibrations in one: each term averaged, weighted by the logs' samples."""
+    if not calibrations:
+        return None
+    w = np.array([c["samples"] for c in calibrations], dtype=float)
+    out = {k: float(np.average([c[k] for c in calibrations], weights=w))
+           for k in ("mass_ratio", "drag_per_g", "quadratic_drag_per_g")}
+    out["bias"] = np.average([c["bias"] for c in calibrations], axis=0, weights=w).tolist()
+    out["from"] = ", ".join(sorted({c["from"] for c in calibrations}))
+    return out
+
+
+def imu_mass_ratio(sensorless: list[dict], n_logs: int) -> float | None:
+    """m_p / m_Q from the accelerometer when no log has swing angles (the mean over the logs,
+    weighted by their samples); None when some log has them (the swing's pull on the vehicle
+    then measures it)."""
+    if not sensorless or len(sensorless) < n_logs:
+        return None
+    w = np.array([s["samples"] for s in sensorless], dtype=float)
+    return float(np.average([s["mass_ratio"] for s in sensorless], weights=w))
 
 
 def fit_logs(logs: list[FlightLog], method: str = "dmdc", axis: str = "N", q: int | None = None,
@@ -110,7 +142,7 @@ def fit_logs(logs: list[FlightLog], method: str = "dmdc", axis: str = "N", q: in
         raise IdentificationError(f"unknown method {method!r}; choose one of {', '.join(METHODS)}")
     if protocol not in PROTOCOLS:
         raise IdentificationError(f"unknown protocol {protocol!r}; choose one of {', '.join(PROTOCOLS)}")
-    logs, sensorless = sensorless_logs(logs, axis)
+    logs, sensorless, calibrations = sensorless_logs(logs, axis, calibrate=method in ("whitebox", "greybox"))
     data = prepare(logs, axis) if protocol == "split" else prepare_thesis(logs, axis)
     modes = same_payload(data)
     summary: dict = {"method": method, "axis": axis, "protocol": protocol, "filled_samples": data.filled,
@@ -133,11 +165,13 @@ def fit_logs(logs: list[FlightLog], method: str = "dmdc", axis: str = "N", q: in
         summary.update(q=q, p=p)
     else:
         gains = velocity_gains_of(logs[0])
-        model, params = fit_whitebox(data, airframe, payload_mass_kg, velocity_gains=gains)
+        ratio = imu_mass_ratio(sensorless, len(logs))
+        model, params = fit_whitebox(data, airframe, payload_mass_kg, velocity_gains=gains, mass_ratio=ratio)
         est = model.params.get("estimates", {})
         summary.update(vehicle_mass=params.vehicle_mass_kg, configured_vehicle_mass=airframe.mass_kg)
         if "mass_ratio" in est:
             summary["mass_ratio"] = est["mass_ratio"]
+            summary["mass_ratio_source"] = est.get("mass_ratio_source", "the swing's pull")
         if "warning" in est:
             summary["mass_warning"] = est["warning"]
         if "mode_warning" in est:
@@ -149,7 +183,7 @@ def fit_logs(logs: list[FlightLog], method: str = "dmdc", axis: str = "N", q: in
             # several modes (a double pendulum): the model is the first mode's, and the LQR is
             # designed on the highest mode's equivalent pendulum (LQR_MODE_NOTE)
             model.params["swing_modes_hz"] = est["swing_modes_hz"]
-            _, top = fit_whitebox(data, airframe, payload_mass_kg, velocity_gains=gains, mode=-1)
+            _, top = fit_whitebox(data, airframe, payload_mass_kg, velocity_gains=gains, mode=-1, mass_ratio=ratio)
             if method == "greybox":
                 _, top, _ = fit_greybox(data, top)
             model.params["lqr_design"] = dataclasses.asdict(top)
@@ -157,6 +191,13 @@ def fit_logs(logs: list[FlightLog], method: str = "dmdc", axis: str = "N", q: in
         model.axis, model.u_trim, model.y_trim = axis, data.u_trim, data.y_trim
         model.output_names, model.input_names = common["output_names"], common["input_names"]
         model.provenance = common["provenance"]
+        cal = accelerometer_calibration(calibrations)
+        if cal is not None:  # the swing estimator's inversion (companion.control.swing_estimator)
+            model.params["accelerometer"] = cal
+            summary["accelerometer"] = cal
+        hover = [h for h in (hover_thrust_of(log) for log in logs) if math.isfinite(h)]
+        if hover:  # the weight it flew with: the swing estimator's test of whether the payload is there
+            model.params["hover_thrust"] = float(np.mean(hover))
         summary.update(payload_mass=params.payload_mass_kg, cable_length=params.cable_length_m,
                        swing_frequency_hz=params.swing_frequency_hz)
         if method == "whitebox":

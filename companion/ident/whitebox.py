@@ -189,18 +189,27 @@ def length_from_closed_loop_frequency(f_hz: float, mq: float, mp: float, gains: 
 def whitebox_params(data: IdData, airframe: Airframe = Airframe(), payload_mass_kg: float | None = None,
                     length_band_m: tuple[float, float] = (0.2, 5.0),
                     velocity_gains: tuple[float, float, float] | None = None,
-                    mode: int = 0) -> tuple[PendulumParams, dict]:
+                    mode: int = 0, mass_ratio: float | None = None) -> tuple[PendulumParams, dict]:
     """RLS mass (unless ``payload_mass_kg`` is given) and FFT length -> PendulumParams.
+
+    ``mass_ratio``: m_p / m_Q measured elsewhere (the accelerometer's, when the logs have no
+    swing angles: the coupling regression on angles estimated from that same accelerometer
+    would only return it attenuated by the estimate's noise); otherwise the swing's pull on the
+    vehicle (:func:`coupling_mass_ratio`).
 
     With the autopilot's velocity gains (P, I, D) of the identification flight known, the FFT
     frequency is inverted through the closed loop of the planar model and PX4's velocity PID;
     without them, the thesis's free-vehicle formula is used (biased high under a tight loop)."""
     segs = data.train_full
     info = {"configured_vehicle_mass_kg": airframe.mass_kg}
-    ratio = coupling_mass_ratio(segs, data.ts)
+    if mass_ratio is not None:
+        ratio = (float(mass_ratio), math.nan)
+        info["mass_ratio"], info["mass_ratio_source"] = ratio[0], "the accelerometer"
+    else:
+        ratio = coupling_mass_ratio(segs, data.ts)
+        if ratio is not None:
+            info["mass_ratio"], info["mass_ratio_stderr"] = ratio
     mq = airframe.mass_kg
-    if ratio is not None:
-        info["mass_ratio"], info["mass_ratio_stderr"] = ratio
     if payload_mass_kg is None:
         total, _ = rls_total_mass(segs, data.ts, airframe)
         info["rls_total_mass_kg"] = total
@@ -239,9 +248,11 @@ def whitebox_params(data: IdData, airframe: Airframe = Airframe(), payload_mass_
 
 
 def fit_whitebox(data: IdData, airframe: Airframe = Airframe(), payload_mass_kg: float | None = None,
-                 velocity_gains: tuple[float, float, float] | None = None, mode: int = 0):
+                 velocity_gains: tuple[float, float, float] | None = None, mode: int = 0,
+                 mass_ratio: float | None = None):
     """The white-box model of swing mode ``mode`` (the first by default)."""
-    p, info = whitebox_params(data, airframe, payload_mass_kg, velocity_gains=velocity_gains, mode=mode)
+    p, info = whitebox_params(data, airframe, payload_mass_kg, velocity_gains=velocity_gains, mode=mode,
+                              mass_ratio=mass_ratio)
     model = physical_model(p, data.ts, "whitebox", axis=data.axis, u_trim=data.u_trim, y_trim=data.y_trim,
                            params={"estimates": info})
     return model, p

@@ -288,7 +288,8 @@ async def _fly_one(vehicle, ctl: Controller, schedule: StepSchedule, unit: tuple
     return failure
 
 
-ESTIMATE_COLUMNS = ("sensor_theta_n", "sensor_theta_e", "est_sd_n", "est_sd_e", "pseudo_theta_n", "pseudo_theta_e")
+ESTIMATE_COLUMNS = ("sensor_theta_n", "sensor_theta_e", "est_sd_n", "est_sd_e", "pseudo_theta_n", "pseudo_theta_e",
+                    "payload_probability")
 
 
 def figures_angles(s, est: dict) -> tuple[float, float]:
