@@ -118,16 +118,6 @@ def accelerometer_calibration(calibrations: list[dict]) -> dict | None:
     return out
 
 
-def imu_mass_ratio(sensorless: list[dict], n_logs: int) -> float | None:
-    """m_p / m_Q from the accelerometer when no log has swing angles (the mean over the logs,
-    weighted by their samples); None when some log has them (the swing's pull on the vehicle
-    then measures it)."""
-    if not sensorless or len(sensorless) < n_logs:
-        return None
-    w = np.array([s["samples"] for s in sensorless], dtype=float)
-    return float(np.average([s["mass_ratio"] for s in sensorless], weights=w))
-
-
 def fit_logs(logs: list[FlightLog], method: str = "dmdc", axis: str = "N", q: int | None = None,
              p: int | None = None, payload_mass_kg: float | None = None, airframe: Airframe = Airframe(),
              max_points: int | None = None, stabilise: bool = False,
@@ -165,7 +155,10 @@ def fit_logs(logs: list[FlightLog], method: str = "dmdc", axis: str = "N", q: in
         summary.update(q=q, p=p)
     else:
         gains = velocity_gains_of(logs[0])
-        ratio = imu_mass_ratio(sensorless, len(logs))
+        cal = accelerometer_calibration(calibrations)
+        # no log with swing angles: m_p / m_Q is the accelerometer's (the swing's pull on the vehicle
+        # would be measured on angles estimated from that same accelerometer)
+        ratio = cal["mass_ratio"] if cal is not None and len(sensorless) == len(logs) else None
         model, params = fit_whitebox(data, airframe, payload_mass_kg, velocity_gains=gains, mass_ratio=ratio)
         est = model.params.get("estimates", {})
         summary.update(vehicle_mass=params.vehicle_mass_kg, configured_vehicle_mass=airframe.mass_kg)
@@ -191,7 +184,6 @@ def fit_logs(logs: list[FlightLog], method: str = "dmdc", axis: str = "N", q: in
         model.axis, model.u_trim, model.y_trim = axis, data.u_trim, data.y_trim
         model.output_names, model.input_names = common["output_names"], common["input_names"]
         model.provenance = common["provenance"]
-        cal = accelerometer_calibration(calibrations)
         if cal is not None:  # the swing estimator's inversion (companion.control.swing_estimator)
             model.params["accelerometer"] = cal
             summary["accelerometer"] = cal
