@@ -93,8 +93,16 @@ def cable_angles(f_frd, rpy, v_ned, force_scale: tuple[float, float], drag: tupl
 def thrust_line_angles(rpy) -> tuple[float, float]:
     """(theta_N, theta_E) in rad of the body z axis: where :func:`cable_angles` puts a cable that
     pulls nothing across the thrust (no payload: the pseudo-measurement is the vehicle's tilt)."""
-    R = body_to_ned(*rpy)
-    return math.atan2(R[0, 2], R[2, 2]), math.atan2(R[1, 2], R[2, 2])
+    roll, pitch, yaw = rpy[0], rpy[1], rpy[2]  # the third column of body_to_ned, without the matrix (per tick)
+    cr, sr, cp, sp, cy, sy = math.cos(roll), math.sin(roll), math.cos(pitch), math.sin(pitch), math.cos(yaw), \
+        math.sin(yaw)
+    z_d = cr * cp
+    return math.atan2(cr * sp * cy + sr * sy, z_d), math.atan2(cr * sp * sy - sr * cy, z_d)
+
+
+def _thrust_log_density(x: float) -> float:
+    """The Student-t log-density (up to a constant) of the thrust ratio's deviation ``x``."""
+    return -0.5 * (THRUST_DOF + 1.0) * math.log1p((x / THRUST_SD) ** 2 / THRUST_DOF)
 
 
 class _Steady:
@@ -231,8 +239,7 @@ class SwingEstimator:
         if self.hover_thrust is None or not math.isfinite(s.thrust):
             return 0.0
         ratio = s.thrust * math.cos(s.attitude_rpy[0]) * math.cos(s.attitude_rpy[1]) / self.hover_thrust
-        t = lambda x: -0.5 * (THRUST_DOF + 1.0) * math.log1p((x / THRUST_SD) ** 2 / THRUST_DOF)  # noqa: E731
-        return t(ratio - 1.0) - t(ratio - self.bare_thrust)
+        return _thrust_log_density(ratio - 1.0) - _thrust_log_density(ratio - self.bare_thrust)
 
     def apply(self, s):
         """The sample with its payload angles replaced by the estimate (the controllers' input),

@@ -96,10 +96,9 @@ def _inputs(log: FlightLog) -> dict:
 
 
 def _dense(d: dict, ts: float, omega: float, zeta: float) -> tuple[np.ndarray, np.ndarray, list]:
-    """(D, y, windows) of the stacked body x and y equations. D's columns: r (the forced angle
-    in each window plus the tilt), the linear drag c', the quadratic drag c'', b_x, b_y; each
-    window: (rows of the x equation, rows of the y equation, its 4 free-response columns times r
-    over both)."""
+    """(D, y, windows) of the body x and y equations (D: 2 x rows x 5, y: 2 x rows). D's columns:
+    r (the forced angle in each window plus the tilt), then :func:`_drag_and_bias`; each window:
+    (its log rows with the IMU, its 4 free-response columns times r, x rows stacked over y)."""
     n = len(d["v_n"])
     k = omega * omega / G
     Rt, v_b, ok = d["Rt"], d["v_b"], d["ok"]
@@ -118,9 +117,15 @@ def _dense(d: dict, ts: float, omega: float, zeta: float) -> tuple[np.ndarray, n
     cols = []
     for row in (0, 1):
         r_col = Rt[:, row, 0] * th_n + Rt[:, row, 1] * th_e + Rt[:, row, 2]
-        bias = [np.full(n, float(row == 0)), np.full(n, float(row == 1))]
-        cols.append(np.column_stack([r_col, -v_b[:, row], -speed * v_b[:, row], *bias]))
+        cols.append(np.column_stack([r_col, _drag_and_bias(v_b, speed, row)]))
     return np.stack(cols), np.stack([d["f_x"] / G, d["f_y"] / G]), windows
+
+
+def _drag_and_bias(v_b: np.ndarray, speed: np.ndarray, row: int) -> np.ndarray:
+    """The columns of c', c'', b_x, b_y in the body ``row`` (0: x, 1: y) equation."""
+    n = len(speed)
+    return np.column_stack([-v_b[:, row], -speed * v_b[:, row], np.full(n, float(row == 0)),
+                            np.full(n, float(row == 1))])
 
 
 def _projected(d: dict, ts: float, omega: float, zeta: float) -> tuple[np.ndarray, np.ndarray]:
@@ -221,8 +226,7 @@ def calibrate_with_angles(log: FlightLog, d: dict | None = None) -> dict | None:
     Rt, v_b = d["Rt"][ok], d["v_b"][ok]
     cable_b = np.einsum("nij,nj->ni", Rt, n)
     speed = np.linalg.norm(v_b, axis=1)
-    rows = [np.column_stack([cable_b[:, i], -v_b[:, i], -speed * v_b[:, i], np.full(len(speed), float(i == 0)),
-                             np.full(len(speed), float(i == 1))]) for i in (0, 1)]
+    rows = [np.column_stack([cable_b[:, i], _drag_and_bias(v_b, speed, i)]) for i in (0, 1)]
     X = np.vstack(rows)
     y = np.concatenate([d["f_x"][ok] / G, d["f_y"][ok] / G])
     c, *_ = np.linalg.lstsq(X, y, rcond=None)
