@@ -21,6 +21,7 @@ import time
 from dataclasses import dataclass
 
 import mavsign
+from mavsign.wire import JUNK, FramePacker, decode_frame, split, verify_skipped
 
 from pymavlink.dialects.v20 import development as mavlink
 
@@ -73,19 +74,48 @@ class LinkClosed(ConnectionError):
     pass
 
 
+# What companion.session reads (VehicleState.apply, Px4Session.on_message): the companion's
+# codec decodes only these (MavlinkCodec.decode_only); PX4's other streams are skipped unread.
+SESSION_MSG_IDS = frozenset(c.id for c in (
+    mavlink.MAVLink_heartbeat_message, mavlink.MAVLink_local_position_ned_message,
+    mavlink.MAVLink_current_mode_message, mavlink.MAVLink_extended_sys_state_message,
+    mavlink.MAVLink_attitude_message, mavlink.MAVLink_attitude_target_message,
+    mavlink.MAVLink_position_target_local_ned_message, mavlink.MAVLink_debug_vect_message,
+    mavlink.MAVLink_highres_imu_message, mavlink.MAVLink_statustext_message, mavlink.MAVLink_param_value_message,
+    mavlink.MAVLink_sys_status_message, mavlink.MAVLink_home_position_message,
+    mavlink.MAVLink_command_ack_message, mavlink.MAVLink_timesync_message))
+
+
 class MavlinkCodec:
     """pymavlink encoder and robust parser for one side (sysid, compid) of a link; with a
     signing key it signs what it sends and drops frames whose signature is missing or wrong
-    (unless ``accept_unsigned`` is on, for the moment of provisioning a key)."""
+    (unless ``accept_unsigned`` is on, for the moment of provisioning a key).
 
-    def __init__(self, sysid: int, compid: int):
+    Frames are split by their headers (:func:`mavsign.wire.split`, as pymavlink's robust parser
+    frames them, carrying an incomplete frame over to the next ``decode``) and decoded by
+    pymavlink. With :meth:`decode_only`, frames of other ids are counted in ``skipped`` and
+    dropped from their header (no CRC, no fields, never in ``bad``) and never handed on; a
+    skipped signed frame only has its signature checked (a SHA-256, with a key set), so that
+    replay protection and ``signed_received`` stay what they would be without skipping.
+    """
+
+    def __init__(self, sysid: int, compid: int, wanted=None):
         self.mav = mavlink.MAVLink(None, srcSystem=sysid, srcComponent=compid)
         self.mav.robust_parsing = True
         self.parser = mavlink.MAVLink(None, srcSystem=sysid, srcComponent=compid)
         self.parser.robust_parsing = True
         mavsign.harden(self.parser)
+        self._packer = FramePacker(self.mav)
+        self._rest = b""  # an incomplete frame at the end of the last datagram
+        self.wanted: frozenset | None = None
         self.bad = 0
+        self.skipped = 0  # frames of ids not in ``wanted``, dropped unread
         self.signed_received = 0  # frames with a valid signature
+        self.decode_only(wanted)
+
+    def decode_only(self, ids) -> None:
+        """Decode only frames whose message id is in ``ids`` (None: all of them)."""
+        self.wanted = None if ids is None else frozenset(ids)
 
     def sign(self, key: bytes, link_id: int = 0) -> None:
         for m in (self.mav, self.parser):
@@ -98,17 +128,35 @@ class MavlinkCodec:
         self.parser.signing.allow_unsigned_callback = (lambda mav, msg_id: True) if allow else None
 
     def encode(self, msg) -> bytes:
-        return msg.pack(self.mav)
+        """``msg.pack(self.mav)``, byte for byte (:class:`mavsign.wire.FramePacker`)."""
+        return self._packer.pack_message(msg)
 
     def decode(self, data: bytes) -> list:
-        try:
-            msgs = self.parser.parse_buffer(data) or []
-        except Exception:  # pymavlink can raise on malformed input even when robust
-            self.bad += 1
-            return []
-        good = [m for m in msgs if m.get_type() != "BAD_DATA"]
-        self.bad += len(msgs) - len(good)
-        self.signed_received += sum(1 for m in good if m.get_signed())
+        if self._rest:
+            data, self._rest = self._rest + data, b""
+        frames, end = split(data)
+        if end < len(data):
+            self._rest = data[end:]
+        wanted, parser, good = self.wanted, self.parser, []
+        for mid, i, j in frames:
+            if mid == JUNK:
+                self.bad += 1
+            elif wanted is not None and mid not in wanted:
+                self.skipped += 1
+                if data[i + 2] & 1 and verify_skipped(parser, mid, data[i:j]):
+                    self.signed_received += 1
+            else:
+                try:
+                    m = decode_frame(parser, bytearray(data[i:j]))
+                except Exception:  # pymavlink can raise on malformed input even when robust
+                    self.bad += 1
+                    continue
+                if m._type == "BAD_DATA":
+                    self.bad += 1
+                    continue
+                if m._signed:
+                    self.signed_received += 1
+                good.append(m)
         return good
 
 

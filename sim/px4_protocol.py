@@ -24,6 +24,7 @@ from dataclasses import dataclass
 from pymavlink.dialects.v20 import development as mavlink
 
 import mavsign
+from mavsign.wire import JUNK, FramePacker, decode_frame, split, verify_skipped
 from sim import px4_params
 from sim.autopilot import AttitudeTarget, NavState, PositionTarget, Result
 from sim.cascade import quat_to_euler
@@ -40,6 +41,15 @@ FORCE_DISARM_MAGIC = 21196.0
 M = mavlink
 
 UNSIGNED_ACCEPTED = {M.MAVLINK_MSG_ID_RADIO_STATUS}  # taken without a signature when signing is on
+
+# What Px4Protocol._handle reads (or ignores knowingly): frames of other ids are skipped from
+# their header, unread (stats["skipped"]; before, they were decoded and counted "unhandled").
+HANDLED_MSG_IDS = frozenset(c.id for c in (
+    M.MAVLink_command_long_message, M.MAVLink_set_position_target_local_ned_message,
+    M.MAVLink_set_attitude_target_message, M.MAVLink_set_mode_message, M.MAVLink_param_request_list_message,
+    M.MAVLink_param_request_read_message, M.MAVLink_param_set_message, M.MAVLink_timesync_message,
+    M.MAVLink_setup_signing_message, M.MAVLink_heartbeat_message, M.MAVLink_system_time_message,
+    M.MAVLink_ping_message, M.MAVLink_radio_status_message))
 
 # PX4's default rates on an onboard link (Hz), DESIGN.md section 4.
 DEFAULT_RATES_HZ: dict[int, float] = {
@@ -115,6 +125,7 @@ class Px4Protocol:
         self.payload_name = payload_vector_name.encode()[:10]
         self._mav = mavlink.MAVLink(None, srcSystem=SYSID, srcComponent=COMPID)
         self._mav.robust_parsing = True
+        self._packer = FramePacker(self._mav)  # frames byte-identical to msg.pack(self._mav)
         self.stats: Counter[str] = Counter()
         now = plant.time_us
         self._streams = {mid: _Stream(int(round(1e6 / hz)), now) for mid, hz in DEFAULT_RATES_HZ.items()}
@@ -127,6 +138,11 @@ class Px4Protocol:
         # every frame sent is signed and every frame received must carry a valid signature, but
         # for RADIO_STATUS; without one, a SETUP_SIGNING on the link provisions it.
         self._signing_in = mavlink.MAVLinkSigning()  # replay protection persists across datagrams
+        self._parser = mavlink.MAVLink(None, srcSystem=SYSID, srcComponent=COMPID)  # decodes whole frames only
+        self._parser.robust_parsing = True
+        self._parser.signing = self._signing_in
+        mavsign.harden(self._parser)
+        self.wanted: frozenset | None = HANDLED_MSG_IDS  # None: decode every frame
         self.signing_key: bytes | None = None
         if signing_key is not None:
             self._set_signing_key(signing_key)
@@ -143,24 +159,33 @@ class Px4Protocol:
 
     # ------------------------------------------------------------------ input
     def receive_datagram(self, data: bytes) -> list[bytes]:
-        """Handle one datagram from the companion; returns frames to send back."""
-        parser = mavlink.MAVLink(None, srcSystem=SYSID, srcComponent=COMPID)
-        parser.robust_parsing = True
-        parser.signing = self._signing_in
-        mavsign.harden(parser)
+        """Handle one datagram from the companion; returns frames to send back. Each datagram
+        is parsed on its own (an incomplete frame at its end is dropped); frames of ids not in
+        ``self.wanted`` are skipped from their header, unread (a signed one only has its signature
+        checked, for replay protection)."""
+        parser, wanted, stats = self._parser, self.wanted, self.stats
         out: list[bytes] = []
-        try:
-            msgs = parser.parse_buffer(data) or []
-        except Exception as exc:  # pymavlink raises on some malformed frames even when robust
-            self._refuse("undecodable", f"dropped undecodable datagram: {exc}")
-            return out
-        if not msgs:
-            self.stats["incomplete"] += 1
-        for msg in msgs:
-            if msg.get_type() == "BAD_DATA":
-                self.stats["bad_signature" if "signature" in str(getattr(msg, "reason", "")) else "bad_data"] += 1
+        frames, end = split(data)
+        if not frames:
+            stats["incomplete"] += 1
+        for mid, i, j in frames:
+            if mid == JUNK:
+                stats["bad_data"] += 1
                 continue
-            self.stats["received"] += 1
+            if wanted is not None and mid not in wanted:
+                stats["skipped"] += 1
+                if data[i + 2] & 1:  # keeps replay protection as if decoded
+                    verify_skipped(parser, mid, data[i:j])
+                continue
+            try:
+                msg = decode_frame(parser, bytearray(data[i:j]))
+            except Exception as exc:  # pymavlink raises on some malformed frames even when robust
+                self._refuse("undecodable", f"dropped an undecodable frame: {exc}")
+                continue
+            if msg._type == "BAD_DATA":
+                stats["bad_signature" if "signature" in str(getattr(msg, "reason", "")) else "bad_data"] += 1
+                continue
+            stats["received"] += 1
             try:
                 out.extend(self._handle(msg))
             except (ValueError, TypeError, OverflowError, struct.error) as exc:
@@ -386,7 +411,7 @@ class Px4Protocol:
 
     # ------------------------------------------------------------------ output
     def _pack(self, msg) -> bytes:
-        return msg.pack(self._mav)
+        return self._packer.pack_message(msg)
 
     def poll(self) -> list[bytes]:
         """Frames due at the plant's current vehicle time: streams, mode changes, events."""
@@ -404,15 +429,21 @@ class Px4Protocol:
             for _, severity, text in list(events)[-min(n_new, len(events)):]:
                 out.append(self._pack(M.MAVLink_statustext_message(severity, text.encode()[:50])))
             self._events_seen += n_new
+        build, due = self._build, None
         for mid, s in self._streams.items():
-            if s.interval_us and now >= s.next_us:
-                frame = self._build(mid, tm)
+            iv = s.interval_us
+            if not iv:
+                continue
+            if now >= s.next_us:
+                frame = build(mid, tm)
                 if frame is not None:
                     out.append(frame)
-                s.next_us += s.interval_us
+                s.next_us += iv
                 if s.next_us <= now:  # fell behind (e.g. rate raised): don't burst
-                    s.next_us = now + s.interval_us
-        self._next_due_us = self._earliest_due()
+                    s.next_us = now + iv
+            if due is None or s.next_us < due:
+                due = s.next_us
+        self._next_due_us = now + 1_000_000 if due is None else due  # as _earliest_due()
         return out
 
     def pending(self) -> bool:
@@ -433,11 +464,47 @@ class Px4Protocol:
     def _build(self, mid: int, tm: Telemetry | None = None) -> bytes | None:
         """Encode message ``mid`` from telemetry ``tm`` (the current one if None), or None if
         not producible."""
-        p = self.plant
+        p, pk = self.plant, self._packer.pack
         tm = tm or p.telemetry()
         ap = p.autopilot
         ms = tm.time_us // 1000
-        if mid == M.MAVLINK_MSG_ID_HEARTBEAT:
+        # the fast streams first
+        if mid == M.MAVLINK_MSG_ID_LOCAL_POSITION_NED:
+            return pk(M.MAVLink_local_position_ned_message, ms, *tm.position_m, *tm.velocity_mps)
+        elif mid == M.MAVLINK_MSG_ID_ATTITUDE:
+            return pk(M.MAVLink_attitude_message, ms, *tm.euler_rad, *tm.body_rates_radps)
+        elif mid == M.MAVLINK_MSG_ID_ATTITUDE_TARGET:
+            return pk(M.MAVLink_attitude_target_message, ms, 0, tm.attitude_sp_q, *tm.body_rates_sp_radps, tm.thrust_sp)
+        elif mid == M.MAVLINK_MSG_ID_POSITION_TARGET_LOCAL_NED:
+            t = ap.position_target
+            vsp = tm.velocity_sp_mps
+            return pk(M.MAVLink_position_target_local_ned_message, ms, M.MAV_FRAME_LOCAL_NED, 0, *t.pos, *vsp,
+                      *tm.acceleration_sp_mps2, quat_to_euler(tm.attitude_sp_q)[2], NAN)
+        elif mid == M.MAVLINK_MSG_ID_HIGHRES_IMU:
+            f = tm.specific_force_frd  # the accelerometer: specific force, body FRD (noise, vibration, bias)
+            alt = self.home.alt_m - tm.position_m[2]
+            return pk(M.MAVLink_highres_imu_message, tm.time_us, f[0], f[1], f[2], *tm.body_rates_radps,
+                      0.2, 0.0, 0.4, 1013.25 * math.exp(-alt / 8434.0), 0.0, alt, 25.0, 0x1FFF, 0)
+        elif mid == M.MAVLINK_MSG_ID_DEBUG_VECT:
+            th = tm.payload_angles_rad
+            return pk(M.MAVLink_debug_vect_message, self.payload_name, tm.time_us, th[0], th[1], tm.cable_tension_n)
+        elif mid == M.MAVLINK_MSG_ID_ATTITUDE_QUATERNION:
+            return pk(M.MAVLink_attitude_quaternion_message, ms, *tm.attitude_q, *tm.body_rates_radps)
+        elif mid == M.MAVLINK_MSG_ID_GLOBAL_POSITION_INT:
+            lat, lon, alt = self.geodetic(tm.position_m)
+            v = tm.velocity_mps
+            hdg = int(round(math.degrees(tm.euler_rad[2]) % 360.0 * 100)) % 36000
+            return pk(M.MAVLink_global_position_int_message, ms, int(round(lat * 1e7)), int(round(lon * 1e7)),
+                      int(round(alt * 1000)), int(round((ap.home[2] - tm.position_m[2]) * 1000)),
+                      *(int(round(c * 100)) for c in v), hdg)
+        elif mid == M.MAVLINK_MSG_ID_TIMESYNC:
+            return pk(M.MAVLink_timesync_message, 0, tm.time_us * 1000)
+        elif mid == M.MAVLINK_MSG_ID_EXTENDED_SYS_STATE:
+            return pk(M.MAVLink_extended_sys_state_message, M.MAV_VTOL_STATE_UNDEFINED, int(tm.landed_state))
+        elif mid == M.MAVLINK_MSG_ID_SYS_STATUS:
+            health = SENSORS | (M.MAV_SYS_STATUS_PREARM_CHECK if self._armable() else 0)
+            return pk(M.MAVLink_sys_status_message, SENSORS, SENSORS, health, 250, 16000, 500, 90, 0, 0, 0, 0, 0, 0)
+        elif mid == M.MAVLINK_MSG_ID_HEARTBEAT:
             base = M.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED | M.MAV_MODE_FLAG_STABILIZE_ENABLED \
                 | M.MAV_MODE_FLAG_GUIDED_ENABLED | (M.MAV_MODE_FLAG_SAFETY_ARMED if ap.armed else 0)
             if ap.nav_state in (NavState.AUTO_TAKEOFF, NavState.AUTO_LOITER, NavState.AUTO_LAND, NavState.AUTO_RTL):
@@ -445,65 +512,24 @@ class Px4Protocol:
             status = M.MAV_STATE_ACTIVE if ap.armed else M.MAV_STATE_STANDBY
             if ap.failsafe and ap.armed:
                 status = M.MAV_STATE_CRITICAL
-            msg = M.MAVLink_heartbeat_message(M.MAV_TYPE_QUADROTOR, M.MAV_AUTOPILOT_PX4, base, ap.custom_mode,
-                                              status, 3)
-        elif mid == M.MAVLINK_MSG_ID_SYS_STATUS:
-            health = SENSORS | (M.MAV_SYS_STATUS_PREARM_CHECK if self._armable() else 0)
-            msg = M.MAVLink_sys_status_message(SENSORS, SENSORS, health, 250, 16000, 500, 90, 0, 0, 0, 0, 0, 0)
-        elif mid == M.MAVLINK_MSG_ID_EXTENDED_SYS_STATE:
-            msg = M.MAVLink_extended_sys_state_message(M.MAV_VTOL_STATE_UNDEFINED, int(tm.landed_state))
-        elif mid == M.MAVLINK_MSG_ID_LOCAL_POSITION_NED:
-            msg = M.MAVLink_local_position_ned_message(ms, *tm.position_m, *tm.velocity_mps)
-        elif mid == M.MAVLINK_MSG_ID_ATTITUDE:
-            msg = M.MAVLink_attitude_message(ms, *tm.euler_rad, *tm.body_rates_radps)
-        elif mid == M.MAVLINK_MSG_ID_ATTITUDE_QUATERNION:
-            msg = M.MAVLink_attitude_quaternion_message(ms, *tm.attitude_q, *tm.body_rates_radps)
-        elif mid == M.MAVLINK_MSG_ID_ATTITUDE_TARGET:
-            msg = M.MAVLink_attitude_target_message(ms, 0, tm.attitude_sp_q, *tm.body_rates_sp_radps, tm.thrust_sp)
-        elif mid == M.MAVLINK_MSG_ID_POSITION_TARGET_LOCAL_NED:
-            t = ap.position_target
-            vsp = tm.velocity_sp_mps
-            msg = M.MAVLink_position_target_local_ned_message(
-                ms, M.MAV_FRAME_LOCAL_NED, 0, *t.pos, *vsp, *tm.acceleration_sp_mps2,
-                quat_to_euler(tm.attitude_sp_q)[2], NAN)
-        elif mid == M.MAVLINK_MSG_ID_HIGHRES_IMU:
-            f = tm.specific_force_frd  # the accelerometer: specific force, body FRD (noise, vibration, bias)
-            alt = self.home.alt_m - tm.position_m[2]
-            msg = M.MAVLink_highres_imu_message(tm.time_us, f[0], f[1], f[2], *tm.body_rates_radps,
-                                                0.2, 0.0, 0.4, 1013.25 * math.exp(-alt / 8434.0), 0.0, alt, 25.0,
-                                                0x1FFF, 0)
-        elif mid == M.MAVLINK_MSG_ID_TIMESYNC:
-            msg = M.MAVLink_timesync_message(0, tm.time_us * 1000)
+            return pk(M.MAVLink_heartbeat_message, M.MAV_TYPE_QUADROTOR, M.MAV_AUTOPILOT_PX4, base, ap.custom_mode,
+                      status, 3)
         elif mid == M.MAVLINK_MSG_ID_SYSTEM_TIME:
-            msg = M.MAVLink_system_time_message(int(time.time() * 1e6), ms)
+            return pk(M.MAVLink_system_time_message, int(time.time() * 1e6), ms)
         elif mid == M.MAVLINK_MSG_ID_HOME_POSITION:
             h = self.home
             hp = ap.home
-            msg = M.MAVLink_home_position_message(int(h.lat_deg * 1e7), int(h.lon_deg * 1e7), int(h.alt_m * 1000),
-                                                  hp[0], hp[1], hp[2], (1.0, 0.0, 0.0, 0.0), 0.0, 0.0, 0.0,
-                                                  tm.time_us)
-        elif mid == M.MAVLINK_MSG_ID_GLOBAL_POSITION_INT:
-            lat, lon, alt = self.geodetic(tm.position_m)
-            v = tm.velocity_mps
-            hdg = int(round(math.degrees(tm.euler_rad[2]) % 360.0 * 100)) % 36000
-            msg = M.MAVLink_global_position_int_message(ms, int(round(lat * 1e7)), int(round(lon * 1e7)),
-                                                        int(round(alt * 1000)),
-                                                        int(round((ap.home[2] - tm.position_m[2]) * 1000)),
-                                                        *(int(round(c * 100)) for c in v), hdg)
-        elif mid == M.MAVLINK_MSG_ID_DEBUG_VECT:
-            th = tm.payload_angles_rad
-            msg = M.MAVLink_debug_vect_message(self.payload_name, tm.time_us, th[0], th[1], tm.cable_tension_n)
+            return pk(M.MAVLink_home_position_message, int(h.lat_deg * 1e7), int(h.lon_deg * 1e7),
+                      int(h.alt_m * 1000), hp[0], hp[1], hp[2], (1.0, 0.0, 0.0, 0.0), 0.0, 0.0, 0.0, tm.time_us)
         elif mid == M.MAVLINK_MSG_ID_CURRENT_MODE:
-            msg = M.MAVLink_current_mode_message(_STANDARD_MODE[ap.nav_state], ap.custom_mode, ap.custom_mode)
+            return pk(M.MAVLink_current_mode_message, _STANDARD_MODE[ap.nav_state], ap.custom_mode, ap.custom_mode)
         elif mid == M.MAVLINK_MSG_ID_AUTOPILOT_VERSION:
             caps = (M.MAV_PROTOCOL_CAPABILITY_MAVLINK2 | M.MAV_PROTOCOL_CAPABILITY_PARAM_ENCODE_BYTEWISE
                     | M.MAV_PROTOCOL_CAPABILITY_SET_POSITION_TARGET_LOCAL_NED
                     | M.MAV_PROTOCOL_CAPABILITY_SET_ATTITUDE_TARGET)
             version = (1 << 24) | (15 << 16) | (0 << 8) | 255  # reports 1.15.0 release
-            msg = M.MAVLink_autopilot_version_message(caps, version, 0, 0, 0, [0] * 8, [0] * 8, [0] * 8, 0, 0, 1)
-        else:
-            return None
-        return self._pack(msg)
+            return pk(M.MAVLink_autopilot_version_message, caps, version, 0, 0, 0, [0] * 8, [0] * 8, [0] * 8, 0, 0, 1)
+        return None
 
     def _armable(self) -> bool:
         return self.plant.autopilot.arming_refusal(heading_check=False) is None
