@@ -14,12 +14,23 @@ of the flown ticks. Closed loops: the MPC with each solver flies the demo's step
 (default bounds), for the figures the choice of solver must not cost.
 Replayed with OSQP, DAQP, and DAQP on 20 move blocks. do-mpc (``pip install -e '.[bench]'``)
 solves the same constrained problem with its default IPOPT for a sample of the same steps.
+
+The flight path (issue "Real time on a companion computer"): a two-axis flight (steps at 30 deg
+from North, the plan's default bounds) recorded in lockstep, replayed the way the damping stage
+calls its controller each tick (``TwoAxis.step(Measurement, reference)``, both axes, and the
+swing estimator's ``apply(sample)`` for a flight without a payload sensor): the TwoAxis MPC
+(DAQP on 20 move blocks, with its Kalman filters), the TwoAxis LQR and the swing estimator, each
+tick's wall time (``last_compute_s``, perf_counter, what the stage logs) and CPU time
+(time.thread_time_ns around the call: what a slower computer scales, free of the scheduling
+jitter that ``/work/shared/tools/slow-cpu`` adds); median, p99 and max in us.
+``--flight-path`` runs only that section (last line ``flight-path MPC p99 cpu us: X``).
 Last line: ``saturating constrained p99 us: X`` for the MPC's default (DAQP on 20 move blocks).
 """
 
 from __future__ import annotations
 
 import dataclasses
+import math
 import sys
 import tempfile
 import time
@@ -29,7 +40,9 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
+from companion.control.base import Measurement, TwoAxis  # noqa: E402
 from companion.control.lqr import AxisLQR  # noqa: E402
+from companion.control.swing_estimator import SwingEstimator  # noqa: E402
 from companion.control.mpc import AxisMPC, MPCSettings  # noqa: E402
 from companion.ident.model import ModelKind  # noqa: E402
 from companion.ident.physical import params_from_model  # noqa: E402
@@ -37,6 +50,7 @@ from companion.ident.pipeline import fit_logs  # noqa: E402
 from companion.logs import read_log  # noqa: E402
 from companion.mission import run_lockstep  # noqa: E402
 from companion.plans import plan_from_mapping  # noqa: E402
+from companion.session import Sample  # noqa: E402
 from sim.params import PayloadParams, Scenario  # noqa: E402
 from sim.scenario import load_scenario  # noqa: E402
 from tests.id_flights import id_flight, id_plan  # noqa: E402
@@ -163,6 +177,94 @@ def closed_loops(models: dict) -> None:
                   f"peak swing {first['peak_theta_deg']:.1f} deg", flush=True)
 
 
+FLIGHT_DIRECTION_DEG = 30.0
+
+
+def recorded_flight(sc: Scenario, dmdc, steps=STEPS) -> tuple[list, list, list]:
+    """The default constrained MPC flying ``steps`` at FLIGHT_DIRECTION_DEG in lockstep, as the
+    damping stage saw it: per tick the Measurement, the reference (N, E) and the Sample."""
+    plan = plan_from_mapping({"name": "control_step_flight", "safety": {"geofence_radius_m": 60.0},
+                              "damping": {"controllers": ["MPC"], "steps": steps, "settle_s": 3.0,
+                                          "direction_deg": FLIGHT_DIRECTION_DEG}})
+    with tempfile.TemporaryDirectory() as out:
+        result = run_lockstep(plan, sc, Path(out), models={ModelKind.DELAY: dmdc}, report=False)
+        if result.status.value != "ok":
+            raise SystemExit(f"the recorded flight failed: {result.status_text}")
+        log = read_log(result.damping[0].log)
+    c, s_ = math.cos(math.radians(FLIGHT_DIRECTION_DEG)), math.sin(math.radians(FLIGHT_DIRECTION_DEG))
+    refs = np.array([0.0] + [v for v, _ in steps])[log["step"].astype(int)]
+    col = {k: np.asarray(log[k], dtype=float) for k in ("t", "t_meas", "v_n", "v_e", "v_d", "p_n", "p_e", "p_d",
+                                                          "theta_n", "theta_e", "roll", "pitch", "yaw", "thrust",
+                                                          "sp_a_n", "sp_a_e", "a_n_sp", "a_e_sp", "a_d_sp", "f_x",
+                                                          "f_y", "f_z")}
+    ms, rs, samples = [], [], []
+    for k in range(len(refs)):
+        g = {name: float(a[k]) for name, a in col.items()}
+        ms.append(Measurement(g["t"], g["v_n"], g["v_e"], g["theta_n"], g["theta_e"]))
+        rs.append((float(refs[k]) * c, float(refs[k]) * s_))
+        acc = tuple(g[f"sp_a_{a}"] if math.isfinite(g[f"sp_a_{a}"]) else g[f"a_{a}_sp"] for a in "ne")
+        samples.append(Sample(t_s=g["t"], t_meas_s=g["t_meas"], position_ned=(g["p_n"], g["p_e"], g["p_d"]),
+                              velocity_ned=(g["v_n"], g["v_e"], g["v_d"]), attitude_rpy=(g["roll"], g["pitch"], g["yaw"]),
+                              thrust=g["thrust"], acc_sp_ned=(*acc, g["a_d_sp"]),
+                              payload_angles=(g["theta_n"], g["theta_e"]), mode="OFFBOARD", armed=True, landed_state=2,
+                              specific_force=(g["f_x"], g["f_y"], g["f_z"])))
+    return ms, rs, samples
+
+
+def tick_times(ctl, ms, rs, reps: int = 3) -> tuple[np.ndarray, np.ndarray]:
+    """(wall, cpu) us per tick of a TwoAxis controller replayed as the damping stage steps it."""
+    wall, cpu = [], []
+    for _ in range(reps):
+        ctl.reset()
+        for m, ref in zip(ms, rs):
+            c0 = time.thread_time_ns()
+            ctl.step(m, ref)
+            cpu.append(time.thread_time_ns() - c0)
+            wall.append(ctl.last_compute_s)
+    return np.array(wall) * 1e6, np.array(cpu) * 1e-3
+
+
+def estimator_times(est, samples, reps: int = 3) -> tuple[np.ndarray, np.ndarray]:
+    wall, cpu = [], []
+    for _ in range(reps):
+        est.reset()
+        for s in samples:
+            c0 = time.thread_time_ns()
+            t0 = time.perf_counter()
+            est.apply(s)
+            wall.append(time.perf_counter() - t0)
+            cpu.append(time.thread_time_ns() - c0)
+    return np.array(wall) * 1e6, np.array(cpu) * 1e-3
+
+
+def tick_summary(name: str, wall: np.ndarray, cpu: np.ndarray) -> None:
+    print(f"{name:34} wall median {np.median(wall):7.1f} p99 {np.percentile(wall, 99):7.1f} max {wall.max():8.1f} us | "
+          f"cpu median {np.median(cpu):7.1f} p99 {np.percentile(cpu, 99):7.1f} max {cpu.max():8.1f} us "
+          f"({len(wall)} ticks)", flush=True)
+
+
+def flight_path(sc: Scenario, dmdc, grey) -> float:
+    """The per-tick compute of the flight path (see the module's docstring); the MPC's CPU p99."""
+    ms, rs, samples = recorded_flight(sc, dmdc)
+    print(f"flight path: {len(ms)} ticks at {FLIGHT_DIRECTION_DEG:g} deg from North", flush=True)
+    out = {}
+    for label, a_max, slew in (("", 4.0, 20.0), (", tight", TIGHT["a_max_mps2"], TIGHT["slew_mps3"])):
+        st = MPCSettings(a_max_mps2=a_max, slew_mps3=slew)  # the plan's defaults (factory.build_controller), or tight
+        mpc = TwoAxis("MPC", AxisMPC(dmdc, st), AxisMPC(dmdc, st, u_trim=0.0, y_trim=np.zeros(2)), max_acc_mps2=a_max)
+        wall, cpu = tick_times(mpc, ms, rs)
+        out[label] = cpu
+        tick_summary(f"flight path: TwoAxis MPC + Kalman{label}", wall, cpu)
+        print(f"    |a| <= {a_max:g}, slew <= {slew:g}: QP solved at {(mpc.north.qp_solves + mpc.east.qp_solves) / (6 * len(ms)):.1%}"
+              f" of the axis-ticks", flush=True)
+    cpu = out[""]
+    p = params_from_model(grey)
+    lqr = TwoAxis("LQR", AxisLQR(p, 0.03, theta_trim=float(grey.y_trim[1])), AxisLQR(p, 0.03), max_acc_mps2=4.0)
+    tick_summary("flight path: TwoAxis LQR", *tick_times(lqr, ms, rs))
+    est = SwingEstimator(p, p, 0.03, grey.params.get("accelerometer"), grey.params.get("hover_thrust"))
+    tick_summary("flight path: swing estimator", *estimator_times(est, samples))
+    return float(np.percentile(cpu, 99))
+
+
 def main() -> None:
     sc = Scenario(payload=PayloadParams(mass_kg=0.3, cable_length_m=2.0), seed=11)
     log = id_flight(0.3, 2.0, seed=11)
@@ -170,6 +272,10 @@ def main() -> None:
     grey, _ = fit_logs([log], "greybox")
     print(f"models: DMDc q = {dmdc.n_delays}, p = {dmdc.params.get('svd_rank')} ({dmdc.n_states} states); grey box "
           f"l = {grey.params['cable_length_m']:.3f} m", flush=True)
+    p99_flight = flight_path(sc, dmdc, grey)
+    if "--flight-path" in sys.argv[1:]:
+        print(f"flight-path MPC p99 cpu us: {p99_flight:.1f}")
+        return
     run = recorded_loop(sc, dmdc)
     v, th, r = run["v"], run["theta"], run["v_sp"]
     a_bound = float(np.percentile(np.abs(run["a"]), 96))

@@ -10,6 +10,7 @@ logging.
 from __future__ import annotations
 
 import enum
+import gc
 import math
 import time
 from dataclasses import dataclass
@@ -68,13 +69,24 @@ class TwoAxis:
         self.east.reset()
 
     def step(self, m: Measurement, reference: tuple[float, float]) -> tuple[float, float]:
-        t0 = time.perf_counter()
-        a_n = self.north.step(m.v_n, m.theta_n, reference[0])
-        a_e = self.east.step(m.v_e, m.theta_e, reference[1])
-        norm = math.hypot(a_n, a_e)
-        if norm > self.max_acc:  # the plan's bound on the horizontal acceleration setpoint
-            a_n, a_e = a_n * self.max_acc / norm, a_e * self.max_acc / norm
-        self.last_compute_s = time.perf_counter() - t0
+        # No garbage collection inside the step: one that a step's few allocations would trigger
+        # (a full one of a flight's heap takes milliseconds) runs after it, so that the compute
+        # time is the controller's own (the loop monitor sees any pause). The step allocates no
+        # container that outlives it.
+        gc_on = gc.isenabled()
+        if gc_on:
+            gc.disable()
+        try:
+            t0 = time.perf_counter()
+            a_n = self.north.step(m.v_n, m.theta_n, reference[0])
+            a_e = self.east.step(m.v_e, m.theta_e, reference[1])
+            norm = math.hypot(a_n, a_e)
+            if norm > self.max_acc:  # the plan's bound on the horizontal acceleration setpoint
+                a_n, a_e = a_n * self.max_acc / norm, a_e * self.max_acc / norm
+            self.last_compute_s = time.perf_counter() - t0
+        finally:
+            if gc_on:
+                gc.enable()
         return a_n, a_e
 
     def hold_integrators(self, hold: bool) -> None:

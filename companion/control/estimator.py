@@ -3,8 +3,9 @@
 The filter's covariance recursion runs at design time until the gain settles (the model is
 time-invariant), started from the discrete algebraic Riccati equation's solution (scipy) so
 that it settles in a few steps instead of thousands (0.1 s per filter otherwise, enough to
-stall the flight loop); each control step then costs two small matrix-vector products:
-x- = A x + B u;  x = x- + L (y - C x-).
+stall the flight loop); each control step then costs one small matrix-vector product, the
+steady update x = (I - L C) A x + (I - L C) B u + L y folded into one matrix M at construction
+and applied to the stacked [x; u; y] (filterpy designs the gain; it is not in the flight path).
 """
 
 from __future__ import annotations
@@ -47,7 +48,9 @@ class SteadyKalman:
         self.A, self.B, self.C = A, B, C
         self._IA = A - self.L @ C @ A  # x = (I - L C) A x + (I - L C) B u + L y
         self._IB = (B - self.L @ C @ B)[:, 0]
-        self.n = n
+        self.M = np.hstack([self._IA, self._IB[:, None], self.L])  # x = M [x; u; y]: one product per tick
+        self._z = np.zeros(n + 1 + m)  # the stacked [x; u; y] (a scratch buffer, rewritten every step)
+        self.n, self.m = n, m
         self.n_model = n - 3 if n_model is None else n_model  # delay-model states before the augmentation
         self.reset()
 
@@ -65,5 +68,9 @@ class SteadyKalman:
             self.x[:k] = np.tile(y, k // ny + 1)[:k]
             self.x[k] = y[1]
             return self.x
-        self.x = self._IA @ self.x + self._IB * u_prev + self.L @ y
+        z, n = self._z, self.n
+        z[:n] = self.x
+        z[n] = u_prev
+        z[n + 1:] = y
+        self.x = self.M @ z  # a new array: an x returned earlier is never overwritten
         return self.x

@@ -96,6 +96,11 @@ class AxisLQR:
         self.integral_limit = integral_limit
         self.theta_trim = theta_trim
         self.integrating = True  # False: the integral of the velocity error is held (a hover before the steps)
+        # per tick in plain floats (numpy scalars and 4 x 4 products cost more than the arithmetic)
+        self._k = tuple(float(k) for k in self.K)
+        self._Ad = tuple(tuple(float(a) for a in row) for row in self.Ad)
+        self._Bd = tuple(float(b) for b in self.Bd[:, 0])
+        self._lag = float(self.Ad[3, 3])
         self.reset()
 
     def reset(self) -> None:
@@ -110,12 +115,15 @@ class AxisLQR:
         theta = theta - self.theta_trim
         self._update(v, theta, v_sp)
         theta_dot, a_f = self.theta_dot, self.a_f
-        if self.delay_steps:
-            X = np.array([v, theta, theta_dot, a_f])
+        if self.delay_steps:  # X = Ad X + Bd u over the setpoints not acting yet
+            (a0, a1, a2, a3), b = self._Ad, self._Bd
             for u in self._pending:
-                X = self.Ad @ X + self.Bd[:, 0] * u
-            v, theta, theta_dot, a_f = X
-        k = self.K
+                v, theta, theta_dot, a_f = (
+                    a0[0] * v + a0[1] * theta + a0[2] * theta_dot + a0[3] * a_f + b[0] * u,
+                    a1[0] * v + a1[1] * theta + a1[2] * theta_dot + a1[3] * a_f + b[1] * u,
+                    a2[0] * v + a2[1] * theta + a2[2] * theta_dot + a2[3] * a_f + b[2] * u,
+                    a3[0] * v + a3[1] * theta + a3[2] * theta_dot + a3[3] * a_f + b[3] * u)
+        k = self._k
         self.a = (k[0] * (0.0 - self.z) + k[1] * (v_sp - v) + k[2] * (0.0 - theta) + k[3] * (0.0 - theta_dot)
                   + k[4] * (0.0 - a_f))
         self._act(self.a)
@@ -128,7 +136,7 @@ class AxisLQR:
             acting = self._pending.pop(0)
         else:
             acting = a
-        lag = self.Ad[3, 3]
+        lag = self._lag
         self.a_f = lag * self.a_f + (1.0 - lag) * acting
 
     def observe(self, v: float, theta: float, v_sp: float) -> None:

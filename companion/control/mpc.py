@@ -15,6 +15,10 @@ move sequence already satisfies every bound it is the QP's solution and no solve
 solver fails within its iteration budget, the clipped unconstrained move is sent (counted).
 Optional move blocking groups the Nc moves into fewer blocks of growing length (single ticks
 first). Nothing is decided on wall time, so a run is the same on any machine.
+
+Per tick the linear part (the filter's update, the prediction over the moves not yet acting,
+the target, f and the unconstrained U with the bounds' check) is one product with a matrix
+folded at construction (:meth:`AxisMPC._fold_step`); the QP runs only when a bound is active.
 """
 
 from __future__ import annotations
@@ -223,31 +227,83 @@ class AxisMPC:
         self.fallbacks = 0
         self.qp_solves = 0
         self._qp = None
+        self._fold_step()
         if s.constrained:
             self._setup_qp()
         self.reset()
+
+    def _fold_step(self) -> None:
+        """The flight path's arithmetic, folded at construction into one matrix per tick.
+
+        Everything a tick computes before any bound is looked at is linear: the estimator's
+        update, the prediction over the moves not yet acting, the offset-free target, the
+        linear term f and the unconstrained block values U = -H^-1 f. On the stacked
+        z = [x (the estimate before the tick); u acting; y; pending moves; r; u_prev; 1] one
+        product gives [x+ (the new estimate); U; U + u_trim and the moves' differences (the
+        bounds' check); f (the QP's linear term)]. ``_law`` is the same from the estimate
+        itself (the first tick, which starts the estimate from the measurement)."""
+        s = self.settings
+        N, d, nb = self.Aa.shape[0], s.input_delay_steps, len(self.blocks)
+        kal = self.kalman
+        nk = N + 1 + kal.m  # the estimator's part of z: [x; u; y]
+        nz = nk + d + 3  # + pending moves, r, u_prev, 1
+        self._nk, self._nz = nk, nz
+        # the law on zc = [X (N); pending (d); r; u_prev; 1]
+        nc = N + d + 3
+        Xp = np.zeros((N, nc))  # X predicted to when the move acts, as a function of zc
+        Xp[:, :N] = np.eye(N)
+        for j in range(d):
+            Xp = self.Aa @ Xp
+            Xp[:, N + j] += self.Ba[:, 0]
+        e_r, e_p, e_1 = (np.eye(nc)[N + d + k] for k in range(3))
+        u_t = self.m_r * e_r + self.m_d * Xp[-2]
+        F = self._f_r[:, None] * e_r + self._f_x @ Xp + self._f_t[:, None] * u_t + self._f_p[:, None] * e_p
+        U = -(self._Hinv @ F)
+        a_seq = U + self.u_trim * e_1
+        dus = U - np.vstack([e_p, U[:-1]])  # diff([u_prev, U])
+        law = np.vstack([U, a_seq, dus, F])
+        self._law = law
+        # composed with the estimator's update: x+ = M [x; u; y]
+        K = np.zeros((N + d + 3, nz))
+        K[:N, :nk] = kal.M
+        K[N:, nk:] = np.eye(d + 3)
+        self._G = np.vstack([kal.M @ np.eye(nk, nz), law @ K])
+        self._G_free = self._G[:N + 1].copy()  # unconstrained: the estimate and the first move only
+        self._z = np.zeros(nz)
+        self._z[-1] = 1.0
+        self._zc = np.zeros(nc)
+        self._zc[-1] = 1.0
+        amax = s.a_max_mps2
+        du = s.slew_mps3 * self.ts
+        self._check_lim = np.concatenate([np.full(nb, amax + 1e-9), np.full(nb, du + 1e-9)])
+        self._nb = nb
+        self._y_trim = (float(self.y_trim[0]), float(self.y_trim[1]))  # plain floats: cheaper per tick
 
     # ------------------------------------------------------------------ QP
     def _setup_qp(self) -> None:
         s = self.settings
         self._qp = make_solver(s.qp_solver, self.H, s.osqp_max_iter)
         self._U_prev = None
+        n = len(self.blocks)
+        amax = s.a_max_mps2 if math.isfinite(s.a_max_mps2) else 1e9
+        du = s.slew_mps3 * self.ts if math.isfinite(s.slew_mps3) else 1e9
+        self._lo_du, self._hi_du = np.full(n, -du), np.full(n, du)  # [0] is set per solve: + u_prev
+        self._du_bound = du
+        self._lo_u, self._hi_u = -amax - self.u_trim, amax - self.u_trim
 
     def solve_qp(self, f: np.ndarray, u_prev: float, tight: bool = False) -> tuple[np.ndarray | None, str]:
         """Solve the constrained QP for the linear term f (block values of the moves, deviation
         coordinates); returns (U or None, status). ``tight``: OSQP to 1e-10 (tests)."""
         s = self.settings
-        n = len(self.blocks)
-        amax = s.a_max_mps2 if math.isfinite(s.a_max_mps2) else 1e9
-        du = s.slew_mps3 * self.ts if math.isfinite(s.slew_mps3) else 1e9
-        lo_du, hi_du = np.full(n, -du), np.full(n, du)
-        lo_du[0] += u_prev  # du_0 = U_0 - u_prev
-        hi_du[0] += u_prev
+        du = self._du_bound
+        lo_du, hi_du = self._lo_du, self._hi_du  # the solvers copy them
+        lo_du[0] = -du + u_prev  # du_0 = U_0 - u_prev
+        hi_du[0] = du + u_prev
         warm = self._U_prev
         if warm is not None and len(warm) == s.Nc:  # no blocking: the last plan, one tick on
             warm = np.append(warm[1:], warm[-1])
         kw = {"tight": True} if tight and s.qp_solver == "osqp" else {}
-        U, status = self._qp.solve(f, -amax - self.u_trim, amax - self.u_trim, lo_du, hi_du, warm, **kw)
+        U, status = self._qp.solve(f, self._lo_u, self._hi_u, lo_du, hi_du, warm, **kw)
         self.qp_solves += 1
         if U is not None:
             self._U_prev = U
@@ -268,21 +324,39 @@ class AxisMPC:
         return self._f_r * r + self._f_x @ X + self._f_t * u_t + self._f_p * u_prev
 
     def step(self, v: float, theta: float, v_sp: float) -> float:
-        y = np.array([v - self.y_trim[0], theta - self.y_trim[1]])
-        # the input in effect over the last interval: the move sent input_delay_steps earlier
-        X = self.kalman.step(self._applied[0], y)
-        for u_pending in self._applied[1:]:  # predict to when this move will act
-            X = self.Aa @ X + self.Ba[:, 0] * u_pending
-        r = v_sp - self.y_trim[0]
-        d_hat = X[-2]
-        u_t = self.m_r * r + self.m_d * d_hat
-        if self._qp is None:
-            u0 = self.gain_r * r + self.gain_x @ X + self.gain_t * u_t + self.gain_p * self.u_prev
+        yt = self._y_trim
+        r = v_sp - yt[0]
+        kal, ap = self.kalman, self._applied
+        constrained = self._qp is not None
+        if kal._started:  # the estimator's update, the prediction and the law: one product (_fold_step)
+            z, nk = self._z, self._nk
+            z[:kal.n] = kal.x
+            z[kal.n] = ap[0]  # the input in effect over the last interval: the move sent input_delay_steps earlier
+            z[kal.n + 1] = v - yt[0]
+            z[kal.n + 2] = theta - yt[1]
+            for j in range(1, len(ap)):  # predicted to when this move will act
+                z[nk + j - 1] = ap[j]
+            z[-3] = r
+            z[-2] = self.u_prev
+            out = (self._G if constrained else self._G_free) @ z
+            kal.x = out[:kal.n]
+            law = out[kal.n:]
+        else:  # the first tick: the estimate starts from the measurement
+            X = kal.step(ap[0], np.array([v - yt[0], theta - yt[1]]))
+            zc = self._zc
+            zc[:kal.n] = X
+            zc[kal.n:-3] = ap[1:]
+            zc[-3] = r
+            zc[-2] = self.u_prev
+            law = self._law @ zc
+        if not constrained:
+            u0 = float(law[0])
             self.last_status = QPStatus.UNCONSTRAINED
         else:
-            u0 = self._constrained_move(X, r, u_t)
+            u0 = self._constrained_move(law)
         self.u_prev = u0
-        self._applied = (self._applied + [u0])[-(self.settings.input_delay_steps + 1):]
+        del ap[0]  # the pipe of moves, in place
+        ap.append(u0)
         self.a = u0 + self.u_trim
         return self.a
 
@@ -291,28 +365,26 @@ class AxisMPC:
         samples): the estimator takes the measurement, and the last move stays in effect."""
         y = np.array([v - self.y_trim[0], theta - self.y_trim[1]])
         self.kalman.step(self._applied[0], y)
-        self._applied = (self._applied + [self.u_prev])[-(self.settings.input_delay_steps + 1):]
+        del self._applied[0]
+        self._applied.append(self.u_prev)
 
-    def _constrained_move(self, X, r: float, u_t: float) -> float:
-        """The QP's first move; the whole unconstrained sequence is needed anyway to check the
-        bounds, and its first element is the unconstrained move."""
-        s = self.settings
-        amax = s.a_max_mps2
-        du = s.slew_mps3 * self.ts
-        f = self.linear_term(X, r, u_t, self.u_prev)
-        U = -(self._Hinv @ f)
+    def _constrained_move(self, law: np.ndarray) -> float:
+        """The QP's first move from the folded law's output [U; U + u_trim, dU; f]: the whole
+        unconstrained sequence is needed anyway to check the bounds, and its first element is
+        the unconstrained move."""
+        nb = self._nb
+        U = law[:nb]
         u0 = float(U[0])
-        a_seq = U + self.u_trim
-        dus = np.diff(np.concatenate([[self.u_prev], U]))
-        if np.all(np.abs(a_seq) <= amax + 1e-9) and np.all(np.abs(dus) <= du + 1e-9):
+        if np.count_nonzero(np.abs(law[nb:3 * nb]) <= self._check_lim) == 2 * nb:  # every bound holds (NaN: none)
             self._U_prev = U  # the unconstrained optimum is feasible: it is the QP's solution
             self.last_status = QPStatus.INACTIVE
             return u0
-        sol, status = self.solve_qp(f, self.u_prev)
+        sol, status = self.solve_qp(law[3 * nb:], self.u_prev)
         if sol is None:  # not solved within osqp_max_iter (or infeasible): the clipped move
             self.fallbacks += 1
             self.last_status = QPStatus.FALLBACK
             self.last_solver_status = status
+            amax, du = self.settings.a_max_mps2, self.settings.slew_mps3 * self.ts
             lo = max(-amax - self.u_trim, self.u_prev - du)
             hi = min(amax - self.u_trim, self.u_prev + du)
             return float(min(max(u0, lo), hi))

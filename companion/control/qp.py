@@ -50,14 +50,23 @@ class DaqpQP:
         self._model.settings = {"iter_limit": max_iter}
         self._upper = np.empty(2 * n)
         self._lower = np.empty(2 * n)
+        self._args = (H, max_iter)
+
+    def __reduce__(self):
+        """Pickled as its problem (the solver's state is native): a controller designed in a
+        worker process is set up again where it flies."""
+        return (type(self), self._args)
 
     def solve(self, f, lo_u, hi_u, lo_du, hi_du, warm=None) -> tuple[np.ndarray | None, str]:
         n = self.n
-        self._upper[:n], self._upper[n:] = hi_u, hi_du
-        self._lower[:n], self._lower[n:] = lo_u, lo_du
-        self._model.update(f=np.asarray(f, dtype=float), bupper=self._upper, blower=self._lower)
+        upper, lower = self._upper, self._lower
+        upper[:n] = hi_u
+        upper[n:] = hi_du
+        lower[:n] = lo_u
+        lower[n:] = lo_du
+        self._model.update(f=np.asarray(f, dtype=float), bupper=upper, blower=lower)
         x, _, flag, info = self._model.solve()
-        if flag < 1 or x is None or not np.all(np.isfinite(x)):
+        if flag < 1 or x is None or not np.isfinite(x).all():  # the method: a third of np.all's cost
             return None, f"daqp exit flag {flag} after {info.get('iterations', '?')} iterations"
         return np.asarray(x, dtype=float), "solved"
 
@@ -82,6 +91,11 @@ class OsqpQP:
         self._qp.setup(P=sparse.csc_matrix(np.triu(H)), q=np.zeros(n), A=self._A, l=-big * np.ones(2 * n),
                        u=big * np.ones(2 * n), verbose=False, warm_starting=True, polishing=False, **OSQP_SETTINGS,
                        max_iter=max_iter)
+        self._args = (H, max_iter)
+
+    def __reduce__(self):
+        """Pickled as its problem, as :class:`DaqpQP` is."""
+        return (type(self), self._args)
 
     def solve(self, f, lo_u, hi_u, lo_du, hi_du, warm=None, tight: bool = False) -> tuple[np.ndarray | None, str]:
         lo = np.concatenate([np.broadcast_to(lo_u, self.n), lo_du])

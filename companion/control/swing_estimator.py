@@ -76,18 +76,29 @@ def cable_angles(f_frd, rpy, v_ned, force_scale: tuple[float, float], drag: tupl
                  quadratic_drag: tuple[float, float] = (0.0, 0.0)) -> tuple:
     """(theta_N, theta_E) in rad from one accelerometer sample (the static inversion above);
     ``force_scale`` = m_Q / (m_p g) per body axis (s^2/m), ``drag`` = c / m_Q per body axis (1/s),
-    ``quadratic_drag`` = c2 / m_Q per body axis (1/m), the drag c2 |v| v_b."""
-    R = body_to_ned(*rpy)
-    v_b = R.T @ np.asarray(v_ned, dtype=float)
-    speed = float(np.linalg.norm(v_b))
-    rx = force_scale[0] * (f_frd[0] + (drag[0] + quadratic_drag[0] * speed) * v_b[0])
-    ry = force_scale[1] * (f_frd[1] + (drag[1] + quadratic_drag[1] * speed) * v_b[1])
+    ``quadratic_drag`` = c2 / m_Q per body axis (1/m), the drag c2 |v| v_b. Per tick, so in
+    plain floats: :func:`body_to_ned`'s matrix, element by element (a 3 x 3 numpy product costs
+    more than the arithmetic)."""
+    roll, pitch, yaw = rpy[0], rpy[1], rpy[2]
+    cr, sr, cp, sp, cy, sy = math.cos(roll), math.sin(roll), math.cos(pitch), math.sin(pitch), math.cos(yaw), \
+        math.sin(yaw)
+    r00, r01, r02 = cp * cy, sr * sp * cy - cr * sy, cr * sp * cy + sr * sy
+    r10, r11, r12 = cp * sy, sr * sp * sy + cr * cy, cr * sp * sy - sr * cy
+    r20, r21, r22 = -sp, sr * cp, cr * cp
+    vn, ve, vd = float(v_ned[0]), float(v_ned[1]), float(v_ned[2])
+    vb0 = r00 * vn + r10 * ve + r20 * vd  # v_b = R^T v
+    vb1 = r01 * vn + r11 * ve + r21 * vd
+    vb2 = r02 * vn + r12 * ve + r22 * vd
+    speed = math.sqrt(vb0 * vb0 + vb1 * vb1 + vb2 * vb2)
+    rx = force_scale[0] * (f_frd[0] + (drag[0] + quadratic_drag[0] * speed) * vb0)
+    ry = force_scale[1] * (f_frd[1] + (drag[1] + quadratic_drag[1] * speed) * vb1)
     h2 = rx * rx + ry * ry
     if h2 > 0.98:  # beyond 80 deg: not a hanging payload (a jolt, a touchdown); cap the direction
         rx, ry = rx * math.sqrt(0.98 / h2), ry * math.sqrt(0.98 / h2)
         h2 = 0.98
-    r = R @ np.array([rx, ry, math.sqrt(1.0 - h2)])
-    return math.atan2(r[0], r[2]), math.atan2(r[1], r[2])
+    rz = math.sqrt(1.0 - h2)
+    return (math.atan2(r00 * rx + r01 * ry + r02 * rz, r20 * rx + r21 * ry + r22 * rz),
+            math.atan2(r10 * rx + r11 * ry + r12 * rz, r20 * rx + r21 * ry + r22 * rz))
 
 
 def thrust_line_angles(rpy) -> tuple[float, float]:
@@ -110,7 +121,10 @@ class _Steady:
     the innovation of its last output (the pseudo-measured angle): its Gaussian log-likelihood.
     Only that channel weighs the hypotheses: the velocity's innovations are dominated by what
     neither model of the vehicle holds (the autopilot's response, the drag), and the payload's
-    model, with two more states, would always explain them better."""
+    model, with two more states, would always explain them better.
+
+    Per tick one product: ``M`` [x; u; y] = [x+; nu_z], the update x+ = x- + L (y - C x-) with
+    x- = A x + B u and the angle's innovation nu_z = y_z - C_z x-, folded at construction."""
 
     def __init__(self, A: np.ndarray, B: np.ndarray, C: np.ndarray, Q: np.ndarray, R: np.ndarray):
         self.kf = SteadyKalman(A, B, C, Q, R, n_model=0)
@@ -119,23 +133,34 @@ class _Steady:
         S = C @ prior @ C.T + R
         self._s_z = float(S[-1, -1])
         self._log_norm = -0.5 * math.log(2 * math.pi * self._s_z)
+        n, m = A.shape[0], C.shape[0]
+        nu_row = np.concatenate([-(C[-1] @ A), [-(C[-1] @ self.B)], np.eye(m)[-1]])  # nu_z on [x; u; y]
+        self.M = np.vstack([self.kf.M, nu_row])
+        self.n = n
+        self._z = np.zeros(n + 1 + m)
         self.x: np.ndarray | None = None
 
-    def step(self, u_prev: float, y: np.ndarray, x0) -> float:
+    def step(self, u_prev: float, y, x0) -> float:
         """Advance and correct; returns the angle's log-likelihood (0 on the first call, which
         starts the state at ``x0``)."""
         if self.x is None:
             self.x = np.array(x0, dtype=float)
             return 0.0
-        x = self.A @ self.x + self.B * u_prev
-        nu = y - self.C @ x
-        self.x = x + self.L @ nu
-        return self._log_norm - 0.5 * float(nu[-1]) ** 2 / self._s_z
+        z, n = self._z, self.n
+        z[:n] = self.x
+        z[n] = u_prev
+        z[n + 1:] = y
+        out = self.M @ z
+        self.x = out[:n]
+        nu = float(out[n])
+        return self._log_norm - 0.5 * nu ** 2 / self._s_z
 
 
 class AxisSwingFilter:
     """One axis: the grey box plus the pseudo-measurement's bias (the payload's hypothesis), and
-    the vehicle alone plus the bias (no payload's), each a steady-state Kalman filter."""
+    the vehicle alone plus the bias (no payload's), each a steady-state Kalman filter; per tick
+    both in one product (``_M``: the two filters' ``M`` side by side on z = [x_payload; x_bare;
+    u; v; z; line], the bare filter's angle z - line folded in)."""
 
     def __init__(self, p: PendulumParams, ts: float, force_scale: float, force_sd: float = SPECIFIC_FORCE_SD):
         A4, B4, _ = discrete_matrices(p, ts)
@@ -156,6 +181,17 @@ class AxisSwingFilter:
         B0[:2] = B2
         Q0 = np.diag([MODEL_SD[0] ** 2, MODEL_SD[3] ** 2, BIAS_WALK_SD ** 2])
         self.bare = _Steady(A0, B0, np.array([[1.0, 0, 0], [0, 0, 1.0]]), Q0, R)
+        npl, nb = self.payload.n, self.bare.n
+        Mp, Mb = self.payload.M, self.bare.M
+        M = np.zeros((npl + nb + 2, npl + nb + 4))  # rows [xp+; nu_p; xb+; nu_b], columns [xp; xb; u; v; z; line]
+        M[:npl + 1, :npl] = Mp[:, :npl]
+        M[:npl + 1, npl + nb:npl + nb + 3] = Mp[:, npl:]
+        M[npl + 1:, npl:npl + nb] = Mb[:, :nb]
+        M[npl + 1:, npl + nb:npl + nb + 3] = Mb[:, nb:]
+        M[npl + 1:, -1] = -Mb[:, -1]  # the bare filter's angle is z - line
+        self._M = M
+        self._z = np.zeros(npl + nb + 4)
+        self._np, self._nb = npl, nb
         self.reset()
 
     def reset(self) -> None:
@@ -167,9 +203,25 @@ class AxisSwingFilter:
         payload, z is the thrust line's angle ``line`` plus the bias); returns (theta under the
         payload's hypothesis in rad, the log-likelihoods of this tick's angle with the payload
         and without)."""
-        with_payload = self.payload.step(u_prev, np.array([v, z]), (v, z, 0.0, u_prev, 0.0))
-        bare = self.bare.step(u_prev, np.array([v, z - line]), (v, u_prev, z - line))
-        return float(self.payload.x[1]), with_payload, bare
+        pay, bare = self.payload, self.bare
+        if pay.x is None or bare.x is None:  # the first tick: both start from the measurement
+            with_payload = pay.step(u_prev, (v, z), (v, z, 0.0, u_prev, 0.0))
+            without = bare.step(u_prev, (v, z - line), (v, u_prev, z - line))
+            return float(pay.x[1]), with_payload, without
+        npl, nb, zz = self._np, self._nb, self._z
+        zz[:npl] = pay.x
+        zz[npl:npl + nb] = bare.x
+        k = npl + nb
+        zz[k] = u_prev
+        zz[k + 1] = v
+        zz[k + 2] = z
+        zz[k + 3] = line
+        out = self._M @ zz
+        pay.x = out[:npl]
+        bare.x = out[npl + 1:npl + 1 + nb]
+        nu_p, nu_b = float(out[npl]), float(out[-1])
+        return (float(out[1]), pay._log_norm - 0.5 * nu_p ** 2 / pay._s_z,
+                bare._log_norm - 0.5 * nu_b ** 2 / bare._s_z)
 
 
 class SwingEstimator:
@@ -210,27 +262,31 @@ class SwingEstimator:
 
     def update(self, s) -> tuple[float, float]:
         """(theta_N, theta_E) estimated at this tick (rad); NaN while the IMU has not been heard."""
-        f = s.specific_force
-        if not all(math.isfinite(x) for x in (*f, *s.attitude_rpy[:3], *s.velocity_ned[:2], *s.acc_sp_ned[:2])):
+        f, rpy, v, acc = s.specific_force, s.attitude_rpy, s.velocity_ned, s.acc_sp_ned
+        fin = math.isfinite
+        if not (fin(f[0]) and fin(f[1]) and fin(f[2]) and fin(rpy[0]) and fin(rpy[1]) and fin(rpy[2])
+                and fin(v[0]) and fin(v[1]) and fin(acc[0]) and fin(acc[1])):
             self.last = (math.nan, math.nan)
             return self.last
         f = (f[0] - self.bias[0], f[1] - self.bias[1], f[2])
-        z = cable_angles(f, s.attitude_rpy, s.velocity_ned, self.force_scale, self.drag, self.quadratic_drag)
+        z = cable_angles(f, rpy, v, self.force_scale, self.drag, self.quadratic_drag)
         self.pseudo = z
-        line = thrust_line_angles(s.attitude_rpy)
-        steps = [a.step(s.acc_sp_ned[i], s.velocity_ned[i], z[i], line[i]) for i, a in enumerate(self.axes)]
+        line = thrust_line_angles(rpy)
+        ax_n, ax_e = self.axes
+        th_n, lp_n, lb_n = ax_n.step(acc[0], v[0], z[0], line[0])
+        th_e, lp_e, lb_e = ax_e.step(acc[1], v[1], z[1], line[1])
         mu = self.payload_probability
         mu = (1.0 - PAYLOAD_SWITCH_P) * mu + PAYLOAD_SWITCH_P * (1.0 - mu)
-        log_ratio = sum(st[1] - st[2] for st in steps)  # the payload's likelihood over the bare vehicle's
+        log_ratio = (lp_n - lb_n) + (lp_e - lb_e)  # the payload's likelihood over the bare vehicle's
         log_ratio += self._thrust_evidence(s)
         log_ratio = max(-50.0, min(50.0, log_ratio))
         mu = mu / (mu + (1.0 - mu) * math.exp(-log_ratio))
         self.payload_probability = min(1.0 - PAYLOAD_FLOOR, max(PAYLOAD_FLOOR, mu))
         mu = self.payload_probability
-        self.last = tuple(mu * st[0] for st in steps)
+        self.last = (mu * th_n, mu * th_e)
         # the mixture's spread: the payload's posterior spread and the hypotheses' disagreement
-        self._sd = tuple(math.sqrt(mu * a.theta_sd ** 2 + mu * (1.0 - mu) * st[0] ** 2)
-                         for a, st in zip(self.axes, steps))
+        self._sd = (math.sqrt(mu * ax_n.theta_sd ** 2 + mu * (1.0 - mu) * th_n ** 2),
+                    math.sqrt(mu * ax_e.theta_sd ** 2 + mu * (1.0 - mu) * th_e ** 2))
         return self.last
 
     def _thrust_evidence(self, s) -> float:
