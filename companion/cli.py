@@ -134,6 +134,10 @@ def _print_summary(result, as_json: bool) -> None:
         print(f"{r.name:7}: {r.log} ({r.rows} rows)")
     if result.report:
         print(f"report : {result.report}")
+    if result.loop:
+        from companion.loop_monitor import format_loop_line
+
+        print(f"loop   : {format_loop_line(result.loop)}")
     bridge = getattr(result, "mqtt", None)
     if bridge is not None:
         print(f"mqtt   : {bridge.published} messages published, {bridge.dropped} dropped, "
@@ -288,6 +292,8 @@ def _cmd_demo(args: argparse.Namespace) -> int:
         scenario = _demo_scenario(args)
         out = output_folder(args.out or f"runs/demo-{time.strftime('%Y%m%d-%H%M%S')}")
         key = signing_key_of(plan)
+        if args.speed is not None and not 0 < args.speed <= 1000:
+            raise PlanError(f"--speed {args.speed:g}: the plant's speed factor must be above 0 (1 = real time)")
     except (PlanError, ScenarioError) as exc:
         print(f"swingdamp demo: {exc}", file=sys.stderr)
         return EXIT_BAD_INPUT
@@ -308,8 +314,31 @@ def _cmd_demo(args: argparse.Namespace) -> int:
     return result.status.exit_code
 
 
+def _demo_speed(args) -> float | None:
+    """``--speed`` if given, else what this machine sustains (:mod:`companion.demo_speed`),
+    said with the reason; None (and said why) when it cannot keep up even at 1x."""
+    from companion.demo_speed import measure_cost, measure_lateness, pick_speed
+
+    if args.speed is not None:
+        return args.speed
+    print("swingdamp demo: measuring what this machine sustains (the plant and the companion in lockstep for a "
+          "few seconds of vehicle time)", flush=True)
+    choice = pick_speed(measure_cost(args.seed), measure_lateness())
+    if not choice.feasible:
+        print(f"swingdamp demo: {choice.reason}; not flying (--plant inprocess flies it in lockstep, or force a "
+              f"speed with --speed)", file=sys.stderr)
+        return None
+    print(f"swingdamp demo: {choice.reason} (--speed overrides)", flush=True)
+    return choice.speed
+
+
 def _demo_over_udp(args, plan, out: Path, meta: dict):
     from sim.process import SimProcess, free_udp_port
+
+    speed = _demo_speed(args)
+    if speed is None:
+        return None
+    args.speed = speed
 
     client_port = free_udp_port()
     plan = dataclasses.replace(plan, connection=f"udpin://127.0.0.1:{client_port}")
@@ -486,7 +515,9 @@ def build_parser() -> argparse.ArgumentParser:
     demo.add_argument("--scenario", help="plant scenario TOML (default: Honeybee, 0.2 kg on 1 m)")
     demo.add_argument("--payload-mass", type=float, help="payload mass override (kg)")
     demo.add_argument("--cable-length", type=float, help="cable length override (m)")
-    demo.add_argument("--speed", type=float, default=10.0, help="plant speed factor over UDP (default 10)")
+    demo.add_argument("--speed", type=float, default=None,
+                      help="plant speed factor over UDP (default: what this machine sustains, measured first; "
+                           "at most 10)")
     demo.add_argument("--plant", choices=["udp", "inprocess"], default="udp",
                       help="udp: the plant as its own process over MAVLink/UDP (default); inprocess: in this "
                            "process in lockstep (deterministic, as fast as the machine allows)")

@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import csv
 import datetime as _dt
+import functools
 import json
 import math
 import os
@@ -99,6 +100,13 @@ def _fmt(v) -> str:
 
 
 def versions() -> dict[str, str]:
+    """The versions of Python and the packages a result depends on (looked up once per process:
+    the package metadata scan costs tens of ms, too much to repeat in flight)."""
+    return dict(_versions())
+
+
+@functools.lru_cache(maxsize=1)
+def _versions() -> tuple[tuple[str, str], ...]:
     from importlib import metadata
     out = {"python": platform.python_version()}
     for dist in ("swingdamp", "pymavlink", "numpy", "scipy", "daqp", "osqp", "filterpy", "matplotlib"):
@@ -106,7 +114,7 @@ def versions() -> dict[str, str]:
             out[dist] = metadata.version(dist)
         except metadata.PackageNotFoundError:
             out[dist] = "not installed"
-    return out
+    return tuple(out.items())
 
 
 def sidecar_path(csv_path: str | Path) -> Path:

@@ -55,6 +55,7 @@ class MissionResult:
     scenario: dict | None = None  # the plant's scenario, when the run flew the built-in plant
     mqtt: object | None = None  # the MQTT bridge's counters, when the run published over MQTT
     reidentifications: list[dict] = field(default_factory=list)  # payload changes seen in flight and their re-fits
+    loop: dict = field(default_factory=dict)  # the loop monitor's figures per stage (companion.loop_monitor)
 
     @property
     def status_text(self) -> str:
@@ -82,6 +83,8 @@ class MissionResult:
             out["fits"] = self.fits
         if self.reidentifications:
             out["reidentifications"] = self.reidentifications
+        if self.loop:
+            out["loop"] = self.loop
         if self.damping:
             out["damping"] = {r.name: {"log": r.log, "rows": r.rows, "steps": r.steps, "completed": r.completed,
                                        "settled": r.settled, "handed_back": r.handed_back, "filled": r.filled,
@@ -142,26 +145,37 @@ def fit_for_damping(plan: FlightPlan, id_log_path: Path, out_dir: Path, say) -> 
     return models, fits
 
 
-def _fit_collecting(plan: FlightPlan, log_path: Path, out_dir: Path) -> tuple[dict, dict, list[str]]:
+def fit_collecting(plan: FlightPlan, log_path: Path, out_dir: Path) -> tuple[dict, dict, list[str]]:
+    """:func:`fit_for_damping` with what it says collected (for a worker process)."""
     said: list[str] = []
     models, fits = fit_for_damping(plan, log_path, out_dir, said.append)
     return models, fits, said
 
 
-async def fit_in_process(plan: FlightPlan, log_path: Path, out_dir: Path, say) -> tuple[dict, dict]:
-    """:func:`fit_for_damping` in a worker process, for a fit while the vehicle flies: the (q, p)
-    search is Python loops that hold the GIL, and in a thread they starved the event loop that
-    streams the setpoints (over UDP at 10x PX4's offboard-loss failsafe took the vehicle into
-    RTL). Measured: about 1 s to start the process; the same models as in process."""
-    import concurrent.futures as cf
-    import multiprocessing
+def design_with_reference(plan: FlightPlan, models: dict, median_rtt_s: float, id_log: str | None):
+    """The damping design (:func:`companion.control.factory.design_damping`) and the vertical
+    thrust of the identification flight (the payload monitor's reference), for a worker."""
+    from companion.control.factory import design_damping
+    from companion.ident.online import hover_thrust_of
+    from companion.logs import read_log
 
-    loop = asyncio.get_running_loop()
-    with cf.ProcessPoolExecutor(1, mp_context=multiprocessing.get_context("spawn")) as pool:
-        models, fits, said = await loop.run_in_executor(pool, _fit_collecting, plan, log_path, out_dir)
-    for line in said:
-        say(line)
-    return models, fits
+    design = design_damping(plan, models, median_rtt_s)
+    return design, (hover_thrust_of(read_log(id_log)) if id_log is not None else None)
+
+
+def refit_and_design(plan: FlightPlan, log_path: Path, out_dir: Path, median_rtt_s: float, names: list[str]):
+    """A re-identification's fit and the design of the controllers still to fly, for a worker."""
+    from companion.control.factory import design_damping
+
+    models, fits, said = fit_collecting(plan, log_path, out_dir)
+    return models, fits, said, design_damping(plan, models, median_rtt_s, names)
+
+
+def report_in_worker(out_dir: str) -> str:
+    """The run's report.html from its logs on disk (for a worker)."""
+    from companion.report.html import write_report
+
+    return str(write_report(out_dir))
 
 
 def reidentification_summary(change, n: int, log_path: Path, fits: dict) -> dict:
@@ -184,11 +198,19 @@ async def run_mission(vehicle, plan: FlightPlan, out_dir: Path, *, models: dict 
     is kept up to date in ``out_dir`` as the stages end, and with ``report`` the run's
     ``report.html`` is written at the end. ``pause`` (set/cleared by a ground station) holds the
     step schedules; ``stage`` is told each stage as it starts ("connecting", "identification",
-    "fitting", "damping", "report") and the final status."""
-    from companion.control.factory import (ModelMissing, build_controller, build_estimator, design_report,
-                                           swing_period_of)
+    "fitting", "damping", "report") and the final status.
+
+    Nothing heavy runs on the event loop: over a real link (``vehicle.realtime``) the fits, the
+    designs and the report run in a worker process (:mod:`companion.offload`), started before the
+    link opens; a :class:`companion.loop_monitor.LoopMonitor` measures the loop's stalls, the
+    ticks' lateness and the CPU per tick of every stage (``result.loop``)."""
+    import gc
+
+    from companion.control.factory import ModelMissing
     from companion.ident.signals import IdentificationError
-    from companion.logs import FlightLogWriter
+    from companion.logs import FlightLogWriter, versions
+    from companion.loop_monitor import LoopMonitor
+    from companion.offload import Offloader
 
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
@@ -203,8 +225,24 @@ async def run_mission(vehicle, plan: FlightPlan, out_dir: Path, *, models: dict 
     if reason is not None:
         result.status, result.reason = MissionStatus.FAILED, reason
         return result
+    realtime = getattr(vehicle, "realtime", False)
+    offload = Offloader(process=realtime).start()
+    session = vehicle.session
+    monitor = LoopMonitor(plan.sample_time_s, vehicle_time=lambda: session.state.t_s,
+                          lateness=vehicle.latencies_s, sample_lag=realtime,
+                          on_stall=lambda lag: session.note_stall(vehicle._now()))
+    vehicle.loop_monitor = monitor
+    outer_stage = stage
+
+    def stage(name: str) -> None:
+        monitor.stage(name)
+        outer_stage(name)
+
+    versions()  # the package metadata scan, once, before any flight (every log's sidecar names them)
+    gc.collect()
+    gc.freeze()  # what was imported and built so far is never scanned again: shorter collections in flight
     try:
-        async with vehicle:
+        async with monitor, vehicle:
             try:
                 stage("connecting")
                 say(f"waiting for the autopilot on {vehicle.description}")
@@ -228,39 +266,29 @@ async def run_mission(vehicle, plan: FlightPlan, out_dir: Path, *, models: dict 
                     writer = None
                     write_summary(result)
                 if plan.damping is not None:
+                    rtt_rest = session.rtt_s * session.state.time_rate  # before any heavy work of ours
                     if needs_models and not models:
                         if result.log is None:
                             raise ModelMissing("the damping controllers need models: fly an identification first "
                                                "or give fitted models")
                         stage("fitting")
                         say("fitting the models from the identification flight")
-                        # in a worker thread: on a real link the event loop keeps reading telemetry
-                        # and sending our heartbeat meanwhile
-                        loop = asyncio.get_running_loop()
-                        models, result.fits = await loop.run_in_executor(None, fit_for_damping, plan,
-                                                                         Path(result.log), out_dir, say)
+                        models, result.fits, said = await offload.run(fit_collecting, plan, Path(result.log),
+                                                                      out_dir)
+                        for line in said:
+                            say(line)
                         result.warnings += [f[k] for f in result.fits.values() for k in ("mass_warning", "mode_warning")
                                             if k in f]
                         write_summary(result)
-                    latency, rtt = vehicle.session.one_way_latency_s, vehicle.session.rtt_s * \
-                        vehicle.session.state.time_rate
-                    result.loop_latency_s = latency
-                    say(f"measured link latency {latency * 1e3:.1f} ms each way, round trip {rtt * 1e3:.1f} ms "
-                        f"(median, p90 {vehicle.session.rtt_p90_s * 1e3:.1f} ms; TIMESYNC); the controllers are "
-                        f"designed for it")
-                    controllers = [build_controller(name, models, plan, rtt) for name in plan.damping.controllers]
-                    loop = asyncio.get_running_loop()
-                    result.designs = await loop.run_in_executor(None, design_report, controllers, models, plan)
-                    for name, dsg in result.designs.items():
-                        if "shaper" in dsg:
-                            say(f"{name}: {dsg['shaper']} shaper on the swing under PX4's velocity PID, f_d = "
-                                f"{dsg['f_d_hz']:.3f} Hz, zeta = {dsg['zeta']:.3f}, impulses at "
-                                f"{', '.join(f'{t:.2f}' for _, t in dsg['impulses'])} s")
-                            continue
-                        gain = (f"K = [{', '.join(f'{k:.3f}' for k in dsg['gain'])}]" if "gain" in dsg
-                                else f"|K_x| = {dsg['gain_norm']:.3f}")
-                        say(f"{name}: {gain}, designed for {dsg['designed_for_s'] * 1e3:.0f} ms of loop delay, "
-                            f"tolerates {dsg['tolerates_s'] * 1e3:.0f} ms on its model")
+                    rtt = _design_rtt(session, rtt_rest, say)
+                    result.loop_latency_s = rtt / 2.0
+                    stage("designing")
+                    design, reference = await offload.run(design_with_reference, plan, models, rtt, result.log)
+                    controllers, result.designs = design.controllers, design.designs
+                    for line in design.said:
+                        say(line)
+                    result.warnings += design.refused
+                    _say_designs(result.designs, say)
                     stage("damping")
 
                     async def refit(log_path: Path, change, n: int, names: list[str]):
@@ -268,34 +296,31 @@ async def run_mission(vehicle, plan: FlightPlan, out_dir: Path, *, models: dict 
                         stage(f"re-fitting {n}")
                         say(f"re-fitting the models from {log_path.name}")
                         try:
-                            models, fits = await fit_in_process(plan, log_path, out_dir / f"refit-{n}", say)
-                            ctls = await loop.run_in_executor(  # off the loop: the MPC's design takes a second
-                                None, lambda: [build_controller(name, models, plan, rtt) for name in names])
+                            models, fits, said, dsg = await offload.run(refit_and_design, plan, log_path,
+                                                                        out_dir / f"refit-{n}", rtt, names)
                         except (IdentificationError, ModelMissing) as exc:
                             raise ControllerFailure(f"re-identification {n} failed: {exc}") from None
+                        for line in said + dsg.said:
+                            say(line)
                         suffix = "-refit" if n == 1 else f"-refit{n}"
-                        for c in ctls:
+                        for c in dsg.controllers:
                             c.name = c.name.split("-refit")[0] + suffix
                         result.reidentifications.append(reidentification_summary(change, n, log_path, fits))
                         write_summary(result)
                         stage("damping")
-                        return ctls, swing_period_of(models), build_estimator(models, plan)
+                        return dsg.controllers, dsg.swing_period_s, dsg.estimator
 
-                    reference = None
-                    if result.log is not None:
-                        from companion.ident.online import hover_thrust_of
-                        from companion.logs import read_log
-                        reference = hover_thrust_of(read_log(result.log))
                     await fly_damping(vehicle, plan, controllers, out_dir, meta, result.damping, progress=progress,
-                                      report=say, abort=abort, swing_period_s=swing_period_of(models), pause=pause,
+                                      report=say, abort=abort, swing_period_s=design.swing_period_s, pause=pause,
                                       refit=refit if plan.damping.reidentify and needs_models else None,
-                                      payload_reference=reference, estimator=build_estimator(models, plan))
+                                      payload_reference=reference, estimator=design.estimator,
+                                      offload=offload.run)
                     undamped = [r for r in result.damping if not r.name.startswith("PID") and not r.settled
                                 and not r.payload_change]
-                    if undamped:
+                    if undamped or design.refused:
                         result.status = MissionStatus.DEGRADED
-                        result.reason = "; ".join(r.handed_back or f"{r.name} did not settle the swing within its steps"
-                                                  for r in undamped)
+                        result.reason = "; ".join(design.refused + [
+                            r.handed_back or f"{r.name} did not settle the swing within its steps" for r in undamped])
             except LinkLost as exc:  # what did the autopilot do? (its failsafe, if the link comes back)
                 raise LinkLost(f"{exc}; {await _after_link_loss(vehicle)}") from None
     except UserAbort as exc:
@@ -306,16 +331,58 @@ async def run_mission(vehicle, plan: FlightPlan, out_dir: Path, *, models: dict 
         result.status, result.reason = MissionStatus.FAILED, f"{type(exc).__name__}: {exc}"
         (out_dir / "traceback.txt").write_text("".join(traceback.format_exception(exc)))
     finally:
+        gc.unfreeze()
         if writer is not None:
             result.rows = writer.rows
             writer.close(status=result.status_text)
+        result.loop = _loop_figures(monitor, session)
         write_summary(result)
-    if report:
-        stage("report")
-        loop = asyncio.get_running_loop()
-        await loop.run_in_executor(None, _write_report, result, say)
-    stage(result.status_text)
+    try:
+        if report:
+            outer_stage("report")
+            try:
+                result.report = await offload.run(report_in_worker, result.out_dir)
+                write_summary(result)
+            except Exception as exc:  # noqa: BLE001 - the flight is over; say why and keep its result
+                result.warnings.append(f"the report could not be written: {type(exc).__name__}: {exc}")
+                say(result.warnings[-1])
+    finally:
+        offload.close()
+    outer_stage(result.status_text)
     return result
+
+
+def _design_rtt(session, rtt_rest: float, say) -> float:
+    """The round trip (vehicle s) the controllers are designed for: the link's median now, never
+    more than it was at rest (before the fit), with what was dropped said."""
+    now = session.rtt_s * session.state.time_rate
+    rtt = min(x for x in (now, rtt_rest) if math.isfinite(x)) if math.isfinite(now) or math.isfinite(rtt_rest) \
+        else 0.0
+    dropped = (f"; {session.rtt_dropped} round trip(s) across a stall of the companion's own loop dropped"
+               if session.rtt_dropped else "")
+    say(f"measured link latency {rtt / 2 * 1e3:.1f} ms each way, round trip {rtt * 1e3:.1f} ms "
+        f"(median, p90 {session.rtt_p90_s * 1e3:.1f} ms; TIMESYNC{dropped}); the controllers are designed for it")
+    return rtt
+
+
+def _say_designs(designs: dict, say) -> None:
+    for name, dsg in designs.items():
+        if "shaper" in dsg:
+            say(f"{name}: {dsg['shaper']} shaper on the swing under PX4's velocity PID, f_d = "
+                f"{dsg['f_d_hz']:.3f} Hz, zeta = {dsg['zeta']:.3f}, impulses at "
+                f"{', '.join(f'{t:.2f}' for _, t in dsg['impulses'])} s")
+            continue
+        gain = (f"K = [{', '.join(f'{k:.3f}' for k in dsg['gain'])}]" if "gain" in dsg
+                else f"|K_x| = {dsg['gain_norm']:.3f}")
+        say(f"{name}: {gain}, designed for {dsg['designed_for_s'] * 1e3:.0f} ms of loop delay, "
+            f"tolerates {dsg['tolerates_s'] * 1e3:.0f} ms on its model")
+
+
+def _loop_figures(monitor, session) -> dict:
+    """The loop monitor's per-stage figures with the session's stall and dropped-RTT counts."""
+    out = monitor.summary()
+    out["overall"].update(rtt_dropped=session.rtt_dropped)
+    return out
 
 
 def write_summary(result: MissionResult) -> Path:
@@ -327,19 +394,6 @@ def write_summary(result: MissionResult) -> Path:
     tmp.write_text(json.dumps(json_clean({**result.summary(), "versions": versions()}), default=str, indent=1))
     tmp.replace(path)
     return path
-
-
-def _write_report(result: MissionResult, say) -> None:
-    """The report at the end of the run; a report that cannot be drawn is a warning, never a
-    failed flight."""
-    from companion.report.html import write_report
-
-    try:
-        result.report = str(write_report(result.out_dir))
-        write_summary(result)
-    except Exception as exc:  # noqa: BLE001 - the flight is over; say why and keep its result
-        result.warnings.append(f"the report could not be written: {type(exc).__name__}: {exc}")
-        say(result.warnings[-1])
 
 
 async def _after_link_loss(vehicle, wait_s: float = 5.0) -> str:

@@ -443,7 +443,9 @@ class StreamRequest:
 
 def stream_requests(sample_time_s: float, payload_vector: str | None) -> list[StreamRequest]:
     """SET_MESSAGE_INTERVAL requests for what the flights read: twice the control rate for the
-    telemetry the ticks sample. HEARTBEAT is not requested (PX4 answers that with FAILED)."""
+    telemetry the ticks sample, and off (-1) for PX4's default streams the session never reads
+    (each costs the companion a frame to take apart). HEARTBEAT is not requested (PX4 answers
+    that with FAILED)."""
     fast = int(round(sample_time_s / 2 * 1e6))
     return [StreamRequest(M.MAVLINK_MSG_ID_LOCAL_POSITION_NED, fast, True),
             StreamRequest(M.MAVLINK_MSG_ID_POSITION_TARGET_LOCAL_NED, fast, False),
@@ -451,7 +453,9 @@ def stream_requests(sample_time_s: float, payload_vector: str | None) -> list[St
             StreamRequest(M.MAVLINK_MSG_ID_ATTITUDE_TARGET, fast, False),
             StreamRequest(M.MAVLINK_MSG_ID_DEBUG_VECT, fast, payload_vector is not None),
             StreamRequest(M.MAVLINK_MSG_ID_HIGHRES_IMU, fast, False),  # the swing estimator's accelerometer
-            StreamRequest(M.MAVLINK_MSG_ID_EXTENDED_SYS_STATE, 100_000, False)]
+            StreamRequest(M.MAVLINK_MSG_ID_EXTENDED_SYS_STATE, 100_000, False),
+            StreamRequest(M.MAVLINK_MSG_ID_ATTITUDE_QUATERNION, -1, False),
+            StreamRequest(M.MAVLINK_MSG_ID_GLOBAL_POSITION_INT, -1, False)]
 
 
 # ---------------------------------------------------------------------- the session
@@ -491,6 +495,11 @@ class Px4Session:
         self._next_timesync = -math.inf
         self._timesync_sent: dict[int, float] = {}  # ts1 (ns) -> when sent
         self.rtt_samples: collections.deque[float] = collections.deque(maxlen=21)  # session clock, s
+        # our own stalls, as the caller's loop monitor reports them (note_stall): a round trip that
+        # spans one measures us, not the link, and is dropped; the watchdog counts silence only
+        # while we were listening
+        self.rtt_dropped = 0
+        self._listening_since = -math.inf
 
     @property
     def rtt_s(self) -> float:
@@ -508,6 +517,15 @@ class Px4Session:
     def one_way_latency_s(self) -> float:
         """Half the median round trip, in vehicle seconds: the link's latency each way."""
         return self.rtt_s * self.state.time_rate / 2.0
+
+    def note_stall(self, now: float) -> None:
+        """The caller's loop was not running until ``now`` (its own stall, seen by its monitor):
+        round trips in flight across it are dropped, and the watchdog's silence starts here. Call
+        it before feeding what arrived during the stall."""
+        self._listening_since = max(self._listening_since, now)
+        for ts1, sent in self._timesync_sent.items():
+            if sent < now:
+                self._timesync_sent[ts1] = -math.inf  # answered later: dropped, and counted
 
     @property
     def target(self) -> tuple[int, int]:
@@ -548,7 +566,8 @@ class Px4Session:
         self._update_ops(now)
         st = self.state
         self._keep_alive()
-        if self.lost is None and st.n_positions and now - st.position_at > self.watchdog_s:
+        silent = now - max(st.position_at, self._listening_since)
+        if self.lost is None and st.n_positions and silent > self.watchdog_s:
             self.declare_lost(f"no LOCAL_POSITION_NED for {now - st.position_at:.2f} s on {self.description}")
         out, self._out = self._out, []
         return out
@@ -558,7 +577,9 @@ class Px4Session:
             self._out.append(M.MAVLink_timesync_message(int(round(now * 1e9)), msg.ts1))
             return
         sent = self._timesync_sent.pop(msg.ts1, None)
-        if sent is not None:
+        if sent == -math.inf:
+            self.rtt_dropped += 1
+        elif sent is not None:
             self.rtt_samples.append(now - sent)
 
     def has_output(self) -> bool:

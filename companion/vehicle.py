@@ -25,7 +25,7 @@ import math
 import time
 from typing import AsyncIterator, Callable, Protocol
 
-from companion.link import Link, MavlinkCodec
+from companion.link import SESSION_MSG_IDS, Link, MavlinkCodec
 from mavsign import timestamp_now
 from companion.px4 import NAN, M, Mode, Setpoint
 from companion.session import (COMPANION_IDS, CommandRefused, LinkLost, NoHeartbeat, Operation, Px4Session,
@@ -225,6 +225,7 @@ class SessionVehicle:
     """The Vehicle over a :class:`Px4Session`; adapters supply the clock and the waiting."""
 
     description = "vehicle"
+    realtime = False  # True when the autopilot's clock runs whether or not the companion computes
 
     def __init__(self, *, payload_vector: str | None = "PAYLOAD", sample_time_s: float = 0.03,
                  watchdog_s: float = 0.5, command_retry_s: float = 0.5, own: tuple[int, int] = COMPANION_IDS,
@@ -244,6 +245,7 @@ class SessionVehicle:
         self._lost_reported = False
         self._failure: BaseException | None = None  # a background task's crash, raised as itself
         self._position_rx: float | None = None
+        self.loop_monitor = None  # companion.loop_monitor.LoopMonitor, when the mission runs one
         # wall seconds from a LOCAL_POSITION_NED's arrival to the next setpoint sent by a stage
         self.latencies_s: collections.deque[float] = collections.deque(maxlen=100_000)
 
@@ -325,9 +327,10 @@ class SessionVehicle:
             codec.accept_unsigned(False)
         for req in stream_requests(self.sample_time_s, st.payload_vector):
             name = M.mavlink_map[req.msg_id].msgname if req.msg_id in M.mavlink_map else str(req.msg_id)
+            rate = f"at {1e6 / req.interval_us:g} Hz" if req.interval_us > 0 else "off"
             try:
                 await self.command(M.MAV_CMD_SET_MESSAGE_INTERVAL, req.msg_id, req.interval_us,
-                                   what=f"stream {name} at {1e6 / req.interval_us:g} Hz")
+                                   what=f"stream {name} {rate}")
             except CommandRefused as exc:
                 if req.essential:
                     raise
@@ -358,8 +361,11 @@ class LinkVehicle(SessionVehicle):
     """A PX4 autopilot on the other end of ``link``. Use ``async with``: the reader and the
     housekeeping run in one TaskGroup; a crash in either is raised as itself by the next wait."""
 
+    realtime = True  # the autopilot's clock runs on without us: nothing heavy on this loop
+
     def __init__(self, link: Link, **kw):
         self.link = link
+        link.codec.decode_only(SESSION_MSG_IDS)  # frames the session never reads are skipped undecoded
         self.description = link.description
         super().__init__(own=(link.mav.srcSystem, link.mav.srcComponent), **kw)
         self._waiters: list[asyncio.Future] = []
@@ -417,6 +423,8 @@ class LinkVehicle(SessionVehicle):
         while True:
             msg = await link.recv()
             now = self._now()
+            if self.loop_monitor is not None and self.loop_monitor.stalled():
+                session.note_stall(now)  # what is read now waited for us, not for the link
             while msg is not None:
                 if session.on_message(msg, now) == "LOCAL_POSITION_NED":
                     self._position_rx = getattr(msg, "rx_time", None)
@@ -476,8 +484,9 @@ class LockstepVehicle(SessionVehicle):
         self.link_faults = faults
         self._down = DelayLine(faults[0], 0) if faults else None  # plant -> companion
         self._up = DelayLine(faults[1], 1) if faults else None  # companion -> plant
-        self._codec = MavlinkCodec(*self.session.own)  # encodes ours, decodes the plant's frames
+        self._codec = MavlinkCodec(*self.session.own, wanted=SESSION_MSG_IDS)  # ours out, the plant's in
         self._next_yield = 0.0
+        self._held: list[bytes] | None = None  # frames waiting for us during stall()
 
     async def __aenter__(self) -> "LockstepVehicle":
         return self
@@ -493,6 +502,9 @@ class LockstepVehicle(SessionVehicle):
         return self._codec
 
     def _deliver(self, frames: list[bytes]) -> None:
+        if self._held is not None:  # a stall of ours (stall()): the frames wait
+            self._held.extend(frames)
+            return
         session, now, decode = self.session, self.plant.time_s, self._codec.decode
         for frame in frames:
             for msg in decode(frame):
@@ -531,8 +543,22 @@ class LockstepVehicle(SessionVehicle):
             self._to_companion(proto.poll())
         # what the messages just delivered asked for (a reply) goes at once; the session's timers
         # (keep-alive, heartbeat, retries, watchdog) are polled every POLL_TICKS
-        if self.session.has_output() or plant.tick % self.POLL_TICKS == 0:
+        if self._held is None and (self.session.has_output() or plant.tick % self.POLL_TICKS == 0):
             self._flush()
+
+    def stall(self, seconds: float) -> None:
+        """The companion's loop stops for ``seconds`` of vehicle time (tests of what a stall of
+        ours costs): the plant flies on, its frames wait as they would in a socket buffer, then
+        the session hears of the stall (as a loop monitor would tell it) and reads them."""
+        self._held = []
+        end = self.plant.time_s + seconds
+        try:
+            while self.plant.time_s < end:
+                self._step()
+        finally:
+            held, self._held = self._held, None
+        self.session.note_stall(self.plant.time_s)
+        self._deliver(held)
 
     async def _wait_until(self, predicate, timeout_s: float, what: str, allow_lost: bool = False):
         """Advance the plant until ``predicate()`` holds or ``timeout_s`` of vehicle time passed."""

@@ -14,9 +14,15 @@ def test_demo_runs_the_whole_job(tmp_path):
     r = subprocess.run([sys.executable, "-m", "companion.cli", "demo", "--out", str(tmp_path), "--json",
                         "--payload-mass", "0.3", "--cable-length", "2.0"], cwd=ROOT, capture_output=True,
                        text=True, timeout=600, env={**os.environ, "PYTHONPATH": str(ROOT)})
-    assert r.returncode == 0, r.stdout[-4000:] + r.stderr[-2000:]
+    said = "\n".join(line for line in r.stdout.splitlines() if not line.startswith(("[", "{")))
+    assert r.returncode == 0, said[-4000:] + r.stderr[-2000:]
     summary = json.loads(r.stdout.strip().splitlines()[-1])
     assert summary["status"] == "ok"
+    # the speed factor it chose, and why; the loop's own figures per stage, and in the final lines
+    assert "x keeps them within" in r.stdout and "loop stall max ms:" in r.stdout
+    loop = summary["loop"]
+    assert {"identification", "fitting", "designing", "damping", "overall"} <= set(loop)
+    assert loop["overall"]["lag_sampled"] and math.isfinite(loop["damping"]["cpu_us_per_tick"])
     assert "first step, figures of merit" in r.stdout and "swing < 1 deg after" in r.stdout
     c = summary["controllers"]
     assert set(c) == {"PID", "LQR", "MPC"}

@@ -13,7 +13,11 @@ CSVS = sorted(DATA.glob("*.csv"))
 
 @needs_real_data
 def test_real_flight_data_is_present():
-    assert len(CSVS) == 3 and (DATA / "log_120_no_load_velocity_steps.ulg").exists()
+    """Every flight the data's README lists is there (and nothing it does not list)."""
+    listed = {line.split("|")[1].strip() for line in (DATA / "README.md").read_text().splitlines()
+              if line.startswith("| ") and line.split("|")[1].strip().endswith((".csv", ".ulg"))}
+    assert {p.name for p in CSVS} == {n for n in listed if n.endswith(".csv")} and len(CSVS) >= 3
+    assert (DATA / "log_120_no_load_velocity_steps.ulg").exists()
 
 
 @needs_real_data

@@ -195,3 +195,31 @@ def test_messages_from_other_systems_are_ignored_after_the_first_heartbeat():
     other = M.MAVLink(None, 2, 1)
     (msg,) = _PARSER.parse_buffer(M.MAVLink_local_position_ned_message(5000, 9, 9, 9, 0, 0, 0).pack(other))
     assert s.on_message(msg, 0.0) == "OTHER_SYSTEM" and s.state.n_positions == 0
+
+
+def timesync_reply(ts1_ns):
+    return px4(M.MAVLink_timesync_message(1, ts1_ns))
+
+
+def test_a_round_trip_across_a_stall_of_ours_is_dropped_and_said():
+    s = connected()
+    s.on_message(position(0.0), 0.0)
+    (req,) = sent(s, 0.0, "TIMESYNC")
+    s.note_stall(0.6)  # our loop did not run from 0.0 to 0.6: the reply waited for us
+    s.on_message(timesync_reply(req.ts1), 0.6)
+    assert list(s.rtt_samples) == [] and s.rtt_dropped == 1
+    (req,) = sent(s, 0.7, "TIMESYNC")
+    s.on_message(timesync_reply(req.ts1), 0.71)
+    assert list(s.rtt_samples) == pytest.approx([0.01]) and s.rtt_dropped == 1
+
+
+def test_the_watchdog_counts_silence_only_while_we_were_listening():
+    s = connected()
+    s.on_message(position(1.0), 10.0)
+    s.note_stall(10.8)  # our own stall: the telemetry of those 0.8 s waits in the socket
+    sent(s, 10.8)
+    assert s.lost is None
+    sent(s, 11.2)
+    assert s.lost is None
+    sent(s, 11.4)  # 0.6 s of silence since we listened again: the link is lost
+    assert s.lost is not None and s.lost.startswith("no LOCAL_POSITION_NED for 1.40 s")

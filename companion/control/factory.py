@@ -198,3 +198,47 @@ def build_estimator(models: dict, plan: FlightPlan):
     north, east = (params_from_model(m) for m in physical)
     return SwingEstimator(north, east, plan.sample_time_s, physical[0].params.get("accelerometer"),
                           physical[0].params.get("hover_thrust"))
+
+
+@dataclasses.dataclass
+class DampingDesign:
+    """The damping flight's controllers as designed (picklable: built in a worker process) with
+    their design figures, what the design said, the swing estimator and the swing period."""
+
+    controllers: list
+    designs: dict[str, dict]
+    said: list[str]
+    refused: list[str]
+    estimator: object | None
+    swing_period_s: float | None
+
+
+def design_damping(plan: FlightPlan, models: dict[str, LinearModel], median_rtt_s: float,
+                   names: list[str] | None = None) -> DampingDesign:
+    """Build the plan's damping controllers (or ``names``) for a link whose median round trip
+    (vehicle s) is ``median_rtt_s``, with their :func:`design_report`. A design that does not
+    settle on its own model even at the delay it was designed for (a negative margin) is never
+    flown: it is designed again for a local link (one tick) and flown so if that settles, else
+    refused, each with one line in ``said``. Seconds of numerics: run it off the event loop."""
+    names = list(plan.damping.controllers if names is None else names)
+    controllers, designs, said, refused = [], {}, [], []
+    for name in names:
+        ctl = build_controller(name, models, plan, median_rtt_s)
+        dsg = design_report([ctl], models, plan).get(ctl.name)
+        if dsg is not None and dsg.get("tolerates_s", 0.0) < 0.0 and "designed_for_s" in dsg:
+            local = build_controller(name, models, plan, 0.0)
+            local_dsg = design_report([local], models, plan)[local.name]
+            if local_dsg["tolerates_s"] >= 0.0 and local_dsg["designed_for_s"] < dsg["designed_for_s"]:
+                said.append(f"{name}: the design for {dsg['designed_for_s'] * 1e3:.0f} ms of loop delay does not "
+                            f"settle on its own model; flying the design for "
+                            f"{local_dsg['designed_for_s'] * 1e3:.0f} ms, which does")
+                ctl, dsg = local, {**local_dsg, "fallback_from_s": dsg["designed_for_s"]}
+            else:
+                refused.append(f"{name} refused: its design does not settle on its own model even at "
+                               f"{local_dsg['designed_for_s'] * 1e3:.0f} ms of loop delay")
+                said.append(refused[-1])
+                continue
+        controllers.append(ctl)
+        if dsg is not None:
+            designs[ctl.name] = dsg
+    return DampingDesign(controllers, designs, said, refused, build_estimator(models, plan), swing_period_of(models))

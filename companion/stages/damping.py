@@ -48,6 +48,7 @@ class ControllerRun:
     filled: int = 0  # ticks the companion missed, interpolated from the autopilot's samples
     handed_back: str = ""  # why the autopilot's velocity hold took over from the controller, if it did
     payload_change: str = ""  # the payload change that interrupted it (it flies again after a re-fit)
+    pending: "RunTicks | None" = field(default=None, repr=False, compare=False)  # ticks whose figures are due
 
     @property
     def settled(self) -> bool:
@@ -77,7 +78,7 @@ async def fly_damping(vehicle: Vehicle, plan: FlightPlan, controllers: list[Cont
                       report: Callable[[str], None] = lambda m: None, abort: asyncio.Event | None = None,
                       swing_period_s: float | None = None, pause: asyncio.Event | None = None,
                       refit: Refit | None = None, payload_reference: float | None = None,
-                      estimator=None) -> None:
+                      estimator=None, offload=None) -> None:
     """Fly every controller in turn; each finished (or interrupted) run is appended to ``runs``
     as it ends, so that a failure later keeps what was flown. While ``pause`` is set the step
     schedule stops and the controller holds a zero-velocity reference (the paused step's
@@ -93,7 +94,9 @@ async def fly_damping(vehicle: Vehicle, plan: FlightPlan, controllers: list[Cont
     fit and entered again after it), and the flight goes on without landing. With ``estimator``
     (:class:`companion.control.swing_estimator.SwingEstimator`) the controllers fly on the swing
     it estimates from the IMU on every tick; a sensor's angles, if any, are logged beside it and
-    give the step figures. Raises SafetyAbort, UserAbort, LinkLost or VehicleError after landing."""
+    give the step figures. The step figures are computed after landing, by ``await
+    offload(fn, arg)`` when given (a worker: :meth:`companion.offload.Offloader.run`). Raises
+    SafetyAbort, UserAbort, LinkLost or VehicleError after landing."""
     d = plan.damping
     abort = abort or asyncio.Event()
     unit = d.unit
@@ -149,7 +152,10 @@ async def fly_damping(vehicle: Vehicle, plan: FlightPlan, controllers: list[Cont
             watch = PayloadMonitor(hover_thrust_of(read_log(log_path)), plan.sample_time_s)
         flown = True
     finally:
-        await land_after(vehicle, report, failing=not flown or failure is not None)
+        try:
+            await land_after(vehicle, report, failing=not flown or failure is not None)
+        finally:
+            await _finish_figures(runs, offload)
     if failure is not None:
         raise failure
 
@@ -247,7 +253,7 @@ async def _fly_one(vehicle, ctl: Controller, schedule: StepSchedule, unit: tuple
                                            f"= {safety.handback_swing_deg:g}")
                         vehicle.offboard.send_setpoint(hold)
                         report(run.handed_back)
-                        await _hold_until_calm(vehicle, hold, safety.handback_swing_deg, report)
+                        await _hold_until_calm(vehicle, hold, safety.handback_swing_deg, report, swing_period_s)
                         break
                     if ctl.kind is SetpointKind.VELOCITY:
                         sp = Setpoint.velocity_ne(out[0], out[1], p_d, yaw)
@@ -277,15 +283,47 @@ async def _fly_one(vehicle, ctl: Controller, schedule: StepSchedule, unit: tuple
         writer.close(status="ok" if run.completed else f"interrupted: {failure.describe()}"
                      if isinstance(failure, PayloadChange) else f"failed: {failure}" if failure else "incomplete")
         run.rows = writer.rows
-        arr = {k: np.asarray(v, dtype=float) for k, v in rows.items()}
-        t_all = np.asarray(ticks["t"], dtype=float)
-        run.compute_log = _write_compute_times(writer.path, t_all - (t_all[0] if len(t_all) else 0.0),
-                                               np.asarray(ticks["compute_s"], dtype=float))
-        has_compute = ctl.kind is SetpointKind.ACCELERATION
-        run.steps = schedule_metrics(arr["t"], arr["v"], arr["theta"], arr["a"], schedule.windows, schedule.lead_s,
-                                     unit, swing_period_s, arr["compute_s"] if has_compute else None,
-                                     skip=paused_steps, theta_cross=arr["theta_cross"])
+        # the figures are computed once the vehicle is down (run_figures): tens of ms of numerics
+        # here would stall the ticks of the next controller
+        run.pending = RunTicks(writer.path, rows, ticks, schedule.windows, schedule.lead_s, unit, swing_period_s,
+                               ctl.kind is SetpointKind.ACCELERATION, frozenset(paused_steps))
     return failure
+
+
+@dataclass(frozen=True)
+class RunTicks:
+    """What one controller flew, as the step figures need it (picklable, for a worker)."""
+
+    log_path: Path
+    rows: dict  # t, v, theta, theta_cross, a, compute_s along the steps' direction
+    ticks: dict  # t, compute_s of every logged tick
+    windows: list
+    lead_s: float
+    unit: tuple[float, float]
+    swing_period_s: float | None
+    has_compute: bool
+    paused_steps: frozenset
+
+
+def run_figures(r: RunTicks) -> tuple[list[dict], str]:
+    """(the figures of each step, the compute-time log written beside the flight log)."""
+    arr = {k: np.asarray(v, dtype=float) for k, v in r.rows.items()}
+    t_all = np.asarray(r.ticks["t"], dtype=float)
+    compute_log = _write_compute_times(r.log_path, t_all - (t_all[0] if len(t_all) else 0.0),
+                                       np.asarray(r.ticks["compute_s"], dtype=float))
+    steps = schedule_metrics(arr["t"], arr["v"], arr["theta"], arr["a"], r.windows, r.lead_s, r.unit,
+                             r.swing_period_s, arr["compute_s"] if r.has_compute else None, skip=set(r.paused_steps),
+                             theta_cross=arr["theta_cross"])
+    return steps, compute_log
+
+
+async def _finish_figures(runs: list[ControllerRun], offload) -> None:
+    """Every flown run's figures, computed by ``offload(run_figures, ticks)`` (a worker)."""
+    for run in runs:
+        if run.pending is not None:
+            pending, run.pending = run.pending, None
+            run.steps, run.compute_log = (await offload(run_figures, pending) if offload is not None
+                                          else run_figures(pending))
 
 
 ESTIMATE_COLUMNS = ("sensor_theta_n", "sensor_theta_e", "est_sd_n", "est_sd_e", "pseudo_theta_n", "pseudo_theta_e",
@@ -312,14 +350,22 @@ def _swing_deg(s) -> float:
     return max((abs(math.degrees(a)) for a in s.payload_angles if a == a), default=0.0)
 
 
-async def _hold_until_calm(vehicle, hold: Setpoint, limit_deg: float, report, timeout_s: float = 30.0) -> None:
+async def _hold_until_calm(vehicle, hold: Setpoint, limit_deg: float, report, swing_period_s: float | None = None,
+                           timeout_s: float = 30.0) -> None:
     """After a hand-back: the autopilot's velocity hold until the swing is back under half the
-    limit (or ``timeout_s`` of vehicle time), so that the next controller starts from a hover."""
-    t0 = None
+    limit for a whole swing period (a swinging payload passes through zero twice a period: one
+    calm sample says nothing) or ``timeout_s`` of vehicle time, so that the next controller
+    starts from a hover."""
+    calm_for_s = swing_period_s if swing_period_s and math.isfinite(swing_period_s) else 3.0
+    t0 = calm_since = None
     async for s in vehicle.telemetry.ticks():
         t0 = s.t_s if t0 is None else t0
         vehicle.offboard.send_setpoint(hold)
-        if _swing_deg(s) < 0.5 * limit_deg or s.t_s - t0 > timeout_s:
+        if _swing_deg(s) >= 0.5 * limit_deg:
+            calm_since = None
+        elif calm_since is None:
+            calm_since = s.t_s
+        if (calm_since is not None and s.t_s - calm_since >= calm_for_s) or s.t_s - t0 > timeout_s:
             return
 
 

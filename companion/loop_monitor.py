@@ -1,0 +1,161 @@
+"""The companion's own real-time health, per stage: how long its event loop was unavailable (a
+monitor task's wake-up lag), how late its control ticks were (wall time from the
+LOCAL_POSITION_NED that starts a tick to the setpoint sent for it), and its CPU time per tick.
+
+:class:`StageFigures` is plain numbers (tested on plain values); :class:`LoopMonitor` is the
+asyncio edge that samples the loop. PX4 declares offboard lost after COM_OF_LOSS_T (1.0 s) of
+silence; a stall of the loop is what would cause it, so every run reports its longest one.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import math
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+
+LAG_PERIOD_S = 0.01  # the monitor's sleep: stalls shorter than this can go unseen
+STALL_S = 0.02  # a wake-up later than this is a stall of ours (the session drops RTT samples across it)
+
+
+@dataclass
+class StageFigures:
+    """One stage's figures. Lags and lateness in wall seconds; CPU in process seconds; ``ticks``
+    counts Ts of vehicle time flown in the stage."""
+
+    name: str
+    lags_s: list[float] = field(default_factory=list)
+    lateness_s: list[float] = field(default_factory=list)
+    cpu_s: float = 0.0
+    ticks: float = 0.0
+    wall_s: float = 0.0
+
+    def as_dict(self, ts: float) -> dict:
+        """``stall_max_ms`` (the longest wake-up lag), ``lateness_p999_ms``, ``cpu_us_per_tick``
+        and ``cpu_pct_1x`` (CPU per tick over Ts: the share of one core the stage needs at 1x)."""
+        lag = max(self.lags_s, default=math.nan)
+        late = float(np.percentile(self.lateness_s, 99.9)) if self.lateness_s else math.nan
+        per_tick = self.cpu_s / self.ticks if self.ticks > 0 else math.nan
+        return {"stall_max_ms": lag * 1e3, "lateness_p999_ms": late * 1e3, "lateness_max_ms":
+                max(self.lateness_s, default=math.nan) * 1e3, "cpu_us_per_tick": per_tick * 1e6,
+                "cpu_pct_1x": per_tick / ts * 100.0, "ticks": round(self.ticks), "wall_s": self.wall_s}
+
+
+class LoopMonitor:
+    """Samples the event loop's lag every ``LAG_PERIOD_S`` (when ``sample_lag``: over a real link;
+    in lockstep the wall clock means nothing and only CPU is counted) and splits the figures by
+    stage. ``lateness`` is the vehicle's deque of tick latencies (wall s), read as it grows;
+    ``vehicle_time`` returns the vehicle's clock (s); ``on_stall(lag_s)`` hears every stall."""
+
+    def __init__(self, ts: float, vehicle_time=lambda: math.nan, lateness=None, sample_lag: bool = True,
+                 on_stall=lambda lag_s: None):
+        self.ts = ts
+        self.vehicle_time = vehicle_time
+        self.lateness = lateness
+        self.sample_lag = sample_lag
+        self.on_stall = on_stall
+        self.stages: list[StageFigures] = []
+        self._task: asyncio.Task | None = None
+        self._cpu0 = self._t0 = self._wall0 = 0.0
+        self._late_seen = 0
+        self.stalls = 0
+        self.worst: list[tuple[float, str, float]] = []  # the longest stalls: (lag s, stage, vehicle time s)
+        self.last_beat = time.perf_counter()
+
+    def stalled(self) -> bool:
+        """The loop has not let the monitor run for longer than a stall: whatever is read now
+        waited for us, not for the link."""
+        return self.sample_lag and time.perf_counter() - self.last_beat > LAG_PERIOD_S + STALL_S
+
+    def stage(self, name: str) -> None:
+        """Close the current stage and open ``name``."""
+        self._close()
+        self.stages.append(StageFigures(name))
+        self._cpu0, self._t0, self._wall0 = time.process_time(), self.vehicle_time(), time.perf_counter()
+
+    def _close(self) -> None:
+        if not self.stages:
+            return
+        cur = self.stages[-1]
+        cur.cpu_s += time.process_time() - self._cpu0
+        cur.wall_s += time.perf_counter() - self._wall0
+        dt = self.vehicle_time() - self._t0
+        cur.ticks += dt / self.ts if math.isfinite(dt) and dt > 0 else 0.0
+        if self.lateness is not None:
+            new = list(self.lateness)[self._late_seen:] if len(self.lateness) > self._late_seen else []
+            cur.lateness_s.extend(new)
+            self._late_seen = len(self.lateness)
+        self._cpu0, self._t0, self._wall0 = time.process_time(), self.vehicle_time(), time.perf_counter()
+
+    async def __aenter__(self) -> "LoopMonitor":
+        loop = asyncio.get_running_loop()
+        if loop.get_debug():  # PYTHONASYNCIODEBUG=1: asyncio names every callback that stalls us
+            loop.slow_callback_duration = STALL_S
+        if self.sample_lag:
+            self._task = asyncio.create_task(self._run(), name="loop-monitor")
+        return self
+
+    async def __aexit__(self, *exc) -> None:
+        if self._task is not None:
+            self._task.cancel()
+            try:
+                await self._task
+            except asyncio.CancelledError:
+                pass
+        self._close()
+
+    async def _run(self) -> None:
+        clock = time.perf_counter
+        while True:
+            t = self.last_beat = clock()
+            await asyncio.sleep(LAG_PERIOD_S)
+            lag = clock() - t - LAG_PERIOD_S
+            if self.stages:
+                self.stages[-1].lags_s.append(lag)
+            if lag > STALL_S:
+                self.stalls += 1
+                self.worst = sorted(self.worst + [(lag, self.stages[-1].name if self.stages else "",
+                                                   self.vehicle_time())], reverse=True)[:5]
+                self.on_stall(lag)
+
+    def summary(self) -> dict:
+        """Per stage (in order; a stage entered twice is merged) and ``overall``."""
+        self._close()
+        merged: dict[str, StageFigures] = {}
+        for s in self.stages:
+            m = merged.setdefault(s.name, StageFigures(s.name))
+            m.lags_s += s.lags_s
+            m.lateness_s += s.lateness_s
+            m.cpu_s += s.cpu_s
+            m.ticks += s.ticks
+            m.wall_s += s.wall_s
+        total = StageFigures("overall")
+        for m in merged.values():
+            total.lags_s += m.lags_s
+            total.lateness_s += m.lateness_s
+            total.cpu_s += m.cpu_s
+            total.ticks += m.ticks
+            total.wall_s += m.wall_s
+        out = {name: m.as_dict(self.ts) for name, m in merged.items()}
+        out["overall"] = total.as_dict(self.ts)
+        out["overall"].update(lag_sampled=self.sample_lag, stalls=self.stalls,
+                              worst_stalls=[{"ms": lag * 1e3, "stage": st, "t_s": t} for lag, st, t in self.worst])
+        return out
+
+
+def format_loop_line(summary: dict) -> str:
+    """The final line: ``loop stall max ms: X`` with the tick lateness and the damping's CPU."""
+    o = summary.get("overall", {})
+    parts = [f"loop stall max ms: {_fmt(o.get('stall_max_ms'))}",
+             f"tick lateness p99.9 {_fmt(o.get('lateness_p999_ms'))} ms"]
+    d = summary.get("damping")
+    if d is not None:
+        parts.append(f"damping CPU {_fmt(d.get('cpu_us_per_tick'), 0)} us/tick ({_fmt(d.get('cpu_pct_1x'))} % of "
+                     f"a core at 1x)")
+    return ", ".join(parts)
+
+
+def _fmt(x, digits: int = 1) -> str:
+    return "n/a" if x is None or not math.isfinite(x) else f"{x:.{digits}f}"

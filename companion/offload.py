@@ -1,0 +1,80 @@
+"""Heavy work off the event loop: fits, controller designs and their margins, the report.
+
+Over a real link the loop must answer every 30 ms tick and PX4 declares offboard lost after
+COM_OF_LOSS_T (1.0 s); on a companion computer a fit or a design takes seconds of pure Python,
+and in a thread it holds the GIL the loop needs (measured: a 7.9 s report in a thread, a 1.2 s
+MPC design on the loop, and the link declared lost). So over a real link every such call runs in
+one spawned worker process, started (its imports done, at a lower priority than the loop) when
+the mission starts. In lockstep vehicle time stands still while the companion computes, and the
+call runs in a thread of this process. Both give the same results: the calls are deterministic
+and their arguments and results cross by pickle, which keeps floats exactly.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import concurrent.futures as cf
+import multiprocessing
+import os
+import signal
+
+WORKER_NICE = 10  # below the loop's priority: the worker takes what the loop leaves
+WARM_IMPORTS = ("companion.ident.pipeline", "companion.control.factory", "companion.control.margins",
+                "companion.report.html", "companion.report.run")
+
+
+def _worker_init() -> None:
+    """In the worker: a lower priority than the loop, deaf to the pilot's Ctrl-C (the mission
+    hears it and lands; a worker killed by it would lose the fit), the heavy imports done."""
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    try:
+        os.nice(WORKER_NICE)
+    except OSError:
+        pass
+    import importlib
+
+    for name in WARM_IMPORTS:
+        importlib.import_module(name)
+
+
+def _ready() -> int:
+    return os.getpid()
+
+
+class Offloader:
+    """``await offload.run(fn, *args)``: ``fn(*args)`` in the worker process (``process=True``)
+    or in a thread. ``fn`` and its arguments must be picklable (module-level functions)."""
+
+    def __init__(self, process: bool):
+        self.process = process
+        self._pool: cf.Executor | None = None
+
+    def start(self) -> "Offloader":
+        """Start the worker now, so that its start-up and imports overlap the flight before."""
+        if self.process and self._pool is None:
+            self._pool = cf.ProcessPoolExecutor(1, mp_context=multiprocessing.get_context("spawn"),
+                                                initializer=_worker_init)
+            self._pool.submit(_ready)  # starts the process (and its imports) at once
+        return self
+
+    async def run(self, fn, *args):
+        loop = asyncio.get_running_loop()
+        if not self.process:
+            return await loop.run_in_executor(None, fn, *args)
+        self.start()
+        try:
+            return await loop.run_in_executor(self._pool, fn, *args)
+        except cf.process.BrokenProcessPool:
+            self._pool = None
+            raise RuntimeError(f"the worker process died while running {getattr(fn, '__name__', fn)}") from None
+
+    def close(self) -> None:
+        if self._pool is not None:
+            self._pool.shutdown(wait=False, cancel_futures=True)
+            self._pool = None
+
+    def __enter__(self) -> "Offloader":
+        return self.start()
+
+    def __exit__(self, *exc) -> None:
+        self.close()

@@ -1,0 +1,40 @@
+"""The slow-machine tier: a short identification-then-damping mission over real UDP at 1x real
+time with the companion (not the plant) confined to the share of one core that makes it as slow
+as a companion computer whose slow-cpu reference loop takes 3 s (about four times this
+machine's). Skips where the companion cannot be confined (no root, no cgroup, no shared tools).
+
+The issue's targets (longest stall <= 50 ms, tick lateness p99.9 <= 10 ms) are benchmarked by
+``benchmarks/realtime.py`` on the whole mission; here the flight must succeed and its longest
+stall stay far from PX4's offboard-loss deadline (COM_OF_LOSS_T = 1 s): a quarter of it, so that
+the test can fail on a loop that stalls and does not on the quota's own 10 ms of jitter."""
+
+import math
+
+import pytest
+
+from sim.process import ROOT
+from tests.slow_machine import fly_confined, slow_cpu_unavailable
+
+pytestmark = [pytest.mark.slow, pytest.mark.slow_machine]
+
+
+@pytest.fixture(scope="module")
+def confined():
+    why = slow_cpu_unavailable()
+    if why is not None:
+        pytest.skip(why)
+
+
+def test_a_short_mission_at_1x_on_a_slow_companion_computer(confined, tmp_path):
+    r = fly_confined(ROOT / "flightplans" / "quick_id_then_damp.toml", tmp_path, like_s=3.0, speed=1.0)
+    assert r.returncode == 0 and r.summary is not None, r.said()[-3000:] + r.stderr[-2000:]
+    assert r.summary["status"] == "ok", r.said()[-3000:]
+    loop = r.summary["loop"]
+    overall = loop["overall"]
+    stalls = {k: round(v["stall_max_ms"] or 0.0, 1) for k, v in loop.items()}
+    assert overall["lag_sampled"] and overall["stall_max_ms"] <= 250.0, (stalls, r.share)
+    for stage in ("identification", "fitting", "designing", "damping"):
+        assert stage in loop and math.isfinite(loop[stage]["stall_max_ms"]), stage
+    for name, run in r.summary["damping"].items():  # it kept up: (almost) no tick missed
+        assert run["filled"] <= 0.01 * run["rows"], (name, run["filled"], run["rows"])
+    assert overall["rtt_dropped"] >= 0 and r.summary["designs"]["MPC"]["tolerates_s"] >= 0
