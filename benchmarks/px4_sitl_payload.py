@@ -4,8 +4,11 @@ lockstep at 5x real time, on scenarios/px4_iris.toml (an Iris-sized vehicle, S1'
 sensor noise on); then the same plan on our own autopilot in lockstep, for comparison.
 
 Needs a PX4 build: ``PX4_SITL_DIR`` names the PX4 tree holding build/px4_sitl_default
-(../shared/PX4-SITL.md); without it the benchmark says so and stops. Last line:
-``px4 sitl swing periods LQR/MPC: X`` (the worse of the two, first step).
+(../shared/PX4-SITL.md); without it the benchmark says so and stops. ``--like S`` confines the
+companion alone (not PX4, not the plant) with ../shared/tools/slow-cpu to the share of one core
+of a machine whose reference loop takes S s (3.0: a companion-class computer), ``--busy N``
+runs N busy loops beside it. Last line: ``px4 sitl swing periods LQR/MPC: X`` (the worse of the
+two, first step).
 """
 
 from __future__ import annotations
@@ -37,12 +40,40 @@ def table(label: str, summary: dict) -> None:
 
 
 def main() -> int:
+    import argparse
+
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--like", type=float, help="confine the companion as on a machine whose slow-cpu reference "
+                                               "loop takes this many seconds")
+    ap.add_argument("--busy", type=int, default=0, help="busy-loop processes competing meanwhile")
+    args = ap.parse_args()
     px4 = os.environ.get("PX4_SITL_DIR")
     if not px4 or not (Path(px4) / "build" / "px4_sitl_default" / "bin" / "px4").is_file():
         print("PX4 SITL is not built here: set PX4_SITL_DIR to a PX4 tree with build/px4_sitl_default "
               "(../shared/PX4-SITL.md); nothing measured")
         return 0
     py = sys.executable
+    confine, busy = [], []
+    if args.like:
+        from tests.slow_machine import SLOW_CPU, reference_loop_s, slow_cpu_unavailable
+
+        why = slow_cpu_unavailable()
+        if why is not None:
+            raise SystemExit(f"px4_sitl_payload: --like: {why}")
+        share = min(1.0, reference_loop_s() / args.like)
+        confine = [str(SLOW_CPU), f"{share:.4f}"]
+        print(f"the companion confined to {share:.3f} of one core (as slow as a machine whose reference loop takes "
+              f"{args.like:g} s); {args.busy} busy loop(s) beside it")
+    busy = [subprocess.Popen([py, "-c", "while True: pass"]) for _ in range(args.busy)]
+    try:
+        return _run(py, px4, confine)
+    finally:
+        for b in busy:
+            b.kill()
+            b.wait()
+
+
+def _run(py: str, px4: str, confine: list[str]) -> int:
     with tempfile.TemporaryDirectory() as tmp:
         tmp = Path(tmp)
         sim = subprocess.Popen([py, "-m", "sim", "--px4-sitl", "--px4-dir", px4, "--scenario", str(SCENARIO),
@@ -51,7 +82,7 @@ def main() -> int:
         t0 = time.monotonic()
         try:
             time.sleep(5.0)
-            fly = subprocess.run([py, "-m", "companion.cli", "fly", "--plan", str(PLAN), "--connect",
+            fly = subprocess.run([*confine, py, "-m", "companion.cli", "fly", "--plan", str(PLAN), "--connect",
                                   "udpin://0.0.0.0:14540", "--out", str(tmp / "px4"), "--json"], cwd=ROOT,
                                  capture_output=True, text=True, timeout=1800)
         finally:
@@ -70,6 +101,13 @@ def main() -> int:
         print(f"  fitted: {real.get('fits', {}).get('physical', {}).get('payload_mass', float('nan')):.3f} kg on "
               f"{real.get('fits', {}).get('physical', {}).get('cable_length', float('nan')):.3f} m; warnings: "
               f"{'; '.join(real.get('warnings', [])) or 'none'}")
+        loop = real.get("loop", {})
+        for stage in ("identification", "fitting", "designing", "damping", "overall"):
+            f = loop.get(stage)
+            if f:
+                print(f"  loop {stage:15s} stall max {f['stall_max_ms'] or float('nan'):7.1f} ms, tick lateness p99.9 "
+                      f"{f['lateness_p999_ms'] or float('nan'):6.2f} ms, CPU {f['cpu_us_per_tick'] or float('nan'):6.0f} "
+                      f"us/tick")
         own = subprocess.run([py, "-m", "companion.cli", "demo", "--plant", "inprocess", "--scenario", str(SCENARIO),
                               "--out", str(tmp / "own"), "--json"], cwd=ROOT, capture_output=True, text=True,
                              timeout=1800)

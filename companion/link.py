@@ -175,6 +175,9 @@ class Link:
         self._closed = False
         self.received = 0
         self.sent = 0
+        # when set, each datagram's messages go to it as they are decoded instead of the queue
+        # (one callback, no task switch per datagram); recv() then only reports the close
+        self.on_messages = None
 
     @property
     def mav(self):
@@ -190,8 +193,13 @@ class Link:
         msgs = self._codec.decode(data)
         for m in msgs:
             m.rx_time = rx  # arrival (perf_counter s), for latency measurements
-            self.received += 1
-            self._queue.put_nowait(m)
+        self.received += len(msgs)
+        if self.on_messages is not None:
+            if msgs:
+                self.on_messages(msgs)
+        else:
+            for m in msgs:
+                self._queue.put_nowait(m)
         return bool(msgs)
 
     def send(self, msg) -> None:

@@ -18,7 +18,7 @@ import multiprocessing
 import os
 import signal
 
-WORKER_NICE = 10  # below the loop's priority: the worker takes what the loop leaves
+WORKER_NICE = 10  # below the loop's priority (and SCHED_IDLE where there is one): the worker takes what the loop leaves
 WARM_IMPORTS = ("companion.ident.pipeline", "companion.control.factory", "companion.control.margins",
                 "companion.report.html", "companion.report.run")
 
@@ -27,6 +27,10 @@ def _worker_init() -> None:
     """In the worker: a lower priority than the loop, deaf to the pilot's Ctrl-C (the mission
     hears it and lands; a worker killed by it would lose the fit), the heavy imports done."""
     signal.signal(signal.SIGINT, signal.SIG_IGN)
+    try:  # Linux: runs only when the loop (on its core) has nothing to do
+        os.sched_setscheduler(0, os.SCHED_IDLE, os.sched_param(0))
+    except (AttributeError, OSError):
+        pass
     try:
         os.nice(WORKER_NICE)
     except OSError:

@@ -203,7 +203,7 @@ class _TelemetryPart:
         while True:
             n_seen = st.n_positions
             await v._wait_until(lambda: st.n_positions > n_seen and st.t_s >= (k + 1) * ts - 1e-6, 2.0,
-                                "the next control tick")
+                                "the next control tick", on_position=True)
             k_now = max(k + 1, math.floor(st.t_s / ts + 1e-6))
             for j in range(k + 1, k_now):
                 yield filled_tick(st.history, j * ts)
@@ -257,7 +257,10 @@ class SessionVehicle:
     def _now(self) -> float:
         raise NotImplementedError
 
-    async def _wait_until(self, predicate, timeout_s: float, what: str, allow_lost: bool = False):
+    async def _wait_until(self, predicate, timeout_s: float, what: str, allow_lost: bool = False,
+                          on_position: bool = False):
+        """Until ``predicate()`` holds; ``on_position``: it can only change with a LOCAL_POSITION_NED
+        (an adapter may re-check it on those alone)."""
         raise NotImplementedError
 
     def _flush(self) -> None:
@@ -368,15 +371,17 @@ class LinkVehicle(SessionVehicle):
         link.codec.decode_only(SESSION_MSG_IDS)  # frames the session never reads are skipped undecoded
         self.description = link.description
         super().__init__(own=(link.mav.srcSystem, link.mav.srcComponent), **kw)
-        self._waiters: list[asyncio.Future] = []
+        self._waiters: list[asyncio.Future] = []  # re-checked after every received batch
+        self._position_waiters: list[asyncio.Future] = []  # re-checked after a batch with a position
         self._group: asyncio.TaskGroup | None = None
         self._tasks: list[asyncio.Task] = []
 
     async def __aenter__(self) -> "LinkVehicle":
+        self.link.on_messages = self._on_messages  # handled as they are decoded, not through a queue
         self._group = asyncio.TaskGroup()
         await self._group.__aenter__()
-        self._tasks = [self._group.create_task(self._guard(self._reader()), name="mavlink-reader"),
-                       self._group.create_task(self._guard(self._housekeeping()), name="mavlink-housekeeping")]
+        self._tasks = [self._group.create_task(self._guard(self._reader), name="mavlink-reader"),
+                       self._group.create_task(self._guard(self._housekeeping), name="mavlink-housekeeping")]
         return self
 
     async def __aexit__(self, et, exc, tb) -> None:
@@ -392,9 +397,9 @@ class LinkVehicle(SessionVehicle):
         if exc is None and self._failure is not None:
             raise self._failure
 
-    async def _guard(self, coro) -> None:
+    async def _guard(self, task) -> None:
         try:
-            await coro
+            await task()  # created here: a task cancelled before it starts leaves no coroutine behind
         except asyncio.CancelledError:
             raise
         except BaseException as exc:  # noqa: BLE001 - recorded and raised by the flight as itself
@@ -408,8 +413,13 @@ class LinkVehicle(SessionVehicle):
     def codec(self) -> MavlinkCodec:
         return self.link.codec
 
-    def _wake(self) -> None:
+    def _wake(self, positions: bool = True) -> None:
+        """Wake the waiters to re-check their predicates (``positions``: those waiting on a
+        LOCAL_POSITION_NED too)."""
         waiters, self._waiters = self._waiters, []
+        if positions:
+            waiters += self._position_waiters
+            self._position_waiters = []
         for f in waiters:
             if not f.done():
                 f.set_result(None)
@@ -418,19 +428,33 @@ class LinkVehicle(SessionVehicle):
         for msg in self.session.poll(self._now()):
             self.link.send(msg)
 
-    async def _reader(self) -> None:
-        link, session = self.link, self.session
-        while True:
-            msg = await link.recv()
-            now = self._now()
+    def _on_messages(self, msgs: list) -> None:
+        """One datagram's messages, as the link decodes them (in its receive callback)."""
+        try:
+            session, now = self.session, self._now()
             if self.loop_monitor is not None and self.loop_monitor.stalled():
                 session.note_stall(now)  # what is read now waited for us, not for the link
-            while msg is not None:
+            position = False
+            for msg in msgs:
                 if session.on_message(msg, now) == "LOCAL_POSITION_NED":
                     self._position_rx = getattr(msg, "rx_time", None)
-                msg = link.recv_nowait()
+                    position = True
             self._flush()  # the session's timers (keep-alive, retries) run on every batch too
+            self._wake(position)
+        except Exception as exc:  # noqa: BLE001 - recorded and raised by the flight as itself
+            self._failure = exc
             self._wake()
+
+    async def _reader(self) -> None:
+        """What the link queues (nothing while ``on_messages`` takes every batch) until it is
+        closed: a closed link is raised to the flight."""
+        link = self.link
+        while True:
+            msg = await link.recv()
+            msgs = [msg]
+            while (msg := link.recv_nowait()) is not None:
+                msgs.append(msg)
+            self._on_messages(msgs)
 
     async def _housekeeping(self) -> None:
         while True:
@@ -439,8 +463,10 @@ class LinkVehicle(SessionVehicle):
                 self._wake()
             await asyncio.sleep(0.05)
 
-    async def _wait_until(self, predicate, timeout_s: float, what: str, allow_lost: bool = False):
-        """Wait (wall time) until ``predicate()`` holds, re-checked after every received batch."""
+    async def _wait_until(self, predicate, timeout_s: float, what: str, allow_lost: bool = False,
+                          on_position: bool = False):
+        """Wait (wall time) until ``predicate()`` holds, re-checked after every received batch
+        (``on_position``: after every batch with a LOCAL_POSITION_NED) and every 0.1 s."""
         loop = asyncio.get_running_loop()
         deadline = loop.time() + timeout_s
         while True:
@@ -452,9 +478,18 @@ class LinkVehicle(SessionVehicle):
             if remaining <= 0:
                 raise VehicleError(f"timed out after {timeout_s:g} s waiting for {what}")
             fut = loop.create_future()
-            self._waiters.append(fut)
-            with contextlib.suppress(asyncio.TimeoutError):
-                await asyncio.wait_for(fut, min(remaining, 0.1))
+            waiters = self._position_waiters if on_position else self._waiters
+            waiters.append(fut)
+            timer = loop.call_later(min(remaining, 0.1), _resolve, fut)  # cheaper than wait_for
+            try:
+                await fut
+            finally:
+                timer.cancel()
+
+
+def _resolve(fut: asyncio.Future) -> None:
+    if not fut.done():
+        fut.set_result(None)
 
 
 # ---------------------------------------------------------------------- in lockstep with the plant
@@ -560,7 +595,8 @@ class LockstepVehicle(SessionVehicle):
         self.session.note_stall(self.plant.time_s)
         self._deliver(held)
 
-    async def _wait_until(self, predicate, timeout_s: float, what: str, allow_lost: bool = False):
+    async def _wait_until(self, predicate, timeout_s: float, what: str, allow_lost: bool = False,
+                          on_position: bool = False):
         """Advance the plant until ``predicate()`` holds or ``timeout_s`` of vehicle time passed."""
         deadline = self.plant.time_s + timeout_s
         while True:

@@ -23,6 +23,7 @@ def test_demo_runs_the_whole_job(tmp_path):
     loop = summary["loop"]
     assert {"identification", "fitting", "designing", "damping", "overall"} <= set(loop)
     assert loop["overall"]["lag_sampled"] and math.isfinite(loop["damping"]["cpu_us_per_tick"])
+    assert 'id="loop"' in (tmp_path / "report.html").read_text()  # and in the report
     assert "first step, figures of merit" in r.stdout and "swing < 1 deg after" in r.stdout
     c = summary["controllers"]
     assert set(c) == {"PID", "LQR", "MPC"}

@@ -129,6 +129,22 @@ def model_table(run: RunRecord) -> str:
                        "train samples", "test samples"], rows, "models", "identified models")
 
 
+def loop_table(run: RunRecord) -> str:
+    """The companion's own real-time figures per stage (companion.loop_monitor), if the run kept them."""
+    loop = run.summary.get("loop") or {}
+    if not loop:
+        return "<p>This run kept no figures of its event loop.</p>"
+    rows = [[stage, format_value(f.get("stall_max_ms"), "{:.1f}"), format_value(f.get("lateness_p999_ms"), "{:.2f}"),
+             format_value(f.get("cpu_us_per_tick"), "{:.0f}"), format_value(f.get("cpu_pct_1x"), "{:.1f}"),
+             f.get("ticks", "-")] for stage, f in loop.items()]
+    caption = ("the companion's event loop per stage: longest stall (ms), tick lateness p99.9 (ms, from the "
+               "position that starts a tick to the setpoint sent), CPU per 30 ms tick (us) and % of one core at 1x"
+               + ("" if loop.get("overall", {}).get("lag_sampled", True) else "; lockstep: no wall-clock deadline, "
+                  "CPU only (the plant's included)"))
+    return table_html(["stage", "stall max (ms)", "lateness p99.9 (ms)", "CPU (us/tick)", "% core at 1x", "ticks"],
+                      rows, "loop", caption)
+
+
 def provenance_table(run: RunRecord) -> str:
     meta = run.meta or {}
     plan = run.plan or meta.get("plan") or {}
@@ -208,6 +224,7 @@ def write_report(run_dir: str | Path, say=lambda m: None) -> Path:
     body += [figs[n] for n in ("identification-fit", "swing-spectrum") if n in figs]
     body.append("<h2>Compute time</h2>")
     body.append(figs.get("compute-time", "<p>No acceleration controller flew in this run.</p>"))
+    body.append(loop_table(run))
     body.append("<h2>Provenance</h2>")
     body.append(provenance_table(run))
     if run.plan:
