@@ -55,13 +55,13 @@ def main() -> int:
     py = sys.executable
     confine, busy = [], []
     if args.like:
-        from tests.slow_machine import SLOW_CPU, reference_loop_s, slow_cpu_unavailable
+        from tests.slow_machine import confine_prefix, reference_loop_s, slow_cpu_unavailable
 
         why = slow_cpu_unavailable()
         if why is not None:
             raise SystemExit(f"px4_sitl_payload: --like: {why}")
         share = min(1.0, reference_loop_s() / args.like)
-        confine = [str(SLOW_CPU), f"{share:.4f}"]
+        confine = confine_prefix(share)
         print(f"the companion confined to {share:.3f} of one core (as slow as a machine whose reference loop takes "
               f"{args.like:g} s); {args.busy} busy loop(s) beside it")
     busy = [subprocess.Popen([py, "-c", "while True: pass"]) for _ in range(args.busy)]

@@ -38,6 +38,15 @@ def slow_cpu_unavailable() -> str | None:
     return None
 
 
+def confine_prefix(share: float) -> list[str]:
+    """The command prefix that confines what follows to ``share`` of one core, on one core (the
+    last), as slow-cpu's "share of one core" means: the companion's worker process then shares
+    that core with the loop, as on a single slow core, instead of draining the group's quota
+    from the other core while the loop waits (measured: 30-680 ms stalls unpinned, <= 22 ms pinned)."""
+    pin = ["taskset", "-c", str(os.cpu_count() - 1)] if shutil.which("taskset") and (os.cpu_count() or 1) > 1 else []
+    return [*pin, str(SLOW_CPU), f"{share:.4f}"]
+
+
 @dataclass
 class ConfinedFlight:
     returncode: int
@@ -62,11 +71,7 @@ def fly_confined(plan: Path, out: Path, like_s: float = 3.0, speed: float = 1.0,
     try:
         client_port = free_udp_port()
         with SimProcess(client_port, *sim_args, speed=speed):
-            # on one core (the last), as slow-cpu's "share of one core" means: the companion's worker
-            # process then shares that core with the loop, as on a single slow core, instead of
-            # draining the group's quota from the other core while the loop waits
-            pin = ["taskset", "-c", str(os.cpu_count() - 1)] if shutil.which("taskset") and os.cpu_count() > 1 else []
-            cmd = [*pin, str(SLOW_CPU), f"{share:.4f}", sys.executable, "-m", "companion.cli", "fly", "--plan", str(plan),
+            cmd = [*confine_prefix(share), sys.executable, "-m", "companion.cli", "fly", "--plan", str(plan),
                    "--connect", f"udpin://127.0.0.1:{client_port}", "--out", str(out), "--json"]
             r = subprocess.run(cmd, cwd=ROOT, capture_output=True, text=True, timeout=timeout_s, env=env)
     finally:
