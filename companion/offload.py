@@ -17,16 +17,29 @@ import concurrent.futures as cf
 import multiprocessing
 import os
 import signal
+import threading
+import time
 
 WORKER_NICE = 10  # below the loop's priority (and SCHED_IDLE where there is one): the worker takes what the loop leaves
+PARENT_CHECK_S = 1.0  # how often the worker looks for its parent
 WARM_IMPORTS = ("companion.ident.pipeline", "companion.control.factory", "companion.control.margins",
                 "companion.report.html", "companion.report.run")
 
 
 def _worker_init() -> None:
     """In the worker: a lower priority than the loop, deaf to the pilot's Ctrl-C (the mission
-    hears it and lands; a worker killed by it would lose the fit), the heavy imports done."""
+    hears it and lands; a worker killed by it would lose the fit), gone with its parent (a
+    companion killed outright would otherwise leave it behind: a spawned worker holds both ends
+    of its own call pipe and never sees it close), the heavy imports done."""
     signal.signal(signal.SIGINT, signal.SIG_IGN)
+    parent = os.getppid()
+
+    def orphaned() -> None:
+        while os.getppid() == parent:
+            time.sleep(PARENT_CHECK_S)
+        os._exit(0)
+
+    threading.Thread(target=orphaned, name="parent-watch", daemon=True).start()
     try:  # Linux: runs only when the loop (on its core) has nothing to do
         os.sched_setscheduler(0, os.SCHED_IDLE, os.sched_param(0))
     except (AttributeError, OSError):
@@ -58,8 +71,12 @@ class Offloader:
         if self.process and self._pool is None:
             self._pool = cf.ProcessPoolExecutor(1, mp_context=multiprocessing.get_context("spawn"),
                                                 initializer=_worker_init)
-            self._pool.submit(_ready)  # starts the process (and its imports) at once
+            self._started = self._pool.submit(_ready)  # starts the process (and its imports) at once
         return self
+
+    def worker_pid(self, timeout_s: float = 120.0) -> int | None:
+        """The worker process's pid once it is up (None without one)."""
+        return self._started.result(timeout_s) if self.process and self._pool is not None else None
 
     async def run(self, fn, *args):
         loop = asyncio.get_running_loop()

@@ -151,3 +151,33 @@ def test_the_demo_picks_the_speed_this_machine_sustains():
     for cost, late in ((0.7, 0.0), (0.03, 0.03)):  # cannot keep up even at 1x: said, not flown
         c = pick_speed(cost, late)
         assert not c.feasible and "cannot fly the demo in real time" in c.reason
+
+
+def test_the_worker_process_does_not_outlive_a_killed_companion(tmp_path):
+    """A companion killed outright (SIGKILL, the OOM killer) leaves no worker behind."""
+    import os
+    import signal
+    import subprocess
+    import sys
+    import time
+
+    from sim.process import ROOT
+
+    code = ("from companion.offload import Offloader\nimport time\no = Offloader(process=True).start()\n"
+            "print(o.worker_pid(), flush=True)\ntime.sleep(60)\n")
+    child = subprocess.Popen([sys.executable, "-c", code], cwd=ROOT, stdout=subprocess.PIPE, text=True,
+                             env={**os.environ, "PYTHONPATH": str(ROOT)})
+    worker = int(child.stdout.readline())
+    os.kill(worker, 0)  # it is there
+    child.send_signal(signal.SIGKILL)
+    child.wait()
+    deadline = time.monotonic() + 10.0
+    while time.monotonic() < deadline:
+        try:
+            os.kill(worker, 0)
+        except ProcessLookupError:
+            break
+        time.sleep(0.2)
+    else:
+        os.kill(worker, signal.SIGKILL)
+        raise AssertionError(f"the worker {worker} outlived its companion")
