@@ -100,9 +100,11 @@ class SimEndpoint:
                 log.debug("recv error: %s", exc)
                 continue
             self.stats.datagrams_in += 1
-            before = self.protocol.stats["received"]
+            # any whole MAVLink frame makes its sender the peer, as PX4's receiver does (frames the
+            # plant skips unread count too)
+            before = self.protocol.stats["received"] + self.protocol.stats["skipped"]
             replies = self.protocol.receive_datagram(data)
-            if self.protocol.stats["received"] > before and addr != self.target:
+            if self.protocol.stats["received"] + self.protocol.stats["skipped"] > before and addr != self.target:
                 self.target = addr  # PX4 replies to whoever talks to it
                 self.stats.peers.append(addr)
                 log.info("peer is now %s:%d", *addr)
