@@ -7,6 +7,16 @@ methods, which return a :class:`CommandOutcome` carrying a MAVLink MAV_RESULT va
 pilot should see (PX4's STATUSTEXT) are queued in :attr:`Autopilot.events`.
 
 Mode rules are those of DESIGN.md section 4, checked against PX4's commander behaviour.
+
+The scenario's ``[[events]]`` (:class:`sim.params.PilotEvent`) are checked at the commander's rate
+in :meth:`Autopilot.position_tick`: a safety pilot's RC mode switch, a ground station's
+DO_SET_MODE or forced disarm, and PX4's failsafes (RC loss, battery, geofence) as PX4's
+commander and its failsafe framework (``src/modules/commander/failsafe/``) handle them: the
+action per parameter (NAV_RCL_ACT, COM_LOW_BAT_ACT, GF_ACTION), a Hold of COM_FAIL_ACT_T before
+a failsafe's Return or Land, PX4's STATUSTEXT wording, no STATUSTEXT for a mode switch. The
+first mode change or disarm an event causes is recorded in :attr:`Autopilot.takeover`. Offboard
+setpoints never bring OFFBOARD back by themselves; a DO_SET_MODE OFFBOARD is accepted as PX4
+accepts it (a mode switch is a user takeover of a failsafe).
 """
 
 from __future__ import annotations
@@ -14,12 +24,13 @@ from __future__ import annotations
 import enum
 import math
 from collections import deque
+from collections.abc import Sequence
 from dataclasses import dataclass
 
 from sim import px4_params
 from sim.cascade import (AttitudeControl, HoverThrustEstimator, Mixer, PositionControl, RateControl,
                          body_z_to_attitude, quat_to_euler)
-from sim.params import VehicleParams
+from sim.params import BATTERY_LEVELS, EventKind, PilotEvent, VehicleParams
 
 NAN = float("nan")
 
@@ -95,10 +106,56 @@ _NOT_ARMABLE = {NavState.AUTO_RTL, NavState.AUTO_LAND}
 _OBL_ACTION = {3: NavState.AUTO_RTL, 4: NavState.AUTO_LAND, 5: NavState.AUTO_LOITER}
 _RCL_ACTION = {1: NavState.AUTO_LOITER, 2: NavState.AUTO_RTL, 3: NavState.AUTO_LAND}
 
+# MAV_SEVERITY of PX4's mavlink_log_emergency / _critical
+SEV_EMERGENCY, SEV_CRITICAL = 0, 2
+
+
+class _Act(enum.IntEnum):
+    """A failsafe action, in the order of severity of PX4's failsafe framework (framework.h)."""
+
+    NONE = 0
+    WARN = 1
+    HOLD = 2
+    RTL = 3
+    LAND = 4
+    DISARM = 5
+    TERMINATE = 6
+
+
+_ACT_MODE = {_Act.HOLD: NavState.AUTO_LOITER, _Act.RTL: NavState.AUTO_RTL, _Act.LAND: NavState.AUTO_LAND}
+# NAV_RCL_ACT (failsafe.cpp fromNavDllOrRclActParam); 0 and 4 are no action
+_RCL_FAILSAFE = {1: _Act.HOLD, 2: _Act.RTL, 3: _Act.LAND, 5: _Act.TERMINATE, 6: _Act.DISARM}
+# GF_ACTION (failsafe.cpp fromGfActParam)
+_GF_FAILSAFE = {0: _Act.NONE, 1: _Act.WARN, 2: _Act.HOLD, 3: _Act.RTL, 4: _Act.TERMINATE, 5: _Act.LAND}
+# per battery warning level (2 critical, 3 emergency; 1 low only warns), the action for each
+# COM_LOW_BAT_ACT (fromBatteryWarningActParam): 0 warning only (the default), 1 Return
+# (deprecated), 2 Land, 3 Return at critical and Land at emergency
+_BATTERY_FAILSAFE = {2: {1: _Act.RTL, 2: _Act.LAND, 3: _Act.RTL}, 3: {1: _Act.RTL, 2: _Act.LAND, 3: _Act.LAND}}
+# the health check's STATUSTEXT when the battery warning rises (batteryCheck.cpp)
+_BATTERY_TEXT = {1: (SEV_CRITICAL, "Low battery"), 2: (SEV_CRITICAL, "Critical battery"),
+                 3: (SEV_EMERGENCY, "Emergency battery level")}
+# the geofence check's STATUSTEXT (geofenceCheck.cpp), per fence of sim.params.FENCES
+_FENCE_TEXT = {"max_distance": "Geofence: exceeding maximum distance to Home",
+               "max_altitude": "Geofence: exceeding maximum altitude above Home",
+               "custom": "Geofence: approaching or outside geofence"}
+BATTERY_START = 0.9  # state of charge at boot (SYS_STATUS battery_remaining 90 %)
+_EPS = 1e-9  # s: trigger times compare with this slack (ticks are integer microseconds)
+
 ESTIMATOR_READY_S = 1.0  # like EKF2 alignment after boot: the pre-arm checks fail before this
 # PX4 SITL (main of 2026) refuses arming for about 2 s more ("heading estimate not stable")
 # although its pre-arm health bit is already set (DESIGN.md section 4)
 HEADING_STABLE_S = 2.0  # about 2 s after boot, as seen
+
+
+@dataclass(frozen=True)
+class Takeover:
+    """The first time a scenario event took the vehicle from whoever flew it: a mode change it
+    caused (at once, or after COM_RC_LOSS_T for an RC loss) or a disarm."""
+
+    t_s: float  # vehicle time
+    kind: EventKind
+    mode: NavState  # the mode PX4 went to (the mode it stayed in, for a disarm)
+    armed: bool  # False after a disarm
 
 
 @dataclass
@@ -173,7 +230,10 @@ class _Ramp:
 class Autopilot:
     """Commander + navigator + control cascade of one PX4 multicopter."""
 
-    def __init__(self, vehicle: VehicleParams, param_overrides: dict[str, float] | None = None):
+    def __init__(self, vehicle: VehicleParams, param_overrides: dict[str, float] | None = None,
+                 events: Sequence[PilotEvent] = (), has_rc: bool = False):
+        """``events``: the scenario's [[events]], fired once each at their trigger; ``has_rc``: a
+        safety pilot's RC link is connected (PX4 has manual control)."""
         self.params = px4_params.default_values()
         for name, value in (param_overrides or {}).items():
             self.params[name] = px4_params.check_value(name, value)
@@ -207,6 +267,18 @@ class Autopilot:
         self._rtl_alt = 0.0
         self._takeoff_target = (0.0, 0.0, 0.0)
         self.est: Estimate | None = None
+        # the pilot, ground stations and PX4's failsafes (scenario events)
+        self.has_rc = has_rc
+        self.rc_lost = False  # PX4's manual_control_signal_lost: silent for COM_RC_LOSS_T
+        self._rc_silent_since: float | None = None
+        self._rcl_handled = False  # the RC-loss failsafe fired (or RC was lost at arming: ignored)
+        self.battery_remaining = BATTERY_START  # state of charge, 0..1
+        self.battery_warning = 0  # 0 none, 1 low, 2 critical, 3 emergency (battery_status warning)
+        self._battery_warning_at_arming = 0
+        self._delayed_failsafe: tuple[float, _Act] | None = None  # (due_s, action) after the Hold
+        self._pending_events = list(events)
+        self.fired_events: list[tuple[float, PilotEvent]] = []  # (t_s, event), in firing order
+        self.takeover: Takeover | None = None
         # outputs
         self.q_sp = (1.0, 0.0, 0.0, 0.0)
         self.thrust_sp = 0.0  # normalised collective
@@ -267,6 +339,8 @@ class Autopilot:
             return "Preflight Fail: ekf2 not ready"
         if heading_check and self.t_s < HEADING_STABLE_S:
             return "Arming denied: heading estimate not stable"
+        if self.battery_warning >= 2:  # PX4's battery check blocks arming from critical on
+            return "Arming denied: Resolve system health failures first"
         if self.nav_state in _NOT_ARMABLE:
             return f"Arming denied: not possible in {self.nav_state.label} mode"
         if self.nav_state == NavState.OFFBOARD and not self.offboard_signal:
@@ -286,6 +360,8 @@ class Autopilot:
         self.armed = True
         self._armed_at = self.t_s
         self._took_off = False
+        self._battery_warning_at_arming = self.battery_warning  # PX4 acts only on a worse warning
+        self._rcl_handled = self.rc_lost  # RC lost at arming: PX4 treats it as optional
         self.pos_ctl.reset()
         self.rate_ctl.reset()
         self._event(6, "Armed by external command")
@@ -300,6 +376,7 @@ class Autopilot:
             return CommandOutcome(Result.TEMPORARILY_REJECTED, text)
         self.armed = False
         self._touchdown_at = None
+        self._delayed_failsafe = None
         self._event(6, f"Disarmed by {reason}")
         if self.nav_state in (NavState.AUTO_LAND, NavState.AUTO_RTL, NavState.AUTO_TAKEOFF):
             self._set_nav(NavState.AUTO_LOITER)
@@ -322,7 +399,8 @@ class Autopilot:
             return CommandOutcome(Result.TEMPORARILY_REJECTED, text)
         if state == NavState.AUTO_TAKEOFF:
             return self.takeoff()
-        self.failsafe = False
+        self.failsafe = False  # a mode switch during a failsafe is a user takeover (PX4)
+        self._delayed_failsafe = None
         self._set_nav(state)
         return CommandOutcome(Result.ACCEPTED)
 
@@ -334,6 +412,7 @@ class Autopilot:
         pos = self.est.pos if self.est else (0.0, 0.0, 0.0)
         self._takeoff_target = (pos[0], pos[1], self.home[2] - alt)
         self.failsafe = False
+        self._delayed_failsafe = None
         self._set_nav(NavState.AUTO_TAKEOFF)
         return CommandOutcome(Result.ACCEPTED)
 
@@ -368,6 +447,9 @@ class Autopilot:
         self.t_s = t_s
         self.est = est
         p = self.params
+        if self._pending_events:
+            self._fire_due_events()
+        self._failsafe_checks()
         if self.armed and not self._took_off and p["COM_DISARM_PRFLT"] > 0 \
                 and t_s - self._armed_at > p["COM_DISARM_PRFLT"] \
                 and self.landed_state == LandedState.ON_GROUND and self.nav_state != NavState.AUTO_TAKEOFF:
@@ -442,6 +524,8 @@ class Autopilot:
         act = int(self.params["COM_OBL_RC_ACT"])
         if act == 7 or (act == 6):
             target = None
+        elif act <= 2 and self.rc_available:
+            target = NavState.POSCTL  # Position (Altitude and Stabilized are not modelled: Position for them)
         else:
             target = _OBL_ACTION.get(act) or _RCL_ACTION.get(int(self.params["NAV_RCL_ACT"]), NavState.AUTO_LOITER)
         self._event(3, "Failsafe activated: offboard signal lost")
@@ -547,6 +631,145 @@ class Autopilot:
         hx, hy = (self.home[0], self.home[1]) if st == NavState.AUTO_RTL else self._hold[:2]
         self._ramp.step((hx, hy, self._ramp.pos[2]), *ramp_limits, dt)
         return (self._ramp.pos[0], self._ramp.pos[1], NAN), (self._ramp.vel[0], self._ramp.vel[1], speed), nan3, yaw
+
+    # ------------------------------------------------------------------ scenario events
+    @property
+    def rc_available(self) -> bool:
+        """PX4 has manual control: an RC link that is not lost, and COM_RC_IN_MODE not 4."""
+        return self.has_rc and not self.rc_lost and int(self.params["COM_RC_IN_MODE"]) != 4
+
+    @property
+    def takeover_at_s(self) -> float | None:
+        """Vehicle time (s) of the first event-driven takeover (:attr:`takeover`), None until then."""
+        return self.takeover.t_s if self.takeover else None
+
+    def _fire_due_events(self) -> None:
+        t = self.t_s
+        due = [ev for ev in self._pending_events if self._event_due(ev, t)]
+        if not due:
+            return
+        self._pending_events = [ev for ev in self._pending_events if not any(ev is d for d in due)]
+        for ev in due:  # in scenario order
+            self.fired_events.append((t, ev))
+            self._apply_event(ev)
+
+    def _event_due(self, ev: PilotEvent, t: float) -> bool:
+        if not ev.after_mode:
+            return t >= ev.at_s - _EPS  # NaN (no trigger) never fires
+        n = 0
+        for t_entry, state in self.mode_changes:
+            if state.name == ev.after_mode:
+                n += 1
+                if n == ev.count:
+                    return t >= t_entry + ev.after_s - _EPS
+        return False
+
+    def _apply_event(self, ev: PilotEvent) -> None:
+        before = (self.nav_state, self.armed)
+        kind = ev.kind
+        if kind == EventKind.RC_MODE_SWITCH:
+            # PX4 switches at once (ACTION_SWITCH_MODE from the RC) and sends no STATUSTEXT for it;
+            # a switch flipped on a silent RC link never reaches it
+            if self.rc_available and self._rc_silent_since is None:
+                self.request_nav(NavState[ev.target_mode])
+        elif kind == EventKind.GCS_MODE:
+            self.set_mode(*NavState[ev.target_mode].value)  # DO_SET_MODE, as from any link
+        elif kind == EventKind.RC_LOSS:
+            if self.has_rc and self._rc_silent_since is None:
+                self._rc_silent_since = self.t_s  # lost after COM_RC_LOSS_T (_failsafe_checks)
+        elif kind == EventKind.BATTERY_LOW:
+            self._battery_falls(BATTERY_LEVELS.index(ev.level) + 1)
+        elif kind == EventKind.GEOFENCE_BREACH:
+            self._geofence_breach(ev.fence)
+        elif kind == EventKind.DISARM:
+            self.disarm(force=True)  # "Disarmed by external command", in the air too
+        if (self.nav_state, self.armed) != before:
+            self._took_over(kind)
+
+    def _took_over(self, kind: EventKind) -> None:
+        if self.takeover is None:
+            self.takeover = Takeover(self.t_s, kind, self.nav_state, self.armed)
+
+    def _failsafe_checks(self) -> None:
+        """RC-loss detection and failsafe, and the action due after a failsafe's Hold (50 Hz)."""
+        p = self.params
+        if self._rc_silent_since is not None and not self.rc_lost \
+                and self.t_s - self._rc_silent_since >= p["COM_RC_LOSS_T"] - _EPS:
+            self.rc_lost = True  # PX4 reports "Manual control lost" as an event only, no STATUSTEXT
+        if self.rc_lost and self.armed and not self._rcl_handled and int(p["COM_RC_IN_MODE"]) != 4 \
+                and not self._rc_loss_exempt():
+            self._rcl_handled = True
+            self._failsafe(EventKind.RC_LOSS, _RCL_FAILSAFE.get(int(p["NAV_RCL_ACT"]), _Act.NONE))
+        if self._delayed_failsafe is not None and self.t_s >= self._delayed_failsafe[0] - _EPS:
+            _, action = self._delayed_failsafe
+            self._delayed_failsafe = None
+            self._event(SEV_CRITICAL, "Failsafe activated")
+            self._set_nav(_ACT_MODE[action])
+
+    def _rc_loss_exempt(self) -> bool:
+        """COM_RCL_EXCEPT: bit 2 exempts Offboard, bit 1 the auto modes; never Position."""
+        bits = int(self.params["COM_RCL_EXCEPT"])
+        if self.nav_state == NavState.OFFBOARD:
+            return bool(bits & 4)
+        if self.nav_state == NavState.POSCTL:
+            return False
+        return bool(bits & 2)
+
+    def _battery_falls(self, level: int) -> None:
+        """The battery's state of charge falls just below warning ``level`` (1 low, 2 critical,
+        3 emergency): the health check's STATUSTEXT, then COM_LOW_BAT_ACT."""
+        p = self.params
+        threshold = (p["BAT_LOW_THR"], p["BAT_CRIT_THR"], p["BAT_EMERGEN_THR"])[level - 1]
+        self.battery_remaining = min(self.battery_remaining, threshold - 0.01)
+        if level <= self.battery_warning:
+            return
+        self.battery_warning = level
+        self._event(*_BATTERY_TEXT[level])
+        if self.armed and level > self._battery_warning_at_arming:
+            action = _BATTERY_FAILSAFE.get(level, {}).get(int(p["COM_LOW_BAT_ACT"]), _Act.WARN)
+            self._failsafe(EventKind.BATTERY_LOW, action)
+
+    def _geofence_breach(self, fence: str) -> None:
+        act = int(self.params["GF_ACTION"])
+        if act == 0:
+            return  # GF_ACTION None: the navigator does not check the fence at all
+        self._event(SEV_CRITICAL, _FENCE_TEXT[fence])
+        self._failsafe(EventKind.GEOFENCE_BREACH, _GF_FAILSAFE.get(act, _Act.WARN))
+
+    def _failsafe(self, cause: EventKind, action: _Act) -> None:
+        """PX4's failsafe framework for one newly failed condition (armed only): Hold at once;
+        Return or Land after a Hold of COM_FAIL_ACT_T (the pilot may switch modes meanwhile);
+        Disarm and Terminate (modelled as a disarm: the motors stop) at once."""
+        if action <= _Act.WARN or not self.armed:
+            return  # a warning's own text (PX4's failsafe "events") is not a STATUSTEXT
+        if action in (_Act.DISARM, _Act.TERMINATE):
+            self._event(SEV_CRITICAL, "Failsafe activated")
+            self.disarm(force=True, reason="failsafe")
+            self._took_over(cause)
+            return
+        if action == _Act.RTL and self.nav_state in (NavState.AUTO_RTL, NavState.AUTO_LAND):
+            return  # PX4 turns a Return into a warning while returning or landing
+        target = _ACT_MODE[action]
+        if self._delayed_failsafe is not None:  # in the Hold before another action: the worse one, when due
+            due, pending = self._delayed_failsafe
+            self._delayed_failsafe = (due, max(pending, action))
+            return
+        delay = self.params["COM_FAIL_ACT_T"]
+        was_failsafe = self.failsafe
+        in_failsafe_hold = was_failsafe and self.nav_state == NavState.AUTO_LOITER
+        # no Hold first when already in a failsafe Return or Land (PX4 clears the delay then)
+        beyond_hold = was_failsafe and self.nav_state in (NavState.AUTO_RTL, NavState.AUTO_LAND)
+        self.failsafe = True
+        if target != NavState.AUTO_LOITER and delay > 0.1 and not beyond_hold:
+            if not in_failsafe_hold:  # PX4 notifies only an action worse than the one selected
+                self._event(SEV_CRITICAL, f"Failsafe activated: entering Hold for {int(delay + 0.5)} seconds")
+            self._delayed_failsafe = (self.t_s + delay, action)
+            self._set_nav(NavState.AUTO_LOITER)
+        else:
+            if not (was_failsafe and self.nav_state == target):  # not the action already selected
+                self._event(SEV_CRITICAL, "Failsafe activated")
+            self._set_nav(target)
+        self._took_over(cause)
 
     # ------------------------------------------------------------------ reporting
     @property

@@ -129,9 +129,63 @@ class HomeParams:
     alt_m: float = 488.0
 
 
+# PX4 mode names as in sim.autopilot.NavState (checked there): triggers and targets of events.
+PX4_MODE_NAMES = ("POSCTL", "AUTO_TAKEOFF", "AUTO_LOITER", "AUTO_RTL", "AUTO_LAND", "OFFBOARD")
+BATTERY_LEVELS = ("low", "critical", "emergency")  # PX4's battery_status warning levels, in order
+FENCES = ("max_distance", "max_altitude", "custom")  # which geofence is breached (GF_MAX_HOR_DIST, ..)
+
+
+class EventKind(str, enum.Enum):
+    """What happens at a scenario event: someone other than the companion takes the vehicle, or
+    one of PX4's failsafes does (sim.autopilot models each as PX4's commander does)."""
+
+    RC_MODE_SWITCH = "rc_mode_switch"  # the safety pilot flips the RC mode switch (to `mode`)
+    GCS_MODE = "gcs_mode"  # a ground station's DO_SET_MODE (to `mode`), through the commander
+    RC_LOSS = "rc_loss"  # the RC link goes silent: after COM_RC_LOSS_T, PX4's RC-loss failsafe
+    BATTERY_LOW = "battery_low"  # the battery falls below a warning `level`: COM_LOW_BAT_ACT
+    GEOFENCE_BREACH = "geofence_breach"  # the vehicle breaches a `fence`: GF_ACTION
+    DISARM = "disarm"  # a ground station's forced disarm (ARM_DISARM 0 with 21196), in the air too
+
+
+_DEFAULT_EVENT_MODE = {EventKind.RC_MODE_SWITCH: "POSCTL", EventKind.GCS_MODE: "AUTO_LOITER"}
+
+
+@dataclass(frozen=True)
+class PilotEvent:
+    """One ``[[events]]`` entry, fired once. Trigger: either at vehicle time ``at_s``, or
+    ``after_s`` seconds after the ``count``-th entry into PX4 mode ``after_mode`` (an entry is a
+    change into that mode; the Hold the vehicle boots in is none). Checked at the commander's
+    50 Hz, so an event fires within 20 ms after its time."""
+
+    kind: EventKind
+    at_s: float = spec(math.nan, ge=0.0)  # s, vehicle time; NaN: triggered by after_mode instead
+    after_mode: str = spec("", choices=PX4_MODE_NAMES)  # "": triggered by at_s instead
+    count: int = spec(1, ge=1)  # the count-th entry into after_mode
+    after_s: float = spec(0.0, ge=0.0)  # s after that entry
+    mode: str = spec("", choices=PX4_MODE_NAMES)  # rc_mode_switch (default POSCTL), gcs_mode (AUTO_LOITER)
+    level: str = spec("low", choices=BATTERY_LEVELS)  # battery_low only
+    fence: str = spec("max_distance", choices=FENCES)  # geofence_breach only
+
+    @property
+    def target_mode(self) -> str:
+        """The PX4 mode name a mode-switch event asks for ("" for the other kinds)."""
+        return self.mode or _DEFAULT_EVENT_MODE.get(self.kind, "")
+
+    def describe(self) -> str:
+        """A short human line: ``rc_mode_switch POSCTL 15 s after OFFBOARD #1``."""
+        what = {EventKind.RC_MODE_SWITCH: f" {self.target_mode}", EventKind.GCS_MODE: f" {self.target_mode}",
+                EventKind.BATTERY_LOW: f" {self.level}", EventKind.GEOFENCE_BREACH: f" {self.fence}"}
+        when = f"at {self.at_s:g} s" if self.after_mode == "" else \
+            f"{self.after_s:g} s after {self.after_mode} #{self.count}"
+        return f"{self.kind.value}{what.get(self.kind, '')} {when}"
+
+
 @dataclass(frozen=True)
 class Scenario:
-    """Everything the plant needs to start. `px4` overrides PX4 parameter defaults by name."""
+    """Everything the plant needs to start. `px4` overrides PX4 parameter defaults by name.
+    `has_rc`: a safety pilot's RC link is connected (PX4 has manual control: offboard loss then
+    goes to Position mode, and RC events are possible). `events`: the pilot, a ground station
+    or PX4's failsafes taking the vehicle, at a time or a condition (:class:`PilotEvent`)."""
 
     vehicle: VehicleParams = field(default_factory=VehicleParams)
     payload: PayloadParams = field(default_factory=PayloadParams)
@@ -140,6 +194,8 @@ class Scenario:
     initial: InitialState = field(default_factory=InitialState)
     home: HomeParams = field(default_factory=HomeParams)
     px4: tuple[tuple[str, float], ...] = ()
+    has_rc: bool = False
+    events: tuple[PilotEvent, ...] = ()  # [[events]], validated by sim.scenario
     seed: int = spec(0, ge=0)
     physics_rate_hz: int = spec(1000, ge=500)
     name: str = "default"

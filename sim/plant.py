@@ -3,6 +3,9 @@
 Rates: physics ``scenario.physics_rate_hz`` (1 kHz default, RK4), rate loop and mixer 500 Hz,
 estimator output and attitude loop 250 Hz, commander/navigator/position loop 50 Hz. Vehicle time
 is an integer count of rate-loop ticks, so runs are bit-for-bit repeatable for a given seed.
+The scenario's ``[[events]]`` (pilot, ground station, PX4 failsafes) are checked by the commander
+in that 50 Hz tick, so they too fire at the same vehicle time in every run (not with
+``external_motors``: real PX4 then has its own commander).
 
 Typical use::
 
@@ -98,7 +101,8 @@ class Plant:
         nz = scenario.noise
         self._imu_sd = math.hypot(nz.accel_mps2, nz.imu_vibration_mps2) if nz.enabled else 0.0
         self._wind = Wind(scenario.wind, np.random.default_rng(wind_seq))
-        self.autopilot = Autopilot(scenario.vehicle, dict(scenario.px4))
+        self.autopilot = Autopilot(scenario.vehicle, dict(scenario.px4), events=scenario.events,
+                                   has_rc=scenario.has_rc)  # the events fire in position_tick (50 Hz)
         self.autopilot.home = tuple(scenario.initial.position_m)
         self.f_ext = np.zeros(3)  # extra force on the vehicle (N, NED), for tests
         self._wind_v = self._wind.update(0.0, 0.0).copy()

@@ -10,6 +10,14 @@ TIMESYNC, STATUSTEXT for refusals and events, and DEBUG_VECT "PAYLOAD" with the 
 
 Bad input never raises: malformed frames are dropped, and refused messages are counted in
 :attr:`Px4Protocol.stats` and logged (rate-limited).
+
+A spy for takeover tests: once a scenario event has taken the vehicle
+(:attr:`sim.autopilot.Autopilot.takeover`), :attr:`Px4Protocol.after_takeover` counts every
+message the companion sends on this link by type name (``COMMAND_LONG``,
+``SET_POSITION_TARGET_LOCAL_NED``, ``PARAM_SET``, ...), but HEARTBEAT and TIMESYNC, which it keeps
+sending and which command nothing; :attr:`Px4Protocol.after_takeover_notice` counts the same from
+the first HEARTBEAT or CURRENT_MODE this link sent after the takeover (when the companion could
+first know).
 """
 
 from __future__ import annotations
@@ -41,6 +49,11 @@ FORCE_DISARM_MAGIC = 21196.0
 M = mavlink
 
 UNSIGNED_ACCEPTED = {M.MAVLINK_MSG_ID_RADIO_STATUS}  # taken without a signature when signing is on
+
+# What the companion may keep sending after a takeover: not commands (Px4Protocol.after_takeover)
+NOT_COMMANDS = frozenset({"HEARTBEAT", "TIMESYNC"})
+# Battery voltage model for SYS_STATUS: 4S, PX4's BAT1_V_EMPTY / BAT1_V_CHARGED per cell (V)
+_CELLS, _V_EMPTY, _V_CHARGED = 4, 3.6, 4.05
 
 # What Px4Protocol._handle reads (or ignores knowingly): frames of other ids are skipped from
 # their header, unread (stats["skipped"]; before, they were decoded and counted "unhandled").
@@ -127,6 +140,13 @@ class Px4Protocol:
         self._mav.robust_parsing = True
         self._packer = FramePacker(self._mav)  # frames byte-identical to msg.pack(self._mav)
         self.stats: Counter[str] = Counter()
+        # the takeover spy (module docstring): messages received after the takeover, by type
+        self.after_takeover: Counter[str] = Counter()
+        self.after_takeover_notice: Counter[str] = Counter()
+        self.takeover_notified_us: int | None = None  # vehicle time the takeover was first shown
+        # how long after it was shown the latest message counted in after_takeover_notice came (vehicle s):
+        # over a real link the companion's messages already in flight when it learnt of it arrive this late
+        self.after_notice_latest_s: float | None = None
         now = plant.time_us
         self._streams = {mid: _Stream(int(round(1e6 / hz)), now) for mid, hz in DEFAULT_RATES_HZ.items()}
         self._next_due_us = now  # earliest next_us of the enabled streams, kept up to date
@@ -164,6 +184,7 @@ class Px4Protocol:
         ``self.wanted`` are skipped from their header, unread (a signed one only has its signature
         checked, for replay protection)."""
         parser, wanted, stats = self._parser, self.wanted, self.stats
+        ap = self.plant.autopilot
         out: list[bytes] = []
         frames, end = split(data)
         if not frames:
@@ -176,6 +197,9 @@ class Px4Protocol:
                 stats["skipped"] += 1
                 if data[i + 2] & 1:  # keeps replay protection as if decoded
                     verify_skipped(parser, mid, data[i:j])
+                if ap.takeover is not None:
+                    cls = mavlink.mavlink_map.get(mid)
+                    self._spy(cls.msgname if cls is not None else f"MSG_{mid}")
                 continue
             try:
                 msg = decode_frame(parser, bytearray(data[i:j]))
@@ -186,11 +210,22 @@ class Px4Protocol:
                 stats["bad_signature" if "signature" in str(getattr(msg, "reason", "")) else "bad_data"] += 1
                 continue
             stats["received"] += 1
+            if ap.takeover is not None:
+                self._spy(msg.get_type())
             try:
                 out.extend(self._handle(msg))
             except (ValueError, TypeError, OverflowError, struct.error) as exc:
                 self._refuse("bad_message", f"refused {msg.get_type()}: {exc}")
         return out
+
+    def _spy(self, name: str) -> None:
+        """Count a message received after the takeover (HEARTBEAT and TIMESYNC excepted)."""
+        if name in NOT_COMMANDS:
+            return
+        self.after_takeover[name] += 1
+        if self.takeover_notified_us is not None:
+            self.after_takeover_notice[name] += 1
+            self.after_notice_latest_s = (self.plant.time_us - self.takeover_notified_us) / 1e6
 
     def _refuse(self, kind: str, text: str) -> None:
         self.stats[kind] += 1
@@ -419,10 +454,12 @@ class Px4Protocol:
         out: list[bytes] = []
         ap = self.plant.autopilot
         tm = self.plant.telemetry()  # one sample for every message of this instant
+        shown = False  # a HEARTBEAT or CURRENT_MODE goes out: the vehicle's state is visible
         if ap.nav_state != self._mode_seen:
             self._mode_seen = ap.nav_state
             out.append(self._build(M.MAVLINK_MSG_ID_CURRENT_MODE, tm))
             out.append(self._build(M.MAVLINK_MSG_ID_HEARTBEAT, tm))
+            shown = True
         events = ap.events
         n_new = ap.events_total - self._events_seen
         if n_new > 0:
@@ -438,12 +475,15 @@ class Px4Protocol:
                 frame = build(mid, tm)
                 if frame is not None:
                     out.append(frame)
+                    shown = shown or mid == M.MAVLINK_MSG_ID_HEARTBEAT
                 s.next_us += iv
                 if s.next_us <= now:  # fell behind (e.g. rate raised): don't burst
                     s.next_us = now + iv
             if due is None or s.next_us < due:
                 due = s.next_us
         self._next_due_us = now + 1_000_000 if due is None else due  # as _earliest_due()
+        if shown and self.takeover_notified_us is None and ap.takeover is not None:
+            self.takeover_notified_us = now
         return out
 
     def pending(self) -> bool:
@@ -502,8 +542,11 @@ class Px4Protocol:
         elif mid == M.MAVLINK_MSG_ID_EXTENDED_SYS_STATE:
             return pk(M.MAVLink_extended_sys_state_message, M.MAV_VTOL_STATE_UNDEFINED, int(tm.landed_state))
         elif mid == M.MAVLINK_MSG_ID_SYS_STATUS:
-            health = SENSORS | (M.MAV_SYS_STATUS_PREARM_CHECK if self._armable() else 0)
-            return pk(M.MAVLink_sys_status_message, SENSORS, SENSORS, health, 250, 16000, 500, 90, 0, 0, 0, 0, 0, 0)
+            present, enabled, health = self._sensor_bits()
+            soc = ap.battery_remaining
+            mv = int(round(_CELLS * (_V_EMPTY + soc * (_V_CHARGED - _V_EMPTY)) * 1000.0))
+            pct = math.ceil(round(soc * 100.0, 6))  # PX4: ceil(remaining * 100)
+            return pk(M.MAVLink_sys_status_message, present, enabled, health, 250, mv, 500, pct, 0, 0, 0, 0, 0, 0)
         elif mid == M.MAVLINK_MSG_ID_HEARTBEAT:
             base = M.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED | M.MAV_MODE_FLAG_STABILIZE_ENABLED \
                 | M.MAV_MODE_FLAG_GUIDED_ENABLED | (M.MAV_MODE_FLAG_SAFETY_ARMED if ap.armed else 0)
@@ -530,6 +573,18 @@ class Px4Protocol:
             version = (1 << 24) | (15 << 16) | (0 << 8) | 255  # reports 1.15.0 release
             return pk(M.MAVLink_autopilot_version_message, caps, version, 0, 0, 0, [0] * 8, [0] * 8, [0] * 8, 0, 0, 1)
         return None
+
+    def _sensor_bits(self) -> tuple[int, int, int]:
+        """SYS_STATUS present / enabled / health as PX4 fills them from its health report: the
+        battery unhealthy from its low warning on, the RC receiver (with ``has_rc``) unhealthy
+        once lost, the pre-arm bit in health only."""
+        ap = self.plant.autopilot
+        bat, rc = M.MAV_SYS_STATUS_SENSOR_BATTERY, M.MAV_SYS_STATUS_SENSOR_RC_RECEIVER
+        present = SENSORS | bat | (rc if ap.rc_available else 0)
+        enabled = present | (rc if ap.has_rc else 0)
+        health = SENSORS | (bat if ap.battery_warning == 0 else 0) | (rc if ap.rc_available else 0) \
+            | (M.MAV_SYS_STATUS_PREARM_CHECK if self._armable() else 0)
+        return present, enabled, health
 
     def _armable(self) -> bool:
         return self.plant.autopilot.arming_refusal(heading_check=False) is None

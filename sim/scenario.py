@@ -2,7 +2,10 @@
 
 Sections mirror the dataclasses of :mod:`sim.params` (``[vehicle]``, ``[payload]``, ``[wind]``
 with ``[[wind.steps]]`` and ``[payload]`` with ``[[payload.mass_steps]]``, ``[noise]``, ``[initial]``, ``[home]``, ``[px4]``) plus top-level
-``name``, ``seed`` and ``physics_rate_hz``. The dataclasses are the schema (the shared loader
+``name``, ``seed``, ``physics_rate_hz`` and ``has_rc``, and ``[[events]]``
+(:class:`sim.params.PilotEvent`: ``kind`` and a trigger, either ``at_s`` or ``after_mode`` with
+optional ``count`` and ``after_s``; ``mode``, ``level`` and ``fence`` only for the kinds they
+belong to; RC events need ``has_rc``). The dataclasses are the schema (the shared loader
 :mod:`tomlschema`); any bad entry raises :class:`ScenarioError` naming the dotted key (and, from
 a file, its line), e.g. ``bad.toml:3: payload.mass_kg: must be > 0, got -0.2``.
 """
@@ -15,7 +18,7 @@ from pathlib import Path
 from typing import Any
 
 from sim import px4_params
-from sim.params import PayloadParams, Scenario
+from sim.params import EventKind, PayloadParams, PilotEvent, Scenario
 from tomlschema import SchemaError, build, convert, load_toml
 
 
@@ -45,10 +48,13 @@ def _from_mapping(data: Any, default_name: str) -> Scenario:
         raise SchemaError("", "scenario must be a table")
     table = dict(data)
     px4 = table.pop("px4", None)
+    events = table.pop("events", None)
     table.setdefault("name", default_name)
     scenario = build(Scenario, table)
     if px4 is not None:
         scenario = dataclasses.replace(scenario, px4=_px4_overrides(px4))
+    if events is not None:
+        scenario = dataclasses.replace(scenario, events=_events(events, scenario.has_rc))
     if scenario.physics_rate_hz % 500:
         raise SchemaError("physics_rate_hz", f"must be a multiple of 500 (the rate loop), got "
                                              f"{scenario.physics_rate_hz}")
@@ -68,6 +74,42 @@ def _px4_overrides(table: Any) -> tuple[tuple[str, float], ...]:
         except (KeyError, ValueError) as exc:
             raise SchemaError(f"px4.{name}", exc.args[0]) from None
     return tuple(overrides)
+
+
+# the fields only some kinds of event have
+_KIND_FIELDS = {"mode": (EventKind.RC_MODE_SWITCH, EventKind.GCS_MODE), "level": (EventKind.BATTERY_LOW,),
+                "fence": (EventKind.GEOFENCE_BREACH,)}
+
+
+def _events(raw: Any, has_rc: bool) -> tuple[PilotEvent, ...]:
+    """``[[events]]``: each a kind and exactly one trigger (``at_s``, or ``after_mode`` with
+    ``count`` / ``after_s``), only the fields of its kind, RC events only with ``has_rc``."""
+    if not isinstance(raw, list):
+        raise SchemaError("events", "must be an array of tables ([[events]])")
+    out = []
+    for i, table in enumerate(raw):
+        key = f"events[{i}]"
+        if not isinstance(table, dict):
+            raise SchemaError(key, "must be a table")
+        if "kind" not in table:
+            raise SchemaError(f"{key}.kind", "missing (one of " + ", ".join(k.value for k in EventKind) + ")")
+        ev = build(PilotEvent, table, key)
+        if "at_s" in table and "after_mode" in table:
+            raise SchemaError(f"{key}.after_mode", "give at_s or after_mode, not both")
+        if "at_s" not in table and "after_mode" not in table:
+            raise SchemaError(key, "needs a trigger: at_s = vehicle time (s), or after_mode = a PX4 mode name")
+        for name in ("count", "after_s"):
+            if name in table and "after_mode" not in table:
+                raise SchemaError(f"{key}.{name}", "only with after_mode")
+        for name, kinds in _KIND_FIELDS.items():
+            if name in table and ev.kind not in kinds:
+                raise SchemaError(f"{key}.{name}", f"not a field of a {ev.kind.value} event "
+                                                   f"(only {', '.join(k.value for k in kinds)})")
+        if ev.kind in (EventKind.RC_MODE_SWITCH, EventKind.RC_LOSS) and not has_rc:
+            raise SchemaError(f"{key}.kind", f"{ev.kind.value} needs has_rc = true (a vehicle without an "
+                                             f"RC link has no pilot's switch to flip and no RC to lose)")
+        out.append(ev)
+    return tuple(out)
 
 
 def _check_consistency(s: Scenario) -> None:
