@@ -19,19 +19,17 @@ def free_udp_port() -> int:
         return s.getsockname()[1]
 
 
-class SimProcess:
-    """``python -m sim`` bound to 127.0.0.1:<free port>, sending to ``client_port``; ``args``
-    are more command-line options (scenario, payload). Use as a context manager."""
+class PlantProcess:
+    """``python -m sim --speed SPEED`` with ``args``, started at once; its first line (the
+    banner) must contain ``ready``. Use as a context manager; :meth:`stop` ends it."""
 
-    def __init__(self, client_port: int, *args: str, speed: float = 10.0):
-        self.port = free_udp_port()
-        self.command = [sys.executable, "-m", "sim", "--speed", str(speed), "--bind", f"127.0.0.1:{self.port}",
-                        "--target", f"127.0.0.1:{client_port}", *args]
+    def __init__(self, *args: str, speed: float = 10.0, ready: str = "swingdamp sim:"):
+        self.command = [sys.executable, "-m", "sim", "--speed", str(speed), *args]
         env = {**os.environ, "PYTHONPATH": str(ROOT) + os.pathsep + os.environ.get("PYTHONPATH", "")}
         self.proc = subprocess.Popen(self.command, cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
                                      text=True, env=env)
         self.banner = self.proc.stdout.readline().strip()
-        if "listening on udp" not in self.banner:
+        if ready not in self.banner:
             err = self.proc.stderr.read()
             self.proc.wait(10)
             raise RuntimeError(f"the plant did not start: {self.banner} {err.strip()}".strip())
@@ -47,8 +45,18 @@ class SimProcess:
             out, err = self.proc.communicate()
         return self.proc.returncode, out + err
 
-    def __enter__(self) -> "SimProcess":
+    def __enter__(self):
         return self
 
     def __exit__(self, *exc) -> None:
         self.stop()
+
+
+class SimProcess(PlantProcess):
+    """``python -m sim`` bound to 127.0.0.1:<free port>, sending to ``client_port``; ``args``
+    are more command-line options (scenario, payload). Use as a context manager."""
+
+    def __init__(self, client_port: int, *args: str, speed: float = 10.0):
+        self.port = free_udp_port()
+        super().__init__("--bind", f"127.0.0.1:{self.port}", "--target", f"127.0.0.1:{client_port}", *args,
+                         speed=speed, ready="listening on udp")

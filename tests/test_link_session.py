@@ -26,11 +26,10 @@ def test_connection_strings(text, mode, host, port):
 
 
 @pytest.mark.parametrize("text,fragment", [
-    ("tcp://1.2.3.4:5760", "unknown scheme 'tcp'"),
+    ("ftp://1.2.3.4:5760", "unknown scheme 'ftp'"),
     ("udpin://0.0.0.0", "missing or bad port"),
     ("udpin://0.0.0.0:99999", "missing or bad port"),
     ("udpout://:14580", "needs a destination host"),
-    ("serial:///dev/ttyUSB0:921600", "not supported"),
     ("14540", "cannot parse"),
 ])
 def test_bad_connection_strings_say_what_is_accepted(text, fragment):
@@ -45,7 +44,8 @@ def test_connection_parser_never_crashes(text):
         ep = parse_connection(text)
     except ConnectionStringError:
         return
-    assert ep.mode in ("udpin", "udpout") and 0 < ep.port < 65536
+    assert (ep.mode == "serial" and ep.baud > 0) or (ep.mode in ("udpin", "udpout", "tcpin", "tcpout")
+                                                     and 0 < ep.port < 65536)
 
 
 @given(st.integers(0, 255), st.integers(0, 255))

@@ -55,7 +55,7 @@ BAD = [
     (with_("flight.takeoff_altitude_m", 30.0), "outside the safety altitude band"),
     (with_("flight.sample_time_s", 0.5), "flight.sample_time_s: must be <= 0.1"),
     (with_("flight.payload_angles", "joystick"), "flight.payload_angles: expected 'none', 'debug_vect:NAME'"),
-    (with_("connection.url", "tcp://x:1"), "connection.url: unknown scheme 'tcp'"),
+    (with_("connection.url", "ftp://x:1"), "connection.url: unknown scheme 'ftp'"),
     (with_("safety.geofence_radius_m", 0), "safety.geofence_radius_m: must be > 0"),
     (with_("safety.altitude_min_m", 30.0), "safety.altitude_min_m: must be below safety.altitude_max_m"),
     (with_("identification.gains", {"mpc_xy_p": 1.0}), "identification.gains.mpc_xy_p: not a PX4 parameter name"),
