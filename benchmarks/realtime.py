@@ -80,6 +80,8 @@ def main() -> None:
               f"{f['ticks']:>6d}")
     o = loop.get("overall", {})
     print(f"stalls > 20 ms: {o.get('stalls')}, round trips dropped across them: {o.get('rtt_dropped')}")
+    for w in o.get("worst_stalls") or []:
+        print(f"  stall {w['ms']:.1f} ms in {w['stage'] or 'start'} at vehicle time {w['t_s']:.2f} s")
     for name, c in (s.get("controllers") or {}).items():
         if c.get("compute_p99_us") is not None:
             print(f"{name}: compute median {fmt(c.get('compute_median_us'), 0)} us, p99 {fmt(c['compute_p99_us'], 0)} us "

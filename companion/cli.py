@@ -268,7 +268,7 @@ def _cmd_fly(args: argparse.Namespace) -> int:
         print(f"swingdamp fly: {exc}", file=sys.stderr)
         return EXIT_BAD_INPUT
     _print_summary(result, args.json)
-    return result.status.exit_code
+    return result.exit_code
 
 
 def _demo_scenario(args):
@@ -311,7 +311,7 @@ def _cmd_demo(args: argparse.Namespace) -> int:
         if result is None:
             return EXIT_FAILED
     _print_summary(result, args.json)
-    return result.status.exit_code
+    return result.exit_code
 
 
 def _demo_speed(args) -> float | None:
@@ -534,7 +534,8 @@ def build_parser() -> argparse.ArgumentParser:
 
     fl = sub.add_parser("fly", help="fly a plan against a PX4 autopilot (or `swingdamp sim`)")
     fl.add_argument("--plan", required=True, help="flight plan TOML (or a name in flightplans/)")
-    fl.add_argument("--connect", help="connection string, e.g. udpin://0.0.0.0:14540 (default: the plan's)")
+    fl.add_argument("--connect", help="connection string, e.g. udpin://0.0.0.0:14540, tcpout://HOST:PORT or "
+                                      "serial:///dev/ttyAMA0:921600 (default: the plan's)")
     fl.add_argument("--out", required=True, help="folder for the flight log")
     fl.add_argument("--payload-angles", help="none | debug_vect:NAME | estimated | estimated+debug_vect:NAME "
                                              "(overrides the plan)")

@@ -57,7 +57,8 @@ class LoopMonitor:
         self.sample_lag = sample_lag
         self.on_stall = on_stall
         self.stages: list[StageFigures] = []
-        self._task: asyncio.Task | None = None
+        self._timer: asyncio.TimerHandle | None = None
+        self._due = 0.0
         self._cpu0 = self._t0 = self._wall0 = 0.0
         self._late_seen = 0
         self.stalls = 0
@@ -94,31 +95,34 @@ class LoopMonitor:
         if loop.get_debug():  # PYTHONASYNCIODEBUG=1: asyncio names every callback that stalls us
             loop.slow_callback_duration = STALL_S
         if self.sample_lag:
-            self._task = asyncio.create_task(self._run(), name="loop-monitor")
+            self._loop = loop
+            self.last_beat = time.perf_counter()
+            self._due = loop.time() + LAG_PERIOD_S
+            self._timer = loop.call_at(self._due, self._beat)
         return self
 
     async def __aexit__(self, *exc) -> None:
-        if self._task is not None:
-            self._task.cancel()
-            try:
-                await self._task
-            except asyncio.CancelledError:
-                pass
+        if self._timer is not None:
+            self._timer.cancel()
+            self._timer = None
         self._close()
 
-    async def _run(self) -> None:
-        clock = time.perf_counter
-        while True:
-            t = self.last_beat = clock()
-            await asyncio.sleep(LAG_PERIOD_S)
-            lag = clock() - t - LAG_PERIOD_S
-            if self.stages:
-                self.stages[-1].lags_s.append(lag)
-            if lag > STALL_S:
-                self.stalls += 1
-                self.worst = sorted(self.worst + [(lag, self.stages[-1].name if self.stages else "",
-                                                   self.vehicle_time())], reverse=True)[:5]
-                self.on_stall(lag)
+    def _beat(self) -> None:
+        """The monitor's timer callback (a plain timer, no task: a few microseconds per beat):
+        how late it runs is the loop's lag; it re-arms itself LAG_PERIOD_S later."""
+        loop = self._loop
+        now = loop.time()
+        lag = now - self._due
+        self.last_beat = time.perf_counter()
+        self._due = now + LAG_PERIOD_S
+        self._timer = loop.call_at(self._due, self._beat)
+        if self.stages:
+            self.stages[-1].lags_s.append(lag)
+        if lag > STALL_S:
+            self.stalls += 1
+            self.worst = sorted(self.worst + [(lag, self.stages[-1].name if self.stages else "",
+                                               self.vehicle_time())], reverse=True)[:5]
+            self.on_stall(lag)
 
     def summary(self) -> dict:
         """Per stage (in order; a stage entered twice is merged) and ``overall``."""

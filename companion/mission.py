@@ -22,7 +22,7 @@ from companion.stages.common import ControllerFailure, Progress, SafetyAbort, Us
 from companion.stages.damping import ControllerRun, fly_damping
 from companion.stages.identification import IdentificationResult, fly_identification
 from companion.report.run import SUMMARY
-from companion.session import LinkLost, VehicleError
+from companion.session import LinkLost, TakenOver, VehicleError
 
 
 class MissionStatus(enum.Enum):
@@ -35,6 +35,9 @@ class MissionStatus(enum.Enum):
     def exit_code(self) -> int:
         return {MissionStatus.OK: 0, MissionStatus.FAILED: 1, MissionStatus.DEGRADED: 3,
                 MissionStatus.INTERRUPTED: 130}[self]
+
+
+TAKEN_OVER_EXIT_CODE = 4
 
 
 @dataclass
@@ -56,6 +59,12 @@ class MissionResult:
     mqtt: object | None = None  # the MQTT bridge's counters, when the run published over MQTT
     reidentifications: list[dict] = field(default_factory=list)  # payload changes seen in flight and their re-fits
     loop: dict = field(default_factory=dict)  # the loop monitor's figures per stage (companion.loop_monitor)
+    taken_over: dict | None = None  # when someone else took the vehicle: when, PX4's mode, by whom
+
+    @property
+    def exit_code(self) -> int:
+        """The status's exit code; 4 when the vehicle was taken over (a status of its own)."""
+        return TAKEN_OVER_EXIT_CODE if self.taken_over is not None else self.status.exit_code
 
     @property
     def status_text(self) -> str:
@@ -74,6 +83,8 @@ class MissionResult:
                "designs": self.designs}
         if self.report:
             out["report"] = self.report
+        if self.taken_over is not None:
+            out["taken_over"] = self.taken_over
         if self.scenario:
             out["scenario"] = self.scenario
         if self.identification is not None:
@@ -242,6 +253,7 @@ async def run_mission(vehicle, plan: FlightPlan, out_dir: Path, *, models: dict 
     gc.collect()
     gc.freeze()  # what was imported and built so far is never scanned again: shorter collections in flight
     try:
+        await offload.ready()  # the worker's imports done before the link is listened to
         async with monitor, vehicle:
             try:
                 stage("connecting")
@@ -325,6 +337,12 @@ async def run_mission(vehicle, plan: FlightPlan, out_dir: Path, *, models: dict 
                 raise LinkLost(f"{exc}; {await _after_link_loss(vehicle)}") from None
     except UserAbort as exc:
         result.status, result.reason = MissionStatus.INTERRUPTED, str(exc)
+    except TakenOver:  # described now: PX4's STATUSTEXTs that came just after the mode change say who
+        tk = session.takeover
+        result.status, result.reason = MissionStatus.INTERRUPTED, str(session.taken_over_error())
+        result.taken_over = {"t_s": tk.t_s, "mode": tk.mode, "was": tk.was,
+                             "disarmed": tk.disarmed, "by": tk.by(session.state.statustexts)}
+        result.warnings = list(dict.fromkeys(result.warnings + vehicle.warnings))
     except (SafetyAbort, VehicleError, ConnectionError, ModelMissing, IdentificationError) as exc:
         result.status, result.reason = MissionStatus.FAILED, str(exc)
     except Exception as exc:  # a crash anywhere (a background task's too) ends the run with its message

@@ -78,6 +78,17 @@ class Offloader:
         """The worker process's pid once it is up (None without one)."""
         return self._started.result(timeout_s) if self.process and self._pool is not None else None
 
+    async def ready(self) -> None:
+        """Wait until the worker is up with its imports done (at once without one): its start-up
+        then competes with nothing of the flight's (on a one-core share it would take the loop's
+        CPU quota whatever its priority)."""
+        if self.process and self._pool is not None:
+            try:
+                await asyncio.wrap_future(self._started)
+            except cf.process.BrokenProcessPool:
+                self._pool = None
+                raise RuntimeError("the worker process for the fits and designs did not start") from None
+
     async def run(self, fn, *args):
         loop = asyncio.get_running_loop()
         if not self.process:

@@ -23,10 +23,12 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from companion.takeover import ControlWatch, Takeover
 from companion.px4 import (NAN, PRESTREAM_MIN_HZ, PRESTREAM_S, M, Mode, Setpoint, custom_mode,
                            decode_custom_mode, mode_name, param_from_wire, param_to_wire, result_name)
 
 COMPANION_IDS = (245, M.MAV_COMP_ID_ONBOARD_COMPUTER)
+PARAM_ATTEMPTS = 5  # PARAM_REQUEST_READs / PARAM_SETs before a parameter is given up on
 
 
 # ---------------------------------------------------------------------- errors
@@ -41,6 +43,11 @@ class NoHeartbeat(VehicleError):
 
 class LinkLost(VehicleError):
     pass
+
+
+class TakenOver(VehicleError):
+    """Someone else took the vehicle (the pilot's RC, a ground station, PX4's failsafe): from
+    then on the run sends no command and no setpoint (:mod:`companion.takeover`)."""
 
 
 class CommandRefused(VehicleError):
@@ -500,6 +507,11 @@ class Px4Session:
         # while we were listening
         self.rtt_dropped = 0
         self._listening_since = -math.inf
+        self.control = ControlWatch()  # who is in charge: the takeover, once someone else took the vehicle
+
+    @property
+    def takeover(self) -> Takeover | None:
+        return self.control.takeover
 
     @property
     def rtt_s(self) -> float:
@@ -536,6 +548,10 @@ class Px4Session:
         """Feed one decoded message that arrived at ``now``; returns its type."""
         self._clock = max(self._clock, now)
         t = self.state.apply(msg, now)
+        if (t == "HEARTBEAT" or t == "CURRENT_MODE") and self.lost is None:
+            st = self.state
+            if self.control.observe(st.mode_name, st.armed, now, st.t_s) is not None:
+                self._taken_over()
         if t == "COMMAND_ACK":
             self.tracker.on_ack(msg, now)
         elif t == "TIMESYNC":
@@ -555,7 +571,8 @@ class Px4Session:
             self._out.append(M.MAVLink_heartbeat_message(M.MAV_TYPE_ONBOARD_CONTROLLER, M.MAV_AUTOPILOT_INVALID,
                                                          0, 0, M.MAV_STATE_ACTIVE, 3))
             self._next_heartbeat = now + self.heartbeat_period_s
-        self._out.extend(self.tracker.poll(now))
+        if self.control.takeover is None:
+            self._out.extend(self.tracker.poll(now))
         if self.state.sysid is not None and now >= self._next_timesync:
             ts1 = int(round(now * 1e9))
             self._timesync_sent[ts1] = now
@@ -585,15 +602,42 @@ class Px4Session:
     def has_output(self) -> bool:
         return bool(self._out)
 
+    def output(self, now: float) -> list:
+        """What is queued to send, after the setpoint keep-alive's check at ``now``: the cheap
+        part of :meth:`poll`, for every received batch (the timers, retries and watchdog run in
+        :meth:`poll`, which the caller still calls periodically)."""
+        self._clock = max(self._clock, now)
+        self._keep_alive()
+        out, self._out = self._out, []
+        return out
+
     def _update_ops(self, now: float) -> None:
         for op in self._ops:
             self._out.extend(op.update(self, now))
         self._ops = [op for op in self._ops if not op.done]
 
+    def _taken_over(self) -> None:
+        """Someone else has the vehicle: nothing more is sent but our HEARTBEAT and TIMESYNC
+        (not commands); what was queued is dropped, retries stop, operations fail."""
+        self._stream = None
+        self.tracker.pending.clear()
+        self._out = [m for m in self._out if m.get_type() in ("HEARTBEAT", "TIMESYNC")]
+        error = self.taken_over_error()
+        for op in self._ops:
+            op._finish(error=error)
+        self._ops = []
+
+    def taken_over_error(self) -> TakenOver:
+        return TakenOver(self.control.takeover.describe(self.state.statustexts))
+
     def declare_lost(self, reason: str) -> None:
-        """Stop commanding and ask for Hold (best effort: the link may be dead)."""
+        """Stop commanding and ask for Hold (best effort: the link may be dead); after a
+        takeover nothing is asked."""
         self.lost = reason
         self._stream = None
+        if self.control.takeover is not None:
+            return
+        self.control.asked((Mode.HOLD.name,))
         self._out.append(M.MAVLink_command_long_message(*self.target, M.MAV_CMD_DO_SET_MODE, 0,
                                                         M.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, *Mode.HOLD.value,
                                                         0, 0, 0, 0))
@@ -602,7 +646,9 @@ class Px4Session:
         self._ops = []
 
     def check(self) -> None:
-        """Raise LinkLost once the watchdog fired."""
+        """Raise TakenOver once someone else took the vehicle, LinkLost once the watchdog fired."""
+        if self.control.takeover is not None:
+            raise self.taken_over_error()
         if self.lost is not None:
             raise LinkLost(f"link lost: {self.lost}")
 
@@ -614,27 +660,53 @@ class Px4Session:
     def command(self, command: int, *params: float, now: float, what: str | None = None) -> CommandOp:
         """Send COMMAND_LONG ``command``; retried until ACKed or out of attempts."""
         self.check()
+        self._asking(command, params)
         self.tracker.target = self.target
         pc, msg = self.tracker.start(command, params, now)
         self._out.append(msg)
         return self._start(CommandOp(what or f"command {command}", pc, now))
 
+    def _asking(self, command: int, params) -> None:
+        """Tell the control watch what a command may lead PX4 to (companion.takeover)."""
+        if command == M.MAV_CMD_COMPONENT_ARM_DISARM:
+            armed = bool(params and params[0] == 1)
+            self.control.asked(arm=armed, disarm=not armed)
+        elif command == M.MAV_CMD_NAV_TAKEOFF:
+            self.control.asked((Mode.TAKEOFF.name, Mode.HOLD.name))
+        elif command == M.MAV_CMD_NAV_LAND:
+            self.control.asked((Mode.LAND.name, Mode.HOLD.name), disarm=True)
+        elif command == M.MAV_CMD_DO_SET_MODE and len(params) >= 3:
+            self.control.asked((mode_name(int(params[1]), int(params[2])),))
+
     def set_mode(self, mode: Mode, now: float) -> ModeOp:
         self.check()
+        self.control.asked((mode.name,))
         self.tracker.target = self.target
         pc, msg = self.tracker.start(M.MAV_CMD_DO_SET_MODE, (M.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, *mode.value), now)
         self._out.append(msg)
         return self._start(ModeOp(mode, pc, now))
 
-    def get_param(self, name: str, now: float, retry_s: float = 1.0, attempts: int = 3) -> ParamOp:
+    @property
+    def param_retry_s(self) -> float:
+        """How long a parameter request waits for its PARAM_VALUE before it is resent (session
+        clock): 1 s, or four times the link's 90th-percentile round trip on a slow link (a 57600
+        baud radio, a loaded PX4 answering late)."""
+        if not self.rtt_samples:
+            return 1.0
+        return max(1.0, 4.0 * float(np.percentile(self.rtt_samples, 90)))
+
+    def get_param(self, name: str, now: float, retry_s: float | None = None, attempts: int = PARAM_ATTEMPTS) -> ParamOp:
         self.check()
+        retry_s = self.param_retry_s if retry_s is None else retry_s
         op = ParamOp(name, None, None, now, retry_s, attempts, self.state.param_seen.get(name, 0))
         self._out.append(op.message(self.target))
         return self._start(op)
 
-    def set_param(self, name: str, value: float, now: float, retry_s: float = 1.0, attempts: int = 3) -> ParamOp:
+    def set_param(self, name: str, value: float, now: float, retry_s: float | None = None,
+                  attempts: int = PARAM_ATTEMPTS) -> ParamOp:
         """PARAM_SET with the type the autopilot reported (read the parameter first)."""
         self.check()
+        retry_s = self.param_retry_s if retry_s is None else retry_s
         if name not in self.state.param_types:
             raise VehicleError(f"parameter {name}: its type is unknown (read it before setting it)")
         raw = param_to_wire(value, self.state.param_types[name] != M.MAV_PARAM_TYPE_REAL32)

@@ -26,6 +26,7 @@ import time
 from typing import AsyncIterator, Callable, Protocol
 
 from companion.link import SESSION_MSG_IDS, Link, MavlinkCodec
+from companion.link_budget import fit_streams
 from mavsign import timestamp_now
 from companion.px4 import NAN, M, Mode, Setpoint
 from companion.session import (COMPANION_IDS, CommandRefused, LinkLost, NoHeartbeat, Operation, Px4Session,
@@ -139,16 +140,19 @@ class _ParamPart:
     def __init__(self, v: "SessionVehicle"):
         self._v = v
 
-    async def get(self, name: str, timeout_s: float = 5.0) -> float:
+    async def get(self, name: str) -> float:
+        """Read a parameter: resent until answered, within the session's retries (sized to the link)."""
         v = self._v
-        return await v._run(v.session.get_param(name, v._now()), timeout_s)
+        op = v.session.get_param(name, v._now())
+        return await v._run(op, op.retry_s * op.attempts + 2.0)
 
-    async def set(self, name: str, value: float, timeout_s: float = 5.0) -> float:
+    async def set(self, name: str, value: float) -> float:
         """Set a parameter (its type learned from the autopilot) and confirm from the echo."""
         v = self._v
         if name not in v.session.state.param_types:
             await self.get(name)
-        return await v._run(v.session.set_param(name, value, v._now()), timeout_s)
+        op = v.session.set_param(name, value, v._now())
+        return await v._run(op, op.retry_s * op.attempts + 2.0)
 
 
 class _OffboardPart:
@@ -225,6 +229,7 @@ class SessionVehicle:
     """The Vehicle over a :class:`Px4Session`; adapters supply the clock and the waiting."""
 
     description = "vehicle"
+    link_bytes_per_s: float | None = None  # the link's byte budget (a serial line's baud / 10), None: not limited
     realtime = False  # True when the autopilot's clock runs whether or not the companion computes
 
     def __init__(self, *, payload_vector: str | None = "PAYLOAD", sample_time_s: float = 0.03,
@@ -309,6 +314,13 @@ class SessionVehicle:
         refused stream is a warning unless the flights cannot do without it."""
         st = self.session.state
         codec = self.codec
+        # what the link carries (a serial radio's bytes per second), before anything is waited for
+        budget = fit_streams(stream_requests(self.sample_time_s, st.payload_vector), self.link_bytes_per_s,
+                             self.sample_time_s, signed=self.signing_key is not None)
+        if not budget.fits:
+            raise VehicleError(budget.explanation)
+        if budget.changed:
+            self.warnings.append(budget.explanation)
         if self.signing_key is not None:
             codec.sign(self.signing_key)
             codec.accept_unsigned(self.provision_signing)
@@ -328,7 +340,7 @@ class SessionVehicle:
                     raise VehicleError("the autopilot did not start signing after SETUP_SIGNING (it may hold "
                                        "another key, or not support signing)") from None
             codec.accept_unsigned(False)
-        for req in stream_requests(self.sample_time_s, st.payload_vector):
+        for req in budget.requests:
             name = M.mavlink_map[req.msg_id].msgname if req.msg_id in M.mavlink_map else str(req.msg_id)
             rate = f"at {1e6 / req.interval_us:g} Hz" if req.interval_us > 0 else "off"
             try:
@@ -368,6 +380,7 @@ class LinkVehicle(SessionVehicle):
 
     def __init__(self, link: Link, **kw):
         self.link = link
+        self.link_bytes_per_s = link.bytes_per_s
         link.codec.decode_only(SESSION_MSG_IDS)  # frames the session never reads are skipped undecoded
         self.description = link.description
         super().__init__(own=(link.mav.srcSystem, link.mav.srcComponent), **kw)
@@ -429,7 +442,8 @@ class LinkVehicle(SessionVehicle):
             self.link.send(msg)
 
     def _on_messages(self, msgs: list) -> None:
-        """One datagram's messages, as the link decodes them (in its receive callback)."""
+        """The messages of the datagrams read in one wake-up, as the link decodes them (in its
+        receive callback)."""
         try:
             session, now = self.session, self._now()
             if self.loop_monitor is not None and self.loop_monitor.stalled():
@@ -439,7 +453,8 @@ class LinkVehicle(SessionVehicle):
                 if session.on_message(msg, now) == "LOCAL_POSITION_NED":
                     self._position_rx = getattr(msg, "rx_time", None)
                     position = True
-            self._flush()  # the session's timers (keep-alive, retries) run on every batch too
+            for msg in session.output(now):  # replies and the keep-alive; the timers run in _housekeeping
+                self.link.send(msg)
             self._wake(position)
         except Exception as exc:  # noqa: BLE001 - recorded and raised by the flight as itself
             self._failure = exc
@@ -457,6 +472,7 @@ class LinkVehicle(SessionVehicle):
             self._on_messages(msgs)
 
     async def _housekeeping(self) -> None:
+        """The session's timers: HEARTBEAT, TIMESYNC, command and parameter retries, the watchdog."""
         while True:
             self._flush()
             if self.session.lost is not None:

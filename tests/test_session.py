@@ -223,3 +223,15 @@ def test_the_watchdog_counts_silence_only_while_we_were_listening():
     assert s.lost is None
     sent(s, 11.4)  # 0.6 s of silence since we listened again: the link is lost
     assert s.lost is not None and s.lost.startswith("no LOCAL_POSITION_NED for 1.40 s")
+
+
+def test_parameter_retries_are_sized_to_a_slow_link():
+    s = connected()
+    assert s.param_retry_s == 1.0  # no round trip measured yet
+    s.rtt_samples.extend([0.4, 0.5, 0.6, 0.7, 0.9])  # a 57600 baud radio, a loaded PX4
+    assert s.param_retry_s == pytest.approx(4 * 0.82)
+    op = s.get_param("MPC_XY_VEL_P_ACC", now=0.0)
+    assert op.retry_s == pytest.approx(3.28) and op.attempts == 5
+    assert len(sent(s, 0.0, "PARAM_REQUEST_READ")) == 1
+    assert sent(s, 3.0, "PARAM_REQUEST_READ") == []  # not resent before its answer could be back
+    assert len(sent(s, 3.3, "PARAM_REQUEST_READ")) == 1

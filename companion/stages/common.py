@@ -9,7 +9,7 @@ from dataclasses import dataclass
 
 from companion.plans import SafetyLimits
 from companion.px4 import Setpoint
-from companion.session import LinkLost, Sample, VehicleError
+from companion.session import LinkLost, Sample, TakenOver, VehicleError
 from companion.vehicle import Vehicle
 
 
@@ -112,10 +112,17 @@ async def gain_overrides(vehicle: Vehicle, gains, report=lambda msg: None):
             report(f"set {name} = {value:g} (was {before:g})")
         yield old
     finally:
-        for name, value in reversed(old):
+        for i, (name, value) in enumerate(reversed(old)):
             try:
                 await vehicle.param.set(name, value)
                 report(f"restored {name} = {value:g}")
+            except TakenOver:  # the vehicle is someone else's: no PARAM_SET either; the operator restores them
+                left = list(reversed(old))[i:]
+                note = ("the vehicle was taken over, so the identification gains were not restored: set "
+                        + ", ".join(f"{n} = {v:g}" for n, v in left) + " (e.g. in QGroundControl)")
+                report(note)
+                getattr(vehicle, "warnings", []).append(note)
+                break
             except VehicleError as exc:
                 report(f"could not restore {name} = {value:g}: {exc}")
 
@@ -149,10 +156,19 @@ async def land_after(vehicle: Vehicle, report, failing: bool) -> None:
     task = asyncio.current_task()
     if task is not None and task.cancelling():  # the pilot's second Ctrl-C: quit at once
         return
+    if vehicle.session.takeover is not None:  # someone else has the vehicle: no Hold, no Land
+        report("not landing: the vehicle is no longer the companion's")
+        if not failing:
+            vehicle.session.check()
+        return
     report("holding, then landing")
     try:
         await vehicle.action.land(wait=True)
         report("landed and disarmed")
+    except TakenOver as exc:
+        report(f"not landing: {exc}")
+        if not failing:
+            raise
     except LinkLost as exc:
         if not failing:
             raise
