@@ -243,3 +243,31 @@ def settling_heatmaps(masses: list[float], lengths: list[float], values: dict[st
     fig.suptitle(title)
     fig.colorbar(im, ax=axes[0].tolist(), shrink=0.9, label="swing periods")
     return fig
+
+
+def transfer_limit(points: dict[str, list[tuple[float, float]]], curve: list[tuple[float, float]],
+                   title: str = "transfer time against peak swing",
+                   swing_points: dict[str, list[tuple[float, float]]] | None = None):
+    """Issue 26's picture: each controller's steps as (peak |theta| in deg, transfer time in s)
+    markers, and the physical limit T* (s) as the peak-swing bound (deg) varies, drawn as a line
+    (``curve``: (bound, T*) pairs; an infinite bound, no bound at all, as a dashed level);
+    ``swing_points``, if given, the same steps' swing settling alone (s), as hollow markers."""
+    if not points and not curve:
+        return None
+    fig, ax = plt.subplots(figsize=(6.4, 4.2))
+    finite = sorted((b, t) for b, t in curve if math.isfinite(b))
+    if finite:
+        ax.plot([b for b, _ in finite], [t for _, t in finite], "k-", lw=1.5, label="T* (physical limit)")
+    for b, t in curve:
+        if not math.isfinite(b):
+            ax.axhline(t, color="k", ls="--", lw=1.0, label=f"T* with no swing bound ({t:.2f} s)")
+    for i, (name, pts) in enumerate(points.items()):
+        pts = [(p, t) for p, t in pts if math.isfinite(p) and math.isfinite(t)]
+        if pts:
+            ax.plot([p for p, _ in pts], [t for _, t in pts], "o", ms=7, color=colour(name, i), label=name)
+        sw = [(p, t) for p, t in (swing_points or {}).get(name, []) if math.isfinite(p) and math.isfinite(t)]
+        if sw:
+            ax.plot([p for p, _ in sw], [t for _, t in sw], "o", ms=7, mfc="none", color=colour(name, i),
+                    label=f"{name}, swing settling alone")
+    ax.set_ylim(bottom=0.0)
+    return _finished(fig, ax, "peak |theta| (deg)", "transfer time (s)", title)

@@ -13,12 +13,15 @@ SWING_BAND_RAD = math.radians(1.0)
 
 def step_metrics(t: np.ndarray, v: np.ndarray, theta: np.ndarray, a: np.ndarray, t_step: float, v0: float,
                  v1: float, t_end: float, swing_period_s: float | None = None, compute_s: np.ndarray | None = None,
-                 tail_s: float = 2.0) -> dict:
+                 tail_s: float = 2.0, t_star_s: float | None = None) -> dict:
     """Figures of one velocity step from v0 to v1 at t_step, held until t_end.
 
     theta_ss is the mean swing angle over the last ``tail_s`` of the step (the drag-induced
     steady angle); swing settling is when |theta - theta_ss| (theta averaged over 0.15 s) stays
-    below 1 degree; velocity settling uses v averaged over 0.3 s (both against sensor noise)."""
+    below 1 degree; velocity settling uses v averaged over 0.3 s (both against sensor noise).
+    The transfer time is the later of the two (s, from the step; inf if either never settles)
+    and, given ``t_star_s`` (the minimum transfer time of
+    :func:`companion.control.physical_limit.minimum_transfer`, s), its ratio to it (NaN without)."""
     sel = (t >= t_step) & (t < t_end)
     tt, vv, th, aa = t[sel] - t_step, v[sel], theta[sel], a[sel]
     dv = v1 - v0
@@ -56,6 +59,7 @@ def step_metrics(t: np.ndarray, v: np.ndarray, theta: np.ndarray, a: np.ndarray,
     else:
         out["swing_settling_s"] = float(tt[out_band[-1] + 1])
     out["swing_periods"] = (out["swing_settling_s"] / swing_period_s) if swing_period_s else math.nan
+    out.update(transfer_figures(out["settling_s"], out["swing_settling_s"], t_star_s))
     out["residual_swing_rms_deg"] = float(math.degrees(np.sqrt(np.nanmean((th[tail] - theta_ss) ** 2))))
     out["acc_rms_mps2"] = float(np.sqrt(np.mean(aa ** 2)))
     out["acc_peak_mps2"] = float(np.max(np.abs(aa)))
@@ -71,10 +75,18 @@ def step_metrics(t: np.ndarray, v: np.ndarray, theta: np.ndarray, a: np.ndarray,
     return out
 
 
+def transfer_figures(settling_s: float, swing_settling_s: float, t_star_s: float | None = None) -> dict:
+    """``transfer_time_s``: the later of velocity settling (2 %) and swing settling (1 deg), s;
+    ``transfer_ratio``: that over ``t_star_s`` (the physical limit T*, s), NaN without one."""
+    transfer = max(float(settling_s), float(swing_settling_s))
+    ratio = transfer / t_star_s if t_star_s is not None and math.isfinite(t_star_s) and t_star_s > 0 else math.nan
+    return {"transfer_time_s": transfer, "transfer_ratio": ratio}
+
+
 def schedule_metrics(t: np.ndarray, v: np.ndarray, theta: np.ndarray, a: np.ndarray, windows, lead_s: float,
                      unit: tuple[float, float], swing_period_s: float | None = None,
                      compute_s: np.ndarray | None = None, skip: set[int] | frozenset = frozenset(),
-                     theta_cross: np.ndarray | None = None) -> list[dict]:
+                     theta_cross: np.ndarray | None = None, t_star_s=None) -> list[dict]:
     """The figures of every step of a schedule that was flown to its end.
 
     ``t`` is seconds from the end of the schedule's lead (the first step's start), ``windows``
@@ -82,13 +94,18 @@ def schedule_metrics(t: np.ndarray, v: np.ndarray, theta: np.ndarray, a: np.ndar
     ``v``, ``theta`` and ``a`` are the components along the steps' direction ``unit`` (N, E),
     ``theta_cross`` the swing across it (rad, 90 deg to the right), if given. Steps with no
     change along ``unit`` are skipped. Each step's figures carry its 1-based ``step`` index;
-    steps in ``skip`` (paused) are left out."""
+    steps in ``skip`` (paused) are left out. ``t_star_s``, if given, is the physical limit T* (s)
+    for the transfer ratio: a number for every step, or a function of (v0, v1, figures) (m/s
+    along ``unit``, the step's figures so far) returning one (or None)."""
     out = []
     for w in windows:
         v0, v1 = along(*w.v_from, unit), along(*w.v_to, unit)
         if w.index in skip or abs(v1 - v0) < 1e-12 or not len(t) or t[-1] < w.t1_s - lead_s - 0.1:
             continue
         m = step_metrics(t, v, theta, a, w.t0_s - lead_s, v0, v1, w.t1_s - lead_s, swing_period_s, compute_s)
+        if t_star_s is not None:
+            ts_ = t_star_s(v0, v1, m) if callable(t_star_s) else t_star_s
+            m.update(transfer_figures(m["settling_s"], m["swing_settling_s"], ts_))
         if theta_cross is not None:
             sel = (t >= w.t0_s - lead_s) & (t < w.t1_s - lead_s)
             m["cross_peak_theta_deg"] = float(math.degrees(np.nanmax(np.abs(theta_cross[sel])))) if sel.any() \
@@ -102,7 +119,9 @@ FIELDS = [("rise_time_s", "velocity rise 10-90 % (s)", "{:.2f}"), ("overshoot", 
           ("settling_s", "2 % settling (s)", "{:.1f}"), ("steady_state_error", "steady-state error (m/s)", "{:.3f}"),
           ("peak_theta_deg", "peak |theta| (deg)", "{:.1f}"),
           ("cross_peak_theta_deg", "peak |theta| across (deg)", "{:.1f}"), ("swing_settling_s", "swing < 1 deg after (s)", "{:.1f}"),
-          ("swing_periods", "  in swing periods", "{:.1f}"), ("residual_swing_rms_deg", "residual swing RMS (deg)", "{:.2f}"),
+          ("swing_periods", "  in swing periods", "{:.1f}"),
+          ("transfer_time_s", "transfer time (s)", "{:.1f}"), ("transfer_ratio", "  to the limit T*", "{:.2f}"),
+          ("residual_swing_rms_deg", "residual swing RMS (deg)", "{:.2f}"),
           ("acc_rms_mps2", "a_sp RMS (m/s^2)", "{:.2f}"), ("acc_peak_mps2", "a_sp peak (m/s^2)", "{:.2f}"),
           ("acc_slew_peak_mps3", "a_sp slew peak (m/s^3)", "{:.1f}"), ("compute_median_us", "compute median (us)", "{:.0f}"),
           ("compute_p99_us", "compute p99 (us)", "{:.0f}")]

@@ -1,0 +1,172 @@
+"""Against the physical limit (issue 26): each controller's transfer time over the payload grid
+against the minimum transfer time T* that the identified model allows under the plan's limits.
+
+The whole id_then_damp mission in lockstep on every point (as benchmarks/payload_grid.py: m_p in
+{0.1, 0.2, 0.3} kg x l in {0.5, 1, 2} m, plus S4 and S5), flown with PID, PID+ZV, PID+ZVD, LQR
+and MPC, through the campaign runner on 2 workers. On each controller's first step (0 -> 1 m/s):
+its transfer time (the later of 2 % velocity settling and 1-degree swing settling, the step
+figures of companion.report.metrics), its peak swing, and T* of the point's grey-box model
+(model-greybox.json, with its attitude-loop lag) for that step, |a| <= safety.max_acceleration_mps2,
+slew <= damping.mpc.slew_mps3, and the controller's own peak swing as the swing bound
+(companion.control.physical_limit); the ratio transfer / T*. S4's T* is that of the single
+pendulum the grey box fits to the double one.
+
+Last line: ``worst ratio to the physical limit: X``, the largest over the points of the better
+of LQR and MPC (the issue's target for them is 1.3). The issue's controller of item 3 (target
+1.15) does not exist yet: when it does, it is its ratio that goes there.
+
+    .venv/bin/python benchmarks/physical_limit.py                 # the whole grid (~5 min here)
+    .venv/bin/python benchmarks/physical_limit.py --points 2      # the first two points only
+    .venv/bin/python benchmarks/physical_limit.py --out DIR --figures DIR   # keep flights, draw
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import math
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parent.parent
+sys.path.insert(0, str(ROOT))
+
+from companion.campaign import parse_grid, run_campaign  # noqa: E402
+from companion.control.physical_limit import minimum_transfer  # noqa: E402
+from companion.ident.model import LinearModel  # noqa: E402
+from companion.plans import load_plan  # noqa: E402
+from companion.report.metrics import transfer_figures  # noqa: E402
+from sim.params import Scenario  # noqa: E402
+from sim.scenario import load_scenario  # noqa: E402
+
+CONTROLLERS = ("PID", "PID+ZV", "PID+ZVD", "LQR", "MPC")
+# the ratio the last line reports: the best of LQR and MPC per point, until issue 26's item 3
+# (a controller that approaches the limit) exists and takes its place
+SCORED = ("LQR", "MPC")
+GRID = [(m, l) for m in (0.1, 0.2, 0.3) for l in (0.5, 1.0, 2.0)]
+
+
+def fly(plan, out: Path, n_points: int | None):
+    """[(name, point record, folder)] of the grid points (the first ``n_points``) and S4, S5."""
+    names = [f"payload_mass={m:g},cable_length={l:g}" for m, l in GRID] + ["S4", "S5"]
+    keep = names[:n_points] if n_points else names
+    rows = []
+    grid = [(m, l) for (m, l), n in zip(GRID, names) if n in keep]
+    if grid:  # one campaign on both workers: the masses x lengths asked for, then only those kept
+        masses, lengths = sorted({m for m, _ in grid}), sorted({l for _, l in grid})
+        res = run_campaign(plan, Scenario(), [parse_grid("payload_mass=" + ",".join(f"{m:g}" for m in masses)),
+                                              parse_grid("cable_length=" + ",".join(f"{l:g}" for l in lengths))],
+                           [0], out / "grid", workers=2, point_reports=False)
+        rows += [(p["id"].rsplit(",seed", 1)[0], p, out / "grid" / p["folder"]) for p in res.points
+                 if (p["params"]["payload_mass"], p["params"]["cable_length"]) in grid]
+    for tag, name in (("S4", "s4_double_pendulum"), ("S5", "s5_light_vehicle")):
+        if tag not in keep:
+            continue
+        base = load_scenario(ROOT / "scenarios" / f"{name}.toml")
+        res = run_campaign(plan, base, [parse_grid(f"vehicle_mass={base.vehicle.mass_kg:g}")], [base.seed],
+                           out / name, workers=1, point_reports=False)
+        p = res.points[0]
+        rows.append((tag, p, out / name / p["folder"]))
+    return rows
+
+
+def evaluate(plan, record: dict, folder: Path) -> dict:
+    """{controller: figures of its first step, with t_star_s, transfer_time_s, transfer_ratio},
+    and "_free" the T* with no swing bound, "_model" the grey box."""
+    model = LinearModel.load(folder / "model-greybox.json")
+    a_max, slew = plan.safety.max_acceleration_mps2, plan.damping.mpc.slew_mps3
+    out = {}
+    try:
+        out["_free"] = minimum_transfer(model, 1.0, a_max, slew)
+    except ValueError as exc:
+        out["_free"] = exc
+    for name in CONTROLLERS:
+        steps = (record.get("controllers") or {}).get(name) or []
+        if not steps:
+            continue
+        s = dict(steps[0])
+        v0, v1 = 0.0, 1.0  # the plan's first step
+        peak = s.get("peak_theta_deg")
+        try:
+            s["t_star_s"] = minimum_transfer(model, v1 - v0, a_max, slew,
+                                             math.radians(peak) if peak else None, v0=v0).t_star_s
+        except ValueError:
+            s["t_star_s"] = math.nan  # no transfer within that swing
+        for k in ("settling_s", "swing_settling_s"):
+            s[k] = math.inf if s.get(k) is None else float(s[k])  # never settled: None in point.json
+        s.update(transfer_figures(s["settling_s"], s["swing_settling_s"], s["t_star_s"]))
+        s["swing_ratio"] = s["swing_settling_s"] / s["t_star_s"] if s["t_star_s"] > 0 else math.nan
+        out[name] = s
+    out["_model"] = model
+    return out
+
+
+def draw(name: str, ev: dict, plan, path: Path) -> None:
+    from companion.control.physical_limit import limit_curve
+    from companion.report.figures import transfer_limit
+
+    bounds = [math.radians(d) for d in (1.5, 2, 2.5, 3, 4, 5, 6, 8, 10, 12, 15, 20)] + [None]
+    curve = limit_curve(ev["_model"], 1.0, plan.safety.max_acceleration_mps2, plan.damping.mpc.slew_mps3, bounds)
+    pts = {n: [(ev[n]["peak_theta_deg"], ev[n]["transfer_time_s"])] for n in CONTROLLERS if n in ev}
+    swing = {n: [(ev[n]["peak_theta_deg"], ev[n]["swing_settling_s"])] for n in CONTROLLERS if n in ev}
+    fig = transfer_limit(pts, [(math.degrees(t) if math.isfinite(t) else math.inf, s) for t, s in curve],
+                         title=f"{name}, first step", swing_points=swing)
+    if fig is not None:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        fig.savefig(path, dpi=110)
+
+
+def cell(x, fmt):
+    return "-" if x is None or (isinstance(x, float) and math.isnan(x)) else (
+        "never" if isinstance(x, float) and math.isinf(x) else fmt.format(x))
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--points", type=int, help="fly only the first N points (of the 9 grid points, S4, S5)")
+    ap.add_argument("--out", type=Path, help="keep the flights here (and reuse those already flown)")
+    ap.add_argument("--figures", type=Path, help="draw transfer time against peak swing, one PNG per point")
+    args = ap.parse_args()
+    plan = load_plan(ROOT / "flightplans" / "id_then_damp.toml")
+    plan = dataclasses.replace(plan, damping=dataclasses.replace(plan.damping, controllers=CONTROLLERS))
+    t0 = time.perf_counter()
+    with tempfile.TemporaryDirectory() as tmp:
+        out = args.out or Path(tmp)
+        rows = fly(plan, out, args.points)
+        wall = time.perf_counter() - t0
+        print(f"limits: |a| <= {plan.safety.max_acceleration_mps2:g} m/s^2, slew <= {plan.damping.mpc.slew_mps3:g} "
+              f"m/s^3; first step 0 -> 1 m/s; per controller: transfer time (s) / peak swing (deg) / "
+              f"T* at that swing (s) / ratio [swing settling alone / T*]")
+        print(f"{'point':32} {'T* free':>8}  " + "  ".join(f"{n:>31}" for n in CONTROLLERS))
+        worst = worst_swing = 0.0
+        for name, rec, folder in rows:
+            if not str(rec.get("status", "")).startswith("ok") or not (folder / "model-greybox.json").is_file():
+                print(f"{name:32} {rec.get('status')}")
+                worst = math.inf
+                continue
+            ev = evaluate(plan, rec, folder)
+            free = ev["_free"]
+            cells = []
+            for n in CONTROLLERS:
+                s = ev.get(n)
+                cells.append("-" if s is None else
+                             f"{cell(s['transfer_time_s'], '{:.2f}')}/{s['peak_theta_deg']:.1f}/"
+                             f"{cell(s['t_star_s'], '{:.2f}')}/{cell(s['transfer_ratio'], '{:.2f}')} "
+                             f"[{cell(s['swing_ratio'], '{:.2f}')}]")
+            print(f"{name:32} {cell(getattr(free, 't_star_s', math.nan), '{:.2f}'):>8}  "
+                  + "  ".join(f"{c:>31}" for c in cells))
+            ratios = [ev[n]["transfer_ratio"] for n in SCORED if n in ev and not math.isnan(ev[n]["transfer_ratio"])]
+            worst = max(worst, min(ratios) if ratios else math.inf)
+            sw = [ev[n]["swing_ratio"] for n in SCORED if n in ev and not math.isnan(ev[n]["swing_ratio"])]
+            worst_swing = max(worst_swing, min(sw) if sw else math.inf)
+            if args.figures:
+                draw(name, ev, plan, args.figures / (name.replace("=", "-").replace(",", "_") + ".png"))
+        print(f"{len(rows)} missions in {wall:.0f} s; worst swing settling alone to T* (best of LQR/MPC per point): "
+              f"{worst_swing:.2f}")
+        print(f"worst ratio to the physical limit: {worst:.2f}")
+
+
+if __name__ == "__main__":
+    main()
