@@ -115,3 +115,50 @@ def test_real_px4_boots_on_the_plant_and_answers_in_lockstep(tmp_path):
     finally:
         stop(proc)
     assert stats.answered > 1000, (stats.answered, (tmp_path / "px4.log").read_text()[-2000:])
+
+
+@needs_px4
+def test_real_px4_a_ground_stations_hold_is_a_takeover(tmp_path):
+    """Real PX4 SITL (its SIH quadrotor, 1x): while `swingdamp fly` identifies in OFFBOARD, a
+    second client on PX4's ground-station link (it sends to UDP 14550, listens on 18570)
+    commands Hold, as in the issue "The pilot stays in charge". PX4 accepts it at once; the
+    companion notices it in HEARTBEAT / CURRENT_MODE, sends nothing more and ends with exit code 4."""
+    import json
+    import subprocess
+    import sys
+
+    from companion.mission import TAKEN_OVER_EXIT_CODE
+    from sim.px4_sitl import stop
+    from tests.sim_process import MavClient
+
+    binary = Path(PX4_DIR) / "build" / "px4_sitl_default" / "bin" / "px4"
+    env = dict(os.environ, PX4_SIMULATOR="sihsim", PX4_SIM_MODEL="sihsim_quadx", HEADLESS="1")
+    px4 = subprocess.Popen([str(binary), "-d", "-i", "0", "-w", str(tmp_path), str(binary.parent.parent / "etc")],
+                           cwd=tmp_path, env=env, stdout=open(tmp_path / "px4.log", "w"), stderr=subprocess.STDOUT,
+                           start_new_session=True)
+    gcs = MavClient(14550)
+    plan = tmp_path / "id.toml"
+    plan.write_text('name = "id"\n[flight]\npayload_angles = "none"\n[identification]\nsettle_s = 2.0\n'
+                    'steps = [[1.0, 5.0], [0.0, 5.0], [-1.0, 5.0], [0.0, 5.0], [1.0, 5.0], [0.0, 5.0]]\n'
+                    '[identification.gains]\nMPC_XY_VEL_P_ACC = 1.5\n')
+    try:
+        fly = subprocess.Popen([sys.executable, "-m", "companion.cli", "fly", "--plan", str(plan), "--connect",
+                                "udpin://0.0.0.0:14540", "--out", str(tmp_path / "out"), "--json"], cwd=ROOT,
+                               stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                               env={**os.environ, "PYTHONPATH": str(ROOT)})
+        try:
+            gcs.wait_mode(6, 0, timeout=120.0)  # the companion's OFFBOARD, as the ground station sees it
+            gcs.pump(4.0)
+            assert gcs.set_mode(4, 3) == M.MAV_RESULT_ACCEPTED  # AUTO.LOITER: Hold
+            out, err = fly.communicate(timeout=120)
+        finally:
+            if fly.poll() is None:
+                fly.kill()
+    finally:
+        gcs.close()
+        stop(px4)
+    assert fly.returncode == TAKEN_OVER_EXIT_CODE, out[-2000:] + err[-2000:]
+    summary = json.loads(out.strip().splitlines()[-1])
+    print(summary["status"], summary["taken_over"])
+    assert summary["status"].startswith("interrupted: taken over (PX4 now in HOLD"), summary["status"]
+    assert any("MPC_XY_VEL_P_ACC" in w and "not restored" in w for w in summary["warnings"]), summary["warnings"]
