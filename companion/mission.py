@@ -338,10 +338,10 @@ async def run_mission(vehicle, plan: FlightPlan, out_dir: Path, *, models: dict 
     except UserAbort as exc:
         result.status, result.reason = MissionStatus.INTERRUPTED, str(exc)
     except TakenOver:  # described now: PX4's STATUSTEXTs that came just after the mode change say who
-        tk = session.takeover
-        result.status, result.reason = MissionStatus.INTERRUPTED, str(session.taken_over_error())
-        result.taken_over = {"t_s": tk.t_s, "mode": tk.mode, "was": tk.was,
-                             "disarmed": tk.disarmed, "by": tk.by(session.state.statustexts)}
+        tk, texts = session.takeover, session.state.statustexts
+        result.status, result.reason = MissionStatus.INTERRUPTED, tk.describe(texts)
+        result.taken_over = {"t_s": tk.t_s, "mode": tk.mode, "was": tk.was, "disarmed": tk.disarmed,
+                             "by": tk.by(texts)}
         result.warnings = list(dict.fromkeys(result.warnings + vehicle.warnings))
     except (SafetyAbort, VehicleError, ConnectionError, ModelMissing, IdentificationError) as exc:
         result.status, result.reason = MissionStatus.FAILED, str(exc)

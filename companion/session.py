@@ -417,6 +417,11 @@ class ParamOp(Operation):
             return M.MAVLink_param_request_read_message(*target, self.name.encode(), -1)
         return M.MAVLink_param_set_message(*target, self.name.encode(), *self.raw)
 
+    @property
+    def timeout_s(self) -> float:
+        """How long all its tries may take, with 2 s for the last answer to come."""
+        return self.retry_s * self.attempts + 2.0
+
     def update(self, session, now):
         st = session.state
         if st.param_seen.get(self.name, 0) > self.seen_before:
@@ -571,8 +576,7 @@ class Px4Session:
             self._out.append(M.MAVLink_heartbeat_message(M.MAV_TYPE_ONBOARD_CONTROLLER, M.MAV_AUTOPILOT_INVALID,
                                                          0, 0, M.MAV_STATE_ACTIVE, 3))
             self._next_heartbeat = now + self.heartbeat_period_s
-        if self.control.takeover is None:
-            self._out.extend(self.tracker.poll(now))
+        self._out.extend(self.tracker.poll(now))  # nothing pending after a takeover (_taken_over)
         if self.state.sysid is not None and now >= self._next_timesync:
             ts1 = int(round(now * 1e9))
             self._timesync_sent[ts1] = now
@@ -637,7 +641,6 @@ class Px4Session:
         self._stream = None
         if self.control.takeover is not None:
             return
-        self.control.asked((Mode.HOLD.name,))
         self._out.append(M.MAVLink_command_long_message(*self.target, M.MAV_CMD_DO_SET_MODE, 0,
                                                         M.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, *Mode.HOLD.value,
                                                         0, 0, 0, 0))
@@ -680,9 +683,10 @@ class Px4Session:
 
     def set_mode(self, mode: Mode, now: float) -> ModeOp:
         self.check()
-        self.control.asked((mode.name,))
+        params = (M.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, *mode.value)
+        self._asking(M.MAV_CMD_DO_SET_MODE, params)
         self.tracker.target = self.target
-        pc, msg = self.tracker.start(M.MAV_CMD_DO_SET_MODE, (M.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, *mode.value), now)
+        pc, msg = self.tracker.start(M.MAV_CMD_DO_SET_MODE, params, now)
         self._out.append(msg)
         return self._start(ModeOp(mode, pc, now))
 

@@ -144,7 +144,7 @@ class _ParamPart:
         """Read a parameter: resent until answered, within the session's retries (sized to the link)."""
         v = self._v
         op = v.session.get_param(name, v._now())
-        return await v._run(op, op.retry_s * op.attempts + 2.0)
+        return await v._run(op, op.timeout_s)
 
     async def set(self, name: str, value: float) -> float:
         """Set a parameter (its type learned from the autopilot) and confirm from the echo."""
@@ -152,7 +152,7 @@ class _ParamPart:
         if name not in v.session.state.param_types:
             await self.get(name)
         op = v.session.set_param(name, value, v._now())
-        return await v._run(op, op.retry_s * op.attempts + 2.0)
+        return await v._run(op, op.timeout_s)
 
 
 class _OffboardPart:

@@ -102,6 +102,9 @@ class LandedState(enum.IntEnum):
 
 # Modes the commander will not arm in (PX4: mode_req_prevent_arming).
 _NOT_ARMABLE = {NavState.AUTO_RTL, NavState.AUTO_LAND}
+# Modes that need manual control (mode_requirements.cpp mode_req_manual_control): without an RC
+# link PX4 can neither run nor arm in them
+_NEEDS_MANUAL_CONTROL = {NavState.POSCTL}
 # COM_OBL_RC_ACT values needing RC fall through to NAV_RCL_ACT (no RC on this vehicle).
 _OBL_ACTION = {3: NavState.AUTO_RTL, 4: NavState.AUTO_LAND, 5: NavState.AUTO_LOITER}
 _RCL_ACTION = {1: NavState.AUTO_LOITER, 2: NavState.AUTO_RTL, 3: NavState.AUTO_LAND}
@@ -343,6 +346,8 @@ class Autopilot:
             return "Arming denied: Resolve system health failures first"
         if self.nav_state in _NOT_ARMABLE:
             return f"Arming denied: not possible in {self.nav_state.label} mode"
+        if self.nav_state in _NEEDS_MANUAL_CONTROL and not self.rc_available:  # modeCheck.cpp
+            return "Preflight Fail: No manual control input"
         if self.nav_state == NavState.OFFBOARD and not self.offboard_signal:
             return "Arming denied: no offboard signal"
         if self.landed_state != LandedState.ON_GROUND:
@@ -397,6 +402,11 @@ class Autopilot:
             text = "Switching to Offboard is currently not possible: no offboard signal"
             self._event(4, text)
             return CommandOutcome(Result.TEMPORARILY_REJECTED, text)
+        if state in _NEEDS_MANUAL_CONTROL and self.armed and not self.rc_available:
+            # PX4 cannot run Position without manual control: while armed the switch is refused
+            # (UserModeIntention::change; disarmed it is always accepted, and arming is denied);
+            # its "Switching to Position is currently not available" goes to QGroundControl only
+            return CommandOutcome(Result.TEMPORARILY_REJECTED, f"Switching to {state.label} is currently not available")
         if state == NavState.AUTO_TAKEOFF:
             return self.takeoff()
         self.failsafe = False  # a mode switch during a failsafe is a user takeover (PX4)

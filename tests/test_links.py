@@ -516,7 +516,9 @@ def test_ground_station_link_commands_the_same_vehicle():
             gcs.sock.settimeout(0.05)
         return gcs_command(*a, **kw)
     gcs.command = command
-    ep = SimEndpoint(_plant(), bind=("127.0.0.1", 0), target=("127.0.0.1", comp.port), speed=10.0,
+    plant = Plant(Scenario(seed=3, has_rc=True))  # Position needs manual control on PX4: a pilot's RC is there
+    plant.warm_up()
+    ep = SimEndpoint(plant, bind=("127.0.0.1", 0), target=("127.0.0.1", comp.port), speed=10.0,
                      gcs=(("127.0.0.1", 0), ("127.0.0.1", gcs.port)))
     pt = PlantThread(ep)
     try:

@@ -12,6 +12,7 @@ from sim.plant import Plant
 from sim.px4_protocol import M, Px4Protocol
 from sim.scenario import ScenarioError, load_scenario, scenario_from_mapping
 from sim.scripted import SETPOINT_PERIOD_S, enter_offboard, take_off
+from tests.test_px4_protocol import decode
 from tests.test_scenario import ROOT
 
 NAN = math.nan
@@ -55,14 +56,6 @@ def changes_since(ap, t0):
 def near(t, expected):
     """``t`` is the first commander tick at or after ``expected``."""
     return -1e-9 <= t - expected <= TICK_S + 1e-9
-
-
-def decode(frames):
-    p = M.MAVLink(None, 255, 190)
-    out = []
-    for f in frames:
-        out.extend(p.parse_buffer(f) or [])
-    return out
 
 
 def test_event_mode_names_are_px4_nav_states():
@@ -393,3 +386,22 @@ def test_the_pilot_takeover_scenario():
     d = Scenario()  # the reference scenario's values are the defaults
     assert (s.vehicle, s.payload, s.wind, s.noise, s.initial, s.home, s.px4, s.seed) == \
         (d.vehicle, d.payload, d.wind, d.noise, d.initial, d.home, d.px4, d.seed)
+
+
+def test_without_rc_position_cannot_be_armed_in_nor_switched_to_in_flight():
+    """PX4 (mode_requirements.cpp, modeCheck.cpp, UserModeIntention.cpp): Position needs manual
+    control. Disarmed the switch is accepted, but arming in it is denied; armed it is refused."""
+    from sim.autopilot import Autopilot, Result
+    from sim.params import VehicleParams
+
+    ap = Autopilot(VehicleParams())
+    ap.t_s = 5.0
+    assert ap.set_mode(3, 0).result == Result.ACCEPTED and ap.nav_state == NavState.POSCTL
+    out = ap.arm()
+    assert out.result == Result.TEMPORARILY_REJECTED and out.text == "Preflight Fail: No manual control input"
+    assert ap.set_mode(4, 3).ok and ap.arm().ok
+    refused = ap.set_mode(3, 0)
+    assert refused.result == Result.TEMPORARILY_REJECTED and ap.nav_state == NavState.AUTO_LOITER
+    with_rc = Autopilot(VehicleParams(), has_rc=True)
+    with_rc.t_s = 5.0
+    assert with_rc.arm().ok and with_rc.set_mode(3, 0).ok and with_rc.nav_state == NavState.POSCTL

@@ -125,11 +125,11 @@ def test_real_px4_a_ground_stations_hold_is_a_takeover(tmp_path):
     companion notices it in HEARTBEAT / CURRENT_MODE, sends nothing more and ends with exit code 4."""
     import json
     import subprocess
-    import sys
 
     from companion.mission import TAKEN_OVER_EXIT_CODE
     from sim.px4_sitl import stop
     from tests.sim_process import MavClient
+    from tests.test_takeover_flights import fly_until_a_ground_station_holds
 
     binary = Path(PX4_DIR) / "build" / "px4_sitl_default" / "bin" / "px4"
     env = dict(os.environ, PX4_SIMULATOR="sihsim", PX4_SIM_MODEL="sihsim_quadx", HEADLESS="1")
@@ -142,22 +142,11 @@ def test_real_px4_a_ground_stations_hold_is_a_takeover(tmp_path):
                     'steps = [[1.0, 5.0], [0.0, 5.0], [-1.0, 5.0], [0.0, 5.0], [1.0, 5.0], [0.0, 5.0]]\n'
                     '[identification.gains]\nMPC_XY_VEL_P_ACC = 1.5\n')
     try:
-        fly = subprocess.Popen([sys.executable, "-m", "companion.cli", "fly", "--plan", str(plan), "--connect",
-                                "udpin://0.0.0.0:14540", "--out", str(tmp_path / "out"), "--json"], cwd=ROOT,
-                               stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
-                               env={**os.environ, "PYTHONPATH": str(ROOT)})
-        try:
-            gcs.wait_mode(6, 0, timeout=120.0)  # the companion's OFFBOARD, as the ground station sees it
-            gcs.pump(4.0)
-            assert gcs.set_mode(4, 3) == M.MAV_RESULT_ACCEPTED  # AUTO.LOITER: Hold
-            out, err = fly.communicate(timeout=120)
-        finally:
-            if fly.poll() is None:
-                fly.kill()
+        code, out, err = fly_until_a_ground_station_holds(plan, "udpin://0.0.0.0:14540", tmp_path / "out", gcs)
     finally:
         gcs.close()
         stop(px4)
-    assert fly.returncode == TAKEN_OVER_EXIT_CODE, out[-2000:] + err[-2000:]
+    assert code == TAKEN_OVER_EXIT_CODE, out[-2000:] + err[-2000:]
     summary = json.loads(out.strip().splitlines()[-1])
     print(summary["status"], summary["taken_over"])
     assert summary["status"].startswith("interrupted: taken over (PX4 now in HOLD"), summary["status"]

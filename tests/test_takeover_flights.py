@@ -185,38 +185,48 @@ def test_over_udp_the_pilots_switch_ends_the_run_and_nothing_follows(tmp_path):
     assert set(log["mode"]) == {"OFFBOARD"}
 
 
+def fly_until_a_ground_station_holds(plan, connection: str, out_dir, gcs) -> tuple[int, str, str]:
+    """`swingdamp fly --plan plan --connect connection` as its own process; once the ground
+    station ``gcs`` (a tests.sim_process.MavClient on the autopilot's GCS link) sees OFFBOARD, 4 s
+    later it commands Hold (AUTO.LOITER). Returns the run's (exit code, stdout, stderr)."""
+    import os
+    import subprocess
+    import sys
+
+    from sim.process import ROOT
+    from tests.sim_process import M
+    fly = subprocess.Popen([sys.executable, "-m", "companion.cli", "fly", "--plan", str(plan), "--connect", connection,
+                            "--out", str(out_dir), "--json"], cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                           text=True, env={**os.environ, "PYTHONPATH": str(ROOT)})
+    try:
+        gcs.wait_mode(6, 0, timeout=120.0)  # the companion's OFFBOARD, seen from the ground station
+        gcs.wait_vehicle_time(4.0)
+        assert gcs.set_mode(4, 3) == M.MAV_RESULT_ACCEPTED  # AUTO.LOITER: Hold
+        out, err = fly.communicate(timeout=120)
+    finally:
+        if fly.poll() is None:
+            fly.kill()
+    return fly.returncode, out, err
+
+
 def test_over_udp_a_ground_stations_hold_on_its_own_link_ends_the_run(tmp_path):
     """A second MAVLink client on the plant's ground-station link (as QGroundControl on PX4
     SITL's 18570/14550) commands Hold while `swingdamp fly` identifies in OFFBOARD: PX4 accepts it
     at once, and the companion stops (exit code 4), naming a ground station or the pilot."""
     import json
-    import os
-    import subprocess
-    import sys
 
-    from sim.process import ROOT, SimProcess, free_udp_port
-    from tests.sim_process import M, MavClient
+    from sim.process import SimProcess, free_udp_port
+    from tests.sim_process import MavClient
     plan = tmp_path / "id.toml"
     plan.write_text('name = "id"\n[identification]\nsettle_s = 2.0\n'
                     'steps = [[1.0, 5.0], [0.0, 5.0], [-1.0, 5.0], [0.0, 5.0], [1.0, 5.0], [0.0, 5.0]]\n')
     port, gcs = free_udp_port(), MavClient()
     try:
         with SimProcess(port, "--gcs-port", str(free_udp_port()), "--gcs-target", f"127.0.0.1:{gcs.port}", speed=4.0):
-            fly = subprocess.Popen([sys.executable, "-m", "companion.cli", "fly", "--plan", str(plan), "--connect",
-                                    f"udpin://127.0.0.1:{port}", "--out", str(tmp_path / "out"), "--json"], cwd=ROOT,
-                                   stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
-                                   env={**os.environ, "PYTHONPATH": str(ROOT)})
-            try:
-                gcs.wait_mode(6, 0, timeout=120.0)  # the companion's OFFBOARD, seen from the ground station
-                gcs.wait_vehicle_time(4.0)
-                assert gcs.set_mode(4, 3) == M.MAV_RESULT_ACCEPTED  # AUTO.LOITER: Hold
-                out, err = fly.communicate(timeout=120)
-            finally:
-                if fly.poll() is None:
-                    fly.kill()
+            code, out, err = fly_until_a_ground_station_holds(plan, f"udpin://127.0.0.1:{port}", tmp_path / "out", gcs)
     finally:
         gcs.close()
-    assert fly.returncode == TAKEN_OVER_EXIT_CODE, out[-2000:] + err[-2000:]
+    assert code == TAKEN_OVER_EXIT_CODE, out[-2000:] + err[-2000:]
     summary = json.loads(out.strip().splitlines()[-1])
     assert summary["status"] == "interrupted: taken over (PX4 now in HOLD, by a ground station or the pilot)", \
         summary["status"]

@@ -112,14 +112,14 @@ async def gain_overrides(vehicle: Vehicle, gains, report=lambda msg: None):
             report(f"set {name} = {value:g} (was {before:g})")
         yield old
     finally:
-        for i, (name, value) in enumerate(reversed(old)):
+        restore = old[::-1]
+        for i, (name, value) in enumerate(restore):
             try:
                 await vehicle.param.set(name, value)
                 report(f"restored {name} = {value:g}")
             except TakenOver:  # the vehicle is someone else's: no PARAM_SET either; the operator restores them
-                left = list(reversed(old))[i:]
                 note = ("the vehicle was taken over, so the identification gains were not restored: set "
-                        + ", ".join(f"{n} = {v:g}" for n, v in left) + " (e.g. in QGroundControl)")
+                        + ", ".join(f"{n} = {v:g}" for n, v in restore[i:]) + " (e.g. in QGroundControl)")
                 report(note)
                 getattr(vehicle, "warnings", []).append(note)
                 break
@@ -165,10 +165,6 @@ async def land_after(vehicle: Vehicle, report, failing: bool) -> None:
     try:
         await vehicle.action.land(wait=True)
         report("landed and disarmed")
-    except TakenOver as exc:
-        report(f"not landing: {exc}")
-        if not failing:
-            raise
     except LinkLost as exc:
         if not failing:
             raise
