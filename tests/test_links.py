@@ -544,7 +544,8 @@ def test_ground_station_link_commands_the_same_vehicle():
         ack = gcs.latest["COMMAND_ACK"]
         assert ack.get_srcSystem() == 1 and ack.get_srcComponent() == 1
         seen = []
-        comp.wait_vehicle_time(1.0, lambda: (hold(), seen.append(comp.custom_mode())))
+        # custom_mode() reads the 1 Hz HEARTBEAT: 2 s of vehicle time hold at least one after the change
+        comp.wait_vehicle_time(2.0, lambda: (hold(), seen.append(comp.custom_mode())))
         assert comp.custom_mode() == (4, 3)  # the companion's link shows Hold; its setpoints are ignored
         assert gcs.command(M.MAV_CMD_COMPONENT_ARM_DISARM, 0) == M.MAV_RESULT_TEMPORARILY_REJECTED  # in air
         assert gcs.command(12345) == M.MAV_RESULT_UNSUPPORTED
