@@ -23,7 +23,8 @@ from sim.process import ROOT
 
 ARTEFACTS = Path(os.environ.get("SWINGDAMP_TEST_ARTEFACTS", ROOT / "test-artefacts"))
 CHROMIUM = shutil.which("chromium") or shutil.which("chromium-browser")
-PNGS = ("step-responses", "acceleration-setpoints", "identification-fit", "swing-spectrum", "compute-time")
+PNGS = ("step-responses", "acceleration-setpoints", "identification-fit", "swing-spectrum", "compute-time",
+        "transfer-limit")
 
 
 def short_plan(**damping):

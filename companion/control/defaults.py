@@ -20,3 +20,19 @@ MPC_SLEW_MPS3 = 20.0  # bound on the acceleration setpoint's rate of change when
 # and S4 (benchmarks/control_step.py); 0 / None: every move free
 MPC_MOVE_BLOCKS = 20
 MPC_SOLVER = "daqp"  # the constrained QP's solver: "daqp" (dense active set) or "osqp"
+
+# the minimum-time controller (companion.control.min_time): its transfers keep this share of
+# safety.max_acceleration_mps2 (the rest is the feedback's; on the payload grid T* is the same at
+# 3.6 as at 4 m/s^2, the slew bound binds) and, when nonzero, this peak swing (deg)
+MIN_TIME_ACC_SHARE = 0.9
+MIN_TIME_SWING_DEG = 0.0
+# ticks from a measurement to the plant acting on the move computed from it, on a local link,
+# as the feed-forward sees them: measured in lockstep (0.2 kg on 1 m, sensor noise off), the
+# velocity tracked the reference with an RMS error of 0.091 / 0.061 / 0.048 / 0.050 m/s over the
+# transfer for 0 / 1 / 2 / 3 ticks, transfer ratio 2.47 / 2.35 / 1.13 / 2.20. A link's round trip
+# adds to it as to the LQR's predictor (factory.input_delay_steps)
+MIN_TIME_LOCAL_DELAY_TICKS = 2
+# its integral weight over the LQR's: the LQR's (the seed's 0.1) integrates over about 10 s
+# (K_v / K_z), slow against a 2 % band; the feed-forward leaves the integral the model's drag
+# and gain errors to carry, in about 1-3 s with 40 x (steady error 0.011 -> 0.005 m/s, noisy)
+MIN_TIME_INTEGRAL_SCALE = 40.0

@@ -7,14 +7,15 @@ import math
 
 import numpy as np
 
-from companion.control import swing_scaling
+from companion.control import defaults, swing_scaling
 from companion.control.base import TwoAxis
 from companion.control.lqr import AxisLQR
+from companion.control.min_time import AxisMinTime, TransferProfiles, plan_changes
 from companion.control.pid import AutopilotPID
 from companion.control.shaping import ShapedPID
 from companion.control.mpc import AxisMPC, MPCSettings
 from companion.ident.model import LinearModel, ModelKind
-from companion.ident.physical import PendulumParams, params_from_model
+from companion.ident.physical import PendulumParams, discrete_matrices, params_from_model
 from companion.plans import FlightPlan
 
 
@@ -38,6 +39,7 @@ def input_delay_steps(ts: float, median_rtt_s: float) -> int:
     return 2 + int(round(median_rtt_s / ts))
 
 
+MIN_TIME = "MinTime"  # the time-optimal reference flown with the LQR around it (companion.control.min_time)
 SHAPED = {"PID+ZV": "ZV", "PID+ZVD": "ZVD"}  # the input-shaping baselines and their shapers
 
 
@@ -73,8 +75,9 @@ def model_for(models: dict, kind: ModelKind, axis: str) -> tuple[LinearModel | N
 
 def build_controller(name: str, models: dict[str, LinearModel], plan: FlightPlan,
                      median_rtt_s: float = 0.0):
-    """PID -> the autopilot's own velocity PID (velocity setpoints); LQR, MPC -> TwoAxis
-    acceleration controllers.
+    """PID -> the autopilot's own velocity PID (velocity setpoints); LQR, MPC and MinTime (the
+    time-optimal transfer flown with the LQR around it, :mod:`companion.control.min_time`) ->
+    TwoAxis acceleration controllers.
 
     ``models`` maps ModelKind.PHYSICAL and DELAY to fitted models, and :func:`axis_key` (kind,
     axis) to a second axis's. An axis identified on its own flies its own model with its trims;
@@ -104,6 +107,29 @@ def build_controller(name: str, models: dict[str, LinearModel], plan: FlightPlan
             return AxisLQR(p, ts, Q, d.lqr.R, theta_trim=float(m.y_trim[1]) if own else 0.0, delay_steps=extra)
 
         return TwoAxis("LQR", axis_lqr("N"), axis_lqr("E"), max_acc_mps2=amax)
+    if name == MIN_TIME:
+        if models.get(ModelKind.PHYSICAL) is None:
+            raise ModelMissing(f"{MIN_TIME} needs a white- or grey-box model (fit --method greybox)")
+        # the LQR's predictor over the link's delay, and the ticks the feed-forward was measured to need
+        delay = input_delay_steps(ts, median_rtt_s) - 1 + defaults.MIN_TIME_LOCAL_DELAY_TICKS
+        theta_max = math.radians(defaults.MIN_TIME_SWING_DEG) if defaults.MIN_TIME_SWING_DEG else None
+
+        def axis_min_time(axis: str) -> AxisMinTime:
+            m, own = model_for(models, ModelKind.PHYSICAL, axis)
+            p = params_from_model(m)
+            if "lqr_design" in m.params:
+                p = PendulumParams(**m.params["lqr_design"])
+            Q = swing_scaling.lqr_weights(d.lqr.Q, _swing_ratio(models, axis, plan))
+            Q = (Q[0] * defaults.MIN_TIME_INTEGRAL_SCALE, *Q[1:])
+            A, B, C = discrete_matrices(p, ts)
+            # the time-optimal transfers (HiGHS LPs, 0.1-0.3 s) are solved here, in the worker
+            # that builds the design, never in a tick
+            profiles = TransferProfiles(A, B, C, ts, plan_changes(d.steps, axis),
+                                        amax * defaults.MIN_TIME_ACC_SHARE, d.mpc.slew_mps3, theta_max)
+            return AxisMinTime(p, ts, profiles, Q, d.lqr.R, theta_trim=float(m.y_trim[1]) if own else 0.0,
+                               delay_steps=delay)
+
+        return TwoAxis(MIN_TIME, axis_min_time("N"), axis_min_time("E"), max_acc_mps2=amax)
     if name == "MPC":
         if models.get(ModelKind.DELAY) is None:
             raise ModelMissing("the MPC needs a DMDc or HAVOK model (fit --method dmdc)")
@@ -241,4 +267,21 @@ def design_damping(plan: FlightPlan, models: dict[str, LinearModel], median_rtt_
         controllers.append(ctl)
         if dsg is not None:
             designs[ctl.name] = dsg
+    limit = step_limit(models, plan)
+    for ctl in controllers:  # what its steps' transfer times are held against (the stage's figures)
+        ctl.limit = limit
     return DampingDesign(controllers, designs, said, refused, build_estimator(models, plan), swing_period_of(models))
+
+
+def step_limit(models: dict[str, LinearModel], plan: FlightPlan):
+    """The physical limit the damping steps are graded against
+    (:class:`companion.control.physical_limit.StepLimit`): the grey box of the axis the steps
+    run along (North when diagonal), |a| <= safety.max_acceleration_mps2 and slew <=
+    damping.mpc.slew_mps3; None without a white- or grey-box model."""
+    from companion.control.physical_limit import StepLimit
+
+    un, ue = plan.damping.unit
+    m, _ = model_for(models, ModelKind.PHYSICAL, "N" if abs(un) >= abs(ue) else "E")
+    if m is None:
+        return None
+    return StepLimit.of(m, plan.safety.max_acceleration_mps2, plan.damping.mpc.slew_mps3)

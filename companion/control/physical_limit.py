@@ -97,12 +97,13 @@ class _Problem:
     """One transfer's data; :meth:`solve` is the feasibility LP for N steps."""
 
     def __init__(self, A, b, C, ts, dv, v0, a_max, slew, theta_max, tail_steps, v_index, theta_index,
-                 one_signed=False):
+                 one_signed=False, v_band=V_BAND):
         self.A, self.b, self.C, self.ts = A, b, C, ts
         self.c_v, self.c_th = C[v_index], C[theta_index]
         self.dv, self.v0, self.v1 = dv, v0, v0 + dv
         self.a_max, self.du = a_max, slew * ts
         self.theta_max, self.tail = theta_max, tail_steps
+        self.v_band = v_band
         self.x0, self.u0 = equilibrium(A, b, self.c_v, v0)
         self.x1, self.u1 = equilibrium(A, b, self.c_v, self.v1)
         if abs(self.u0) > a_max or abs(self.u1) > a_max:
@@ -142,7 +143,7 @@ class _Problem:
         # at N the state is the equilibrium of some v_N in the band: x_N - x1 = s w, w the
         # equilibrium state per unit velocity (the model is linear), s = v_N - v1 in +-2 % of |dv|;
         # from N on the input is that equilibrium's, u1 + s wu: at rest, held for ever
-        vb = V_BAND * abs(self.dv)
+        vb = self.v_band * abs(self.dv)
         s_g, s_p = self.c_v @ G[N], self.c_v @ P[N] - self.v1  # s = s_g u + s_p
         E_g = G[N] - np.outer(self.w, s_g)
         E_p = P[N] - self.x1 - self.w * s_p
@@ -200,7 +201,7 @@ class _Problem:
 
 def minimum_transfer(model, dv: float, a_max: float, slew_max: float, theta_max: float | None = None, *,
                      v0: float = 0.0, max_time_s: float = 30.0, tail_s: float = 3.0, v_index: int = 0,
-                     theta_index: int = 1, one_signed: bool = False) -> TransferLimit:
+                     theta_index: int = 1, one_signed: bool = False, v_band: float = V_BAND) -> TransferLimit:
     """The minimum-time swing-free velocity change (see the module docstring).
 
     ``model``: a :class:`companion.ident.model.LinearModel` (or a tuple (A, B, C, ts)) whose
@@ -212,7 +213,9 @@ def minimum_transfer(model, dv: float, a_max: float, slew_max: float, theta_max:
     (s); ``tail_s`` how long after T the returned prediction runs (s); ``one_signed``: the setpoint
     may not oppose the change (a >= 0 for dv > 0: the class of input shapers and of the two-pulse
     closed form; by default the profile may brake, which is what the controllers do, and with a
-    loose acceleration bound it can then be much shorter than half a swing period).
+    loose acceleration bound it can then be much shorter than half a swing period); ``v_band`` the
+    velocity band at T (fraction of |dv|; the step figures' 2 % by default, a tighter one for a
+    reference to be flown: :mod:`companion.control.min_time`).
 
     Raises ValueError for bounds that are not positive, a velocity that cannot be held within
     ``a_max``, or no transfer within ``max_time_s``."""
@@ -222,14 +225,16 @@ def minimum_transfer(model, dv: float, a_max: float, slew_max: float, theta_max:
             raise ValueError(f"{name} must be a positive number, got {val!r}")
     if theta_max is not None and not (math.isfinite(theta_max) and theta_max > 0):
         raise ValueError(f"theta_max must be positive (rad) or None, got {theta_max!r}")
+    if not (math.isfinite(v_band) and 0 <= v_band < 1):
+        raise ValueError(f"v_band must be a fraction in [0, 1), got {v_band!r}")
     if not math.isfinite(dv) or dv == 0:
         raise ValueError(f"dv must be a nonzero velocity change (m/s), got {dv!r}")
     tail = max(1, int(round(tail_s / ts)))
     prob = _Problem(A, b, C, ts, float(dv), float(v0), float(a_max), float(slew_max), theta_max, tail,
-                    v_index, theta_index, one_signed)
+                    v_index, theta_index, one_signed, float(v_band))
     n_max = int(math.ceil(max_time_s / ts))
     # a lower bound to start from: the velocity change at full acceleration
-    hi = max(1, min(n_max, int(math.floor(abs(dv) * (1 - V_BAND) / a_max / ts)) - 1))
+    hi = max(1, min(n_max, int(math.floor(abs(dv) * (1 - v_band) / a_max / ts)) - 1))
     known_bad = 0  # N = 0 cannot change the velocity
     while (u := prob.solve(hi)) is None:
         if hi >= n_max:
@@ -265,3 +270,44 @@ def limit_curve(model, dv: float, a_max: float, slew_max: float, theta_bounds_ra
         except ValueError:
             continue
     return out
+
+
+@dataclass(frozen=True)
+class StepLimit:
+    """What a step's transfer time is held against: the model ``(A, B, C, ts)`` (the grey box
+    of the steps' axis, as :func:`minimum_transfer` takes it) and the plan's bounds, ``a_max_mps2``
+    (m/s^2) and ``slew_mps3`` (m/s^3). Picklable (it travels with a design from the worker)."""
+
+    A: np.ndarray
+    B: np.ndarray
+    C: np.ndarray
+    ts: float
+    a_max_mps2: float
+    slew_mps3: float
+
+    @classmethod
+    def of(cls, model, a_max_mps2: float, slew_mps3: float) -> "StepLimit":
+        A, b, C, ts = _matrices(model)
+        return cls(A, b.reshape(-1, 1), C, ts, float(a_max_mps2), float(slew_mps3))
+
+    def as_dict(self) -> dict:
+        """Plain data (a log's sidecar), read back by :meth:`from_dict`."""
+        return {"A": self.A.tolist(), "B": self.B.tolist(), "C": self.C.tolist(), "ts": self.ts,
+                "a_max_mps2": self.a_max_mps2, "slew_mps3": self.slew_mps3}
+
+    @classmethod
+    def from_dict(cls, d: dict) -> "StepLimit":
+        return cls.of((d["A"], d["B"], d["C"], d["ts"]), d["a_max_mps2"], d["slew_mps3"])
+
+    def t_star_s(self, v0: float, v1: float, figures: dict | None = None) -> float:
+        """T* (s) of the change v0 -> v1 (m/s along the axis) under the peak swing of the step's
+        ``figures`` (``peak_theta_deg``; no swing bound without it); NaN where there is none."""
+        if v1 == v0:
+            return math.nan
+        peak = (figures or {}).get("peak_theta_deg")
+        theta_max = math.radians(peak) if peak is not None and math.isfinite(peak) and peak > 0 else None
+        try:
+            return minimum_transfer((self.A, self.B, self.C, self.ts), v1 - v0, self.a_max_mps2, self.slew_mps3,
+                                    theta_max, v0=v0).t_star_s
+        except ValueError:
+            return math.nan

@@ -19,7 +19,7 @@ import numpy as np  # noqa: E402
 
 from companion.frames import along  # noqa: E402
 
-COLOURS = {"PID": "#7f7f7f", "LQR": "#1f77b4", "MPC": "#d62728"}
+COLOURS = {"PID": "#7f7f7f", "LQR": "#1f77b4", "MPC": "#d62728", "MinTime": "#ff7f0e"}
 EXTRA = ("#2ca02c", "#9467bd", "#8c564b", "#e377c2")
 
 
@@ -271,3 +271,30 @@ def transfer_limit(points: dict[str, list[tuple[float, float]]], curve: list[tup
                     label=f"{name}, swing settling alone")
     ax.set_ylim(bottom=0.0)
     return _finished(fig, ax, "peak |theta| (deg)", "transfer time (s)", title)
+
+
+CURVE_BOUNDS_DEG = (1.5, 2.0, 3.0, 4.0, 6.0, 8.0, 10.0, 15.0)  # the T* curve's peak-swing bounds
+
+
+def run_transfer_limit(run):
+    """:func:`transfer_limit` of a run's first step (from the report's step figures and the
+    steps' physical limit ``run.limit``); None without a limit or a finished first step."""
+    from companion.control.physical_limit import limit_curve
+
+    windows = _windows(run)
+    if run.limit is None or not windows:
+        return None
+    w = windows[0]
+    v0, v1 = along(*w.v_from, run.unit), along(*w.v_to, run.unit)
+    first = {c.name: next((s for s in c.steps if s["step"] == w.index), None) for c in run.controllers}
+    first = {n: s for n, s in first.items() if s is not None}
+    if not first:
+        return None
+    lim = run.limit
+    curve = limit_curve((lim.A, lim.B, lim.C, lim.ts), v1 - v0, lim.a_max_mps2, lim.slew_mps3,
+                        [math.radians(d) for d in CURVE_BOUNDS_DEG] + [None], v0=v0)
+    pts = {n: [(s["peak_theta_deg"], s["transfer_time_s"])] for n, s in first.items()}
+    swing = {n: [(s["peak_theta_deg"], s["swing_settling_s"])] for n, s in first.items()}
+    return transfer_limit(pts, [(math.degrees(b) if math.isfinite(b) else math.inf, t) for b, t in curve],
+                          title=f"step {w.index}: {v0:+g} -> {v1:+g} m/s, against the physical limit",
+                          swing_points=swing)

@@ -205,7 +205,11 @@ def write_report(run_dir: str | Path, say=lambda m: None) -> Path:
               lambda: figures.identification_fit(run)),
              ("swing-spectrum", "Swing spectrum of the identification flight, FFT peak and estimated length",
               lambda: figures.swing_spectrum(run)),
-             ("compute-time", "Controller compute time per tick", lambda: figures.compute_times(run, _speed(run)))]
+             ("compute-time", "Controller compute time per tick", lambda: figures.compute_times(run, _speed(run))),
+             ("transfer-limit", "Transfer time (the later of 2 % velocity and 1-degree swing settling) against "
+                                "peak swing on the first step, filled; swing settling alone, hollow; the line: the "
+                                "physical limit T* as the peak-swing bound varies (the identified grey box under "
+                                "the plan's acceleration and slew bounds)", lambda: figures.run_transfer_limit(run))]
     figs = {}
     for name, caption, draw in drawn:
         say(f"report: drawing {name}")
@@ -219,6 +223,8 @@ def write_report(run_dir: str | Path, say=lambda m: None) -> Path:
     body += [figs[n] for n in ("step-responses", "acceleration-setpoints") if n in figs]
     body.append("<h2>Figures of merit (DESIGN.md section 8)</h2>")
     body += metrics_tables(run)
+    if "transfer-limit" in figs:
+        body.append(figs["transfer-limit"])
     body.append("<h2>Identification and models</h2>")
     body.append(model_table(run))
     body += [figs[n] for n in ("identification-fit", "swing-spectrum") if n in figs]

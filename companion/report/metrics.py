@@ -105,6 +105,7 @@ def schedule_metrics(t: np.ndarray, v: np.ndarray, theta: np.ndarray, a: np.ndar
         m = step_metrics(t, v, theta, a, w.t0_s - lead_s, v0, v1, w.t1_s - lead_s, swing_period_s, compute_s)
         if t_star_s is not None:
             ts_ = t_star_s(v0, v1, m) if callable(t_star_s) else t_star_s
+            m["t_star_s"] = math.nan if ts_ is None else float(ts_)
             m.update(transfer_figures(m["settling_s"], m["swing_settling_s"], ts_))
         if theta_cross is not None:
             sel = (t >= w.t0_s - lead_s) & (t < w.t1_s - lead_s)
@@ -121,6 +122,7 @@ FIELDS = [("rise_time_s", "velocity rise 10-90 % (s)", "{:.2f}"), ("overshoot", 
           ("cross_peak_theta_deg", "peak |theta| across (deg)", "{:.1f}"), ("swing_settling_s", "swing < 1 deg after (s)", "{:.1f}"),
           ("swing_periods", "  in swing periods", "{:.1f}"),
           ("transfer_time_s", "transfer time (s)", "{:.1f}"), ("transfer_ratio", "  to the limit T*", "{:.2f}"),
+          ("t_star_s", "  T* at its peak swing (s)", "{:.2f}"),
           ("residual_swing_rms_deg", "residual swing RMS (deg)", "{:.2f}"),
           ("acc_rms_mps2", "a_sp RMS (m/s^2)", "{:.2f}"), ("acc_peak_mps2", "a_sp peak (m/s^2)", "{:.2f}"),
           ("acc_slew_peak_mps3", "a_sp slew peak (m/s^3)", "{:.1f}"), ("compute_median_us", "compute median (us)", "{:.0f}"),

@@ -23,7 +23,7 @@ from companion.schedule import ScheduleClock, StepSchedule
 from companion.stages.damping import paused_stage
 
 SUMMARY = "summary.json"
-CONTROLLER_ORDER = ("PID", "PID+ZV", "PID+ZVD", "LQR", "MPC")
+CONTROLLER_ORDER = ("PID", "PID+ZV", "PID+ZVD", "LQR", "MPC", "MinTime")
 
 
 class RunFolderError(ValueError):
@@ -65,6 +65,9 @@ class RunRecord:
     axis: str = "N"  # the damping steps' direction as labels show it: N, E or a heading
     unit: tuple[float, float] = (1.0, 0.0)  # the damping steps' direction (N, E)
     swing_period_s: float | None = None
+    # the physical limit of the (first controller's) steps (companion.control.physical_limit.StepLimit),
+    # None without a grey box or a plan in the logs
+    limit: object | None = None
 
     @property
     def status(self) -> str:
@@ -154,8 +157,32 @@ def _controller(run: RunRecord, name: str, log: FlightLog) -> ControllerRecord:
     v_ref = np.array([0.0 if p else along(*schedule.at(x + schedule.lead_s)[1], u) for x, p in zip(t_rel, paused)])
     keep = ~paused
     skip = {int(k) for k in log["step"][paused]}
+    if log.meta.get("step_limit"):  # the limit the stage graded its steps against (its design's model)
+        from companion.control.physical_limit import StepLimit
+
+        limit = StepLimit.from_dict(log.meta["step_limit"])
+    else:  # a log from before it was recorded: the folder's models
+        limit = step_limit_of(run.models, plan, u)
+    run.limit = run.limit or limit
     steps = schedule_metrics(t_rel[keep], v[keep], theta[keep], a[keep], schedule.windows, schedule.lead_s, u,
                              run.swing_period_s, None if compute is None else compute[keep], skip=skip,
-                             theta_cross=theta_cross[keep])
+                             theta_cross=theta_cross[keep],
+                             t_star_s=limit.t_star_s if limit is not None else None)
     return ControllerRecord(name, log, t_rel, v, theta, a, v_ref, compute, steps,
                             str(log.meta.get("status", "")), sorted(skip))
+
+
+def step_limit_of(models: dict, plan: dict, unit: tuple[float, float]):
+    """The steps' physical limit as :func:`companion.control.factory.step_limit` gives it, from a
+    run's models and its plan as the logs carry it (FlightPlan.as_dict()); None without either."""
+    from companion.control.factory import model_for
+    from companion.control.physical_limit import StepLimit
+    from companion.ident.model import ModelKind
+
+    try:
+        a_max = float(plan["safety"]["max_acceleration_mps2"])
+        slew = float(plan["damping"]["mpc"]["slew_mps3"])
+    except (KeyError, TypeError, ValueError):
+        return None
+    m, _ = model_for(models, ModelKind.PHYSICAL, "N" if abs(unit[0]) >= abs(unit[1]) else "E")
+    return None if m is None else StepLimit.of(m, a_max, slew)

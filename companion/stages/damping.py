@@ -188,8 +188,10 @@ async def _fly_one(vehicle, ctl: Controller, schedule: StepSchedule, unit: tuple
     saw (the autopilot's velocity hold has the vehicle), or None when it flew to the end."""
     name = ctl.name
     extra = sorted(ctl.state()) + (sorted(ESTIMATE_COLUMNS) if estimator is not None else [])
+    limit = getattr(ctl, "limit", None)  # the steps' physical limit, for the figures (and the report's)
     writer = FlightLogWriter(Path(out_dir) / f"damping-{name}.csv", {**meta, "stage": "damping", "controller": name,
-                                                                      "swing_period_s": swing_period_s},
+                                                                      "swing_period_s": swing_period_s,
+                                                                      "step_limit": limit and limit.as_dict()},
                              extra_columns=extra)
     run = ControllerRun(name, str(writer.path))
     runs.append(run)
@@ -286,7 +288,7 @@ async def _fly_one(vehicle, ctl: Controller, schedule: StepSchedule, unit: tuple
         # the figures are computed once the vehicle is down (run_figures): tens of ms of numerics
         # here would stall the ticks of the next controller
         run.pending = RunTicks(writer.path, rows, ticks, schedule.windows, schedule.lead_s, unit, swing_period_s,
-                               ctl.kind is SetpointKind.ACCELERATION, frozenset(paused_steps))
+                               ctl.kind is SetpointKind.ACCELERATION, frozenset(paused_steps), limit)
     return failure
 
 
@@ -303,17 +305,21 @@ class RunTicks:
     swing_period_s: float | None
     has_compute: bool
     paused_steps: frozenset
+    # the physical limit the steps' transfer times are held against (factory.step_limit), if any
+    limit: object | None = None
 
 
 def run_figures(r: RunTicks) -> tuple[list[dict], str]:
-    """(the figures of each step, the compute-time log written beside the flight log)."""
+    """(the figures of each step, the compute-time log written beside the flight log); with
+    ``r.limit``, each step's T* at its own peak swing and the transfer ratio (HiGHS LPs: run it
+    in a worker)."""
     arr = {k: np.asarray(v, dtype=float) for k, v in r.rows.items()}
     t_all = np.asarray(r.ticks["t"], dtype=float)
     compute_log = _write_compute_times(r.log_path, t_all - (t_all[0] if len(t_all) else 0.0),
                                        np.asarray(r.ticks["compute_s"], dtype=float))
     steps = schedule_metrics(arr["t"], arr["v"], arr["theta"], arr["a"], r.windows, r.lead_s, r.unit,
                              r.swing_period_s, arr["compute_s"] if r.has_compute else None, skip=set(r.paused_steps),
-                             theta_cross=arr["theta_cross"])
+                             theta_cross=arr["theta_cross"], t_star_s=r.limit.t_star_s if r.limit is not None else None)
     return steps, compute_log
 
 
