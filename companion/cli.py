@@ -53,15 +53,47 @@ def _sayer(quiet: bool):
 
 
 async def fly(vehicle_factory, plan, out_dir: Path, meta: dict | None = None, quiet: bool = False,
-              models: dict | None = None):
-    """Run the mission with Ctrl-C wired to a hold-then-land abort (twice: quit at once), and
-    the plan's MQTT bridge (if any) publishing it and taking its commands.
-    ``vehicle_factory`` is a coroutine function returning the (not yet entered) vehicle."""
+              models: dict | None = None, report: bool = True):
+    """Run the mission with Ctrl-C wired to a hold-then-land abort (twice: quit at once), the
+    plan's MQTT bridge (if any) publishing it and taking its commands, and its Foxglove live view
+    and ``run.mcap`` (:mod:`companion.live_view`, fed the flight logs' rows as they are written).
+    ``vehicle_factory`` is a coroutine function returning the (not yet entered) vehicle. The live
+    view is started before the factory is called (a client may connect in between)."""
+    from companion.live_view import LINGER_S, LiveView, LiveViewError
+    from companion.logs import ROW_SINK
+
+    fox = plan.foxglove_settings()
+    if not fox.serving and not fox.mcap:
+        return await _fly(vehicle_factory, plan, out_dir, meta, quiet, models, None, report)
+    try:
+        live = LiveView(fox, out_dir, ts_s=plan.sample_time_s).__enter__()
+    except LiveViewError as exc:
+        raise BadInput(str(exc)) from None
+    token = ROW_SINK.set(live)
+    try:
+        if live.url is not None and not quiet:
+            print(f"swingdamp: Foxglove live view on {live.url} (Foxglove: Open connection -> Foxglove WebSocket; "
+                  f"layout docs/foxglove-layout.json)", flush=True)
+        result = await _fly(vehicle_factory, plan, out_dir, meta, quiet, models, live, report)
+        result.live = live
+        if live.url is not None:  # the last messages (the final status) reach the clients
+            await asyncio.sleep(LINGER_S)
+        return result
+    finally:
+        ROW_SINK.reset(token)
+        live.close()
+
+
+async def _fly(vehicle_factory, plan, out_dir: Path, meta, quiet, models, live, report=True):
     from companion.mission import json_clean, run_mission
     from companion.mqtt import MqttBridge
     from companion.stages.common import AbortRequest
 
     say = _sayer(quiet)
+    progress = (lambda p: None) if quiet else ProgressPrinter()
+    stage = lambda name: None  # noqa: E731
+    if live is not None:
+        say, progress, stage = _tee(say, live.say), _tee(progress, live.progress), live.stage
     abort, pause = AbortRequest(), asyncio.Event()
     loop = asyncio.get_running_loop()
     main_task = asyncio.current_task()
@@ -77,25 +109,26 @@ async def fly(vehicle_factory, plan, out_dir: Path, meta: dict | None = None, qu
             main_task.cancel()
     loop.add_signal_handler(signal.SIGINT, on_sigint)
     loop.add_signal_handler(signal.SIGTERM, on_sigint)
-    progress = (lambda p: None) if quiet else ProgressPrinter()
     settings = plan.mqtt_settings()
     try:
         if settings is None:
             vehicle = await vehicle_factory()
-            vehicle.on_link_lost = _link_lost_printer(None)
+            vehicle.on_link_lost = _link_lost_printer(None, live)
+            _clock_to(live, vehicle)
             return await run_mission(vehicle, plan, out_dir, models=models, meta=meta, say=say, progress=progress,
-                                     abort=abort, pause=pause)
+                                     stage=stage, abort=abort, pause=pause, report=report)
         say(f"publishing to MQTT {settings.redacted_url()} under {settings.prefix}/ (commands on "
             f"{settings.prefix}/cmd)")
         async with MqttBridge(settings, abort=abort, pause=pause, warn=lambda m: print(f"swingdamp: {m}",
                                                                                        file=sys.stderr,
                                                                                        flush=True)) as bridge:
             vehicle = await vehicle_factory()
-            vehicle.on_link_lost = _link_lost_printer(bridge)
+            vehicle.on_link_lost = _link_lost_printer(bridge, live)
+            _clock_to(live, vehicle)
             result = await run_mission(vehicle, plan, out_dir, models=models, meta=meta,
-                                       say=lambda m: (say(m), bridge.say(m)),
-                                       progress=lambda p: (progress(p), bridge.progress(p)),
-                                       stage=bridge.stage, abort=abort, pause=pause)
+                                       say=_tee(say, bridge.say), progress=_tee(progress, bridge.progress),
+                                       stage=_tee(stage, bridge.stage), abort=abort, pause=pause,
+                                       report=report)
             bridge.result(json_clean({**result.summary(), "mqtt": {"published": bridge.published,
                                                                      "dropped": bridge.dropped,
                                                                      "connects": bridge.connects}}))
@@ -106,11 +139,27 @@ async def fly(vehicle_factory, plan, out_dir: Path, meta: dict | None = None, qu
         loop.remove_signal_handler(signal.SIGTERM)
 
 
-def _link_lost_printer(bridge):
+def _clock_to(live, vehicle) -> None:
+    """The live view's events stamped with the vehicle's time (its latest telemetry)."""
+    if live is not None:
+        live.clock = lambda: vehicle.telemetry.state.t_s
+
+
+def _tee(first, second):
+    """One callback calling two."""
+    def both(x):
+        first(x)
+        second(x)
+    return both
+
+
+def _link_lost_printer(bridge, live=None):
     def lost(reason):
         print(f"swingdamp: LINK LOST: {reason}; stopped commanding, asked for Hold", file=sys.stderr, flush=True)
         if bridge is not None:
             bridge.event("failure", f"link lost: {reason}; stopped commanding, asked for Hold")
+        if live is not None:
+            live.say(f"link lost: {reason}; stopped commanding, asked for Hold", level=4)
     return lost
 
 
@@ -142,6 +191,11 @@ def _print_summary(result, as_json: bool) -> None:
     if bridge is not None:
         print(f"mqtt   : {bridge.published} messages published, {bridge.dropped} dropped, "
               f"{bridge.connects} connection(s)")
+    live = getattr(result, "live", None)
+    if live is not None:
+        where = f" on {live.url}" if live.url else ""
+        mcap = f"; {live.mcap_path}" if live.mcap_path is not None else ""
+        print(f"foxglove: {sum(live.published.values())} messages on {len(live.published)} channels{where}{mcap}")
     if as_json:
         print(json.dumps(json_clean(result.summary()), default=str))
 
@@ -169,6 +223,13 @@ def _load_plan_with_overrides(args):
         except MqttUrlError as exc:
             raise PlanError(f"--mqtt: {exc}") from None
         changes["mqtt"] = dataclasses.replace(plan.mqtt, url=args.mqtt)
+    if getattr(args, "foxglove", None) is not None:
+        from companion.live_view import LiveViewError, parse_listen
+        try:
+            parse_listen(args.foxglove)
+        except LiveViewError as exc:
+            raise PlanError(f"--foxglove: {exc}") from None
+        changes["foxglove"] = dataclasses.replace(plan.foxglove, listen=args.foxglove)
     plan = dataclasses.replace(plan, **changes)
     reason = not_flyable(plan)
     if reason is not None:
@@ -305,9 +366,17 @@ def _cmd_demo(args: argparse.Namespace) -> int:
 
         async def make():
             return lockstep_vehicle(plan, scenario, signing_key=key)
-        result = asyncio.run(fly(make, plan, out, meta={**meta, "plant": "lockstep"}))
+        try:
+            result = asyncio.run(fly(make, plan, out, meta={**meta, "plant": "lockstep"}))
+        except BadInput as exc:
+            print(f"swingdamp demo: {exc}", file=sys.stderr)
+            return EXIT_BAD_INPUT
     else:
-        result = _demo_over_udp(args, plan, out, meta)
+        try:
+            result = _demo_over_udp(args, plan, out, meta)
+        except BadInput as exc:
+            print(f"swingdamp demo: {exc}", file=sys.stderr)
+            return EXIT_BAD_INPUT
         if result is None:
             return EXIT_FAILED
     _print_summary(result, args.json)
@@ -498,6 +567,18 @@ def _cmd_report(args: argparse.Namespace) -> int:
     return EXIT_OK
 
 
+def _cmd_export(args: argparse.Namespace) -> int:
+    from companion.mcap_export import ExportError, export_run
+
+    try:
+        path, counts = export_run(args.run_dir, out=args.out, force=args.force)
+    except ExportError as exc:
+        print(f"swingdamp export: {exc}", file=sys.stderr)
+        return EXIT_BAD_INPUT
+    print(f"mcap   : {path} ({', '.join(f'{t} {n}' for t, n in counts.items())})")
+    return EXIT_OK
+
+
 def _cmd_sim(args: argparse.Namespace) -> int:
     from sim.serve import main as serve
 
@@ -530,6 +611,9 @@ def build_parser() -> argparse.ArgumentParser:
     demo.add_argument("--mqtt", metavar="URL", help="publish telemetry/status/events/result and take commands "
                       "(abort, pause, resume) over MQTT: mqtt://[user:pass@]host[:port] or mqtts://... "
                       "(overrides the plan's [mqtt] url)")
+    demo.add_argument("--foxglove", metavar="[HOST:]PORT", help="serve the flight live to Foxglove over WebSocket on [HOST:]PORT (host default 127.0.0.1, port 0: "
+                      "any free port; overrides the plan's [foxglove] listen); every run is also recorded as "
+                      "run.mcap beside the CSVs")
     demo.set_defaults(func=_cmd_demo)
 
     fl = sub.add_parser("fly", help="fly a plan against a PX4 autopilot (or `swingdamp sim`)")
@@ -548,6 +632,9 @@ def build_parser() -> argparse.ArgumentParser:
     fl.add_argument("--mqtt", metavar="URL", help="publish telemetry/status/events/result and take commands "
                       "(abort, pause, resume) over MQTT: mqtt://[user:pass@]host[:port] or mqtts://... "
                       "(overrides the plan's [mqtt] url)")
+    fl.add_argument("--foxglove", metavar="[HOST:]PORT", help="serve the flight live to Foxglove over WebSocket on [HOST:]PORT (host default 127.0.0.1, port 0: "
+                      "any free port; overrides the plan's [foxglove] listen); every run is also recorded as "
+                      "run.mcap beside the CSVs")
     fl.set_defaults(func=_cmd_fly)
 
     fit = sub.add_parser("fit", help="fit a model to flight logs (ours, the real-flight CSV format, or ULog)")
@@ -596,6 +683,15 @@ def build_parser() -> argparse.ArgumentParser:
     rep.add_argument("run_dir", help="a run folder (the --out of demo or fly)")
     rep.add_argument("--quiet", action="store_true", help="print only the report's path")
     rep.set_defaults(func=_cmd_report)
+
+    exp = sub.add_parser("export", help="convert a run folder's flight logs (CSV) to one MCAP file for Foxglove "
+                                        "and PlotJuggler")
+    exp.add_argument("run_dir", help="a run folder (the --out of demo or fly)")
+    exp.add_argument("--mcap", action="store_true", required=True, help="write RUN_DIR/run.mcap (the row channels "
+                     "and the 3D scene of the live view, from the CSVs)")
+    exp.add_argument("--out", help="write the MCAP here instead of RUN_DIR/run.mcap")
+    exp.add_argument("--force", action="store_true", help="replace an existing MCAP file")
+    exp.set_defaults(func=_cmd_export)
 
     sim = sub.add_parser("sim", help="serve the built-in plant over MAVLink/UDP like PX4 SITL",
                          add_help=False, prefix_chars="\0")

@@ -9,6 +9,7 @@ ULog files into the same :class:`FlightLog`.
 
 from __future__ import annotations
 
+import contextvars
 import csv
 import datetime as _dt
 import functools
@@ -142,6 +143,14 @@ def _json_default(o):
     return str(o)
 
 
+ROW_SINK: contextvars.ContextVar = contextvars.ContextVar("swingdamp_row_sink", default=None)
+"""Where every :class:`FlightLogWriter` opened in this context also hands its rows: an object
+with ``opened(path, columns, meta) -> key``, ``row(key, cells)`` (the row's CSV text, column for
+column, as written) and ``closed(key, status)``; None = none. Set around a run by
+:func:`companion.cli.fly` for the live view and ``run.mcap`` (:mod:`companion.live_view`); a
+sink must return at once (it is called on the tick)."""
+
+
 class FlightLogWriter:
     """Incremental CSV + JSON sidecar. Rows are dicts of column -> value; missing = NaN."""
 
@@ -164,9 +173,14 @@ class FlightLogWriter:
         self._flush_every = flush_every_s
         self._last_flush = time.monotonic()
         _write_json_atomic(sidecar_path(self.path), self.meta)
+        self._sink = ROW_SINK.get()
+        self._sink_key = self._sink.opened(self.path, self.columns, self.meta) if self._sink is not None else None
 
     def append(self, row: dict[str, Any]) -> None:
-        self._csv.writerow([_fmt(row.get(c, "" if c in TEXT_COLUMNS else math.nan)) for c in self.columns])
+        cells = [_fmt(row.get(c, "" if c in TEXT_COLUMNS else math.nan)) for c in self.columns]
+        self._csv.writerow(cells)
+        if self._sink is not None:
+            self._sink.row(self._sink_key, cells)
         self.rows += 1
         now = time.monotonic()
         if now - self._last_flush >= self._flush_every:
@@ -184,6 +198,8 @@ class FlightLogWriter:
         self.meta.update(status=status, rows=self.rows, end_time=_dt.datetime.now(_dt.timezone.utc).isoformat(),
                          **summary)
         _write_json_atomic(sidecar_path(self.path), self.meta)
+        if self._sink is not None:
+            self._sink.closed(self._sink_key, status)
 
     def __enter__(self):
         return self

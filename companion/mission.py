@@ -57,6 +57,7 @@ class MissionResult:
     report: str | None = None  # report.html, written at the end
     scenario: dict | None = None  # the plant's scenario, when the run flew the built-in plant
     mqtt: object | None = None  # the MQTT bridge's counters, when the run published over MQTT
+    live: object | None = None  # the Foxglove live view / run.mcap (companion.live_view.LiveView), when there was one
     reidentifications: list[dict] = field(default_factory=list)  # payload changes seen in flight and their re-fits
     loop: dict = field(default_factory=dict)  # the loop monitor's figures per stage (companion.loop_monitor)
     taken_over: dict | None = None  # when someone else took the vehicle: when, PX4's mode, by whom

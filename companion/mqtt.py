@@ -105,6 +105,13 @@ def parse_command(payload: bytes) -> str | None:
     return text if text in COMMANDS else None
 
 
+def event_kind(text: str) -> str:
+    """The kind of a line the companion says: ``failure``, ``warning`` or ``info``."""
+    low = text.lower()
+    return ("failure" if any(w in low for w in ("fail", "refus", "denied", "lost", "abort", "safety"))
+            else "warning" if low.startswith("warning") else "info")
+
+
 def telemetry_payload(p, seq: int) -> bytes:
     """One telemetry message from a :class:`companion.stages.common.Progress` (strict JSON)."""
     clean = lambda x: round(float(x), 4) if math.isfinite(x) else None
@@ -176,10 +183,7 @@ class MqttBridge:
         self._put("events", json.dumps({"t_wall": round(time.time(), 3), "kind": kind, "text": text}), qos=1)
 
     def say(self, text: str) -> None:
-        low = text.lower()
-        kind = ("failure" if any(w in low for w in ("fail", "refus", "denied", "lost", "abort", "safety"))
-                else "warning" if low.startswith("warning") else "info")
-        self.event(kind, text)
+        self.event(event_kind(text), text)
 
     def result(self, summary: dict) -> None:
         self._put("result", json.dumps(summary, default=str), retain=True, qos=1)

@@ -50,6 +50,15 @@ class MqttSection:
 
 
 @dataclass(frozen=True)
+class FoxgloveSection:
+    """The live Foxglove view and the run's MCAP file (:mod:`companion.live_view`)."""
+
+    listen: str = ""  # [HOST:]PORT of the live view's WebSocket server (0: any free port); "" = no server
+    mcap: bool = True  # record the run as run.mcap beside the CSVs
+    queue_size: int = spec(4096, ge=16)  # messages held per WebSocket client; its oldest are dropped past that
+
+
+@dataclass(frozen=True)
 class FlightSection:
     takeoff_altitude_m: float = spec(2.5, ge=0.5, le=100.0)  # above home
     sample_time_s: float = spec(0.03, ge=0.005, le=0.1)  # Ts of the control ticks and logs
@@ -163,6 +172,7 @@ class FlightPlan:
     identification: IdentificationPlan | None = None
     damping: DampingPlan | None = None
     mqtt: MqttSection = field(default_factory=MqttSection)
+    foxglove: FoxgloveSection = field(default_factory=FoxgloveSection)
     source: str | None = None
 
     @property
@@ -196,6 +206,15 @@ class FlightPlan:
             return None
         return parse_mqtt_url(m.url, vehicle_id=m.vehicle_id, telemetry_hz=m.telemetry_hz,
                               ca_file=m.ca_file or None, tls_insecure=m.tls_insecure, queue_size=m.queue_size)
+
+
+    def foxglove_settings(self):
+        """The :class:`companion.live_view.FoxgloveSettings` of the plan's [foxglove] section."""
+        from companion.live_view import FoxgloveSettings, parse_listen
+
+        f = self.foxglove
+        host, port = parse_listen(f.listen) if f.listen else (FoxgloveSettings.host, None)
+        return FoxgloveSettings(host=host, port=port, mcap=f.mcap, queue_size=f.queue_size)
 
 
 def not_flyable(plan: FlightPlan) -> str | None:
@@ -237,7 +256,7 @@ def plan_from_mapping(data: dict[str, Any], default_name: str = "plan", source: 
         raise PlanError(str(exc)) from None
 
 
-_TOP = ("name", "connection", "flight", "safety", "identification", "damping", "mqtt")
+_TOP = ("name", "connection", "flight", "safety", "identification", "damping", "mqtt", "foxglove")
 
 
 def _only(d: dict, allowed, prefix: str) -> None:
@@ -285,6 +304,13 @@ def _build_plan(data, default_name, source) -> FlightPlan:
             raise SchemaError("mqtt.url", str(exc)) from None
     if mqtt.ca_file and source is not None and not Path(mqtt.ca_file).is_absolute():
         mqtt = dataclasses.replace(mqtt, ca_file=str(Path(source).parent / mqtt.ca_file))
+    foxglove = build(FoxgloveSection, data.get("foxglove", {}), "foxglove")
+    if foxglove.listen:
+        from companion.live_view import LiveViewError, parse_listen
+        try:
+            parse_listen(foxglove.listen)
+        except LiveViewError as exc:
+            raise SchemaError("foxglove.listen", str(exc)) from None
     key_file = conn.signing_key_file
     if key_file and source is not None and not Path(key_file).is_absolute():
         key_file = str(Path(source).parent / key_file)
@@ -292,7 +318,7 @@ def _build_plan(data, default_name, source) -> FlightPlan:
                       signing_key_file=key_file, provision_signing=conn.provision_signing,
                       takeoff_altitude_m=alt, sample_time_s=flight.sample_time_s,
                       payload_angles=flight.payload_angles, safety=safety, identification=ident, damping=damping,
-                      mqtt=mqtt, source=source)
+                      mqtt=mqtt, foxglove=foxglove, source=source)
 
 
 def _damping(d, safety: SafetyLimits) -> DampingPlan:

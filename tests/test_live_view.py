@@ -1,0 +1,349 @@
+"""The live Foxglove view and run.mcap (issue 28): a WebSocket client subscribed during a lockstep
+and a UDP flight sees every channel advertised with its schema, messages at the stated rates and
+the CSV log's values row for row (same vehicle time); run.mcap read back with ``mcap`` equals the
+CSVs, and is readable up to its last flushed second when the run is killed; ``swingdamp export
+--mcap`` makes the same row messages from the CSVs; a client that connects and stalls changes
+nothing in the flight log (sha256); bad addresses are one line."""
+
+from __future__ import annotations
+
+import asyncio
+import csv
+import dataclasses
+import hashlib
+import io
+import json
+import math
+import shutil
+import socket
+import tomllib
+
+import pytest
+from mcap.exceptions import McapError
+from mcap.reader import make_reader
+from mcap.stream_reader import StreamReader
+from mcap.records import Channel as McapChannel, Message as McapMessage
+
+from companion.cli import fly, main
+from companion.live_view import (ESTIMATE_FIELDS, ROW_TOPICS, SETPOINT_FIELDS, STATE_FIELDS, SWING_FIELDS,
+                                 FoxgloveSettings, LiveView, LiveViewError, RowEncoder, channel_specs,
+                                 parse_listen, payload_offset_ned, quaternion_nwu)
+from companion.logs import COLUMNS
+from companion.mcap_export import run_logs
+from companion.mission import MissionStatus, lockstep_vehicle
+from companion.plans import PlanError, plan_from_mapping
+from sim.params import Scenario
+from sim.process import ROOT, SimProcess, free_udp_port
+from tests.foxglove_client import FoxgloveClient
+
+SEED = 5
+TOPICS = set(channel_specs(0.03))
+FIELDS = {"/vehicle/state": STATE_FIELDS, "/swing": SWING_FIELDS, "/setpoints": SETPOINT_FIELDS}
+
+
+def short_plan(count: int = 3, listen: str = "", connection: str | None = None):
+    data = tomllib.loads((ROOT / "flightplans" / "id_only.toml").read_text())
+    data["identification"]["generated"]["count"] = count
+    if listen:
+        data["foxglove"] = {"listen": listen}
+    if connection:
+        data["connection"]["url"] = connection
+    return plan_from_mapping(data, "short_id")
+
+
+def free_tcp_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def sha256(path) -> str:
+    return hashlib.sha256(path.read_bytes()).hexdigest()
+
+
+def fly_lockstep(out, client_of=None, **plan_kw):
+    """The short identification flight in lockstep; ``client_of(port)`` -> a client connected and
+    subscribed before the vehicle exists (so that it misses nothing)."""
+    port = free_tcp_port() if client_of is not None else None
+    plan = short_plan(listen=f"127.0.0.1:{port}" if port else "", **plan_kw)
+    client = client_of(port) if client_of is not None else None
+
+    async def make():
+        if client is not None:
+            await asyncio.to_thread(client.start)
+        return lockstep_vehicle(plan, Scenario(seed=SEED))
+    result = asyncio.run(fly(make, plan, out, quiet=True))
+    if client is not None:
+        client.stop()
+    assert result.status is MissionStatus.OK, result.status_text
+    return result, client
+
+
+def csv_rows(run_dir):
+    """[(log name, {column: text})] of every row of the run's flight logs, in flight order."""
+    out = []
+    for path in run_logs(run_dir):
+        with open(path, newline="") as f:
+            for row in csv.DictReader(f):
+                out.append((path.name, row))
+    return out
+
+
+def value(text: str):
+    f = float(text)
+    return f if math.isfinite(f) else None
+
+
+def expected(topic: str, row: dict) -> dict:
+    return {name: (row[col] if col in ("mode", "stage") else value(row[col])) for name, col in FIELDS[topic]}
+
+
+def mcap_messages(path) -> list[tuple[str, int, dict]]:
+    with open(path, "rb") as f:
+        return [(ch.topic, m.log_time, json.loads(m.data)) for _, ch, m in make_reader(f).iter_messages()]
+
+
+def check_rows_equal_csv(messages: dict[str, list[tuple[int, dict]]], rows) -> None:
+    """Every row channel has one message per CSV row, at its vehicle time, with its values."""
+    for topic in FIELDS:
+        got = messages[topic]
+        assert len(got) == len(rows), (topic, len(got), len(rows))
+        for (t_ns, msg), (_, row) in zip(got, rows):
+            assert t_ns == round(float(row["t"]) * 1e9)
+            assert {k: msg[k] for k, _ in FIELDS[topic]} == expected(topic, row)
+    for (t_ns, msg), (name, row) in zip(messages["/controller"], rows):
+        assert (msg["stage"], msg["step"], msg["log"]) == (row["stage"], float(row["step"]), name)
+
+
+@pytest.fixture(scope="module")
+def watched(tmp_path_factory):
+    """The flight with a reading client subscribed to every channel."""
+    out = tmp_path_factory.mktemp("live-watched")
+    result, client = fly_lockstep(out, lambda port: FoxgloveClient(f"ws://127.0.0.1:{port}", TOPICS))
+    assert client.error is None, client.error
+    return out, result, client
+
+
+@pytest.fixture(scope="module")
+def unwatched(tmp_path_factory):
+    out = tmp_path_factory.mktemp("live-unwatched")
+    fly_lockstep(out)
+    return out
+
+
+# ---------------------------------------------------------------- plain values
+
+def test_listen_addresses():
+    assert parse_listen("8765") == ("127.0.0.1", 8765)
+    assert parse_listen("0.0.0.0:0") == ("0.0.0.0", 0)
+    assert parse_listen("[::1]:9000") == ("::1", 9000)
+    for bad in ("", "abc", "host:", ":80", "1:65536", "-1", "8765x"):
+        with pytest.raises(LiveViewError):
+            parse_listen(bad)
+    with pytest.raises(PlanError, match="foxglove.listen"):
+        plan_from_mapping({**tomllib.loads((ROOT / "flightplans" / "id_only.toml").read_text()),
+                           "foxglove": {"listen": "nowhere"}})
+    assert short_plan(listen="0").foxglove_settings() == FoxgloveSettings(port=0)
+    assert not short_plan().foxglove_settings().serving
+
+
+def test_a_bad_foxglove_value_and_a_port_in_use_are_one_line(tmp_path, capsys):
+    code = main(["fly", "--plan", "id_only.toml", "--out", str(tmp_path / "a"), "--foxglove", "nope:x"])
+    err = capsys.readouterr().err.strip()
+    assert code == 2 and len(err.splitlines()) == 1 and err.startswith("swingdamp fly: --foxglove:"), err
+    with socket.socket() as busy:
+        busy.bind(("127.0.0.1", 0))
+        busy.listen()
+        port = busy.getsockname()[1]
+        code = main(["demo", "--plant", "inprocess", "--plan", "id_only.toml", "--out", str(tmp_path / "b"),
+                     "--foxglove", f"127.0.0.1:{port}"])
+    err = capsys.readouterr().err.strip()
+    assert code == 2 and len(err.splitlines()) == 1 and "cannot listen" in err and "in use" in err, err
+
+
+def test_the_encoder_gives_the_csv_text_as_json_values():
+    columns = list(COLUMNS) + ["d_hat", "qp", "sensor_theta_n", "sensor_theta_e", "est_sd_n", "est_sd_e",
+                               "pseudo_theta_n", "pseudo_theta_e", "payload_probability"]
+    cells = [repr(0.1 * i + 1e-7) for i in range(len(columns))]
+    idx = {c: i for i, c in enumerate(columns)}
+    cells[idx["mode"]], cells[idx["stage"]] = 'OFF"BOARD', "damping-MPC"
+    cells[idx["theta_e"]], cells[idx["d_hat"]] = "nan", "-inf"
+    enc = RowEncoder(columns, {"controller": "MPC", "swing_period_s": 2.0}, "damping-MPC.csv")
+    msgs = dict(enc.encode(cells))
+    assert list(msgs) == list(ROW_TOPICS)
+    decoded = {t: json.loads(m) for t, m in msgs.items()}
+    row = dict(zip(columns, cells))
+    for topic in FIELDS:
+        assert {k: decoded[topic][k] for k, _ in FIELDS[topic]} == expected(topic, row)
+    swing = decoded["/swing"]
+    assert swing["source"] == "estimated"
+    assert all(swing[name] == float(row[col]) for name, col in ESTIMATE_FIELDS)
+    ctl = decoded["/controller"]
+    assert (ctl["controller"], ctl["log"], ctl["state"]) == ("MPC", "damping-MPC.csv",
+                                                              {"d_hat": None, "qp": float(row["qp"])})
+    for topic, spec in channel_specs(0.03).items():  # every field a message has is in its schema
+        if topic in decoded:
+            assert set(decoded[topic]) <= set(spec["schema"]["properties"]), topic
+    scene = json.loads(enc.scene(cells))
+    assert [e["id"] for e in scene["entities"]] == ["vehicle"]  # no theta_e: no cable, no payload
+    assert enc.cable_m == pytest.approx(9.80665 / math.pi ** 2)  # from the swing period, a pendulum
+
+
+def test_the_scene_geometry_against_closed_forms():
+    # theta_N = atan2(p_N, p_D): a payload 30 deg north of the vertical on 2 m
+    n, e, d = payload_offset_ned(math.radians(30), 0.0, 2.0)
+    assert (n, e, d) == pytest.approx((2 * math.sin(math.radians(30)), 0.0, 2 * math.cos(math.radians(30))))
+    n, e, d = payload_offset_ned(0.3, -0.2, 1.5)
+    assert math.hypot(n, e, d) == pytest.approx(1.5) and math.atan2(n, d) == pytest.approx(0.3)
+    assert math.atan2(e, d) == pytest.approx(-0.2)
+    # heading east (yaw 90 deg in NED) is the body's x along -y in NWU
+    x, y, z, w = quaternion_nwu(0.0, 0.0, math.pi / 2)
+    fwd = (1 - 2 * (y * y + z * z), 2 * (x * y + w * z), 2 * (x * z - w * y))
+    assert fwd == pytest.approx((0.0, -1.0, 0.0), abs=1e-12)
+    # pitch up (nose up in FRD) is the body's x with +z in NWU
+    x, y, z, w = quaternion_nwu(0.0, 0.2, 0.0)
+    assert 2 * (x * z - w * y) == pytest.approx(math.sin(0.2))
+
+
+# ---------------------------------------------------------------- flights
+
+def test_every_channel_is_advertised_with_its_schema(watched):
+    _, _, client = watched
+    assert client.server_info["name"] == "swingdamp"
+    by_topic = {c["topic"]: c for c in client.channels.values()}
+    assert set(by_topic) == TOPICS
+    specs = channel_specs(0.03)
+    for topic, ch in by_topic.items():
+        assert ch["encoding"] == "json" and ch["schemaEncoding"] == "jsonschema", ch
+        assert ch["schemaName"] == specs[topic]["schema_name"]
+        assert json.loads(ch["schema"]) == specs[topic]["schema"]
+
+
+def test_live_values_equal_the_csv_row_for_row_at_the_stated_rates(watched):
+    out, result, client = watched
+    rows = csv_rows(out)
+    assert len(rows) == result.rows > 500
+    got = {t: client.of(t) for t in TOPICS}
+    check_rows_equal_csv(got, rows)  # none lost: one message per row on every row channel
+    t = [float(r["t"]) for _, r in rows]
+    span = t[-1] - t[0]
+    assert len(rows) / span == pytest.approx(1 / 0.03, rel=0.02)  # 33 Hz of vehicle time
+    scene = got["/scene"]
+    assert len(scene) / span == pytest.approx(10.0, rel=0.05)
+    by_t = {round(float(r["t"]) * 1e9): r for _, r in rows}
+    for t_ns, msg in scene:
+        r, veh = by_t[t_ns], msg["entities"][0]["cubes"][0]["pose"]["position"]
+        assert (veh["x"], veh["y"], veh["z"]) == pytest.approx((float(r["p_n"]), -float(r["p_e"]),
+                                                                -float(r["p_d"])), abs=1e-4)
+    ref = got["/reference"]
+    assert len(ref) == len(rows)  # the identification: one progress per row, the setpoint as reference
+    assert [m["v_ref_n_mps"] for _, m in ref] == [value(r["sp_v_n"]) for _, r in rows]
+    stages = [m["stage"] for _, m in got["/stage"]]
+    assert stages[:2] == ["connecting", "identification"] and stages[-1] == "ok", stages
+    texts = [m["message"] for _, m in got["/events"]]
+    assert "landed and disarmed" in texts and all(m["level"] in (2, 3, 4) for _, m in got["/events"])
+    assert client.of("/events")[-1][0] >= round(t[-1] * 1e9)  # events on the vehicle's clock
+
+
+def test_run_mcap_read_back_equals_the_csvs_and_the_live_messages(watched):
+    out, result, client = watched
+    msgs = mcap_messages(out / "run.mcap")
+    by_topic = {t: [(ts, m) for tp, ts, m in msgs if tp == t] for t in TOPICS}
+    check_rows_equal_csv(by_topic, csv_rows(out))
+    live = {t: client.of(t) for t in TOPICS}
+    assert by_topic == live  # the same messages, every channel, the events and the stages too
+
+
+def test_a_stalled_client_changes_nothing_in_the_flight_log(watched, unwatched, tmp_path):
+    result, client = fly_lockstep(tmp_path, lambda port: FoxgloveClient(f"ws://127.0.0.1:{port}", TOPICS,
+                                                                         stall=True))
+    watched_out = watched[0]
+    assert sha256(tmp_path / "identification.csv") == sha256(unwatched / "identification.csv") \
+        == sha256(watched_out / "identification.csv")
+    rows = csv_rows(tmp_path)
+    check_rows_equal_csv({t: [(ts, m) for tp, ts, m in mcap_messages(tmp_path / "run.mcap") if tp == t]
+                          for t in TOPICS}, rows)  # the recording lost nothing either
+    assert result.live.published["/vehicle/state"] == len(rows)
+
+
+def test_export_makes_the_same_row_messages_from_the_csvs(watched, tmp_path, capsys):
+    out = watched[0]
+    for p in out.glob("*.csv"):
+        shutil.copy(p, tmp_path)
+        shutil.copy(p.with_suffix(".json"), tmp_path)
+    assert main(["export", str(tmp_path), "--mcap"]) == 0
+    assert "run.mcap" in capsys.readouterr().out
+    exported = mcap_messages(tmp_path / "run.mcap")
+    recorded = mcap_messages(out / "run.mcap")
+    for topic in list(ROW_TOPICS) + ["/scene"]:
+        assert [m for m in exported if m[0] == topic] == [m for m in recorded if m[0] == topic], topic
+    assert main(["export", str(tmp_path), "--mcap"]) == 2
+    assert "exists" in capsys.readouterr().err
+    assert main(["export", str(tmp_path / "nothing"), "--mcap"]) == 2
+
+
+def readable_prefix(data: bytes) -> list[McapMessage]:
+    """The messages of an MCAP file cut anywhere (a killed writer): up to the last whole record."""
+    topics, msgs = {}, []
+    try:
+        for rec in StreamReader(io.BytesIO(data), emit_chunks=False).records:
+            if isinstance(rec, McapChannel):
+                topics[rec.id] = rec.topic
+            elif isinstance(rec, McapMessage):
+                msgs.append((topics[rec.channel_id], rec))
+    except (McapError, EOFError, ValueError):
+        pass
+    return msgs
+
+
+def test_a_killed_run_keeps_its_mcap_up_to_the_last_second(watched, tmp_path):
+    """What is on disk while the writer is open is what a kill -9 leaves (the process's buffers
+    are lost, the file's written bytes are not): read as a writer killed mid-flight left it."""
+    out = watched[0]
+    log = out / "identification.csv"
+    with open(log, newline="") as f:
+        reader = csv.reader(f)
+        columns, rows = next(reader), list(reader)
+    path = tmp_path / "run.mcap"
+    with LiveView(FoxgloveSettings(), None, mcap_path=path) as live:
+        key = live.opened(log, columns, {})
+        for cells in rows[:400]:  # 12 s of flight
+            live.row(key, cells)
+        on_disk = path.read_bytes()  # the writer is still open: no summary, no footer
+        t_last = float(rows[399][0])
+    msgs = [m for topic, m in readable_prefix(on_disk) if topic == "/vehicle/state"]
+    assert msgs, "nothing readable in the unfinished file"
+    assert msgs[-1].log_time >= round((t_last - 1.0) * 1e9)  # at most the last second missing
+    assert [json.loads(m.data)["t_s"] for m in msgs] == [float(r[0]) for r in rows[:len(msgs)]]
+
+
+def test_a_udp_flight_live_equals_its_csv(tmp_path):
+    udp, port = free_udp_port(), free_tcp_port()
+    plan = short_plan(count=2, listen=f"127.0.0.1:{port}", connection=f"udpin://127.0.0.1:{udp}")
+    from companion.cli import _link_vehicle
+    client = FoxgloveClient(f"ws://127.0.0.1:{port}", TOPICS)
+    make_link = _link_vehicle(plan)
+
+    async def make():
+        await asyncio.to_thread(client.start)
+        return await make_link()
+    with SimProcess(udp, "--seed", str(SEED), speed=10.0):
+        result = asyncio.run(fly(make, plan, tmp_path, quiet=True))
+    client.stop()
+    assert result.status is MissionStatus.OK, result.status_text
+    assert client.error is None and {c["topic"] for c in client.channels.values()} == TOPICS
+    check_rows_equal_csv({t: client.of(t) for t in TOPICS}, csv_rows(tmp_path))
+    assert dataclasses.asdict(result.live.settings)["port"] == port
+
+
+def test_the_shipped_layout_is_the_generated_one_and_names_our_channels():
+    from companion.live_view import foxglove_layout
+
+    text = (ROOT / "docs" / "foxglove-layout.json").read_text()
+    assert text == foxglove_layout()
+    panels = json.dumps(json.loads(text))
+    specs = channel_specs(0.03)
+    for path in ("/swing.theta_n_rad", "/vehicle/state.v_n_mps", "/reference.v_ref_n_mps", '"/scene"'):
+        topic, _, field = path.strip('"').partition(".")
+        assert path in panels and topic in specs
+        assert not field or field in specs[topic]["schema"]["properties"]
