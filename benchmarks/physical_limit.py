@@ -2,8 +2,11 @@
 against the minimum transfer time T* that the identified model allows under the plan's limits.
 
 The whole id_then_damp mission in lockstep on every point (as benchmarks/payload_grid.py: m_p in
-{0.1, 0.2, 0.3} kg x l in {0.5, 1, 2} m, plus S4 and S5), flown with PID, PID+ZV, PID+ZVD, LQR
-and MPC, through the campaign runner on 2 workers. On each controller's first step (0 -> 1 m/s):
+{0.1, 0.2, 0.3} kg x l in {0.5, 1, 2} m, plus S4 and S5), flown with PID, PID+ZV, PID+ZVD, LQR,
+MPC and MinTime (companion.control.min_time: the time-optimal transfer flown with the LQR around
+it), through the campaign runner on 2 workers; ``--noise-free`` flies every mission (the
+identification too) with the plant's sensor noise off, which separates what the controllers do
+from what the 2 % band on a velocity measured with 0.02 m/s of noise does to the figure. On each controller's first step (0 -> 1 m/s):
 its transfer time (the later of 2 % velocity settling and 1-degree swing settling, the step
 figures of companion.report.metrics), its peak swing, and T* of the point's grey-box model
 (model-greybox.json, with its attitude-loop lag) for that step, |a| <= safety.max_acceleration_mps2,
@@ -11,13 +14,14 @@ slew <= damping.mpc.slew_mps3, and the controller's own peak swing as the swing 
 (companion.control.physical_limit); the ratio transfer / T*. S4's T* is that of the single
 pendulum the grey box fits to the double one.
 
-Last line: ``worst ratio to the physical limit: X``, the largest over the points of the better
-of LQR and MPC (the issue's target for them is 1.3). The issue's controller of item 3 (target
-1.15) does not exist yet: when it does, it is its ratio that goes there.
+The line before the last: the largest over the points of the better of LQR and MPC (the issue's
+target for them: 1.3); last line: ``worst ratio to the physical limit: X``, the largest over the
+points of MinTime's (target 1.15, with overshoot <= 10 %).
 
     .venv/bin/python benchmarks/physical_limit.py                 # the whole grid (~5 min here)
     .venv/bin/python benchmarks/physical_limit.py --points 2      # the first two points only
     .venv/bin/python benchmarks/physical_limit.py --out DIR --figures DIR   # keep flights, draw
+    .venv/bin/python benchmarks/physical_limit.py --noise-free              # sensor noise off
 """
 
 from __future__ import annotations
@@ -41,14 +45,13 @@ from companion.report.metrics import transfer_figures  # noqa: E402
 from sim.params import Scenario  # noqa: E402
 from sim.scenario import load_scenario  # noqa: E402
 
-CONTROLLERS = ("PID", "PID+ZV", "PID+ZVD", "LQR", "MPC")
-# the ratio the last line reports: the best of LQR and MPC per point, until issue 26's item 3
-# (a controller that approaches the limit) exists and takes its place
-SCORED = ("LQR", "MPC")
+CONTROLLERS = ("PID", "PID+ZV", "PID+ZVD", "LQR", "MPC", "MinTime")
+SCORED = ("LQR", "MPC")  # the line before the last: the better of these per point
+NEW = "MinTime"  # the last line: issue 26's controller of item 3
 GRID = [(m, l) for m in (0.1, 0.2, 0.3) for l in (0.5, 1.0, 2.0)]
 
 
-def fly(plan, out: Path, n_points: int | None):
+def fly(plan, out: Path, n_points: int | None, noise_free: bool = False):
     """[(name, point record, folder)] of the grid points (the first ``n_points``) and S4, S5."""
     names = [f"payload_mass={m:g},cable_length={l:g}" for m, l in GRID] + ["S4", "S5"]
     keep = names[:n_points] if n_points else names
@@ -56,7 +59,7 @@ def fly(plan, out: Path, n_points: int | None):
     grid = [(m, l) for (m, l), n in zip(GRID, names) if n in keep]
     if grid:  # one campaign on both workers: the masses x lengths asked for, then only those kept
         masses, lengths = sorted({m for m, _ in grid}), sorted({l for _, l in grid})
-        res = run_campaign(plan, Scenario(), [parse_grid("payload_mass=" + ",".join(f"{m:g}" for m in masses)),
+        res = run_campaign(plan, quiet(Scenario(), noise_free), [parse_grid("payload_mass=" + ",".join(f"{m:g}" for m in masses)),
                                               parse_grid("cable_length=" + ",".join(f"{l:g}" for l in lengths))],
                            [0], out / "grid", workers=2, point_reports=False)
         rows += [(p["id"].rsplit(",seed", 1)[0], p, out / "grid" / p["folder"]) for p in res.points
@@ -64,12 +67,19 @@ def fly(plan, out: Path, n_points: int | None):
     for tag, name in (("S4", "s4_double_pendulum"), ("S5", "s5_light_vehicle")):
         if tag not in keep:
             continue
-        base = load_scenario(ROOT / "scenarios" / f"{name}.toml")
+        base = quiet(load_scenario(ROOT / "scenarios" / f"{name}.toml"), noise_free)
         res = run_campaign(plan, base, [parse_grid(f"vehicle_mass={base.vehicle.mass_kg:g}")], [base.seed],
                            out / name, workers=1, point_reports=False)
         p = res.points[0]
         rows.append((tag, p, out / name / p["folder"]))
     return rows
+
+
+def quiet(scenario: Scenario, noise_free: bool) -> Scenario:
+    """The scenario, with its sensor noise off when ``noise_free``."""
+    if not noise_free:
+        return scenario
+    return dataclasses.replace(scenario, noise=dataclasses.replace(scenario.noise, enabled=False))
 
 
 def evaluate(plan, record: dict, folder: Path) -> dict:
@@ -128,23 +138,24 @@ def main() -> None:
     ap.add_argument("--points", type=int, help="fly only the first N points (of the 9 grid points, S4, S5)")
     ap.add_argument("--out", type=Path, help="keep the flights here (and reuse those already flown)")
     ap.add_argument("--figures", type=Path, help="draw transfer time against peak swing, one PNG per point")
+    ap.add_argument("--noise-free", action="store_true", help="the plant's sensor noise off (identification too)")
     args = ap.parse_args()
     plan = load_plan(ROOT / "flightplans" / "id_then_damp.toml")
     plan = dataclasses.replace(plan, damping=dataclasses.replace(plan.damping, controllers=CONTROLLERS))
     t0 = time.perf_counter()
     with tempfile.TemporaryDirectory() as tmp:
         out = args.out or Path(tmp)
-        rows = fly(plan, out, args.points)
+        rows = fly(plan, out, args.points, args.noise_free)
         wall = time.perf_counter() - t0
         print(f"limits: |a| <= {plan.safety.max_acceleration_mps2:g} m/s^2, slew <= {plan.damping.mpc.slew_mps3:g} "
               f"m/s^3; first step 0 -> 1 m/s; per controller: transfer time (s) / peak swing (deg) / "
               f"T* at that swing (s) / ratio [swing settling alone / T*]")
         print(f"{'point':32} {'T* free':>8}  " + "  ".join(f"{n:>31}" for n in CONTROLLERS))
-        worst = worst_swing = 0.0
+        worst = worst_swing = worst_new = worst_new_overshoot = 0.0
         for name, rec, folder in rows:
             if not str(rec.get("status", "")).startswith("ok") or not (folder / "model-greybox.json").is_file():
                 print(f"{name:32} {rec.get('status')}")
-                worst = math.inf
+                worst = worst_new = math.inf
                 continue
             ev = evaluate(plan, rec, folder)
             free = ev["_free"]
@@ -159,13 +170,19 @@ def main() -> None:
                   + "  ".join(f"{c:>31}" for c in cells))
             ratios = [ev[n]["transfer_ratio"] for n in SCORED if n in ev and not math.isnan(ev[n]["transfer_ratio"])]
             worst = max(worst, min(ratios) if ratios else math.inf)
+            new = ev.get(NEW)
+            worst_new = max(worst_new, new["transfer_ratio"] if new and not math.isnan(new["transfer_ratio"])
+                            else math.inf)
+            worst_new_overshoot = max(worst_new_overshoot, new["overshoot"] if new else math.inf)
             sw = [ev[n]["swing_ratio"] for n in SCORED if n in ev and not math.isnan(ev[n]["swing_ratio"])]
             worst_swing = max(worst_swing, min(sw) if sw else math.inf)
             if args.figures:
                 draw(name, ev, plan, args.figures / (name.replace("=", "-").replace(",", "_") + ".png"))
         print(f"{len(rows)} missions in {wall:.0f} s; worst swing settling alone to T* (best of LQR/MPC per point): "
               f"{worst_swing:.2f}")
-        print(f"worst ratio to the physical limit: {worst:.2f}")
+        print(f"{NEW}: worst overshoot {worst_new_overshoot:.1%}")
+        print(f"best of {'/'.join(SCORED)}, worst ratio to the physical limit: {worst:.2f}")
+        print(f"worst ratio to the physical limit: {worst_new:.2f}")
 
 
 if __name__ == "__main__":

@@ -27,11 +27,11 @@ MPC_SOLVER = "daqp"  # the constrained QP's solver: "daqp" (dense active set) or
 MIN_TIME_ACC_SHARE = 0.9
 MIN_TIME_SWING_DEG = 0.0
 # ticks from a measurement to the plant acting on the move computed from it, on a local link,
-# as the feed-forward sees them: measured in lockstep (0.2 kg on 1 m, sensor noise off), the
-# velocity tracked the reference with an RMS error of 0.091 / 0.061 / 0.048 / 0.050 m/s over the
-# transfer for 0 / 1 / 2 / 3 ticks, transfer ratio 2.47 / 2.35 / 1.13 / 2.20. A link's round trip
-# adds to it as to the LQR's predictor (factory.input_delay_steps)
-MIN_TIME_LOCAL_DELAY_TICKS = 2
+# as the feed-forward sees them (the MPC's input_delay_steps): measured in lockstep (0.2 kg on
+# 1 m, sensor noise off), the velocity tracked the reference with an RMS error of 0.048 / 0.035 /
+# 0.042 / 0.053 m/s over the transfer for 0 / 1 / 2 / 3 ticks, transfer ratio 2.30 / 1.11 / 1.27
+# / 2.39. A link's round trip adds to it as to the LQR's predictor (factory.input_delay_steps)
+MIN_TIME_LOCAL_DELAY_TICKS = 1
 # its integral weight over the LQR's: the LQR's (the seed's 0.1) integrates over about 10 s
 # (K_v / K_z), slow against a 2 % band; the feed-forward leaves the integral the model's drag
 # and gain errors to carry, in about 1-3 s with 40 x (steady error 0.011 -> 0.005 m/s, noisy)

@@ -122,10 +122,14 @@ def build_controller(name: str, models: dict[str, LinearModel], plan: FlightPlan
             Q = swing_scaling.lqr_weights(d.lqr.Q, _swing_ratio(models, axis, plan))
             Q = (Q[0] * defaults.MIN_TIME_INTEGRAL_SCALE, *Q[1:])
             A, B, C = discrete_matrices(p, ts)
-            # the time-optimal transfers (HiGHS LPs, 0.1-0.3 s) are solved here, in the worker
-            # that builds the design, never in a tick
+            # the time-optimal transfers (HiGHS LPs, 0.1-0.3 s each) are solved here, in the worker
+            # that builds the design, never in a tick. Each axis's bounds are the plan's times its
+            # share of the steps' direction: the two axes' profiles are then the along-direction
+            # one's components (the model being linear), and their resultant keeps the plan's bound
+            share = abs(d.unit[0] if axis == "N" else d.unit[1])
             profiles = TransferProfiles(A, B, C, ts, plan_changes(d.steps, axis),
-                                        amax * defaults.MIN_TIME_ACC_SHARE, d.mpc.slew_mps3, theta_max)
+                                        amax * defaults.MIN_TIME_ACC_SHARE * share, d.mpc.slew_mps3 * share,
+                                        theta_max and theta_max * share)
             return AxisMinTime(p, ts, profiles, Q, d.lqr.R, theta_trim=float(m.y_trim[1]) if own else 0.0,
                                delay_steps=delay)
 

@@ -19,7 +19,9 @@ the setpoint at tick k is
                                        u_ref = u_eq(v_base) + dv u_{k-s}
 
 with x_hat the predicted state ``delay_steps`` ahead (the reference is the profile delayed by the
-same ticks, so prediction and reference refer to the same instant), x_eq, u_eq the model's
+same ticks, so prediction and reference refer to the same instant; the prediction starts from the
+measurement with its filtered swing rate's error against the reference's through the same filter,
+so that on a model without error x_hat is x_ref and the feedback adds nothing), x_eq, u_eq the model's
 equilibrium at a velocity (the drag-induced swing and the input that holds it), and the integral
 z of the velocity's error against the reference trajectory (not against the step: no wind-up
 during the transfer). Changes that overlap add (the model is linear). A change larger than every
@@ -93,7 +95,9 @@ class AxisMinTime(AxisLQR):
         self.v_base = 0.0  # the velocity reference the finished transfers left (m/s)
         self.active: list[list] = []  # [start tick, dv, rows] of the transfers under way
         self.stepped = 0.0  # a change above every profile: flown as a step
-        self.ref = (0.0, 0.0, 0.0, 0.0, 0.0)
+        self.ref = self._ref_meas = (0.0, 0.0, 0.0, 0.0, 0.0)
+        self._th_ref_prev: float | None = None
+        self._thd_ref_f = 0.0  # the reference swing rate through the measured one's filter (rad/s)
 
     def _reference(self, index_shift: int) -> tuple[float, float, float, float, float]:
         """(u, v, theta, theta_dot, a_f) of the reference ``index_shift`` ticks before the
@@ -136,14 +140,21 @@ class AxisMinTime(AxisLQR):
 
     def _update(self, v: float, theta: float, v_sp: float) -> None:
         self._advance(v_sp)
-        # the integral of the error against the reference at the measurement's instant
-        v_meas_ref = self._reference(self.delay_steps)[1] if self.active else (self.v_base + self.stepped) * self._xeq[0]
-        super()._update(v, theta, v_meas_ref)
+        # the reference at the measurement's instant: the integral runs on the velocity's error
+        # against it, and its swing rate goes through the same filtered backward difference as
+        # the measured one (the filter's lag then cancels in the error instead of acting on it)
+        r = self._reference(self.delay_steps)
+        if self._th_ref_prev is not None:
+            self._thd_ref_f += self.alpha * ((r[2] - self._th_ref_prev) / self.ts - self._thd_ref_f)
+        self._th_ref_prev = r[2]
+        self._ref_meas = r
+        super()._update(v, theta, r[1])
 
     def step(self, v: float, theta: float, v_sp: float) -> float:
         theta = theta - self.theta_trim
         self._update(v, theta, v_sp)
-        theta_dot, a_f = self.theta_dot, self.a_f
+        r = self._ref_meas
+        theta_dot, a_f = r[3] + (self.theta_dot - self._thd_ref_f), self.a_f
         if self.delay_steps:  # X = Ad X + Bd u over the setpoints not acting yet (AxisLQR.step)
             (a0, a1, a2, a3), b = self._Ad, self._Bd
             for u in self._pending:
