@@ -203,3 +203,20 @@ def test_optimal_profile_flown_open_loop_on_the_plant_settles_within_ten_percent
     swing_settle = float(t[swing_out[-1] + 1]) if len(swing_out) else 0.0
     assert max(v_settle, swing_settle) <= 1.1 * r.t_star_s, (v_settle, swing_settle, r.t_star_s)
     assert np.max(np.abs(th)) == pytest.approx(r.peak_theta_rad, rel=0.1)  # the predicted peak swing
+
+
+def test_a_lower_bound_on_t_star_changes_nothing_but_the_search():
+    from companion.control.physical_limit import StepLimit
+
+    m = greybox()
+    free = minimum_transfer(m, 1.0, 4.0, 20.0)
+    for deg in (3.0, 6.0):
+        plain = minimum_transfer(m, 1.0, 4.0, 20.0, math.radians(deg))
+        hinted = minimum_transfer(m, 1.0, 4.0, 20.0, math.radians(deg), at_least_s=free.t_star_s)
+        assert hinted.t_star_s == plain.t_star_s > free.t_star_s
+    lim = StepLimit.from_dict(StepLimit.of(m, 4.0, 20.0).as_dict())  # through a log's sidecar
+    assert lim.t_star_s(0.0, 1.0) == free.t_star_s
+    assert lim.t_star_s(0.0, 1.0, {"peak_theta_deg": 6.0}) == minimum_transfer(m, 1.0, 4.0, 20.0,
+                                                                               math.radians(6.0)).t_star_s
+    assert math.isnan(lim.t_star_s(0.0, 1.0, {"peak_theta_deg": 0.5}))  # none within STEP_LIMIT_MAX_S
+    assert math.isnan(lim.t_star_s(1.0, 1.0))

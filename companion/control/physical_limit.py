@@ -27,13 +27,14 @@ axis, times in s from the start of the transfer. Synchronous, no I/O, determinis
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 from scipy.optimize import linprog
 
 V_BAND = 0.02  # velocity settling band, fraction of |dv| (the step figures' 2 %)
 SWING_BAND_RAD = math.radians(1.0)  # swing settling band (the step figures' 1 degree)
+STEP_LIMIT_MAX_S = 8.0  # the longest T* a step's figures look for (s)
 
 
 @dataclass(frozen=True)
@@ -201,7 +202,8 @@ class _Problem:
 
 def minimum_transfer(model, dv: float, a_max: float, slew_max: float, theta_max: float | None = None, *,
                      v0: float = 0.0, max_time_s: float = 30.0, tail_s: float = 3.0, v_index: int = 0,
-                     theta_index: int = 1, one_signed: bool = False, v_band: float = V_BAND) -> TransferLimit:
+                     theta_index: int = 1, one_signed: bool = False, v_band: float = V_BAND,
+                     at_least_s: float = 0.0) -> TransferLimit:
     """The minimum-time swing-free velocity change (see the module docstring).
 
     ``model``: a :class:`companion.ident.model.LinearModel` (or a tuple (A, B, C, ts)) whose
@@ -215,7 +217,8 @@ def minimum_transfer(model, dv: float, a_max: float, slew_max: float, theta_max:
     closed form; by default the profile may brake, which is what the controllers do, and with a
     loose acceleration bound it can then be much shorter than half a swing period); ``v_band`` the
     velocity band at T (fraction of |dv|; the step figures' 2 % by default, a tighter one for a
-    reference to be flown: :mod:`companion.control.min_time`).
+    reference to be flown: :mod:`companion.control.min_time`); ``at_least_s`` a time known not to
+    exceed T* (s; e.g. T* of the same change without the swing bound): the search starts there.
 
     Raises ValueError for bounds that are not positive, a velocity that cannot be held within
     ``a_max``, or no transfer within ``max_time_s``."""
@@ -236,12 +239,15 @@ def minimum_transfer(model, dv: float, a_max: float, slew_max: float, theta_max:
     # a lower bound to start from: the velocity change at full acceleration
     hi = max(1, min(n_max, int(math.floor(abs(dv) * (1 - v_band) / a_max / ts)) - 1))
     known_bad = 0  # N = 0 cannot change the velocity
+    floor = min(n_max, int(math.floor(at_least_s / ts + 1e-9)))
+    if floor > hi:
+        known_bad, hi = floor - 1, floor
     while (u := prob.solve(hi)) is None:
         if hi >= n_max:
             what = "" if theta_max is None else f", |theta| <= {math.degrees(theta_max):.3g} deg"
             raise ValueError(f"no swing-free transfer of dv = {dv:g} m/s within {max_time_s:g} s under "
                              f"|a| <= {a_max:g} m/s^2, slew <= {slew_max:g} m/s^3{what}")
-        known_bad, hi = hi, min(n_max, 2 * hi)
+        known_bad, hi = hi, min(n_max, max(hi + 1, (3 * hi) // 2))
     best = (hi, u)
     while hi - known_bad > 1:  # infeasible at known_bad, feasible at hi (monotone in N)
         mid = (known_bad + hi) // 2
@@ -284,6 +290,7 @@ class StepLimit:
     ts: float
     a_max_mps2: float
     slew_mps3: float
+    _free: dict = field(default_factory=dict, compare=False, repr=False)  # (v0, v1) -> T* with no swing bound
 
     @classmethod
     def of(cls, model, a_max_mps2: float, slew_mps3: float) -> "StepLimit":
@@ -301,13 +308,21 @@ class StepLimit:
 
     def t_star_s(self, v0: float, v1: float, figures: dict | None = None) -> float:
         """T* (s) of the change v0 -> v1 (m/s along the axis) under the peak swing of the step's
-        ``figures`` (``peak_theta_deg``; no swing bound without it); NaN where there is none."""
+        ``figures`` (``peak_theta_deg``; no swing bound without it); NaN where there is none
+        within ``STEP_LIMIT_MAX_S`` (a swing bound so tight costs seconds of LPs to search)."""
         if v1 == v0:
             return math.nan
         peak = (figures or {}).get("peak_theta_deg")
         theta_max = math.radians(peak) if peak is not None and math.isfinite(peak) and peak > 0 else None
+        model = (self.A, self.B, self.C, self.ts)
         try:
-            return minimum_transfer((self.A, self.B, self.C, self.ts), v1 - v0, self.a_max_mps2, self.slew_mps3,
-                                    theta_max, v0=v0).t_star_s
+            if (v0, v1) not in self._free:
+                self._free[(v0, v1)] = minimum_transfer(model, v1 - v0, self.a_max_mps2, self.slew_mps3,
+                                                        v0=v0, max_time_s=STEP_LIMIT_MAX_S).t_star_s
+            free = self._free[(v0, v1)]
+            if theta_max is None:
+                return free
+            return minimum_transfer(model, v1 - v0, self.a_max_mps2, self.slew_mps3, theta_max, v0=v0,
+                                    at_least_s=free, max_time_s=STEP_LIMIT_MAX_S).t_star_s
         except ValueError:
             return math.nan

@@ -273,7 +273,7 @@ def transfer_limit(points: dict[str, list[tuple[float, float]]], curve: list[tup
     return _finished(fig, ax, "peak |theta| (deg)", "transfer time (s)", title)
 
 
-CURVE_BOUNDS_DEG = (1.5, 2.0, 3.0, 4.0, 6.0, 8.0, 10.0, 15.0)  # the T* curve's peak-swing bounds
+CURVE_BOUNDS_DEG = (2.0, 3.0, 4.0, 6.0, 8.0, 10.0, 15.0)  # the T* curve's peak-swing bounds
 
 
 def run_transfer_limit(run):
