@@ -276,7 +276,8 @@ def _link_vehicle(plan):
         except (ConnectionError, OSError) as exc:
             raise BadInput(f"--connect / connection.url: {exc}") from None
         return LinkVehicle(link, payload_vector=plan.payload_vector, sample_time_s=plan.sample_time_s,
-                           signing_key=key, provision_signing=plan.provision_signing)
+                           signing_key=key, provision_signing=plan.provision_signing,
+                           imu_swing=plan.estimated_angles)
     return make
 
 

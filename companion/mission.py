@@ -433,7 +433,7 @@ def lockstep_vehicle(plan: FlightPlan, scenario, signing_key: bytes | None = Non
     plant = Plant(scenario)
     plant.warm_up()
     return LockstepVehicle(plant, payload_vector=plan.payload_vector, sample_time_s=plan.sample_time_s,
-                           signing_key=signing_key, plant_signing_key=signing_key)
+                           signing_key=signing_key, plant_signing_key=signing_key, imu_swing=plan.estimated_angles)
 
 
 def run_lockstep(plan: FlightPlan, scenario, out_dir: Path, **kw) -> MissionResult:

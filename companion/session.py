@@ -110,6 +110,7 @@ class VehicleState:
     history: collections.deque = field(default_factory=lambda: collections.deque(maxlen=64))
     # (arrival in the session's clock, vehicle time) of recent LOCAL_POSITION_NEDs
     arrivals: collections.deque = field(default_factory=lambda: collections.deque(maxlen=200))
+    _mode_name: tuple = field(default=(None, ""), repr=False, compare=False)  # (custom_mode, its name)
 
     @property
     def time_rate(self) -> float:
@@ -126,7 +127,9 @@ class VehicleState:
 
     @property
     def mode_name(self) -> str:
-        return mode_name(*self.mode)
+        if self._mode_name[0] != self.custom_mode:  # named once per mode change, not per sample
+            self._mode_name = (self.custom_mode, mode_name(*self.mode))
+        return self._mode_name[1]
 
     @property
     def in_air(self) -> bool:
@@ -453,18 +456,26 @@ class StreamRequest:
     essential: bool  # a refusal ends the connection; otherwise it is a warning
 
 
-def stream_requests(sample_time_s: float, payload_vector: str | None) -> list[StreamRequest]:
-    """SET_MESSAGE_INTERVAL requests for what the flights read: twice the control rate for the
-    telemetry the ticks sample, and off (-1) for PX4's default streams the session never reads
-    (each costs the companion a frame to take apart). HEARTBEAT is not requested (PX4 answers
-    that with FAILED)."""
-    fast = int(round(sample_time_s / 2 * 1e6))
+def stream_requests(sample_time_s: float, payload_vector: str | None, imu_swing: bool | None = None) -> list[StreamRequest]:
+    """SET_MESSAGE_INTERVAL requests for what the flights read, and off (-1) for PX4's default
+    streams the session never reads (each costs the companion a frame to take apart).
+
+    LOCAL_POSITION_NED (it drives the tick), POSITION_TARGET_LOCAL_NED (the identification's
+    input) and the payload sensor's DEBUG_VECT come at twice the control rate, so a tick's
+    sample is at most Ts/2 old. The attitude, the thrust and the accelerometer come once per
+    tick, unless the swing is estimated from the IMU (``imu_swing``; default: when there is no
+    payload sensor), which needs the accelerometer and the attitude as fresh as the position.
+    Without a sensor DEBUG_VECT is off. HEARTBEAT is not requested (PX4 answers that with FAILED).
+    """
+    fast, tick = int(round(sample_time_s / 2 * 1e6)), int(round(sample_time_s * 1e6))
+    imu = fast if (payload_vector is None if imu_swing is None else imu_swing) else tick
     return [StreamRequest(M.MAVLINK_MSG_ID_LOCAL_POSITION_NED, fast, True),
             StreamRequest(M.MAVLINK_MSG_ID_POSITION_TARGET_LOCAL_NED, fast, False),
-            StreamRequest(M.MAVLINK_MSG_ID_ATTITUDE, fast, False),
-            StreamRequest(M.MAVLINK_MSG_ID_ATTITUDE_TARGET, fast, False),
-            StreamRequest(M.MAVLINK_MSG_ID_DEBUG_VECT, fast, payload_vector is not None),
-            StreamRequest(M.MAVLINK_MSG_ID_HIGHRES_IMU, fast, False),  # the swing estimator's accelerometer
+            StreamRequest(M.MAVLINK_MSG_ID_ATTITUDE, imu, False),
+            StreamRequest(M.MAVLINK_MSG_ID_ATTITUDE_TARGET, tick, False),
+            StreamRequest(M.MAVLINK_MSG_ID_DEBUG_VECT, fast if payload_vector is not None else -1,
+                          payload_vector is not None),
+            StreamRequest(M.MAVLINK_MSG_ID_HIGHRES_IMU, imu, False),  # the swing estimator's accelerometer
             StreamRequest(M.MAVLINK_MSG_ID_EXTENDED_SYS_STATE, 100_000, False),
             StreamRequest(M.MAVLINK_MSG_ID_ATTITUDE_QUATERNION, -1, False),
             StreamRequest(M.MAVLINK_MSG_ID_GLOBAL_POSITION_INT, -1, False)]
@@ -502,6 +513,7 @@ class Px4Session:
         self._stream: Setpoint | None = None
         self._stream_times: list[float] = []
         self._last_sent_t = -math.inf
+        self._keep_alive_s = 0.0  # vehicle seconds after the last setpoint that the keep-alive resends it
         self.timesync_period_s = 0.2
         self._clock = -math.inf  # the latest ``now`` seen
         self._next_timesync = -math.inf
@@ -727,10 +739,13 @@ class Px4Session:
     def _keep_alive(self) -> None:
         """Resend the current setpoint once per Ts of vehicle time between the stage's ticks;
         run on each position and on each poll (our own clock), so a lossy link's gaps do not
-        stop the stream."""
+        stop the stream. After a setpoint of the stage it waits 1.5 Ts: the position that
+        starts the next tick arrives Ts after the last one and the stage answers it with its
+        own, so a resend at Ts would go out just before it, every tick, for nothing."""
         if self._stream is not None and self.lost is None and self.state.n_positions \
-                and self.vehicle_now() - self._last_sent_t >= self.sample_time_s - 1e-6:
+                and self.vehicle_now() - self._last_sent_t >= self._keep_alive_s - 1e-6:
             self._send_stream()
+            self._keep_alive_s = self.sample_time_s
 
     def vehicle_now(self) -> float:
         """The vehicle time now, from the latest position and the time since it arrived."""
@@ -751,6 +766,7 @@ class Px4Session:
             raise VehicleError(f"refusing to send a non-finite setpoint {sp}")
         self._stream = sp
         self._send_stream()
+        self._keep_alive_s = 1.5 * self.sample_time_s
 
     def start_stream(self, sp: Setpoint) -> None:
         """Begin an offboard stream: forget the previous pre-stream history."""

@@ -234,8 +234,9 @@ class SessionVehicle:
 
     def __init__(self, *, payload_vector: str | None = "PAYLOAD", sample_time_s: float = 0.03,
                  watchdog_s: float = 0.5, command_retry_s: float = 0.5, own: tuple[int, int] = COMPANION_IDS,
-                 signing_key: bytes | None = None, provision_signing: bool = False):
+                 signing_key: bytes | None = None, provision_signing: bool = False, imu_swing: bool | None = None):
         self.sample_time_s = sample_time_s
+        self.imu_swing = imu_swing  # the swing is estimated from the IMU (None: when there is no payload sensor)
         self.signing_key = signing_key  # MAVLink 2 signing: sign everything, accept only signed frames
         self.provision_signing = provision_signing  # give the key to an autopilot that has none
         self.session = Px4Session(own=own, payload_vector=payload_vector, sample_time_s=sample_time_s,
@@ -315,7 +316,7 @@ class SessionVehicle:
         st = self.session.state
         codec = self.codec
         # what the link carries (a serial radio's bytes per second), before anything is waited for
-        budget = fit_streams(stream_requests(self.sample_time_s, st.payload_vector), self.link_bytes_per_s,
+        budget = fit_streams(stream_requests(self.sample_time_s, st.payload_vector, self.imu_swing), self.link_bytes_per_s,
                              self.sample_time_s, signed=self.signing_key is not None)
         if not budget.fits:
             raise VehicleError(budget.explanation)

@@ -229,7 +229,7 @@ async def _connect(refuse):
 def test_a_refused_stream_is_a_warning_unless_the_flights_need_it():
     warnings, requested = asyncio.run(_connect({M.MAVLINK_MSG_ID_ATTITUDE}))
     assert M.MAVLINK_MSG_ID_HEARTBEAT not in requested  # PX4 answers that one with FAILED
-    assert len(warnings) == 1 and "stream ATTITUDE at 66.6667 Hz: MAV_RESULT_FAILED" in warnings[0]
+    assert len(warnings) == 1 and "stream ATTITUDE at 33.3333 Hz: MAV_RESULT_FAILED" in warnings[0]  # once per tick (a payload sensor)
     with pytest.raises(CommandRefused, match="stream LOCAL_POSITION_NED at 66.6667 Hz: MAV_RESULT_FAILED"):
         asyncio.run(_connect({M.MAVLINK_MSG_ID_LOCAL_POSITION_NED}))
     with pytest.raises(CommandRefused, match="stream DEBUG_VECT"):  # the payload sensor the plan needs

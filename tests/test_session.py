@@ -235,3 +235,41 @@ def test_parameter_retries_are_sized_to_a_slow_link():
     assert len(sent(s, 0.0, "PARAM_REQUEST_READ")) == 1
     assert sent(s, 3.0, "PARAM_REQUEST_READ") == []  # not resent before its answer could be back
     assert len(sent(s, 3.3, "PARAM_REQUEST_READ")) == 1
+
+
+def test_stream_rates_follow_the_swing_source():
+    from companion.session import stream_requests
+
+    def hz(reqs):
+        return {M.mavlink_map[r.msg_id].msgname: (1e6 / r.interval_us if r.interval_us > 0 else r.interval_us)
+                for r in reqs}
+    sensor = hz(stream_requests(0.03, "PAYLOAD"))  # a payload sensor: attitude, thrust, IMU once per tick
+    assert sensor["LOCAL_POSITION_NED"] == sensor["POSITION_TARGET_LOCAL_NED"] == sensor["DEBUG_VECT"] == \
+        pytest.approx(2 / 0.03)
+    assert sensor["ATTITUDE"] == sensor["ATTITUDE_TARGET"] == sensor["HIGHRES_IMU"] == pytest.approx(1 / 0.03)
+    imu = hz(stream_requests(0.03, None))  # no sensor: the IMU is the swing's source, no DEBUG_VECT
+    assert imu["ATTITUDE"] == imu["HIGHRES_IMU"] == pytest.approx(2 / 0.03) and imu["DEBUG_VECT"] == -1
+    assert imu["ATTITUDE_TARGET"] == pytest.approx(1 / 0.03)
+    both = hz(stream_requests(0.03, "PAYLOAD", imu_swing=True))  # estimated, the sensor logged beside
+    assert both["HIGHRES_IMU"] == both["ATTITUDE"] == both["DEBUG_VECT"] == pytest.approx(2 / 0.03)
+
+
+def test_the_keep_alive_does_not_resend_just_before_the_stages_next_setpoint():
+    s = connected()
+    s.on_message(position(10.0), 0.0)
+    s.start_stream(Setpoint.velocity_ne(0.0, 0.0, -2.5, 0.0))
+    sent(s, 0.0)
+    t, resent = 10.0, 0
+    for k in range(1, 41):  # the stage answers every second position (each Ts) with its own setpoint
+        t = round(t + 0.015, 3)
+        s.on_message(position(t), 0.0)
+        resent += len(sent(s, 0.0, "SET_POSITION_TARGET_LOCAL_NED"))
+        if k % 2 == 0:
+            s.send_setpoint(Setpoint.velocity_ne(0.1 * k, 0.0, -2.5, 0.0))
+            sent(s, 0.0)
+    assert resent == 0
+    for _ in range(6):  # the stage stops answering: resent 1.5 Ts after its last, then every Ts
+        t = round(t + 0.015, 3)
+        s.on_message(position(t), 0.0)
+        resent += len(sent(s, 0.0, "SET_POSITION_TARGET_LOCAL_NED"))
+    assert resent == 2
