@@ -59,14 +59,15 @@ async def fly(vehicle_factory, plan, out_dir: Path, meta: dict | None = None, qu
     and ``run.mcap`` (:mod:`companion.live_view`, fed the flight logs' rows as they are written).
     ``vehicle_factory`` is a coroutine function returning the (not yet entered) vehicle. The live
     view is started before the factory is called (a client may connect in between)."""
-    from companion.live_view import LINGER_S, LiveView, LiveViewError
+    from companion.live_view import LiveView, LiveViewError
     from companion.logs import ROW_SINK
 
     fox = plan.foxglove_settings()
     if not fox.serving and not fox.mcap:
         return await _fly(vehicle_factory, plan, out_dir, meta, quiet, models, None, report)
+    live = LiveView(fox, out_dir, ts_s=plan.sample_time_s)
     try:
-        live = LiveView(fox, out_dir, ts_s=plan.sample_time_s).__enter__()
+        await live.start()
     except LiveViewError as exc:
         raise BadInput(str(exc)) from None
     token = ROW_SINK.set(live)
@@ -76,12 +77,10 @@ async def fly(vehicle_factory, plan, out_dir: Path, meta: dict | None = None, qu
                   f"layout docs/foxglove-layout.json)", flush=True)
         result = await _fly(vehicle_factory, plan, out_dir, meta, quiet, models, live, report)
         result.live = live
-        if live.url is not None:  # the last messages (the final status) reach the clients
-            await asyncio.sleep(LINGER_S)
         return result
     finally:
         ROW_SINK.reset(token)
-        live.close()
+        await live.stop()  # the last messages (the final status) reach the clients first
 
 
 async def _fly(vehicle_factory, plan, out_dir: Path, meta, quiet, models, live, report=True):
@@ -195,7 +194,9 @@ def _print_summary(result, as_json: bool) -> None:
     if live is not None:
         where = f" on {live.url}" if live.url else ""
         mcap = f"; {live.mcap_path}" if live.mcap_path is not None else ""
-        print(f"foxglove: {sum(live.published.values())} messages on {len(live.published)} channels{where}{mcap}")
+        drops = f" ({live.dropped} dropped by the live queue)" if live.dropped else ""
+        print(f"foxglove: {sum(live.published.values())} messages on {len(live.published)} channels{where}{mcap}"
+              f"{drops}")
     if as_json:
         print(json.dumps(json_clean(result.summary()), default=str))
 

@@ -20,30 +20,38 @@ topic               rate     fields
                              pseudo_theta_*_rad, payload_probability; ``source``
 /setpoints          1/Ts     sent_v_*_mps, sent_a_*_mps2, sent_p_d_m (what the companion sent),
                              echo_a_*_mps2 (the autopilot's own acceleration setpoint)
-/controller         1/Ts     stage, controller, step, log, state (the controller's logged
-                             internal values, the CSV's extra columns)
-/reference          1/Ts     v_ref_*_mps, step, steps, stage (the step schedule's reference;
-                             live and run.mcap only: the CSVs do not hold it)
+/controller         changes  stage, controller, step, log: at each log's start and when the
+                             stage or the step changes
+/controller/state   1/Ts     the controller's logged internal values (the CSV's extra columns),
+                             for the controllers that have them (LQR, MPC)
+/reference          changes  v_ref_*_mps, step, steps, stage: the step schedule's reference
+                             when it changes (live and run.mcap only: the CSVs do not hold it)
 /scene              10 Hz    foxglove.SceneUpdate: the vehicle, the cable and the payload in
                              frame ``nwu`` (x north, y west, z up)
 /stage              events   the mission's stage as it starts, then its final status
 /events             events   foxglove.Log: every line the companion says
 ==================  =======  ===========================================================
 
-Nothing here waits: ``Channel.log`` copies the message into each WebSocket client's bounded
-queue (``queue_size`` messages; the oldest is dropped when a client does not keep up, as the
-MQTT bridge drops) and into the MCAP writer's chunk in memory; the chunk is written out (flushed)
-once per second of vehicle time, so a killed run keeps its MCAP up to the last second. Building a
+Nothing here waits: each message goes into the MCAP writer's chunk in memory, written out
+(flushed) once per second of vehicle time, so a killed run keeps its MCAP up to the last second;
+while a WebSocket client is subscribed it also goes into a bounded queue (``queue_size``; the
+oldest dropped and counted when full, as the MQTT bridge drops) that a task hands to the server
+every 100 ms of wall time, where each client has a bounded queue of its own (the SDK drops a slow
+client's oldest messages). Building a
 message is string formatting of the CSV's text (no float is formatted twice); the scene is built
 at 10 Hz. The encoding (:class:`RowEncoder`) is plain code, tested on values.
 """
 
 from __future__ import annotations
 
+import asyncio
+import collections
+import contextlib
 import functools
 import json
 import math
 import operator
+import re
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Callable
@@ -114,7 +122,7 @@ SETPOINT_FIELDS = (("t_s", "t"), ("sent_v_n_mps", "sp_v_n"), ("sent_v_e_mps", "s
 CONTROLLER_FIELDS = (("t_s", "t"), ("stage", "stage"), ("step", "step"))
 TEXT = {"mode", "stage"}
 INTEGER = {"step", "filled"}
-ROW_TOPICS = ("/vehicle/state", "/swing", "/setpoints", "/controller")
+ROW_TOPICS = ("/vehicle/state", "/swing", "/setpoints", "/controller", "/controller/state")
 
 
 def _prop(col: str) -> dict:
@@ -144,10 +152,12 @@ def channel_specs(ts_s: float) -> dict[str, dict]:
                    for name, col in ESTIMATE_FIELDS}
     swing_extra["source"] = {"type": "string", "description": "sensor: theta_* measured; estimated: theta_* "
                              "estimated from the IMU (sensor_theta_* measured, if a sensor is named)"}
-    ctl_extra = {"controller": {"type": "string"}, "log": {"type": "string", "description": "the CSV file"},
-                 "state": {"type": "object", "description": "the controller's internal values (the CSV's extra "
-                           "columns; units in the controller's docstring)",
-                           "additionalProperties": {"type": ["number", "null", "string"]}}}
+    ctl_extra = {"controller": {"type": "string"}, "log": {"type": "string", "description": "the CSV file"}}
+    state_schema = {"title": "swingdamp.ControllerState", "type": "object", "description": (
+        "the controller's internal values: the flight log's extra columns, named as there (units in the "
+        "controller's docstring)"), "properties": {"t_s": {"type": "number", "description": "s (vehicle time)"},
+                                                   "controller": {"type": "string"}},
+        "additionalProperties": {"type": ["number", "null", "string"]}}
     ref = {"t_s": {"type": "number", "description": "s (vehicle time)"},
            "v_ref_n_mps": {"type": ["number", "null"]}, "v_ref_e_mps": {"type": ["number", "null"]},
            "step": {"type": "integer"}, "steps": {"type": "integer"}, "stage": {"type": "string"}}
@@ -159,9 +169,10 @@ def channel_specs(ts_s: float) -> dict[str, dict]:
                    "schema": _object("swingdamp.Swing", SWING_FIELDS, swing_extra)},
         "/setpoints": {"schema_name": "swingdamp.Setpoints", "rate_hz": tick,
                        "schema": _object("swingdamp.Setpoints", SETPOINT_FIELDS)},
-        "/controller": {"schema_name": "swingdamp.Controller", "rate_hz": tick,
+        "/controller": {"schema_name": "swingdamp.Controller", "rate_hz": 0.0,
                         "schema": _object("swingdamp.Controller", CONTROLLER_FIELDS, ctl_extra)},
-        "/reference": {"schema_name": "swingdamp.Reference", "rate_hz": tick,
+        "/controller/state": {"schema_name": "swingdamp.ControllerState", "rate_hz": tick, "schema": state_schema},
+        "/reference": {"schema_name": "swingdamp.Reference", "rate_hz": 0.0,
                        "schema": {"title": "swingdamp.Reference", "type": "object", "properties": ref}},
         "/scene": {"schema_name": "foxglove.SceneUpdate", "rate_hz": SCENE_HZ, "schema": SCENE_SCHEMA},
         "/stage": {"schema_name": "swingdamp.Stage", "rate_hz": 0.0,
@@ -197,9 +208,6 @@ SCENE_SCHEMA = {
 
 
 # ---------------------------------------------------------------------- encoding (plain code)
-
-_NULL = {"nan": "null", "inf": "null", "-inf": "null", "": "null"}
-
 
 @functools.lru_cache(maxsize=256)
 def _quote(text: str) -> str:
@@ -248,19 +256,22 @@ class RowEncoder:
                 ("/setpoints", SETPOINT_FIELDS, [])):
             parts, cols = fields(pairs)
             specs.append((topic, _template(parts + const), cols))
-        parts, cols = fields(CONTROLLER_FIELDS)
-        state_keys = [(c, "%s") for c in state_cols]
-        const = [("controller", _esc(_quote(self.controller))), ("log", _esc(_quote(log_name)))]
-        tmpl = _template(parts + const + [("state", "%s")])
-        self._state_tmpl = _template(state_keys)
-        self._state_idx = [idx[c] for c in state_cols]
-        specs.append(("/controller", tmpl, cols))
         self.specs = [(topic, tmpl, _getter(cols)) for topic, tmpl, cols in specs]
+        parts, cols = fields(CONTROLLER_FIELDS)
+        const = [("controller", _esc(_quote(self.controller))), ("log", _esc(_quote(log_name)))]
+        self._ctl = (_template(parts + const), _getter(cols))
+        self._ctl_key = _getter([idx["stage"], idx["step"]])
+        self._last_ctl = None
+        self._state_idx = [idx[c] for c in state_cols]
+        self._state = (_template([("t_s", "%s"), ("controller", _esc(_quote(self.controller)))]
+                                 + [(c, "%s") for c in state_cols]), _getter([self.t_index] + self._state_idx)) \
+            if state_cols else None
         self._scene_idx = [idx.get(c) for c in ("p_n", "p_e", "p_d", "roll", "pitch", "yaw", "theta_n", "theta_e")]
 
     def values(self, cells: list[str]) -> list[str]:
-        """The cells as JSON value text."""
-        vals = [_NULL.get(c, c) for c in cells]
+        """The cells with the text columns JSON-quoted (the numbers stay the CSV's text; 'nan' and
+        'inf' become null in :meth:`encode`)."""
+        vals = list(cells)
         for i in self.text:
             vals[i] = _quote(cells[i])
         if self._state_idx:
@@ -274,15 +285,17 @@ class RowEncoder:
         return round(float(cells[self.t_index]) * 1e9)
 
     def encode(self, cells: list[str]) -> list[tuple[str, str]]:
-        """[(topic, JSON text)] of one row, in ROW_TOPICS order."""
+        """[(topic, JSON text)] of one row: /vehicle/state, /swing, /setpoints; /controller when
+        the stage or the step changed (and on a log's first row); /controller/state when the
+        controller logs internal values."""
         vals = self.values(cells)
-        out = []
-        for topic, tmpl, get in self.specs:
-            if topic == "/controller":
-                state = self._state_tmpl % tuple(vals[i] for i in self._state_idx) if self._state_idx else "{}"
-                out.append((topic, tmpl % (*get(vals), state)))
-            else:
-                out.append((topic, tmpl % get(vals)))
+        out = [(topic, _null(tmpl % get(vals))) for topic, tmpl, get in self.specs]
+        key = self._ctl_key(cells)
+        if key != self._last_ctl:
+            self._last_ctl = key
+            out.append(("/controller", _null(self._ctl[0] % self._ctl[1](vals))))
+        if self._state is not None:
+            out.append(("/controller/state", _null(self._state[0] % self._state[1](vals))))
         return out
 
     def scene(self, cells: list[str]) -> str:
@@ -290,6 +303,12 @@ class RowEncoder:
         angles are known the cable and the payload ``cable_m`` below the attachment point."""
         g = [float(cells[i]) if i is not None else math.nan for i in self._scene_idx]
         return scene_json(self.t_ns(cells), *g, cable_m=self.cable_m)
+
+
+def _null(text: str) -> str:
+    """JSON's null for the CSV's non-finite numbers (every number in a template follows a ':')."""
+    text = text.replace(":nan", ":null")
+    return text.replace(":inf", ":null").replace(":-inf", ":null") if "inf" in text else text
 
 
 def _getter(cols):
@@ -346,38 +365,55 @@ def payload_offset_ned(theta_n: float, theta_e: float, cable_m: float) -> tuple[
     return p_d * tn, p_d * te, p_d
 
 
-def scene_json(t_ns: int, p_n, p_e, p_d, roll, pitch, yaw, theta_n, theta_e, cable_m: float = 1.0) -> str:
-    """foxglove.SceneUpdate (JSON) with entities ``vehicle``, ``cable`` and ``payload`` in frame
-    ``nwu`` (x north, y west, z up); positions in m, rounded to 0.1 mm."""
-    stamp = {"sec": t_ns // 1_000_000_000, "nsec": t_ns % 1_000_000_000}
-    if not all(math.isfinite(v) for v in (p_n, p_e, p_d)):
-        return json.dumps({"deletions": [], "entities": []})
-    r4 = lambda v: round(v, 4)  # noqa: E731
-    vx, vy, vz = r4(p_n), r4(-p_e), r4(-p_d)
-    att = [v if math.isfinite(v) else 0.0 for v in (roll, pitch, yaw)]
-    qx, qy, qz, qw = (round(v, 6) for v in quaternion_nwu(*att))
+def _scene_templates() -> tuple[str, str]:
+    """The SceneUpdate JSON of (the vehicle alone, the vehicle with cable and payload) as
+    %-templates: the numbers are filled in per message, the rest is built once."""
+    m = lambda name: f"@@{name}@@"  # noqa: E731
+    stamp = {"sec": m("sec"), "nsec": m("nsec")}
     ident = {"x": 0.0, "y": 0.0, "z": 0.0, "w": 1.0}
+    vpos = {"x": m("vx"), "y": m("vy"), "z": m("vz")}
+    ppos = {"x": m("px"), "y": m("py"), "z": m("pz")}
 
     def entity(eid, **prims):
         return {"timestamp": stamp, "frame_id": FRAME, "id": eid, "lifetime": {"sec": 0, "nsec": 0},
                 "frame_locked": False, "metadata": [], **prims}
 
-    ents = [entity("vehicle", cubes=[{"pose": {"position": {"x": vx, "y": vy, "z": vz},
-                                               "orientation": {"x": qx, "y": qy, "z": qz, "w": qw}},
-                                      "size": {"x": 0.45, "y": 0.45, "z": 0.12}, "color": _rgba(0.2, 0.4, 0.9)}])]
-    if math.isfinite(theta_n) and math.isfinite(theta_e):
-        dn, de, dd = payload_offset_ned(theta_n, theta_e, cable_m)
-        px, py, pz = r4(p_n + dn), r4(-(p_e + de)), r4(-(p_d + dd))
-        ents.append(entity("cable", lines=[{"type": 0, "pose": {"position": {"x": 0.0, "y": 0.0, "z": 0.0},
-                                                                "orientation": ident},
-                                            "thickness": 0.01, "scale_invariant": False,
-                                            "points": [{"x": vx, "y": vy, "z": vz}, {"x": px, "y": py, "z": pz}],
-                                            "color": _rgba(0.1, 0.1, 0.1), "colors": [], "indices": []}]))
-        ents.append(entity("payload", spheres=[{"pose": {"position": {"x": px, "y": py, "z": pz},
-                                                         "orientation": ident},
-                                                "size": {"x": 0.12, "y": 0.12, "z": 0.12},
-                                                "color": _rgba(0.9, 0.3, 0.1)}]))
-    return json.dumps({"deletions": [], "entities": ents})
+    vehicle = entity("vehicle", cubes=[{"pose": {"position": vpos, "orientation": {
+        "x": m("qx"), "y": m("qy"), "z": m("qz"), "w": m("qw")}}, "size": {"x": 0.45, "y": 0.45, "z": 0.12},
+        "color": _rgba(0.2, 0.4, 0.9)}])
+    cable = entity("cable", lines=[{"type": 0, "pose": {"position": {"x": 0.0, "y": 0.0, "z": 0.0},
+                                                        "orientation": ident},
+                                    "thickness": 0.01, "scale_invariant": False, "points": [vpos, ppos],
+                                    "color": _rgba(0.1, 0.1, 0.1), "colors": [], "indices": []}])
+    payload = entity("payload", spheres=[{"pose": {"position": ppos, "orientation": ident},
+                                          "size": {"x": 0.12, "y": 0.12, "z": 0.12}, "color": _rgba(0.9, 0.3, 0.1)}])
+
+    def template(entities):
+        text = json.dumps({"deletions": [], "entities": entities}, separators=(",", ":")).replace("%", "%%")
+        fmt = lambda m: f"%({m[1]}){'d' if m[1] in ('sec', 'nsec') else '.6f' if m[1][0] == 'q' else '.4f'}"  # noqa: E731
+        return re.sub(r'"@@(\w+)@@"', fmt, text)
+    return template([vehicle]), template([vehicle, cable, payload])
+
+
+_SCENE_VEHICLE, _SCENE_ALL = _scene_templates()
+_EMPTY_SCENE = '{"deletions":[],"entities":[]}'
+
+
+def scene_json(t_ns: int, p_n, p_e, p_d, roll, pitch, yaw, theta_n, theta_e, cable_m: float = 1.0) -> str:
+    """foxglove.SceneUpdate (JSON) with entities ``vehicle``, ``cable`` and ``payload`` in frame
+    ``nwu`` (x north, y west, z up); positions in m to 0.1 mm. Without the swing angles, the
+    vehicle alone; without a position, no entity."""
+    if not (math.isfinite(p_n) and math.isfinite(p_e) and math.isfinite(p_d)):
+        return _EMPTY_SCENE
+    att = [v if math.isfinite(v) else 0.0 for v in (roll, pitch, yaw)]
+    qx, qy, qz, qw = quaternion_nwu(*att)
+    v = {"sec": t_ns // 1_000_000_000, "nsec": t_ns % 1_000_000_000, "vx": p_n, "vy": -p_e, "vz": -p_d,
+         "qx": qx, "qy": qy, "qz": qz, "qw": qw}
+    if not (math.isfinite(theta_n) and math.isfinite(theta_e)):
+        return _SCENE_VEHICLE % v
+    dn, de, dd = payload_offset_ned(theta_n, theta_e, cable_m)
+    v["px"], v["py"], v["pz"] = p_n + dn, -(p_e + de), -(p_d + dd)
+    return _SCENE_ALL % v
 
 
 def _num(x: float) -> str:
@@ -405,8 +441,15 @@ def event_level(text: str) -> int:
 class LiveView:
     """The run's Foxglove channels, its WebSocket server (if ``settings.serving``) and its
     ``run.mcap`` (if ``settings.mcap``), fed by the flight logs (a :data:`companion.logs.ROW_SINK`)
-    and by the mission's ``say``, ``stage`` and ``progress`` callbacks. ``with LiveView(...)``
-    starts and stops it; :class:`LiveViewError` when the server cannot listen."""
+    and by the mission's ``say``, ``stage`` and ``progress`` callbacks. Each message is encoded
+    once; the recording's channels (a ``foxglove.Context`` of their own, the MCAP writer) take it
+    at once, the server's only while a client is subscribed, through a bounded queue that
+    :meth:`pump` empties every ``PUMP_S`` of wall time (a burst costs the SDK's sending thread one
+    wake-up instead of one per message; past ``settings.queue_size`` the oldest are dropped and
+    counted). ``with`` (MCAP only) or ``await start()`` / ``await stop()`` (with the server and its
+    pump task); :class:`LiveViewError` when the server cannot listen."""
+
+    PUMP_S = 0.1
 
     def __init__(self, settings: FoxgloveSettings, out_dir: str | Path | None, ts_s: float = 0.03,
                  mcap_path: str | Path | None = None):
@@ -415,12 +458,19 @@ class LiveView:
         self.ts_s = ts_s
         self.mcap_path = Path(mcap_path) if mcap_path is not None else (
             self.out_dir / MCAP_NAME if self.out_dir is not None and settings.mcap else None)
-        self.published: dict[str, int] = {}
+        self.published: dict[str, int] = dict.fromkeys(channel_specs(ts_s), 0)
+        self.dropped = 0  # live messages the full queue dropped (the recording drops none)
         self.port: int | None = None
-        self._ctx = self._server = self._writer = None
-        self._channels: dict[str, object] = {}
+        self._server = self._writer = None
+        self._contexts: list = []
+        self._record: dict[str, object] = {}  # topic -> the recording's channel
+        self._live: dict[str, object] = {}  # topic -> the server's channel
+        self._pending: collections.deque = collections.deque()
+        self._live_on = False  # a client is subscribed: queue for the server
+        self._pump_task: asyncio.Task | None = None
         self._files: dict[int, RowEncoder] = {}
         self._t_ns = 0
+        self._last_reference = None
         self.clock: Callable[[], float] | None = None  # the vehicle's time (s) for events between rows
         self._next_scene_ns = 0
         self._next_flush_ns = 0
@@ -433,27 +483,38 @@ class LiveView:
         host = self.settings.host
         return f"ws://{f'[{host}]' if ':' in host else host}:{self.port}"
 
-    def __enter__(self) -> "LiveView":
+    def _channels(self, ctx) -> dict[str, object]:
         import foxglove
-        from foxglove.mcap import MCAPWriteOptions
 
-        self._ctx = foxglove.Context()
+        self._contexts.append(ctx)  # kept alive as long as its sinks
+        out = {}
         for topic, spec in channel_specs(self.ts_s).items():
-            self._channels[topic] = foxglove.Channel(
+            out[topic] = foxglove.Channel(
                 topic, schema=foxglove.Schema(name=spec["schema_name"], encoding="jsonschema",
                                               data=json.dumps(spec["schema"]).encode()),
-                message_encoding="json", context=self._ctx,
+                message_encoding="json", context=ctx,
                 metadata={"rate_hz": f"{spec['rate_hz']:g}", "source": "swingdamp"}).base
-            self.published[topic] = 0
+        return out
+
+    def __enter__(self) -> "LiveView":
+        import foxglove
+        from foxglove.mcap import MCAPCompression, MCAPWriteOptions
+
+        self._pending = collections.deque(maxlen=self.settings.queue_size)
         if self.mcap_path is not None:
+            ctx = foxglove.Context()
+            self._record = self._channels(ctx)
             self.mcap_path.parent.mkdir(parents=True, exist_ok=True)
-            # zstd chunks, written out once per second of vehicle time (flush()) or at 1 MiB
-            self._writer = foxglove.open_mcap(self.mcap_path, allow_overwrite=True, context=self._ctx,
-                                              writer_options=MCAPWriteOptions(compression_threads=0))
+            # LZ4 chunks (the cheapest on the tick), written out once per second of vehicle time (flush())
+            # or at 1 MiB
+            self._writer = foxglove.open_mcap(self.mcap_path, allow_overwrite=True, context=ctx,
+                                              writer_options=MCAPWriteOptions(compression=MCAPCompression.Lz4))
         if self.settings.serving:
+            ctx = foxglove.Context()
+            self._live = self._channels(ctx)
             try:
                 self._server = foxglove.start_server(name="swingdamp", host=self.settings.host,
-                                                     port=self.settings.port, context=self._ctx,
+                                                     port=self.settings.port, context=ctx,
                                                      message_backlog_size=self.settings.queue_size)
             except RuntimeError as exc:
                 self.close()
@@ -466,6 +527,42 @@ class LiveView:
     def __exit__(self, *exc) -> None:
         self.close()
 
+    async def start(self) -> "LiveView":
+        """Open the recording and the server, and start the pump (on the running loop)."""
+        self.__enter__()
+        if self._server is not None:
+            self._pump_task = asyncio.create_task(self._pump_loop(), name="foxglove-pump")
+        return self
+
+    async def stop(self, linger_s: float = LINGER_S) -> None:
+        """The last messages to the clients (``linger_s`` for them to be sent), then close."""
+        try:
+            if self._pump_task is not None:
+                self._pump_task.cancel()
+                with contextlib.suppress(asyncio.CancelledError):
+                    await self._pump_task
+                self._pump_task = None
+                self.pump(limit=None)
+                if self._live_on:
+                    await asyncio.sleep(linger_s)
+        finally:
+            self.close()
+
+    async def _pump_loop(self) -> None:
+        while True:
+            await asyncio.sleep(self.PUMP_S)
+            self.pump()
+
+    def pump(self, limit: int | None = 2000) -> int:
+        """Hand the queued messages (at most ``limit``) to the server; returns how many."""
+        pending, live = self._pending, self._live
+        n = len(pending) if limit is None else min(limit, len(pending))
+        for _ in range(n):
+            topic, data, t_ns = pending.popleft()
+            live[topic].log(data, t_ns)
+        self._live_on = any(ch.has_sinks() for ch in live.values())
+        return n
+
     def close(self) -> None:
         if self._writer is not None:
             self._writer.close()
@@ -473,21 +570,28 @@ class LiveView:
         if self._server is not None:
             self._server.stop()
             self._server = None
-        for ch in self._channels.values():
+        for ch in (*self._record.values(), *self._live.values()):
             ch.close()
-        self._channels = {}
+        self._record, self._live, self._contexts = {}, {}, []
 
     def _log(self, topic: str, text: str, t_ns: int) -> None:
-        ch = self._channels.get(topic)
+        data = text.encode()
+        ch = self._record.get(topic)
         if ch is not None:
-            ch.log(text.encode(), t_ns)
-            self.published[topic] += 1
+            ch.log(data, t_ns)
+        if self._live_on:
+            pending = self._pending
+            if len(pending) == pending.maxlen:
+                self.dropped += 1
+            pending.append((topic, data, t_ns))
+        self.published[topic] += 1
 
     # ------------------------------------------------------------ the row sink (on the tick)
 
     def opened(self, path: Path, columns: list[str], meta: dict) -> int:
         key = len(self._files)
         self._files[key] = RowEncoder(columns, meta, Path(path).name)
+        self._watched()
         return key
 
     def row(self, key: int, cells: list[str]) -> None:
@@ -506,13 +610,23 @@ class LiveView:
         self.flush()
 
     def flush(self) -> None:
+        """The MCAP's current chunk written out (what a killed run keeps)."""
         if self._writer is not None:
             self._writer.flush()
 
     # ------------------------------------------------------------ the mission's callbacks
 
     def progress(self, p) -> None:
-        self._log("/reference", reference_json(p), round(p.t_s * 1e9))
+        """The step reference, when it changes (it is piecewise constant: plot it as steps)."""
+        key = (p.v_sp, p.step, p.stage)
+        if key != self._last_reference:
+            self._last_reference = key
+            self._log("/reference", reference_json(p), round(p.t_s * 1e9))
+
+    def _watched(self) -> None:
+        """Whether a client is subscribed now (checked at each log's start and each event: rare)."""
+        if self._live:
+            self._live_on = any(ch.has_sinks() for ch in self._live.values())
 
     def _now_ns(self) -> int:
         """The vehicle time of an event: the clock's (the session's latest telemetry), never before
@@ -521,19 +635,21 @@ class LiveView:
         return max(self._t_ns, round(t * 1e9)) if isinstance(t, (int, float)) and math.isfinite(t) else self._t_ns
 
     def stage(self, name: str) -> None:
+        self._watched()
         t = self._now_ns()
         self._log("/stage", f'{{"t_s":{t / 1e9!r},"stage":{_quote(name)}}}', t)
         self.flush()
 
     def say(self, text: str, level: int | None = None) -> None:
+        self._watched()
         t = self._now_ns()
         self._log("/events", json.dumps({"timestamp": {"sec": t // 1_000_000_000, "nsec": t % 1_000_000_000},
                                          "level": event_level(text) if level is None else level,
                                          "message": text, "name": "swingdamp", "file": "", "line": 0}), t)
 
     def summary(self) -> dict:
-        """Messages published per topic, the server's URL and the MCAP file."""
-        return {"published": dict(self.published), "url": self.url,
+        """Messages published per topic, live drops, the server's URL and the MCAP file."""
+        return {"published": dict(self.published), "dropped": self.dropped, "url": self.url,
                 "mcap": str(self.mcap_path) if self.mcap_path is not None else None}
 
 
@@ -555,8 +671,10 @@ def foxglove_layout() -> str:
     import foxglove.layouts as fl
 
     def plot(title, series):
-        return fl.PlotPanel(title=title, config=fl.PlotConfig(
-            paths=[fl.PlotSeries(value=path, label=label) for path, label in series], show_legend=True))
+        return fl.PlotPanel(title=title, config=fl.PlotConfig(show_legend=True, paths=[
+            fl.PlotSeries(value=path, label=label,
+                          line_interpolation="step" if path.startswith("/reference") else None)
+            for path, label in series]))
 
     swing = plot("swing (rad)", [("/swing.theta_n_rad", "theta N"), ("/swing.theta_e_rad", "theta E"),
                                  ("/swing.sensor_theta_n_rad", "theta N (sensor, under the estimator)"),

@@ -111,8 +111,12 @@ def check_rows_equal_csv(messages: dict[str, list[tuple[int, dict]]], rows) -> N
         for (t_ns, msg), (_, row) in zip(got, rows):
             assert t_ns == round(float(row["t"]) * 1e9)
             assert {k: msg[k] for k, _ in FIELDS[topic]} == expected(topic, row)
-    for (t_ns, msg), (name, row) in zip(messages["/controller"], rows):
-        assert (msg["stage"], msg["step"], msg["log"]) == (row["stage"], float(row["step"]), name)
+    changes = [(name, r) for i, (name, r) in enumerate(rows)
+               if i == 0 or (name, r["stage"], r["step"]) != (rows[i - 1][0], rows[i - 1][1]["stage"],
+                                                               rows[i - 1][1]["step"])]
+    assert [(t_ns, m["stage"], m["step"], m["log"]) for t_ns, m in messages["/controller"]] == [
+        (round(float(r["t"]) * 1e9), r["stage"], float(r["step"]), name) for name, r in changes]
+    assert not messages["/controller/state"]  # the autopilot's PID flew these logs: no internal values
 
 
 @pytest.fixture(scope="module")
@@ -171,6 +175,7 @@ def test_the_encoder_gives_the_csv_text_as_json_values():
     enc = RowEncoder(columns, {"controller": "MPC", "swing_period_s": 2.0}, "damping-MPC.csv")
     msgs = dict(enc.encode(cells))
     assert list(msgs) == list(ROW_TOPICS)
+    assert [t for t, _ in enc.encode(cells)] == [t for t in ROW_TOPICS if t != "/controller"]  # no change
     decoded = {t: json.loads(m) for t, m in msgs.items()}
     row = dict(zip(columns, cells))
     for topic in FIELDS:
@@ -178,11 +183,12 @@ def test_the_encoder_gives_the_csv_text_as_json_values():
     swing = decoded["/swing"]
     assert swing["source"] == "estimated"
     assert all(swing[name] == float(row[col]) for name, col in ESTIMATE_FIELDS)
-    ctl = decoded["/controller"]
-    assert (ctl["controller"], ctl["log"], ctl["state"]) == ("MPC", "damping-MPC.csv",
-                                                              {"d_hat": None, "qp": float(row["qp"])})
+    ctl, state = decoded["/controller"], decoded["/controller/state"]
+    assert (ctl["controller"], ctl["log"], ctl["stage"], ctl["step"]) == ("MPC", "damping-MPC.csv", "damping-MPC",
+                                                                          float(row["step"]))
+    assert state == {"t_s": float(row["t"]), "controller": "MPC", "d_hat": None, "qp": float(row["qp"])}
     for topic, spec in channel_specs(0.03).items():  # every field a message has is in its schema
-        if topic in decoded:
+        if topic in decoded and "additionalProperties" not in spec["schema"]:
             assert set(decoded[topic]) <= set(spec["schema"]["properties"]), topic
     scene = json.loads(enc.scene(cells))
     assert [e["id"] for e in scene["entities"]] == ["vehicle"]  # no theta_e: no cable, no payload
@@ -235,9 +241,15 @@ def test_live_values_equal_the_csv_row_for_row_at_the_stated_rates(watched):
         r, veh = by_t[t_ns], msg["entities"][0]["cubes"][0]["pose"]["position"]
         assert (veh["x"], veh["y"], veh["z"]) == pytest.approx((float(r["p_n"]), -float(r["p_e"]),
                                                                 -float(r["p_d"])), abs=1e-4)
+    # the identification's reference is its velocity setpoint: one message where it (or the step) changes
+    key = lambda r: (r["sp_v_n"], r["sp_v_e"], r["step"])  # noqa: E731
+    flown = [r for _, r in rows if r["filled"] == "0.0"]
+    changes = [r for i, r in enumerate(flown) if i == 0 or key(r) != key(flown[i - 1])]
     ref = got["/reference"]
-    assert len(ref) == len(rows)  # the identification: one progress per row, the setpoint as reference
-    assert [m["v_ref_n_mps"] for _, m in ref] == [value(r["sp_v_n"]) for _, r in rows]
+    assert [t_ns for t_ns, _ in ref] == [round(float(r["t"]) * 1e9) for r in changes]
+    assert [(m["v_ref_n_mps"], m["v_ref_e_mps"], m["step"]) for _, m in ref] == [
+        (value(r["sp_v_n"]), value(r["sp_v_e"]), int(float(r["step"]))) for r in changes]
+    assert 3 <= len(ref) < len(rows) / 20
     stages = [m["stage"] for _, m in got["/stage"]]
     assert stages[:2] == ["connecting", "identification"] and stages[-1] == "ok", stages
     texts = [m["message"] for _, m in got["/events"]]
