@@ -11,9 +11,12 @@ identical runs, more than the live view costs, so the live view's cost is also m
 is spent: the main thread's CPU inside every call the flight makes into it (the rows, the
 progress, the events: the tick path; and the pump handing the queue to the server;
 ``time.thread_time``), and the CPU of the process's other
-threads (the SDK's WebSocket server sending, in the background) above the MCAP-only run's. Last
-line: ``live view tick overhead %: X``: (tick-path CPU of the server-and-client run + its extra
-background CPU) per tick, over the companion's CPU per tick without any live view (target <= 5).
+threads (the SDK's WebSocket server sending, in the background). Every run of ``fly`` records
+run.mcap, so the live view's cost is the server-and-client run's (hooks + other threads) above the
+run.mcap-only run's, per tick, over the companion's CPU per tick without any live view; the
+recording's own cost (everything in the hooks of the run.mcap-only run: the encoding, the 3D scene,
+the MCAP writer) is printed above it, and so is the two together. Last line:
+``live view tick overhead %: X`` (target <= 5).
 """
 
 from __future__ import annotations
@@ -163,9 +166,11 @@ def main() -> None:
           f"client {hook['server'] * 1e6:.1f} us per tick")
     print(f"other threads: none {other['none'] * 1e6:.1f}, run.mcap only {other['mcap'] * 1e6:.1f}, server + client "
           f"{other['server'] * 1e6:.1f} us per tick")
-    cost = hook["server"] + max(0.0, other["server"] - other["none"])
-    print(f"run.mcap recording tick overhead %: {100 * (hook['mcap'] + max(0.0, other['mcap'] - other['none'])) / companion:.1f}")
-    print(f"live view tick overhead %: {100 * cost / companion:.1f}")
+    recording = hook["mcap"] + max(0.0, other["mcap"] - other["none"])
+    both = hook["server"] + max(0.0, other["server"] - other["none"])
+    print(f"run.mcap recording tick overhead % (every run): {100 * recording / companion:.1f}")
+    print(f"recording + server + client tick overhead %: {100 * both / companion:.1f}")
+    print(f"live view tick overhead %: {100 * (both - recording) / companion:.1f}")
 
 
 if __name__ == "__main__":

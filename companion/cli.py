@@ -195,7 +195,8 @@ def _print_summary(result, as_json: bool) -> None:
         where = f" on {live.url}" if live.url else ""
         mcap = f"; {live.mcap_path}" if live.mcap_path is not None else ""
         drops = f" ({live.dropped} dropped by the live queue)" if live.dropped else ""
-        print(f"foxglove: {sum(live.published.values())} messages on {len(live.published)} channels{where}{mcap}"
+        print(f"foxglove: {sum(live.published.values())} messages on {sum(1 for n in live.published.values() if n)} "
+              f"channels{where}{mcap}"
               f"{drops}")
     if as_json:
         print(json.dumps(json_clean(result.summary()), default=str))
