@@ -41,7 +41,7 @@ class FoxgloveClient:
     def _run(self) -> None:
         try:
             with connect(self.url, subprotocols=SUBPROTOCOLS, max_size=None,
-                         max_queue=1 if self.stall else 4096, open_timeout=10) as ws:
+                         max_queue=1 if self.stall else 4096, open_timeout=10, close_timeout=1) as ws:
                 while not self.subscribed.is_set():
                     self._control(json.loads(ws.recv(timeout=10)))
                     if self.topics <= {c["topic"] for c in self.channels.values()}:
