@@ -23,9 +23,13 @@ MPC_SOLVER = "daqp"  # the constrained QP's solver: "daqp" (dense active set) or
 
 # the minimum-time controller (companion.control.min_time): its transfers keep this share of
 # safety.max_acceleration_mps2 (the rest is the feedback's; on the payload grid T* is the same at
-# 3.6 as at 4 m/s^2, the slew bound binds) and, when nonzero, this peak swing (deg)
+# 3.6 as at 4 m/s^2, the slew bound binds) and, when nonzero, this peak swing (deg). Its ratio is
+# taken against T* at its own peak swing, so the bound costs it nothing there, and the transfers
+# it flies are less sensitive to the grey box's errors: benchmarks/physical_limit.py
+# --noise-free, transfer ratio 1.05-1.82 (6 of 11 points within 1.15) with no bound (peaks
+# 10-15 deg), 1.04-1.08 on 9 of 11 with 8 deg (0.3 kg on 2 m 1.79, S4 5.42)
 MIN_TIME_ACC_SHARE = 0.9
-MIN_TIME_SWING_DEG = 0.0
+MIN_TIME_SWING_DEG = 8.0
 # ticks from a measurement to the plant acting on the move computed from it, on a local link,
 # as the feed-forward sees them (the MPC's input_delay_steps): measured in lockstep (0.2 kg on
 # 1 m, sensor noise off), the velocity tracked the reference with an RMS error of 0.048 / 0.035 /
