@@ -18,6 +18,14 @@ The line before the last: the largest over the points of the better of LQR and M
 target for them: 1.3); last line: ``worst ratio to the physical limit: X``, the largest over the
 points of MinTime's (target 1.15, with overshoot <= 10 %).
 
+Measured (December 17, this machine): with the sensor noise off, MinTime 1.04-1.08 on 9 of the
+11 points, 1.79 on 0.3 kg on 2 m and 5.42 on S4 (last line 5.42), overshoot <= 7.4 %; best of
+LQR/MPC 1.49-2.35. With the noise on, last line 15.65 and 11.85 for LQR/MPC: every controller's
+velocity settling is the last excursion of the 0.3 s average of a velocity measured with 0.02 m/s
+of noise out of the 2 % band (the same seed's at 18.4 s on most points), while MinTime's swing
+settles within 0.89-0.96 T* (S4 5.47), and the raw velocity's noise alone (about 3 sigma over a
+step) reads as 6-7 % overshoot.
+
     .venv/bin/python benchmarks/physical_limit.py                 # the whole grid (~5 min here)
     .venv/bin/python benchmarks/physical_limit.py --points 2      # the first two points only
     .venv/bin/python benchmarks/physical_limit.py --out DIR --figures DIR   # keep flights, draw
