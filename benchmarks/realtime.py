@@ -11,8 +11,10 @@ the MPC's in-flight compute p99 <= 1 ms, lockstep mission speed >= half the plan
 2. In the same run: the lockstep mission's speed against the plant's own (benchmarks/tick_cpu.py's
    flights, one repeat each), unconfined.
 
-``--plan`` (default flightplans/id_then_damp.toml, about 9 minutes at 1x; quick_id_then_damp.toml
-about 4). Last line: ``loop stall max ms: X`` (the whole mission, confined).
+The % of the emulated core is given by slow-cpu's share (its reference loop at the start) and by
+the median of three reference loops around the flight (this host's moves by up to 2x within
+minutes). ``--plan`` (default flightplans/id_then_damp.toml, about 9 minutes at 1x;
+quick_id_then_damp.toml about 4). Last line: ``loop stall max ms: X`` (the whole mission, confined).
 """
 
 from __future__ import annotations
@@ -29,7 +31,7 @@ sys.path.insert(0, str(ROOT))
 sys.path.insert(0, str(ROOT / "benchmarks"))
 
 from companion.plans import load_plan  # noqa: E402
-from tests.slow_machine import fly_confined, slow_cpu_unavailable  # noqa: E402
+from tests.slow_machine import fly_confined, reference_loop_s, slow_cpu_unavailable  # noqa: E402
 
 
 def fmt(x, digits: int = 1) -> str:
@@ -61,11 +63,14 @@ def main() -> None:
         raise SystemExit(f"realtime: {why}")
     ls, pl, ratio = lockstep_ratio()
     print(f"lockstep mission {ls:.1f}x real time, plant alone {pl:.1f}x: lockstep/plant ratio {ratio:.3f}", flush=True)
+    ref_before = reference_loop_s()
     with tempfile.TemporaryDirectory() as out:
         print(f"flying {Path(args.plan).name} at {args.speed:g}x over UDP, the companion as slow as a machine whose "
               f"reference loop takes {args.like:g} s, {args.busy} busy loop(s) competing ...", flush=True)
         r = fly_confined(Path(args.plan), Path(out), like_s=args.like, speed=args.speed, busy=args.busy)
-    print(f"companion confined to {r.share:.3f} of one core; exit code {r.returncode}")
+    refs = sorted([ref_before, r.share * args.like, reference_loop_s()])  # before, at the start, after
+    print(f"companion confined to {r.share:.3f} of one core; exit code {r.returncode}; this host's reference loop "
+          f"{refs[0]:.2f}-{refs[-1]:.2f} s around the flight (median {refs[1]:.2f} s)")
     s = r.summary
     if s is None:
         print(r.said()[-3000:] + r.stderr[-2000:])
@@ -91,7 +96,8 @@ def main() -> None:
             print(f"{name}: designed for {d['designed_for_s'] * 1e3:.0f} ms, tolerates {d['tolerates_s'] * 1e3:.0f} ms")
     damping = loop.get("damping", {})
     print(f"damping CPU: {fmt(damping.get('cpu_pct_1x'))} % of one core of this machine at 1x, "
-          f"{fmt((damping.get('cpu_pct_1x') or math.nan) / r.share)} % of one core of the emulated machine")
+          f"{fmt((damping.get('cpu_pct_1x') or math.nan) / r.share)} % of one core of the emulated machine; "
+          f"{fmt((damping.get('cpu_pct_1x') or math.nan) * args.like / refs[1])} % by the median reference loop")
     print(f"lockstep/plant ratio: {ratio:.3f}")
     print(f"loop stall max ms: {fmt(o.get('stall_max_ms'))}")
 
