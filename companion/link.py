@@ -95,6 +95,14 @@ def parse_connection(text: str) -> Endpoint:
     return Endpoint(mode, host or "0.0.0.0", int(port))
 
 
+def endpoint_of(connection: str | Endpoint, modes: tuple[str, ...], kind: str) -> Endpoint:
+    """``connection`` parsed (or as given), checked to be one of ``modes`` (a ``kind`` link)."""
+    ep = parse_connection(connection) if isinstance(connection, str) else connection
+    if ep.mode not in modes:
+        raise ConnectionStringError(f"{ep} is not a {kind} connection")
+    return ep
+
+
 def _parse_serial(text: str, rest: str, flow: bool) -> Endpoint:
     path, baud = rest, DEFAULT_BAUD
     head, sep, tail = rest.rpartition(":")
@@ -304,9 +312,7 @@ class UdpLink(Link):
 
     @classmethod
     async def open(cls, connection: str | Endpoint, **ids) -> "UdpLink":
-        ep = parse_connection(connection) if isinstance(connection, str) else connection
-        if ep.mode not in ("udpin", "udpout"):
-            raise ConnectionStringError(f"{ep} is not a UDP connection")
+        ep = endpoint_of(connection, ("udpin", "udpout"), "UDP")
         link = cls(ep, **ids)
         sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         try:
@@ -527,9 +533,7 @@ class TcpLink(StreamLink):
 
     @classmethod
     async def open(cls, connection: str | Endpoint, **ids) -> "TcpLink":
-        ep = parse_connection(connection) if isinstance(connection, str) else connection
-        if ep.mode not in ("tcpin", "tcpout"):
-            raise ConnectionStringError(f"{ep} is not a TCP connection")
+        ep = endpoint_of(connection, ("tcpin", "tcpout"), "TCP")
         link = cls(ep, **ids)
         link._loop = asyncio.get_running_loop()
         try:
@@ -591,9 +595,7 @@ class SerialLink(StreamLink):
 
     @classmethod
     async def open(cls, connection: str | Endpoint, **ids) -> "SerialLink":
-        ep = parse_connection(connection) if isinstance(connection, str) else connection
-        if ep.mode != "serial":
-            raise ConnectionStringError(f"{ep} is not a serial connection")
+        ep = endpoint_of(connection, ("serial",), "serial")
         link = cls(ep, **ids)
         link._loop = asyncio.get_running_loop()
         try:

@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import functools
 import tempfile
+import tomllib
 from pathlib import Path
 
 from companion.logs import FlightLog, read_log
@@ -23,6 +24,17 @@ def id_plan(seed: int = 2021, count: int = 30):
         "identification": {"axis": "N", "settle_s": 3.0, "gains": ID_GAINS,
                            "generated": {"seed": seed, "count": count, "amplitude_mps": 1.5, "dwell_min_s": 4.0,
                                          "dwell_max_s": 7.0}}})
+
+
+def short_id_plan(count: int, connection: str | None = None, **sections):
+    """flightplans/id_only.toml with ``count`` generated steps, the connection URL, and whole
+    extra sections (e.g. ``mqtt={"url": ...}``, ``foxglove={"listen": ...}``)."""
+    data = tomllib.loads((Path(__file__).resolve().parent.parent / "flightplans" / "id_only.toml").read_text())
+    data["identification"]["generated"]["count"] = count
+    data.update(sections)
+    if connection:
+        data["connection"]["url"] = connection
+    return plan_from_mapping(data, "short_id")
 
 
 @functools.lru_cache(maxsize=None)

@@ -25,19 +25,6 @@ def test_connection_strings(text, mode, host, port):
     assert (ep.mode, ep.host, ep.port) == (mode, host, port)
 
 
-@pytest.mark.parametrize("text,fragment", [
-    ("ftp://1.2.3.4:5760", "unknown scheme 'ftp'"),
-    ("udpin://0.0.0.0", "missing or bad port"),
-    ("udpin://0.0.0.0:99999", "missing or bad port"),
-    ("udpout://:14580", "needs a destination host"),
-    ("14540", "cannot parse"),
-])
-def test_bad_connection_strings_say_what_is_accepted(text, fragment):
-    with pytest.raises(ConnectionStringError) as exc:
-        parse_connection(text)
-    assert fragment in str(exc.value) and "udpin://HOST:PORT" in str(exc.value)
-
-
 @given(st.text(max_size=40))
 def test_connection_parser_never_crashes(text):
     try:

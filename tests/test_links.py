@@ -65,6 +65,7 @@ def test_every_connection_form(text, expected):
 @pytest.mark.parametrize("text,fragment", [
     ("ftp://1.2.3.4:5760", "unknown scheme 'ftp'"),
     ("udpin://0.0.0.0", "missing or bad port"),
+    ("udpin://0.0.0.0:99999", "missing or bad port"),
     ("tcpin://0.0.0.0:99999", "missing or bad port"),
     ("tcpout://:5760", "tcpout needs a destination host"),
     ("tcpout://0.0.0.0:5760", "tcpout needs a destination host"),

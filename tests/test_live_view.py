@@ -35,6 +35,7 @@ from companion.plans import PlanError, plan_from_mapping
 from sim.params import Scenario
 from sim.process import ROOT, SimProcess, free_udp_port
 from tests.foxglove_client import FoxgloveClient
+from tests.id_flights import short_id_plan
 
 SEED = 5
 TOPICS = set(channel_specs(0.03))
@@ -42,13 +43,7 @@ FIELDS = {"/vehicle/state": STATE_FIELDS, "/swing": SWING_FIELDS, "/setpoints": 
 
 
 def short_plan(count: int = 3, listen: str = "", connection: str | None = None):
-    data = tomllib.loads((ROOT / "flightplans" / "id_only.toml").read_text())
-    data["identification"]["generated"]["count"] = count
-    if listen:
-        data["foxglove"] = {"listen": listen}
-    if connection:
-        data["connection"]["url"] = connection
-    return plan_from_mapping(data, "short_id")
+    return short_id_plan(count, connection, **({"foxglove": {"listen": listen}} if listen else {}))
 
 
 def free_tcp_port() -> int:

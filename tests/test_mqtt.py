@@ -21,19 +21,14 @@ from companion.plans import PlanError, plan_from_mapping
 from companion.stages.common import AbortRequest, Progress
 from sim.params import Scenario
 from sim.process import ROOT, SimProcess, free_udp_port
+from tests.id_flights import short_id_plan
 from tests.mqtt_broker import OPENSSL, Broker, free_tcp_port, needs_mosquitto
 
 SEED = 5
 
 
 def short_plan(mqtt_url: str | None = None, count: int = 8, connection: str | None = None):
-    data = tomllib.loads((ROOT / "flightplans" / "id_only.toml").read_text())
-    data["identification"]["generated"]["count"] = count
-    if mqtt_url:
-        data["mqtt"] = {"url": mqtt_url}
-    if connection:
-        data["connection"]["url"] = connection
-    return plan_from_mapping(data, "short_id")
+    return short_id_plan(count, connection, **({"mqtt": {"url": mqtt_url}} if mqtt_url else {}))
 
 
 def lockstep_factory(plan):

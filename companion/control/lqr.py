@@ -114,8 +114,17 @@ class AxisLQR:
     def step(self, v: float, theta: float, v_sp: float) -> float:
         theta = theta - self.theta_trim
         self._update(v, theta, v_sp)
-        theta_dot, a_f = self.theta_dot, self.a_f
-        if self.delay_steps:  # X = Ad X + Bd u over the setpoints not acting yet
+        v, theta, theta_dot, a_f = self._predicted(v, theta, self.theta_dot, self.a_f)
+        k = self._k
+        self.a = (k[0] * (0.0 - self.z) + k[1] * (v_sp - v) + k[2] * (0.0 - theta) + k[3] * (0.0 - theta_dot)
+                  + k[4] * (0.0 - a_f))
+        self._act(self.a)
+        return self.a
+
+    def _predicted(self, v: float, theta: float, theta_dot: float, a_f: float) -> tuple:
+        """The Smith predictor: the state [v, theta, theta_dot, a_f] carried over the setpoints
+        sent but not acting yet, X = Ad X + Bd u for each (plain floats: this is the tick)."""
+        if self.delay_steps:
             (a0, a1, a2, a3), b = self._Ad, self._Bd
             for u in self._pending:
                 v, theta, theta_dot, a_f = (
@@ -123,11 +132,7 @@ class AxisLQR:
                     a1[0] * v + a1[1] * theta + a1[2] * theta_dot + a1[3] * a_f + b[1] * u,
                     a2[0] * v + a2[1] * theta + a2[2] * theta_dot + a2[3] * a_f + b[2] * u,
                     a3[0] * v + a3[1] * theta + a3[2] * theta_dot + a3[3] * a_f + b[3] * u)
-        k = self._k
-        self.a = (k[0] * (0.0 - self.z) + k[1] * (v_sp - v) + k[2] * (0.0 - theta) + k[3] * (0.0 - theta_dot)
-                  + k[4] * (0.0 - a_f))
-        self._act(self.a)
-        return self.a
+        return v, theta, theta_dot, a_f
 
     def _act(self, a: float) -> None:
         """The setpoint just sent joins the pipe; the one leaving it acts on the lag state."""

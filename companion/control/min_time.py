@@ -31,7 +31,6 @@ float operations, no solve. Units: m/s, rad, m/s^2, along the axis (North or Eas
 
 from __future__ import annotations
 
-import math
 
 import numpy as np
 
@@ -154,15 +153,7 @@ class AxisMinTime(AxisLQR):
         theta = theta - self.theta_trim
         self._update(v, theta, v_sp)
         r = self._ref_meas
-        theta_dot, a_f = r[3] + (self.theta_dot - self._thd_ref_f), self.a_f
-        if self.delay_steps:  # X = Ad X + Bd u over the setpoints not acting yet (AxisLQR.step)
-            (a0, a1, a2, a3), b = self._Ad, self._Bd
-            for u in self._pending:
-                v, theta, theta_dot, a_f = (
-                    a0[0] * v + a0[1] * theta + a0[2] * theta_dot + a0[3] * a_f + b[0] * u,
-                    a1[0] * v + a1[1] * theta + a1[2] * theta_dot + a1[3] * a_f + b[1] * u,
-                    a2[0] * v + a2[1] * theta + a2[2] * theta_dot + a2[3] * a_f + b[2] * u,
-                    a3[0] * v + a3[1] * theta + a3[2] * theta_dot + a3[3] * a_f + b[3] * u)
+        v, theta, theta_dot, a_f = self._predicted(v, theta, r[3] + (self.theta_dot - self._thd_ref_f), self.a_f)
         u_r, v_r, th_r, thd_r, af_r = self.ref = self._reference(0)
         k = self._k
         self.a = (u_r + k[0] * (0.0 - self.z) + k[1] * (v_r - v) + k[2] * (th_r - theta) + k[3] * (thd_r - theta_dot)
