@@ -335,7 +335,7 @@ class Px4Protocol:
         elif cmd == M.MAV_CMD_NAV_RETURN_TO_LAUNCH:
             res = ap.request_nav(NavState.AUTO_RTL).result
         elif cmd == M.MAV_CMD_SET_MESSAGE_INTERVAL:
-            res = self._set_interval(p[0], p[1])
+            res = self._set_interval(p[0], p[1], p[2], p[3], p[6])
         elif cmd == M.MAV_CMD_REQUEST_MESSAGE:
             frame = self._build(int(p[0])) if _finite(p[0]) and 0 <= p[0] < 1 << 24 else None
             if frame is None:
@@ -351,16 +351,22 @@ class Px4Protocol:
             res = Result.UNSUPPORTED
         return [self._ack(cmd, res, msg)] + extra
 
-    def _set_interval(self, msg_id: float, interval_us: float) -> Result:
-        if not (_finite(msg_id) and _finite(interval_us)):
+    def _set_interval(self, msg_id: float, interval_us: float, p3: float = 0.0, p4: float = 0.0,
+                      p7: float = 0.0) -> Result:
+        """PX4's ``MavlinkReceiver::set_message_interval``: FAILED for HEARTBEAT and for a param3,
+        param4 or response target (param7) other than 0; an interval that is neither < 0 (off)
+        nor > 0 (NaN too) restores the default rate."""
+        if not _finite(msg_id):
             return Result.DENIED
         mid = int(msg_id)
         if mid == M.MAVLINK_MSG_ID_HEARTBEAT:  # seen on PX4 SITL (main of 2026), DESIGN.md section 4
             return Result.FAILED
+        if any(_finite(q) and int(q + 0.5) != 0 for q in (p3, p4, p7)):
+            return Result.FAILED
         if mid not in DEFAULT_RATES_HZ:
             return Result.DENIED
         s = self._streams[mid]
-        if interval_us == 0:
+        if not (interval_us < 0 or interval_us > 0):
             s.interval_us = int(round(1e6 / DEFAULT_RATES_HZ[mid]))
         elif interval_us < 0:
             s.interval_us = 0

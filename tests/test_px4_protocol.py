@@ -153,6 +153,15 @@ def test_default_stream_rates_and_intervals(proto):
     assert proto.stream_interval_us(M.MAVLINK_MSG_ID_ATTITUDE) == 10000
     # real PX4 SITL (main of 2026) answers a HEARTBEAT interval request with FAILED, and so do we
     assert ack(proto, M.MAV_CMD_SET_MESSAGE_INTERVAL, M.MAVLINK_MSG_ID_HEARTBEAT, 100000) == M.MAV_RESULT_FAILED
+    # PX4's set_message_interval: a NaN interval is the default rate; param3/4/7 other than 0 FAILED
+    assert ack(proto, M.MAV_CMD_SET_MESSAGE_INTERVAL, M.MAVLINK_MSG_ID_ATTITUDE, -1) == 0
+    assert ack(proto, M.MAV_CMD_SET_MESSAGE_INTERVAL, M.MAVLINK_MSG_ID_ATTITUDE, NAN) == 0
+    assert proto.stream_interval_us(M.MAVLINK_MSG_ID_ATTITUDE) == 10000
+    for i in (2, 3, 6):
+        params = [M.MAVLINK_MSG_ID_ATTITUDE, 20000, 0, 0, 0, 0, 0]
+        params[i] = 1
+        assert ack(proto, M.MAV_CMD_SET_MESSAGE_INTERVAL, *params) == M.MAV_RESULT_FAILED
+    assert proto.stream_interval_us(M.MAVLINK_MSG_ID_ATTITUDE) == 10000
 
 
 def fly(fuzz_seed):
