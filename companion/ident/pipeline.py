@@ -5,6 +5,7 @@ from __future__ import annotations
 import dataclasses
 import hashlib
 import math
+import time
 from pathlib import Path
 
 import numpy as np
@@ -123,8 +124,10 @@ def fit_logs(logs: list[FlightLog], method: str = "dmdc", axis: str = "N", q: in
              max_points: int | None = None, stabilise: bool = False,
              protocol: str = "split") -> tuple[LinearModel, dict]:
     """Fit ``method`` to the logs and validate. ``protocol`` "split" (the default): train on the
-    first 60 % of each log, test on the rest; "thesis": the thesis's in-sample protocol
-    (:func:`companion.ident.signals.prepare_thesis`), for comparison with its published figures.
+    first 60 % of each log, test on the rest; "thesis": the thesis author's in-sample protocol on
+    one log as his code executes it (:mod:`companion.ident.thesis`: for DMDc his units, error and
+    (q, p) sweep; the other methods get his data preparation and our error), for comparison
+    with his figures; ``summary["protocol_options"]`` names what distinguishes it.
     ``stabilise``: a DMDc/HAVOK model with eigenvalues outside the unit circle is contracted
     onto the unit circle (:meth:`LinearModel.contracted`); the summary gives the NMAE before
     and after (the cost of doing it)."""
@@ -142,13 +145,17 @@ def fit_logs(logs: list[FlightLog], method: str = "dmdc", axis: str = "N", q: in
     common = dict(axis=axis, u_trim=data.u_trim, y_trim=data.y_trim, output_names=(f"v_{axis.lower()}",
                                                                                    f"theta_{axis.lower()}"),
                   input_names=(f"a_{axis.lower()}_sp",), provenance=_provenance(logs))
+    if protocol == "thesis":
+        summary["protocol_options"] = data.thesis.protocol.options()
     if method in ("dmdc", "havok"):
-        if q is None or p is None:
+        if (q is None or p is None) and not (data.thesis is not None and method == "dmdc"):
             result = search(data, method, max_points=max_points)
             q = q or result.q
             p = p or result.p
             summary["search"] = {"table": [list(r) for r in result.table], "complete": result.complete,
                                  "seconds": result.seconds, "validation_nmae": result.validation_nmae}
+        if data.thesis is not None and method == "dmdc":
+            return _fit_thesis_dmdc(data, q, p, common, summary, stabilise)
         est = (DMDc if method == "dmdc" else HAVOK)(q, p).fit(data.train_full)
         model = est.to_model(data.ts, **common)
         model.params["svd_rank"] = int(p)  # p: a re-fit at the same (q, p) needs it (n_states is q x outputs)
@@ -219,3 +226,76 @@ def fit_logs(logs: list[FlightLog], method: str = "dmdc", axis: str = "N", q: in
     if not np.isfinite(score):
         summary["warning"] = "the model diverges on the test data"
     return model, summary
+
+
+def _fit_thesis_dmdc(data: IdData, q: int | None, p: int | None, common: dict, summary: dict,
+                     stabilise: bool) -> tuple[LinearModel, dict]:
+    """DMDc under the thesis author's protocol, in his units, with his error and his (q, p) sweep
+    (:mod:`companion.ident.thesis`); the model handed back in SI with his trims."""
+    from companion.ident import thesis
+
+    td = data.thesis
+    if q is None or p is None:
+        t0 = time.perf_counter()
+        result = thesis.sweep(td, qs=[q] if q else None, ranks=[p] if p else None)
+        q, p = result.q, result.p
+        summary["search"] = {"table": [list(r[:3]) for r in result.table], "complete": True,
+                             "seconds": time.perf_counter() - t0, "validation_nmae": result.nmae,
+                             "grid": "the author's: q = 50:10:120, p = 2..q, scored on the test data"}
+    AB = thesis.fit(td, q, p)
+    kw = {k: v for k, v in common.items() if k not in ("u_trim", "y_trim")}
+    model = thesis.to_model(AB, td, q, p, **kw)
+    per = thesis.free_run_nmae(AB[None], td, q)[0]
+    score = float(per.mean())
+    summary.update(q=q, p=p)
+    if stabilise and model.spectral_radius() > 1.0:
+        before, unstable_score = model.spectral_radius(), score
+        model = model.contracted()
+        score, per = thesis.model_nmae(model, td)
+        summary["stabilised"] = {"spectral_radius_before": before, "nmae_before": unstable_score, "nmae_after": score,
+                                 "how": "every eigenvalue scaled by one factor, the largest onto the unit "
+                                        "circle (companion form kept)"}
+    # no MPC-horizon error: in sample it says nothing, and its Kalman design on 2q = 100-240 states
+    # costs 15 s or more
+    free = freerun_mae(model, data.test)
+    model.validation = {"nmae": score, "nmae_outputs": per.tolist(), "freerun_mae": free.tolist(),
+                        "test_samples": len(td.y_test), "train_samples": len(td.y_train),
+                        "spectral_radius": model.spectral_radius(), "metric": "the thesis author's (run_model.m)"}
+    summary.update(nmae=score, nmae_outputs=per.tolist(), freerun_mae=free.tolist(),
+                   spectral_radius=model.spectral_radius())
+    if not np.isfinite(score):
+        summary["warning"] = "the model diverges on the test data"
+    return model, summary
+
+
+# Issue 29, item 3: on a flight exciting both axes, the swing has one frequency (one cable) and the
+# fits should be alike; these are the targets benchmarks/real_flights.py and the tests hold them to.
+BOTH_AXES_FREQUENCY_TOLERANCE = 0.03
+BOTH_AXES_NMAE_RATIO = 1.5
+
+
+def fit_both_axes(logs: list[FlightLog], method: str = "dmdc", **kw) -> tuple[dict[str, LinearModel], dict]:
+    """``fit_logs`` on North and on East (``fit --axis both``): ({"N": model, "E": model}, summary)
+    with each axis's summary under ``summary["axes"]``, the swing mode measured on each axis
+    (:func:`companion.ident.swing_mode.fit_swing_mode`, on the same data the fit prepares), and
+    ``summary["comparison"]``: the two frequencies' relative difference and the worse axis's
+    NMAE over the better's."""
+    from companion.ident.swing_mode import fit_swing_mode
+
+    models, axes = {}, {}
+    for axis in ("N", "E"):
+        model, s = fit_logs(logs, method, axis, **kw)
+        data = prepare(logs, axis)
+        modes = [fit_swing_mode(seg.y[:, 1], seg.y[:, 0], data.ts) for seg in data.whole]
+        w = np.array([len(seg) for seg in data.whole], dtype=float)
+        s["swing_frequency_hz"] = float(np.average([m.frequency_hz for m in modes], weights=w))
+        s["swing_damping_ratio"] = float(np.average([m.damping_ratio for m in modes], weights=w))
+        models[axis], axes[axis] = model, s
+    f_n, f_e = axes["N"]["swing_frequency_hz"], axes["E"]["swing_frequency_hz"]
+    worse = max(axes, key=lambda a: axes[a]["nmae"])
+    better = "E" if worse == "N" else "N"
+    comparison = {"swing_frequency_difference": abs(f_n - f_e) / min(f_n, f_e),
+                  "nmae_ratio": axes[worse]["nmae"] / axes[better]["nmae"], "worse_axis": worse,
+                  "targets": {"swing_frequency_difference": BOTH_AXES_FREQUENCY_TOLERANCE,
+                              "nmae_ratio": BOTH_AXES_NMAE_RATIO}}
+    return models, {"method": method, "axis": "both", "axes": axes, "comparison": comparison}

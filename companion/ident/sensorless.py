@@ -255,7 +255,7 @@ def estimated_angles(log: FlightLog, cable: CableFromImu, d: dict | None = None)
         th[i] = cable_angles(f, (d["roll"][i], d["pitch"][i], d["yaw"][i]), (d["v_n"][i], d["v_e"][i], d["v_d"][i]),
                              (scale, scale), (drag, drag), (quadratic, quadratic))
     ok = d["ok"]
-    th[ok] = loess(th[ok], SMOOTHING_WINDOW)
+    th[ok] = loess(th[ok], SMOOTHING_WINDOW, reach_beyond=1.0)  # the window it was tuned with (every sample counts)
     return th[:, 0], th[:, 1]
 
 

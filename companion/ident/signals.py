@@ -63,6 +63,7 @@ class IdData:
     sources: list[str] = field(default_factory=list)
     filled: int = 0  # samples interpolated into gaps of at most MAX_GAP_SAMPLES
     protocol: str = "split"  # "split" (held-out test) or "thesis" (in sample: the test lies inside train)
+    thesis: object = None  # the thesis protocol's companion.ident.thesis.ThesisData (its units, for DMDc)
 
     @property
     def train_full(self) -> list[Segment]:
@@ -184,12 +185,9 @@ def smooth(x: np.ndarray, window: int) -> np.ndarray:
 
 
 PROTOCOLS = ("split", "thesis")
-# The thesis's protocol for practical flights (its author's pipeline, esl-sun/Quad_Sim-Murray-Louw,
-# system_id/extract_data.m, case Prac): train on the whole log, test on its first 50 s, outputs
-# smoothed by loess over 20 samples and the input by a Gaussian over 8, (q, p) swept on that test.
-THESIS_TEST_S = 50.0
-THESIS_OUTPUT_WINDOW = 20
-THESIS_INPUT_WINDOW = 8
+# The thesis's protocol for practical flights, as its author's code executes it
+# (companion.ident.thesis: every step with its file:line in his scripts).
+THESIS_TEST_S = 50.0  # s: its test, 0:Ts:50 (extract_data.m's T_test)
 
 
 def _segments(logs: list[FlightLog], axis: str, ts: float, min_samples: int) -> tuple[list[Segment], int]:
@@ -206,21 +204,25 @@ def _segments(logs: list[FlightLog], axis: str, ts: float, min_samples: int) -> 
 
 def prepare_thesis(logs: list[FlightLog], axis: str = "N", ts: float | None = None,
                    min_samples: int = 200) -> IdData:
-    """The thesis's in-sample protocol: each whole log smoothed (loess on [v, theta], Gaussian on
-    a_sp; :mod:`companion.ident.smoothing`) trains; its first ``THESIS_TEST_S`` tests and also
-    chooses (q, p). Its figures are comparable with the thesis's, not with the held-out split's."""
-    from companion.ident.smoothing import gaussian, loess
+    """The thesis author's protocol (:mod:`companion.ident.thesis`) on one log: the whole record
+    smoothed (loess on [v, theta], Gaussian on a_sp), train its first 120 s, test its first 50 s
+    (in sample; it also chooses (q, p)); the input's record mean and the angle's removed, the
+    velocity's not; y_range the smoothed record's. The segments are in SI; ``thesis`` holds the
+    same data in the author's units for his DMDc. Comparable with his figures, not with the
+    held-out split's."""
+    from companion.ident.thesis import ThesisProtocol, prepare as prepare_author, segments_of
 
     ts = ts or (logs[0].ts if logs else 0.03)
     segs, filled = _segments(logs, axis, ts, min_samples)
-    segs = [Segment(s.t, loess(s.y, THESIS_OUTPUT_WINDOW), gaussian(s.u, THESIS_INPUT_WINDOW), s.thrust, s.tilt_cos,
-                    s.v_d, s.tilt_tan, s.source) for s in segs]
-    n_test = int(round(THESIS_TEST_S / ts))
-    test = [s.slice(0, min(n_test, len(s))) for s in segs]
-    u_trim, y_trim, y_range, detrend = _trims(segs)
-    test = [detrend(s) for s in test]
-    return IdData(axis=axis, ts=ts, train=[detrend(s) for s in segs], validation=test, test=test, u_trim=u_trim,
-                  y_trim=y_trim, y_range=y_range, sources=[s.source for s in segs], filled=filled, protocol="thesis")
+    if len(segs) != 1:
+        raise IdentificationError(f"the thesis protocol fits one log at a time (its author's pipeline reads one "
+                                  f"record), got {len(segs)}")
+    seg = segs[0]
+    author = prepare_author(seg, ThesisProtocol(ts_s=ts))
+    train, test = segments_of(author, seg)
+    return IdData(axis=axis, ts=ts, train=[train], validation=[test], test=[test], u_trim=author.u_bar,
+                  y_trim=np.array([0.0, author.angle_mean_rad]), y_range=author.y_range_si, sources=[seg.source],
+                  filled=filled, protocol="thesis", thesis=author)
 
 
 def _trims(training: list[Segment]):

@@ -8,10 +8,13 @@ renormalised over the samples it holds.
 - Gaussian: weights exp(-(j / sigma)^2 / 2) over the window's offsets j, sigma = w / 5
   (MathWorks' answer on smoothdata; tests reproduce its published example to 4 digits).
 - Loess: a weighted quadratic regression over the window, evaluated at the sample; tricube
-  weights (1 - (|j| / d)^3)^3 with d one sample beyond the window's farthest (so that every
-  sample of the window counts; the Curve Fitting Toolbox puts d on the farthest sample, which
-  leaves a 3-sample window with one point). MATLAB's exact scale is not published: loess here
-  may differ from smoothdata's in the last digits.
+  weights (1 - (|j| / d)^3)^3 with d the window's farthest offset, so that the farthest sample
+  weighs zero. That is smoothdata's: with it the thesis author's pipeline's figures on the two
+  real single-pendulum flights come out to the 4 digits issue 29 gives (0.0506 / 0.0308, each
+  output too; tests/test_thesis_protocol.py); d one sample further gives 0.0739 / 0.0335.
+  ``reach_beyond=1`` is that wider window (every sample counts), which the sensorless swing
+  estimate was tuned with and keeps. Where fewer than 3 samples carry weight (a 3-sample
+  window, or one cut short at an end) the fit is the polynomial those samples allow.
 
 Arrays are (n,) or (n, k) with time along the rows.
 """
@@ -53,17 +56,21 @@ def gaussian(x: np.ndarray, window: int) -> np.ndarray:
     return x if window <= 1 else _weighted(x, window, weights)
 
 
-def loess(x: np.ndarray, window: int) -> np.ndarray:
-    """smoothdata(x, 'loess', window): local quadratic fits with tricube weights."""
+def loess(x: np.ndarray, window: int, reach_beyond: float = 0.0) -> np.ndarray:
+    """smoothdata(x, 'loess', window): local quadratic fits with tricube weights whose half-width
+    is the window's farthest offset plus ``reach_beyond`` samples (0: smoothdata's)."""
     if window <= 2:
         return np.asarray(x, dtype=float)
 
     def weights(j):
-        # the row of the weighted least-squares solution that gives the fit's value at j = 0;
-        # a window cut to fewer than 3 samples at an end fits the polynomial its samples allow
-        d = float(np.max(np.abs(j))) + 1.0
-        w = (1.0 - (np.abs(j) / d) ** 3) ** 3
-        V = np.vander(j.astype(float), min(3, len(j)), increasing=True)
-        WV = V * w[:, None]
-        return np.linalg.solve(V.T @ WV, WV.T)[0]
+        # the row of the weighted least-squares solution that gives the fit's value at j = 0,
+        # over the samples that carry weight, with the polynomial their number allows
+        d = float(np.max(np.abs(j))) + reach_beyond
+        w = np.clip(1.0 - (np.abs(j) / d) ** 3, 0.0, None) ** 3 if d > 0 else (j == 0).astype(float)
+        used = w > 0
+        V = np.vander(j[used].astype(float), min(3, int(used.sum())), increasing=True)
+        WV = V * w[used, None]
+        row = np.zeros(len(j))
+        row[used] = np.linalg.solve(V.T @ WV, WV.T)[0]
+        return row
     return _weighted(x, window, weights)
