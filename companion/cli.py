@@ -449,9 +449,11 @@ def _cmd_fit(args: argparse.Namespace) -> int:
         logs = [read_log(p) for p in args.logs]
         print(f"swingdamp fit: {args.method} on {len(logs)} log(s), axis {args.axis}, "
               f"{sum(len(x) for x in logs)} rows, protocol {args.protocol}", flush=True)
-        model, summary = fit_logs(logs, args.method, args.axis, q=args.q, p=args.p,
-                                  payload_mass_kg=args.payload_mass, airframe=Airframe(mass_kg=args.vehicle_mass),
-                                  max_points=args.search_points, stabilise=args.stabilise, protocol=args.protocol)
+        kw = dict(q=args.q, p=args.p, payload_mass_kg=args.payload_mass, airframe=Airframe(mass_kg=args.vehicle_mass),
+                  max_points=args.search_points, stabilise=args.stabilise, protocol=args.protocol)
+        if args.axis == "both":
+            return _fit_both(args, logs, kw)
+        model, summary = fit_logs(logs, args.method, args.axis, **kw)
     except (LogFormatError, IdentificationError, ModelFileError, ValueError) as exc:
         print(f"swingdamp fit: {exc}", file=sys.stderr)
         if args.json:
@@ -469,6 +471,40 @@ def _cmd_fit(args: argparse.Namespace) -> int:
         summary["status"] = "ok"
         if not args.table:
             summary.pop("search", None)
+        print(json.dumps(json_clean(summary), default=float))
+    return EXIT_OK
+
+
+def _fit_both(args: argparse.Namespace, logs: list, kw: dict) -> int:
+    """``fit --axis both``: a model per axis (``--out FILE`` writes FILE_N.json and FILE_E.json)
+    and the two axes compared (swing frequency, NMAE)."""
+    from companion.ident.pipeline import fit_both_axes
+    from companion.mission import json_clean
+
+    models, summary = fit_both_axes(logs, args.method, **kw)
+    for axis, model in models.items():
+        s = summary["axes"][axis]
+        if args.out:
+            out = Path(args.out)
+            path = out.with_name(f"{out.stem}_{axis}{out.suffix or '.json'}")
+            try:
+                model.save(path)
+            except OSError as exc:
+                print(f"swingdamp fit: --out {path}: cannot write the model: {exc.strerror}", file=sys.stderr)
+                return EXIT_BAD_INPUT
+            s["model"] = str(path)
+        _print_fit(s)
+        print(f"swing mode   : {s['swing_frequency_hz']:.3f} Hz, damping ratio {s['swing_damping_ratio']:.3f}")
+        print()
+    c = summary["comparison"]
+    print(f"both axes    : swing frequencies {c['swing_frequency_difference']:.1%} apart (target <= "
+          f"{c['targets']['swing_frequency_difference']:.0%}); NMAE {c['worse_axis']} / other "
+          f"{c['nmae_ratio']:.2f} (target <= {c['targets']['nmae_ratio']:g})")
+    if args.json:
+        summary["status"] = "ok"
+        if not args.table:
+            for s in summary["axes"].values():
+                s.pop("search", None)
         print(json.dumps(json_clean(summary), default=float))
     return EXIT_OK
 
@@ -501,8 +537,14 @@ def _print_fit(s: dict) -> None:
                 print(f"warning      : {s[key]}")
         print(f"cable length : {s['cable_length']:.3f} m (swing {s['swing_frequency_hz']:.3f} Hz)")
     per = ", ".join(f"{v:.4f}" for v in s["nmae_outputs"])
-    where = ("in sample: the first 50 s of the training data (the thesis's protocol)" if s.get("protocol") == "thesis"
-             else "held out: the last 40 % of each log")
+    where = ("in sample: the first 50 s of the training data (the thesis author's protocol and error)"
+             if s.get("protocol") == "thesis" else "held out: the last 40 % of each log")
+    if "protocol_options" in s:
+        o = s["protocol_options"]
+        print(f"protocol     : thesis (its author's code): angle {o['angle_unit']}; smoothing {o['smoothing']}; "
+              f"train {o['training']}; test {o['test']}; input offset {o['input_offset']}; output offset "
+              f"{o['output_offset']}; normaliser {o['normaliser']}; {o['regressor']}; error {o['error']}; "
+              f"{o['selection']}")
     print(f"test NMAE    : {s['nmae']:.4f} (per output: {per}; {where})")
     if "horizon_nmae" in s:
         per = ", ".join(f"{v:.4f}" for v in s["horizon_nmae_outputs"])
@@ -643,7 +685,9 @@ def build_parser() -> argparse.ArgumentParser:
     fit = sub.add_parser("fit", help="fit a model to flight logs (ours, the real-flight CSV format, or ULog)")
     fit.add_argument("logs", nargs="+", help="flight logs")
     fit.add_argument("--method", choices=["dmdc", "havok", "whitebox", "greybox"], default="dmdc")
-    fit.add_argument("--axis", choices=["N", "E"], default="N")
+    fit.add_argument("--axis", choices=["N", "E", "both"], default="N",
+                     help="the axis to fit; both: a model per axis (--out FILE writes FILE_N.json, FILE_E.json) "
+                          "and the axes' swing frequency and NMAE compared")
     fit.add_argument("--q", type=int, help="delays (default: searched on validation data)")
     fit.add_argument("--p", type=int, help="SVD rank (default: searched on validation data)")
     fit.add_argument("--search-points", type=int, help="try at most this many (q, p) pairs (default: the whole "
@@ -652,8 +696,9 @@ def build_parser() -> argparse.ArgumentParser:
                      "eigenvalues onto the unit circle (the MPC refuses unstable models); reports the NMAE cost")
     fit.add_argument("--protocol", choices=["split", "thesis"], default="split",
                      help="split (default): train on each log's first 60 %%, test on the rest (held out); "
-                          "thesis: the thesis's in-sample protocol (train on all, test on the first 50 s, "
-                          "loess/Gaussian smoothing, (q, p) chosen on that test), to compare with its figures")
+                          "thesis: the thesis author's in-sample protocol as his code runs it, on one log (angle "
+                          "in degrees, the whole record smoothed, train the first 120 s, test the first 50 s, "
+                          "his error and (q, p) sweep q 50-120, p 2..q), to compare with his figures")
     fit.add_argument("--payload-mass", type=float, help="known payload mass (kg), for logs without thrust")
     fit.add_argument("--vehicle-mass", type=float, default=0.796, help="the configured m_Q (kg): used when the log "
                      "has no attitude; otherwise both masses come from the flight and a disagreement is reported")

@@ -283,19 +283,30 @@ def fit_both_axes(logs: list[FlightLog], method: str = "dmdc", **kw) -> tuple[di
     from companion.ident.swing_mode import fit_swing_mode
 
     models, axes = {}, {}
+    angled, _, _ = sensorless_logs(logs, "N")  # the swing's measurements: the fits' own angles
     for axis in ("N", "E"):
         model, s = fit_logs(logs, method, axis, **kw)
-        data = prepare(logs, axis)
+        data = prepare(angled, axis)
         modes = [fit_swing_mode(seg.y[:, 1], seg.y[:, 0], data.ts) for seg in data.whole]
         w = np.array([len(seg) for seg in data.whole], dtype=float)
         s["swing_frequency_hz"] = float(np.average([m.frequency_hz for m in modes], weights=w))
         s["swing_damping_ratio"] = float(np.average([m.damping_ratio for m in modes], weights=w))
         models[axis], axes[axis] = model, s
+    from companion.ident.swing_mode import axis_coupling
+
     f_n, f_e = axes["N"]["swing_frequency_hz"], axes["E"]["swing_frequency_hz"]
+    # the angles' frame, sign and scale per axis: each angle's response to both axes' accelerations
+    n, e = prepare(angled, "N").whole, prepare(angled, "E").whole
+    mode = fit_swing_mode(n[0].y[:, 1], n[0].y[:, 0], n[0].t[1] - n[0].t[0])
+    K = axis_coupling(n[0].y[:, 1], e[0].y[:, 1], n[0].y[:, 0], e[0].y[:, 0], n[0].t[1] - n[0].t[0], mode)
     worse = max(axes, key=lambda a: axes[a]["nmae"])
     better = "E" if worse == "N" else "N"
     comparison = {"swing_frequency_difference": abs(f_n - f_e) / min(f_n, f_e),
                   "nmae_ratio": axes[worse]["nmae"] / axes[better]["nmae"], "worse_axis": worse,
+                  "swing_gains": K.tolist(),  # rows theta_N, theta_E; columns a_N, a_E (the first log's)
+                  "frame_rotation_deg": [math.degrees(math.atan2(-K[0, 1], K[0, 0])),
+                                         math.degrees(math.atan2(K[1, 0], K[1, 1]))],
+                  "swing_gain_ratio_e_to_n": float(K[1, 1] / K[0, 0]),
                   "targets": {"swing_frequency_difference": BOTH_AXES_FREQUENCY_TOLERANCE,
                               "nmae_ratio": BOTH_AXES_NMAE_RATIO}}
     return models, {"method": method, "axis": "both", "axes": axes, "comparison": comparison}

@@ -78,3 +78,24 @@ def fit_swing_mode(theta: np.ndarray, v: np.ndarray, ts: float, band_hz=(0.2, 1.
     f, zeta = float(res.x[0]), float(res.x[1])
     cost, coef = _solve(th, a, ts, 2 * math.pi * f, zeta, ok)
     return SwingMode(f, zeta, float(coef[0]), float(coef[1]), math.sqrt(cost / ok.sum()))
+
+
+def axis_coupling(theta_n: np.ndarray, theta_e: np.ndarray, v_n: np.ndarray, v_e: np.ndarray, ts: float,
+                  mode: SwingMode) -> np.ndarray:
+    """K (2, 2): each swing angle (rows theta_N, theta_E, rad) as the pendulum's response (at the
+    mode's frequency and damping) to both axes' accelerations (columns a_N, a_E, from v in m/s),
+    one least-squares solve per row with a bias and the free response. A right frame and sign give
+    K ~ diag(k, k) with k > 0 (the gain of fit_swing_mode); a sensor frame rotated by psi from
+    NED gives K ~ k [[cos psi, -sin psi], [sin psi, cos psi]], so -atan(K_NE / K_NN) and
+    atan(K_EN / K_EE) are psi as each row sees it, and K_EE / K_NN the scale asymmetry."""
+    w = 2 * math.pi * mode.frequency_hz
+    a = [np.nan_to_num(np.gradient(np.nan_to_num(np.asarray(v, dtype=float)), ts)) for v in (v_n, v_e)]
+    forced = [response_basis(x, ts, w, mode.damping_ratio) for x in a]
+    K = np.zeros((2, 2))
+    for i, theta in enumerate((theta_n, theta_e)):
+        theta = np.asarray(theta, dtype=float)
+        ok = np.isfinite(theta)
+        X = np.column_stack([forced[0][:, 0], forced[1][:, 0], forced[0][:, 1:]])
+        coef, *_ = np.linalg.lstsq(X[ok], theta[ok], rcond=None)
+        K[i] = coef[:2]
+    return K
