@@ -158,6 +158,37 @@ def test_transfer_figures_in_the_step_metrics():
     assert {"transfer_time_s", "transfer_ratio"} <= {k for k, _, _ in FIELDS}
 
 
+def test_velocity_figures_measure_the_response_not_the_sensor_noise():
+    """The rule of step_metrics: excursions past the 2 % band count only beyond 3 sigma of the
+    0.3 s average's noise, sigma estimated from the log at rest before the step. Noise-free it is
+    the plain 2 % band; with the plant's 0.02 m/s of white noise, a response that settles at
+    2.53 s (noise-free) reads 1.90-2.83 s on 40 seeds (the plain band on the same average:
+    2.29-19.27 s, set by the last noise excursion), and the overshoot of the average stays under
+    3 % (at most 2.5 %) where the raw samples' read 4.9-8.1 %."""
+    from companion.report.metrics import VELOCITY_BAND, white_noise_sigma
+
+    ts = 0.03
+    t = np.arange(-5.0, 20.0, ts)
+    tp = np.clip(t, 0.0, None)
+    v = np.where(t < 0, 0.0, 1 - np.exp(-tp / 0.6) * (1 + 0.3 * np.sin(3 * tp)))
+    theta, a = np.zeros_like(t), np.zeros_like(t)
+    clean = step_metrics(t, v, theta, a, 0.0, 0.0, 1.0, 20.0)
+    # the plain band's settling, by hand: the sample after the 0.3 s average's last exit
+    ys = np.convolve(v[t >= 0], np.ones(10) / 10, mode="same")[:-5]
+    assert clean["settling_s"] == pytest.approx(tp[t >= 0][np.where(np.abs(ys - 1) > VELOCITY_BAND)[0][-1] + 1])
+    assert clean["settling_s"] == pytest.approx(2.53, abs=0.01) and clean["settling_band_mps"] == 0.02
+    assert clean["overshoot"] == clean["overshoot_raw"] == 0.0
+    rng = np.random.default_rng(7)
+    for _ in range(40):
+        m = step_metrics(t, v + rng.normal(0.0, 0.02, len(t)), theta, a, 0.0, 0.0, 1.0, 20.0)
+        assert 1.8 <= m["settling_s"] <= 3.0 and m["overshoot"] < 0.03 < m["overshoot_raw"], m
+        assert m["velocity_noise_mps"] == pytest.approx(0.02, rel=0.3)
+    # a hover's wander (1 cm/s at 0.5 Hz) does not count as noise
+    assert white_noise_sigma(0.01 * np.sin(np.arange(300) * ts * 3) + rng.normal(0, 0.02, 300)) == pytest.approx(
+        0.02, rel=0.15)
+    assert white_noise_sigma(0.01 * np.sin(np.arange(300) * ts * 3)) < 1e-4
+
+
 def test_optimal_profile_flown_open_loop_on_the_plant_settles_within_ten_percent():
     """The plan's limits on the default payload (0.2 kg, 1 m), noise off, settling on the true
     velocity and swing. The model is the plant's: lag 0.095 s (the grey-box fits on the payload
