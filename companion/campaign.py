@@ -117,13 +117,13 @@ def flight_hash(plan, scenario) -> str:
 def run_point(plan, scenario, out_dir: str, point_id: str, params: dict, digest: str, report: bool = True) -> dict:
     """Fly one point (in a worker process): the mission in lockstep; writes and returns its
     ``point.json`` record. Never raises for a flight that went wrong."""
-    from companion.mission import json_clean, run_lockstep
+    from companion.mission import json_clean
 
     out = Path(out_dir)
     if out.exists():  # a point stopped mid-way (its worker died): from the start
         shutil.rmtree(out)
     t0 = time.monotonic()
-    result = run_lockstep(plan, scenario, out, report=report)
+    result = _fly_recorded(plan, scenario, out, report)
     summary = result.summary()
     record = json_clean({"id": point_id, "params": params, "hash": digest, "folder": out.name,
                          "status": result.status_text, "seconds": time.monotonic() - t0,
@@ -134,6 +134,32 @@ def run_point(plan, scenario, out_dir: str, point_id: str, params: dict, digest:
     tmp.write_text(json.dumps(record, indent=1))
     tmp.replace(out / POINT)
     return record
+
+
+def _fly_recorded(plan, scenario, out: Path, report: bool):
+    """The point's mission in lockstep (as :func:`companion.mission.run_lockstep` flies it) with
+    its ``run.mcap`` recorded as ``swingdamp fly`` records it (the plan's ``[foxglove] mcap``; no
+    server in a campaign): the live view as the flight logs' row sink, told the stages, the events
+    and the references, its events on the vehicle's clock and /vehicle/state's ``armed`` from the
+    session."""
+    import asyncio
+
+    from companion.live_view import FoxgloveSettings, LiveView
+    from companion.logs import ROW_SINK
+    from companion.mission import lockstep_vehicle, run_lockstep, run_mission
+
+    if not plan.foxglove_settings().mcap:
+        return run_lockstep(plan, scenario, out, report=report)
+    vehicle = lockstep_vehicle(plan, scenario)
+    with LiveView(FoxgloveSettings(mcap=True), out, ts_s=plan.sample_time_s) as live:
+        live.clock = lambda: vehicle.telemetry.state.t_s
+        live.armed = lambda: vehicle.telemetry.state.armed
+        token = ROW_SINK.set(live)
+        try:
+            return asyncio.run(run_mission(vehicle, plan, out, meta={"plant": "lockstep", "scenario": scenario},
+                                           say=live.say, progress=live.progress, stage=live.stage, report=report))
+        finally:
+            ROW_SINK.reset(token)
 
 
 @dataclass

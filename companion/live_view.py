@@ -6,7 +6,11 @@ JSON message on each row channel, stamped with the row's vehicle time (``t``), l
 ``foxglove.Context`` to its sinks: a Foxglove WebSocket server (``--foxglove [HOST:]PORT``) and
 ``run.mcap`` beside the CSVs. The live values are the CSV's values, row for row, by
 construction (the numbers are the same text), and ``swingdamp export RUN_DIR --mcap``
-(:mod:`companion.mcap_export`) makes the same row messages from an older run's CSVs.
+(:mod:`companion.mcap_export`) makes the same row messages from an older run's CSVs. It is also
+the damping stage's prediction sink (:func:`companion.logs.prediction_sink`): the MPC's horizon
+and its model's one-step prediction, computed only for it, at 10 Hz of vehicle time
+(:class:`Predictions`), never changing the controller (the logs are byte-identical with and
+without it).
 
 Channels (JSON, units in the field names; NED, SI, radians; ``null`` where the log has NaN):
 
@@ -14,7 +18,8 @@ Channels (JSON, units in the field names; NED, SI, radians; ``null`` where the l
 topic               rate     fields
 ==================  =======  ===========================================================
 /vehicle/state      1/Ts     t_s, t_meas_s, p_*_m, v_*_mps, roll/pitch/yaw_rad, thrust_norm,
-                             f_*_mps2 (body FRD specific force), mode, filled
+                             f_*_mps2 (body FRD specific force), mode, filled, armed (the
+                             session's, not a CSV column: null in an exported run)
 /swing              1/Ts     theta_n_rad, theta_e_rad (what the controllers had) and, under
                              the IMU estimator, sensor_theta_*_rad (measured), est_sd_*_rad,
                              pseudo_theta_*_rad, payload_probability; ``source``
@@ -26,6 +31,11 @@ topic               rate     fields
                              for the controllers that have them (LQR, MPC)
 /reference          changes  v_ref_*_mps, step, steps, stage: the step schedule's reference
                              when it changes (live and run.mcap only: the CSVs do not hold it)
+/mpc/prediction     10 Hz    during an MPC's damping: t_pred_s (every third tick of its horizon,
+                             from when the move acts), v_n/v_e_mps, theta_n/theta_e_rad (to 4
+                             decimals), delay_ticks, controller
+/model/one_step     10 Hz    the controller's model's prediction of the next tick's measurement,
+                             beside it: predicted_/measured_ v_*_mps and theta_*_rad, predicted_at_s
 /scene              10 Hz    foxglove.SceneUpdate: the vehicle, the cable and the payload in
                              frame ``nwu`` (x north, y west, z up)
 /stage              events   the mission's stage as it starts, then its final status
@@ -37,9 +47,10 @@ Nothing here waits: each message goes into the MCAP writer's chunk in memory, wr
 while a WebSocket client is subscribed it also goes into a bounded queue (``queue_size``; the
 oldest dropped and counted when full, as the MQTT bridge drops) that a task hands to the server
 every 100 ms of wall time, where each client has a bounded queue of its own (the SDK drops a slow
-client's oldest messages). Building a
-message is string formatting of the CSV's text (no float is formatted twice); the scene is built
-at 10 Hz. The encoding (:class:`RowEncoder`) is plain code, tested on values.
+client's oldest messages). A row's messages are one join of constant texts with the CSV's cells
+(:class:`Joined`: no float is formatted twice, no dict is built), the scene's numbers formatted
+once at 10 Hz. A client that subscribes is queued for from the tick after (the server's listener
+tells). The encoding (:class:`RowEncoder`) is plain code, tested on values.
 """
 
 from __future__ import annotations
@@ -48,6 +59,7 @@ import asyncio
 import collections
 import contextlib
 import functools
+import itertools
 import json
 import math
 import operator
@@ -61,6 +73,9 @@ from companion.logs import COLUMNS
 DEFAULT_HOST = "127.0.0.1"
 MCAP_NAME = "run.mcap"
 SCENE_HZ = 10.0
+PREDICTION_HZ = 10.0
+PREDICTION_STRIDE = 3  # every third tick of the MPC's horizon in /mpc/prediction (0.09 s at Ts 0.03 s)
+PREDICTION_DECIMALS = 4  # 0.1 mm/s and 0.1 mrad: below the sensors' noise
 LINGER_S = 0.5  # at the end, how long the server stays up for its clients' queues to drain
 FRAME = "nwu"
 
@@ -164,7 +179,9 @@ def channel_specs(ts_s: float) -> dict[str, dict]:
     time_schema = {"type": "object", "properties": {"sec": {"type": "integer"}, "nsec": {"type": "integer"}}}
     return {
         "/vehicle/state": {"schema_name": "swingdamp.VehicleState", "rate_hz": tick,
-                           "schema": _object("swingdamp.VehicleState", STATE_FIELDS)},
+                           "schema": _object("swingdamp.VehicleState", STATE_FIELDS, {"armed": {
+                               "type": ["boolean", "null"], "description": "the session's armed state (PX4's "
+                               "HEARTBEAT, SAFETY_ARMED) at the row; null where unknown (an exported run)"}})},
         "/swing": {"schema_name": "swingdamp.Swing", "rate_hz": tick,
                    "schema": _object("swingdamp.Swing", SWING_FIELDS, swing_extra)},
         "/setpoints": {"schema_name": "swingdamp.Setpoints", "rate_hz": tick,
@@ -174,6 +191,10 @@ def channel_specs(ts_s: float) -> dict[str, dict]:
         "/controller/state": {"schema_name": "swingdamp.ControllerState", "rate_hz": tick, "schema": state_schema},
         "/reference": {"schema_name": "swingdamp.Reference", "rate_hz": 0.0,
                        "schema": {"title": "swingdamp.Reference", "type": "object", "properties": ref}},
+        "/mpc/prediction": {"schema_name": "swingdamp.MPCPrediction", "rate_hz": PREDICTION_HZ,
+                            "schema": PREDICTION_SCHEMA},
+        "/model/one_step": {"schema_name": "swingdamp.OneStepPrediction", "rate_hz": PREDICTION_HZ,
+                            "schema": ONE_STEP_SCHEMA},
         "/scene": {"schema_name": "foxglove.SceneUpdate", "rate_hz": SCENE_HZ, "schema": SCENE_SCHEMA},
         "/stage": {"schema_name": "swingdamp.Stage", "rate_hz": 0.0,
                    "schema": {"title": "swingdamp.Stage", "type": "object",
@@ -187,6 +208,30 @@ def channel_specs(ts_s: float) -> dict[str, dict]:
     }
 
 
+def _series(description: str) -> dict:
+    return {"type": "array", "items": {"type": "number"}, "description": description}
+
+
+PREDICTION_SCHEMA = {
+    "title": "swingdamp.MPCPrediction", "type": "object", "description": (
+        "what the MPC planned at t_s (Y = Phi X + Gamma U from its estimate and the block moves of that tick), "
+        "every third tick of its horizon, to 4 decimals"), "required": ["t_s"], "properties": {
+        "t_s": {"type": "number", "description": "s (vehicle time of the tick that planned it)"},
+        "controller": {"type": "string"},
+        "delay_ticks": {"type": "integer", "description": "ticks until the move acts (the horizon starts one after)"},
+        "t_pred_s": _series("s (vehicle time of each predicted point)"),
+        "v_n_mps": _series("m/s, NED north"), "theta_n_rad": _series("rad (as the sensor reads it: bias included)"),
+        "v_e_mps": _series("m/s, NED east"), "theta_e_rad": _series("rad (as the sensor reads it: bias included)")}}
+ONE_STEP_SCHEMA = {
+    "title": "swingdamp.OneStepPrediction", "type": "object", "description": (
+        "the controller's model's prediction, one tick earlier, of this tick's measurement, beside the measurement "
+        "(the values the controller had, as in the flight log's row)"), "required": ["t_s"], "properties": {
+        "t_s": {"type": "number", "description": "s (vehicle time of the measurement)"},
+        "predicted_at_s": {"type": "number", "description": "s (vehicle time of the prediction: the tick before)"},
+        "controller": {"type": "string"}, "model": {"type": "string", "description": "the model's method"},
+        **{f"{w}_{q}_{a}_{u}": {"type": ["number", "null"], "description": unit}
+           for q, u, unit in (("v", "mps", "m/s"), ("theta", "rad", "rad")) for a in "ne"
+           for w in ("predicted", "measured")}}}
 _VEC = {"type": "object", "properties": {k: {"type": "number"} for k in "xyz"}}
 _POSE = {"type": "object", "properties": {"position": _VEC, "orientation": {
     "type": "object", "properties": {k: {"type": "number"} for k in "xyzw"}}}}
@@ -214,24 +259,63 @@ def _quote(text: str) -> str:
     return json.dumps(text)
 
 
-def _template(parts) -> str:
-    """A %-template from (json field, placeholder or constant JSON text) pairs."""
-    return "{" + ",".join(f"{json.dumps(k)}:{v}" for k, v in parts) + "}"
+SLOT = None  # a field whose value is a cell of the row (in :class:`Joined`)
+SEP = "\n"  # between the messages of one row's joined text: never inside a JSON text (json.dumps escapes it)
 
 
-def _esc(json_text: str) -> str:
-    return json_text.replace("%", "%%")
+class Joined:
+    """Several JSON messages as one list of constant texts with the cells' slots between them:
+    ``text(cells)`` fills every slot from the row in one ``"".join`` (no float is formatted, no
+    dict is built) and the messages come apart at ``SEP``.
+
+    ``messages``: one [(json field, SLOT or a constant JSON text)] per message; ``cols``: the
+    cell index of each slot, in order."""
+
+    def __init__(self, messages: list[list[tuple[str, str | None]]], cols: list[int]):
+        consts, cur = [], ""
+        for m, fields in enumerate(messages):
+            cur += SEP if m else ""
+            for f, (name, v) in enumerate(fields):
+                cur += ("{" if f == 0 else ",") + json.dumps(name) + ":"
+                if v is SLOT:
+                    consts.append(cur)
+                    cur = ""
+                else:
+                    cur += v
+            cur += "}"
+        consts.append(cur)
+        if len(consts) - 1 != len(cols):
+            raise ValueError(f"{len(consts) - 1} slots for {len(cols)} cells")
+        self._parts = [None] * (2 * len(consts) - 1)
+        self._parts[0::2] = consts
+        self._get = _getter(cols)
+        self.n = len(messages)
+
+    def text(self, cells: list[str]) -> str:
+        parts = self._parts.copy()
+        parts[1::2] = self._get(cells)
+        return _null("".join(parts))
+
+    def data(self, cells: list[str]) -> list[bytes]:
+        """The messages' UTF-8 JSON, one per message."""
+        return self.text(cells).encode().split(SEP.encode()) if self.n > 1 else [self.text(cells).encode()]
 
 
 class RowEncoder:
     """One flight log's rows (their CSV text cells) -> the row channels' JSON messages.
 
-    Built once per log from its columns and sidecar; :meth:`encode` is string formatting only:
-    the numbers are the CSV's own text ('nan' -> null), the text columns are JSON-quoted."""
+    Built once per log from its columns and sidecar; encoding is one join of constant texts and
+    the row's cells: the numbers are the CSV's own text ('nan', 'inf' -> null), the text columns
+    JSON-quoted. The channels every row has (``row_topics``: /vehicle/state, /swing,
+    /setpoints, and /controller/state for a controller with internal values) are one
+    :class:`Joined`; /controller is its own, when the stage or the step changes. /vehicle/state's
+    ``armed`` is the one value a row's cells do not hold: the caller appends its JSON text
+    (``true``, ``false`` or ``null``) to the cells (:meth:`data`)."""
 
     def __init__(self, columns: list[str], meta: dict, log_name: str):
         idx = {c: i for i, c in enumerate(columns)}
         self.columns = list(columns)
+        self.width = len(columns)
         self.t_index = idx["t"]
         self.text = [idx[c] for c in TEXT if c in idx]
         core = set(COLUMNS)
@@ -239,63 +323,66 @@ class RowEncoder:
         self.estimated = "payload_probability" in idx
         state_cols = [c for c in columns if c not in core and c not in estimate_cols]
         self._state_cols = state_cols
-        self._state_text: set[int] | None = None  # which extra columns hold text (decided on the first row)
+        self._state_idx = [idx[c] for c in state_cols]
+        self._quoted: list[int] | None = None  # the cells to JSON-quote (the extra text columns: on the first row)
         self.controller = str(meta.get("controller") or "autopilot velocity PID")
         self.log_name = log_name
         self.cable_m = cable_length_of(meta)
 
         def fields(pairs):
             keep = [(name, col) for name, col in pairs if col in idx]
-            return [(name, "%s") for name, _ in keep], [idx[col] for _, col in keep]
+            return [(name, SLOT) for name, _ in keep], [idx[col] for _, col in keep]
 
         swing = list(SWING_FIELDS) + (list(ESTIMATE_FIELDS) if self.estimated else [])
-        specs = []
-        for topic, pairs, const in (
-                ("/vehicle/state", STATE_FIELDS, []),
-                ("/swing", swing, [("source", _esc(_quote("estimated" if self.estimated else "sensor")))]),
-                ("/setpoints", SETPOINT_FIELDS, [])):
-            parts, cols = fields(pairs)
-            specs.append((topic, _template(parts + const), cols))
-        self.specs = [(topic, tmpl, _getter(cols)) for topic, tmpl, cols in specs]
-        parts, cols = fields(CONTROLLER_FIELDS)
-        const = [("controller", _esc(_quote(self.controller))), ("log", _esc(_quote(log_name)))]
-        self._ctl = (_template(parts + const), _getter(cols))
+        messages, cols = [], []
+        for pairs, const in ((STATE_FIELDS, []),
+                             (swing, [("source", _quote("estimated" if self.estimated else "sensor"))]),
+                             (SETPOINT_FIELDS, [])):
+            parts, c = fields(pairs)
+            if pairs is STATE_FIELDS:  # armed: the session's, appended to the cells by the caller
+                parts, c = parts + [("armed", SLOT)], c + [self.width]
+            messages.append(parts + const)
+            cols += c
+        self.row_topics = ["/vehicle/state", "/swing", "/setpoints"]
+        if state_cols:
+            messages.append([("t_s", SLOT), ("controller", _quote(self.controller))] + [(c, SLOT) for c in state_cols])
+            cols += [self.t_index] + self._state_idx
+            self.row_topics.append("/controller/state")
+        self._rows = Joined(messages, cols)
+        parts, c = fields(CONTROLLER_FIELDS)
+        self._ctl = Joined([parts + [("controller", _quote(self.controller)), ("log", _quote(log_name))]], c)
         self._ctl_key = _getter([idx["stage"], idx["step"]])
         self._last_ctl = None
-        self._state_idx = [idx[c] for c in state_cols]
-        self._state = (_template([("t_s", "%s"), ("controller", _esc(_quote(self.controller)))]
-                                 + [(c, "%s") for c in state_cols]), _getter([self.t_index] + self._state_idx)) \
-            if state_cols else None
         self._scene_idx = [idx.get(c) for c in ("p_n", "p_e", "p_d", "roll", "pitch", "yaw", "theta_n", "theta_e")]
-
-    def values(self, cells: list[str]) -> list[str]:
-        """The cells with the text columns JSON-quoted (the numbers stay the CSV's text; 'nan' and
-        'inf' become null in :meth:`encode`)."""
-        vals = list(cells)
-        for i in self.text:
-            vals[i] = _quote(cells[i])
-        if self._state_idx:
-            if self._state_text is None:
-                self._state_text = {i for i in self._state_idx if not _is_number(cells[i])}
-            for i in self._state_text:
-                vals[i] = _quote(cells[i])
-        return vals
 
     def t_ns(self, cells: list[str]) -> int:
         return round(float(cells[self.t_index]) * 1e9)
 
-    def encode(self, cells: list[str]) -> list[tuple[str, str]]:
-        """[(topic, JSON text)] of one row: /vehicle/state, /swing, /setpoints; /controller when
-        the stage or the step changed (and on a log's first row); /controller/state when the
-        controller logs internal values."""
-        vals = self.values(cells)
-        out = [(topic, _null(tmpl % get(vals))) for topic, tmpl, get in self.specs]
+    def data(self, cells: list[str]) -> tuple[list[bytes], bytes | None]:
+        """(the ``row_topics``' messages, the /controller message or None when neither the stage
+        nor the step changed) of one row: ``cells`` is its CSV text with the armed JSON text
+        appended, and is changed in place (the text cells JSON-quoted)."""
+        quoted = self._quoted
+        if quoted is None:
+            quoted = self._quoted = self.text + [i for i in self._state_idx if not _is_number(cells[i])]
+        for i in quoted:
+            cells[i] = _quote(cells[i])
+        out = self._rows.data(cells)
         key = self._ctl_key(cells)
-        if key != self._last_ctl:
-            self._last_ctl = key
-            out.append(("/controller", _null(self._ctl[0] % self._ctl[1](vals))))
-        if self._state is not None:
-            out.append(("/controller/state", _null(self._state[0] % self._state[1](vals))))
+        if key == self._last_ctl:
+            return out, None
+        self._last_ctl = key
+        return out, self._ctl.data(cells)[0]
+
+    def encode(self, cells: list[str], armed: str = "null") -> list[tuple[str, str]]:
+        """[(topic, JSON text)] of one row (its CSV cells, left as they are): /vehicle/state,
+        /swing, /setpoints; /controller when the stage or the step changed (and on a log's first
+        row); /controller/state when the controller logs internal values."""
+        rows, ctl = self.data(list(cells) + [armed])
+        out = [(t, d.decode()) for t, d in zip(self.row_topics[:3], rows)]
+        if ctl is not None:
+            out.append(("/controller", ctl.decode()))
+        out += [(t, d.decode()) for t, d in zip(self.row_topics[3:], rows[3:])]
         return out
 
     def scene(self, cells: list[str]) -> str:
@@ -389,10 +476,32 @@ def _scene_templates() -> tuple[str, str]:
                                           "size": {"x": 0.12, "y": 0.12, "z": 0.12}, "color": _rgba(0.9, 0.3, 0.1)}])
 
     def template(entities):
-        text = json.dumps({"deletions": [], "entities": entities}, separators=(",", ":")).replace("%", "%%")
-        fmt = lambda m: f"%({m[1]}){'d' if m[1] in ('sec', 'nsec') else '.6f' if m[1][0] == 'q' else '.4f'}"  # noqa: E731
-        return re.sub(r'"@@(\w+)@@"', fmt, text)
+        text = json.dumps({"deletions": [], "entities": entities}, separators=(",", ":"))
+        pieces = re.split(r'"@@(\w+)@@"', text)  # constants at even places, the slots' names between
+        return _SceneTemplate(pieces[0::2], pieces[1::2])
     return template([vehicle]), template([vehicle, cable, payload])
+
+
+SCENE_NUMBERS = ("sec", "nsec", "vx", "vy", "vz", "qx", "qy", "qz", "qw", "px", "py", "pz")
+_SCENE_FORMAT = " ".join("%d" if n in ("sec", "nsec") else "%.6f" if n[0] == "q" else "%.4f" for n in SCENE_NUMBERS)
+
+
+class _SceneTemplate:
+    """A SceneUpdate's JSON as its constant texts and the slots between them: the numbers are
+    formatted once each (one ``%`` of a tuple: positions to 0.1 mm, the quaternion to 1e-6) and
+    joined in (a position appears twice: the cable's ends are the vehicle and the payload)."""
+
+    def __init__(self, consts: list[str], slots: list[str]):
+        self._parts = [None] * (2 * len(consts) - 1)
+        self._parts[0::2] = consts
+        self._get = operator.itemgetter(*(SCENE_NUMBERS.index(n) for n in slots))
+        self._n = max(SCENE_NUMBERS.index(n) for n in slots) + 1
+        self._format = " ".join(_SCENE_FORMAT.split(" ")[:self._n])
+
+    def fill(self, numbers: tuple) -> str:
+        parts = self._parts.copy()
+        parts[1::2] = self._get((self._format % numbers[:self._n]).split(" "))
+        return "".join(parts)
 
 
 _SCENE_VEHICLE, _SCENE_ALL = _scene_templates()
@@ -403,17 +512,16 @@ def scene_json(t_ns: int, p_n, p_e, p_d, roll, pitch, yaw, theta_n, theta_e, cab
     """foxglove.SceneUpdate (JSON) with entities ``vehicle``, ``cable`` and ``payload`` in frame
     ``nwu`` (x north, y west, z up); positions in m to 0.1 mm. Without the swing angles, the
     vehicle alone; without a position, no entity."""
-    if not (math.isfinite(p_n) and math.isfinite(p_e) and math.isfinite(p_d)):
+    isfinite = math.isfinite
+    if not (isfinite(p_n) and isfinite(p_e) and isfinite(p_d)):
         return _EMPTY_SCENE
-    att = [v if math.isfinite(v) else 0.0 for v in (roll, pitch, yaw)]
-    qx, qy, qz, qw = quaternion_nwu(*att)
-    v = {"sec": t_ns // 1_000_000_000, "nsec": t_ns % 1_000_000_000, "vx": p_n, "vy": -p_e, "vz": -p_d,
-         "qx": qx, "qy": qy, "qz": qz, "qw": qw}
-    if not (math.isfinite(theta_n) and math.isfinite(theta_e)):
-        return _SCENE_VEHICLE % v
+    qx, qy, qz, qw = quaternion_nwu(roll if isfinite(roll) else 0.0, pitch if isfinite(pitch) else 0.0,
+                                    yaw if isfinite(yaw) else 0.0)
+    sec, nsec = divmod(t_ns, 1_000_000_000)
+    if not (isfinite(theta_n) and isfinite(theta_e)):
+        return _SCENE_VEHICLE.fill((sec, nsec, p_n, -p_e, -p_d, qx, qy, qz, qw))
     dn, de, dd = payload_offset_ned(theta_n, theta_e, cable_m)
-    v["px"], v["py"], v["pz"] = p_n + dn, -(p_e + de), -(p_d + dd)
-    return _SCENE_ALL % v
+    return _SCENE_ALL.fill((sec, nsec, p_n, -p_e, -p_d, qx, qy, qz, qw, p_n + dn, -(p_e + de), -(p_d + dd)))
 
 
 def _num(x: float) -> str:
@@ -438,16 +546,36 @@ def event_level(text: str) -> int:
 
 # ---------------------------------------------------------------------- the sinks
 
+class _Subscriptions:
+    """The server's listener: counts the clients' subscriptions as they come (on the SDK's
+    thread), so that the tick after a client subscribes is already queued for it."""
+
+    def __init__(self, live: "LiveView"):
+        self._live = live
+
+    def on_subscribe(self, client, channel) -> None:
+        self._live._subscribed()
+
+    def on_unsubscribe(self, client, channel) -> None:  # the pump's has_sinks() tells when none is left
+        pass
+
+
 class LiveView:
     """The run's Foxglove channels, its WebSocket server (if ``settings.serving``) and its
-    ``run.mcap`` (if ``settings.mcap``), fed by the flight logs (a :data:`companion.logs.ROW_SINK`)
-    and by the mission's ``say``, ``stage`` and ``progress`` callbacks. Each message is encoded
-    once; the recording's channels (a ``foxglove.Context`` of their own, the MCAP writer) take it
-    at once, the server's only while a client is subscribed, through a bounded queue that
-    :meth:`pump` empties every ``PUMP_S`` of wall time (a burst costs the SDK's sending thread one
-    wake-up instead of one per message; past ``settings.queue_size`` the oldest are dropped and
-    counted). ``with`` (MCAP only) or ``await start()`` / ``await stop()`` (with the server and its
-    pump task); :class:`LiveViewError` when the server cannot listen."""
+    ``run.mcap`` (if ``settings.mcap``), fed by the flight logs (a :data:`companion.logs.ROW_SINK`),
+    the damping controllers' predictions (:data:`companion.logs.PREDICTION_SINK`) and by the
+    mission's ``say``, ``stage`` and ``progress`` callbacks. Each message is encoded once; the
+    recording's channels (a ``foxglove.Context`` of their own, the MCAP writer) take it at once,
+    the server's only while a client is subscribed (known from the tick after its subscription:
+    the server's listener), through a bounded queue that :meth:`pump` empties every ``PUMP_S`` of
+    wall time (a burst costs the SDK's sending thread one wake-up instead of one per message;
+    past ``settings.queue_size`` the oldest are dropped and counted). ``with`` (MCAP only) or
+    ``await start()`` / ``await stop()`` (with the server and its pump task);
+    :class:`LiveViewError` when the server cannot listen.
+
+    ``clock`` (the vehicle's time, s) stamps the events between rows and ``armed`` (the session's
+    armed state, a bool) fills /vehicle/state's ``armed``: set them to callables reading the
+    vehicle's session (None: the last row's time; ``null``)."""
 
     PUMP_S = 0.1
 
@@ -458,21 +586,26 @@ class LiveView:
         self.ts_s = ts_s
         self.mcap_path = Path(mcap_path) if mcap_path is not None else (
             self.out_dir / MCAP_NAME if self.out_dir is not None and settings.mcap else None)
-        self.published: dict[str, int] = dict.fromkeys(channel_specs(ts_s), 0)
+        self._counts: dict[str, int] = dict.fromkeys(channel_specs(ts_s), 0)  # besides the row channels'
         self.dropped = 0  # live messages the full queue dropped (the recording drops none)
         self.port: int | None = None
         self._server = self._writer = None
         self._contexts: list = []
         self._record: dict[str, object] = {}  # topic -> the recording's channel
         self._live: dict[str, object] = {}  # topic -> the server's channel
-        self._pending: collections.deque = collections.deque()
+        self._pending: collections.deque = collections.deque()  # (live channel, data, t_ns)
         self._live_on = False  # a client is subscribed: queue for the server
+        self._subscriptions = 0  # subscriptions the listener has seen (the SDK's thread counts them)
+        self._subscriptions_seen = 0
+        self.joined_s: list[float] = []  # the last row's vehicle time (s) at each subscription
         self._pump_task: asyncio.Task | None = None
-        self._files: dict[int, RowEncoder] = {}
+        self._files: dict[int, _OpenLog] = {}
+        self._later: list[tuple[Callable, tuple]] = []  # what to encode and log at the next drain(), in order
         self._t_ns = 0
         self._last_reference = None
         self.clock: Callable[[], float] | None = None  # the vehicle's time (s) for events between rows
-        self._next_scene_ns = 0
+        self.armed: Callable[[], bool] | None = None  # the session's armed state, for /vehicle/state
+        self._next_scene_ns = -1  # none yet: the first row's
         self._next_flush_ns = 0
         self._scene_period_ns = round(1e9 / SCENE_HZ)
 
@@ -482,6 +615,15 @@ class LiveView:
             return None
         host = self.settings.host
         return f"ws://{f'[{host}]' if ':' in host else host}:{self.port}"
+
+    @property
+    def published(self) -> dict[str, int]:
+        """Messages published per topic (recorded, and queued for the clients while one is subscribed)."""
+        out = dict(self._counts)
+        for f in self._files.values():
+            for topic in f.encoder.row_topics:
+                out[topic] += f.rows
+        return out
 
     def _channels(self, ctx) -> dict[str, object]:
         import foxglove
@@ -515,6 +657,7 @@ class LiveView:
             try:
                 self._server = foxglove.start_server(name="swingdamp", host=self.settings.host,
                                                      port=self.settings.port, context=ctx,
+                                                     server_listener=_Subscriptions(self),
                                                      message_backlog_size=self.settings.queue_size)
             except RuntimeError as exc:
                 self.close()
@@ -554,16 +697,20 @@ class LiveView:
             self.pump()
 
     def pump(self, limit: int | None = 2000) -> int:
-        """Hand the queued messages (at most ``limit``) to the server; returns how many."""
-        pending, live = self._pending, self._live
+        """Encode what came since the last time (:meth:`drain`) and hand the queued messages (at
+        most ``limit``) to the server; returns how many."""
+        self.drain()
+        pending = self._pending
         n = len(pending) if limit is None else min(limit, len(pending))
+        popleft = pending.popleft
         for _ in range(n):
-            topic, data, t_ns = pending.popleft()
-            live[topic].log(data, t_ns)
-        self._live_on = any(ch.has_sinks() for ch in live.values())
+            ch, data, t_ns = popleft()
+            ch.log(data, t_ns)
+        self._watched()
         return n
 
     def close(self) -> None:
+        self.drain()
         if self._writer is not None:
             self._writer.close()
             self._writer = None
@@ -575,7 +722,74 @@ class LiveView:
         self._record, self._live, self._contexts = {}, {}, []
 
     def _log(self, topic: str, text: str, t_ns: int) -> None:
-        data = text.encode()
+        self._later.append((self._log_text, (topic, text, t_ns)))
+
+    def _log_made(self, topic: str, make: Callable[..., str | None], args: tuple, t_ns: int) -> None:
+        """``make(*args)`` (the message's JSON text, or None for none) logged on ``topic`` when the
+        pending messages are encoded."""
+        self._later.append((self._log_text_of, (topic, make, args, t_ns)))
+
+    def drain(self) -> None:
+        """Encode and log what came since the last time, in the order it came: the rows and
+        messages of up to a second of vehicle time at once (run from :meth:`flush` once per
+        second, and from :meth:`pump` every ``PUMP_S`` while serving). In one burst the
+        encoding and the SDK's calls run on a warm cache: one at a time between the plant's
+        ticks each cost several times as much."""
+        while self._later:
+            later, self._later = self._later, []
+            for fn, args in later:
+                fn(*args)
+
+    def _log_text(self, topic: str, text: str, t_ns: int) -> None:
+        self._log_data(topic, text.encode(), t_ns)
+
+    def _log_text_of(self, topic: str, make, args: tuple, t_ns: int) -> None:
+        text = make(*args)
+        if text is not None:
+            self._log_data(topic, text.encode(), t_ns)
+
+    # ------------------------------------------------------------ the row sink (on the tick)
+
+    def opened(self, path: Path, columns: list[str], meta: dict) -> int:
+        key = len(self._files)
+        enc = RowEncoder(columns, meta, Path(path).name)
+        self._files[key] = _OpenLog(enc, [self._record[t] for t in enc.row_topics] if self._record else [],
+                                    [self._live[t] for t in enc.row_topics] if self._live else [])
+        self._watched()
+        return key
+
+    def row(self, key: int, cells: list[str]) -> None:
+        """One row of a flight log (its CSV cells, which this keeps and changes: the writer is done
+        with them): its time and the session's armed state now, its messages at the next
+        :meth:`drain` (within a second of vehicle time)."""
+        f = self._files[key]
+        t_ns = self._t_ns = round(float(cells[f.encoder.t_index]) * 1e9)
+        armed = self.armed
+        cells.append("null" if armed is None else "true" if armed() else "false")
+        f.rows += 1
+        self._later.append((self._encode_row, (f, cells, t_ns)))
+        if t_ns >= self._next_flush_ns:
+            self._next_flush_ns = t_ns + 1_000_000_000
+            self.flush()
+
+    def _encode_row(self, f: "_OpenLog", cells: list[str], t_ns: int) -> None:
+        enc = f.encoder
+        rows, ctl = enc.data(cells)
+        for ch, data in zip(f.record, rows):
+            ch.log(data, t_ns)
+        if self._live_on:
+            pending = self._pending
+            over = len(pending) + len(rows) - pending.maxlen
+            if over > 0:
+                self.dropped += over
+            pending.extend(zip(f.live, rows, itertools.repeat(t_ns, len(rows))))
+        if ctl is not None:
+            self._log_data("/controller", ctl, t_ns)
+        if t_ns >= self._next_scene_ns:
+            self._next_scene_ns = _next_due(self._next_scene_ns, t_ns, self._scene_period_ns)
+            self._log_text("/scene", enc.scene(cells), t_ns)
+
+    def _log_data(self, topic: str, data: bytes, t_ns: int) -> None:
         ch = self._record.get(topic)
         if ch is not None:
             ch.log(data, t_ns)
@@ -583,36 +797,30 @@ class LiveView:
             pending = self._pending
             if len(pending) == pending.maxlen:
                 self.dropped += 1
-            pending.append((topic, data, t_ns))
-        self.published[topic] += 1
-
-    # ------------------------------------------------------------ the row sink (on the tick)
-
-    def opened(self, path: Path, columns: list[str], meta: dict) -> int:
-        key = len(self._files)
-        self._files[key] = RowEncoder(columns, meta, Path(path).name)
-        self._watched()
-        return key
-
-    def row(self, key: int, cells: list[str]) -> None:
-        enc = self._files[key]
-        t_ns = self._t_ns = enc.t_ns(cells)
-        for topic, text in enc.encode(cells):
-            self._log(topic, text, t_ns)
-        if t_ns >= self._next_scene_ns:
-            self._next_scene_ns = max(self._next_scene_ns + self._scene_period_ns, t_ns)
-            self._log("/scene", enc.scene(cells), t_ns)
-        if t_ns >= self._next_flush_ns:
-            self._next_flush_ns = t_ns + 1_000_000_000
-            self.flush()
+            pending.append((self._live[topic], data, t_ns))
+        self._counts[topic] += 1
 
     def closed(self, key: int, status: str) -> None:
         self.flush()
 
     def flush(self) -> None:
-        """The MCAP's current chunk written out (what a killed run keeps)."""
+        """Everything so far encoded (:meth:`drain`) and the MCAP's current chunk written out
+        (what a killed run keeps)."""
+        self.drain()
         if self._writer is not None:
             self._writer.flush()
+
+    # ------------------------------------------------------------ the prediction sink (on the tick)
+
+    def controller(self, name: str, ctl) -> "Predictions | None":
+        """A :data:`companion.logs.PREDICTION_SINK`: the feed of one controller's flight (called on
+        its stepped ticks by the damping stage), or None when ``ctl`` predicts nothing (its axes
+        have no ``prediction``: only the MPC's do)."""
+        north, east = getattr(ctl, "north", None), getattr(ctl, "east", None)
+        if not all(hasattr(a, "prediction") and hasattr(a, "one_step") for a in (north, east)):
+            return None
+        model = getattr(getattr(north, "model", None), "method", "")
+        return Predictions(self, name, north, east, self.ts_s, str(model))
 
     # ------------------------------------------------------------ the mission's callbacks
 
@@ -623,10 +831,19 @@ class LiveView:
             self._last_reference = key
             self._log("/reference", reference_json(p), round(p.t_s * 1e9))
 
-    def _watched(self) -> None:
-        """Whether a client is subscribed now (checked at each log's start and each event: rare)."""
+    def _subscribed(self) -> None:
+        """A client subscribed (the server's listener, on its thread): queue from the next tick on."""
+        self._subscriptions += 1
+        self.joined_s.append(self._t_ns / 1e9)
         if self._live:
-            self._live_on = any(ch.has_sinks() for ch in self._live.values())
+            self._live_on = True
+
+    def _watched(self) -> None:
+        """Whether a client is subscribed now (at each log's start, each event and each pump);
+        one that subscribed since the last look stays counted until its sink is in place."""
+        if self._live:
+            seen, self._subscriptions_seen = self._subscriptions_seen, self._subscriptions
+            self._live_on = seen != self._subscriptions or any(ch.has_sinks() for ch in self._live.values())
 
     def _now_ns(self) -> int:
         """The vehicle time of an event: the clock's (the session's latest telemetry), never before
@@ -649,8 +866,90 @@ class LiveView:
 
     def summary(self) -> dict:
         """Messages published per topic, live drops, the server's URL and the MCAP file."""
-        return {"published": dict(self.published), "dropped": self.dropped, "url": self.url,
+        return {"published": self.published, "dropped": self.dropped, "url": self.url,
                 "mcap": str(self.mcap_path) if self.mcap_path is not None else None}
+
+
+@dataclass
+class _OpenLog:
+    """A flight log the live view is fed: its encoder, the row channels (recording, server)."""
+
+    encoder: RowEncoder
+    record: list
+    live: list
+    rows: int = 0
+
+
+def _next_due(due_ns: int, t_ns: int, period_ns: int) -> int:
+    """The next time a ``period_ns`` channel is due after one published at ``t_ns`` (due at
+    ``due_ns``; -1: the first): one period on, or a period after ``t_ns`` after a gap longer than a
+    period (the first, or a pause in the rows)."""
+    nxt = due_ns + period_ns
+    return nxt if due_ns >= 0 and nxt > t_ns else t_ns + period_ns
+
+
+class Predictions:
+    """One damping controller's predictions, on its stepped ticks (``feed(t_s, measurement,
+    reference)``, the damping stage's hook): at ``PREDICTION_HZ`` of vehicle time, /mpc/prediction
+    (each axis's :meth:`companion.control.mpc.AxisMPC.prediction` over the horizon) and the
+    model's one-step prediction (:meth:`~companion.control.mpc.AxisMPC.one_step`), published on
+    /model/one_step at the next tick beside what was measured there (when that tick was stepped:
+    a missed one in between drops it). Nothing is computed on the other ticks."""
+
+    def __init__(self, live: LiveView, name: str, north, east, ts_s: float, model: str):
+        self.live, self.north, self.east, self.ts_s = live, north, east, ts_s
+        self._period_ns = round(1e9 / PREDICTION_HZ)
+        self._next_ns = -1  # none yet: the first stepped tick's
+        self._one_step = None  # (t_s, (v_n, theta_n), (v_e, theta_e)) predicted for the next tick
+        self._head = f'"controller":{_quote(name)}'
+        self._model = f'"model":{_quote(model)}'
+
+    def __call__(self, t_s: float, m, reference) -> None:
+        pend = self._one_step
+        if pend is not None:
+            self._one_step = None
+            if t_s - pend[0] < 1.5 * self.ts_s:
+                self.live._log_made("/model/one_step", one_step_json, (t_s, pend, m, self._head, self._model),
+                                    round(t_s * 1e9))
+        t_ns = round(t_s * 1e9)
+        if t_ns < self._next_ns:
+            return
+        self._next_ns = _next_due(self._next_ns, t_ns, self._period_ns)
+        n, e = self.north, self.east
+        d, v_n, th_n = n.prediction(reference[0])
+        _, v_e, th_e = e.prediction(reference[1])
+        self.live._log_made("/mpc/prediction", prediction_json, (t_s, d, self.ts_s, v_n, th_n, v_e, th_e, self._head),
+                            t_ns)
+        self._one_step = (t_s, n.one_step(), e.one_step())
+
+
+def prediction_json(t_s: float, d: int, ts_s: float, v_n, theta_n, v_e, theta_e, head: str) -> str | None:
+    """/mpc/prediction's JSON: the horizon's vehicle times (every ``PREDICTION_STRIDE`` th tick from
+    d + 1 ticks after ``t_s``) and the predicted v (m/s) and theta (rad) per axis, to
+    ``PREDICTION_DECIMALS`` decimals; None when a prediction is not finite."""
+    import numpy as np
+
+    k = PREDICTION_STRIDE
+    Y = np.round(np.vstack([v_n[::k], theta_n[::k], v_e[::k], theta_e[::k]]), PREDICTION_DECIMALS)
+    if not np.isfinite(Y).all():
+        return None
+    ticks = np.arange(d + 1, d + 1 + len(v_n), k)
+    times = np.round(t_s + ticks * ts_s, 6)
+    dumps = json.dumps
+    return (f'{{"t_s":{t_s!r},{head},"delay_ticks":{d},"t_pred_s":{dumps(times.tolist())},'
+            f'"v_n_mps":{dumps(Y[0].tolist())},"theta_n_rad":{dumps(Y[1].tolist())},'
+            f'"v_e_mps":{dumps(Y[2].tolist())},"theta_e_rad":{dumps(Y[3].tolist())}}}')
+
+
+def one_step_json(t_s: float, pend, m, head: str, model: str) -> str:
+    """/model/one_step's JSON: what the model predicted at ``pend[0]`` for this tick, beside the
+    measurement ``m`` here (the controllers' :class:`companion.control.base.Measurement`)."""
+    (t0, (pv_n, pth_n), (pv_e, pth_e)) = pend
+    return (f'{{"t_s":{t_s!r},"predicted_at_s":{t0!r},{head},{model},'
+            f'"predicted_v_n_mps":{_num(pv_n)},"measured_v_n_mps":{_num(m.v_n)},'
+            f'"predicted_theta_n_rad":{_num(pth_n)},"measured_theta_n_rad":{_num(m.theta_n)},'
+            f'"predicted_v_e_mps":{_num(pv_e)},"measured_v_e_mps":{_num(m.v_e)},'
+            f'"predicted_theta_e_rad":{_num(pth_e)},"measured_theta_e_rad":{_num(m.theta_e)}}}')
 
 
 def write_rows_mcap(logs: list[tuple[Path, list[str], dict, Callable]], path: Path, ts_s: float) -> dict:
@@ -667,7 +966,8 @@ def write_rows_mcap(logs: list[tuple[Path, list[str], dict, Callable]], path: Pa
 
 def foxglove_layout() -> str:
     """The shipped Foxglove layout (``docs/foxglove-layout.json``) as JSON: the swing, the step
-    response and the 3D view, with the event lines beside them (``foxglove.layouts``)."""
+    response and the 3D view, with the model's one-step prediction against the measurement, the
+    MPC's latest horizon and the event lines beside them (``foxglove.layouts``)."""
     import foxglove.layouts as fl
 
     def plot(title, series):
@@ -687,9 +987,22 @@ def foxglove_layout() -> str:
         follow_tf=FRAME, topics={"/scene": fl.BaseRendererSceneUpdateTopicSettings(visible=True)},
         layers={"grid": fl.BaseRendererGridLayerSettings(frame_id=FRAME, size=20, divisions=20)}))
     log = fl.LogPanel(title="events", config=fl.LogConfig(topic_to_render="/events"))
+    one_step = plot("the model one tick ahead (damping)", [
+        ("/model/one_step.predicted_v_n_mps", "v N predicted (m/s)"), ("/model/one_step.measured_v_n_mps", "v N"),
+        ("/model/one_step.predicted_theta_n_rad", "theta N predicted (rad)"),
+        ("/model/one_step.measured_theta_n_rad", "theta N (rad)")])
+    horizon = fl.PlotPanel(title="the MPC's latest prediction over its horizon (x: vehicle time, s)",
+                           config=fl.PlotConfig(show_legend=True, x_axis_val="currentCustom",
+                                                x_axis_path=fl.PlotXAxisPath(value="/mpc/prediction.t_pred_s[:]"),
+                                                paths=[fl.PlotSeries(value=f"/mpc/prediction.{f}[:]", label=label)
+                                                       for f, label in (("v_n_mps", "v N (m/s)"),
+                                                                        ("theta_n_rad", "theta N (rad)"),
+                                                                        ("v_e_mps", "v E (m/s)"),
+                                                                        ("theta_e_rad", "theta E (rad)"))]))
     layout = fl.Layout(content=fl.SplitContainer(direction="row", items=[
         fl.SplitItem(proportion=1, content=fl.SplitContainer(direction="column", items=[
-            fl.SplitItem(content=swing), fl.SplitItem(content=step)])),
+            fl.SplitItem(content=swing), fl.SplitItem(content=step), fl.SplitItem(content=one_step)])),
         fl.SplitItem(proportion=1, content=fl.SplitContainer(direction="column", items=[
-            fl.SplitItem(proportion=2, content=scene), fl.SplitItem(proportion=1, content=log)]))]))
+            fl.SplitItem(proportion=2, content=scene), fl.SplitItem(proportion=1, content=horizon),
+            fl.SplitItem(proportion=1, content=log)]))]))
     return json.dumps(json.loads(layout.to_json()), indent=1) + "\n"

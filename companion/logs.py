@@ -146,9 +146,28 @@ def _json_default(o):
 ROW_SINK: contextvars.ContextVar = contextvars.ContextVar("swingdamp_row_sink", default=None)
 """Where every :class:`FlightLogWriter` opened in this context also hands its rows: an object
 with ``opened(path, columns, meta) -> key``, ``row(key, cells)`` (the row's CSV text, column for
-column, as written) and ``closed(key, status)``; None = none. Set around a run by
-:func:`companion.cli.fly` for the live view and ``run.mcap`` (:mod:`companion.live_view`); a
-sink must return at once (it is called on the tick)."""
+column, as written: a list the writer is done with, the sink may change it) and
+``closed(key, status)``; None = none. Set around a run by :func:`companion.cli.fly` and
+:func:`companion.campaign.run_point` for the live view and ``run.mcap``
+(:mod:`companion.live_view`); a sink must return at once (it is called on the tick)."""
+
+PREDICTION_SINK: contextvars.ContextVar = contextvars.ContextVar("swingdamp_prediction_sink", default=None)
+"""Where the damping stage hands what its controllers predict (:func:`prediction_sink`): an object
+with ``controller(name, ctl) -> feed or None``, called as a controller's flight starts, and
+``feed(t_s, measurement, reference)`` called on each tick the controller stepped, right after
+its step (:class:`companion.live_view.Predictions`: the MPC's horizon and its model's one-step
+prediction, at 10 Hz of vehicle time). It must not change the controller, and return at once."""
+
+
+def prediction_sink():
+    """PREDICTION_SINK's object; when none is set, the ROW_SINK's if it takes predictions too (the
+    live view: one object for both, set by ``fly`` as the row sink); else None."""
+    sink = PREDICTION_SINK.get()
+    if sink is None:
+        sink = ROW_SINK.get()
+        if not callable(getattr(sink, "controller", None)):
+            return None
+    return sink
 
 
 class FlightLogWriter:

@@ -350,7 +350,266 @@ def test_the_shipped_layout_is_the_generated_one_and_names_our_channels():
     assert text == foxglove_layout()
     panels = json.dumps(json.loads(text))
     specs = channel_specs(0.03)
-    for path in ("/swing.theta_n_rad", "/vehicle/state.v_n_mps", "/reference.v_ref_n_mps", '"/scene"'):
-        topic, _, field = path.strip('"').partition(".")
+    for path in ("/swing.theta_n_rad", "/vehicle/state.v_n_mps", "/reference.v_ref_n_mps", '"/scene"',
+                 "/model/one_step.predicted_v_n_mps", "/model/one_step.measured_theta_n_rad",
+                 "/mpc/prediction.t_pred_s[:]", "/mpc/prediction.theta_n_rad[:]"):
+        topic, _, field = path.strip('"').removesuffix("[:]").partition(".")
         assert path in panels and topic in specs
         assert not field or field in specs[topic]["schema"]["properties"]
+
+
+# ---------------------------------------------------------------- the MPC's predictions (a damping flight)
+
+PRED_TOPICS = ("/mpc/prediction", "/model/one_step")
+
+
+def damping_plan(listen: str = "", mcap: bool = True):
+    """flightplans/id_then_damp.toml cut short (12 identification steps, the MPC alone, one step
+    and back), in lockstep."""
+    data = tomllib.loads((ROOT / "flightplans" / "id_then_damp.toml").read_text())
+    data["identification"]["generated"]["count"] = 12
+    data["damping"].update(controllers=["MPC"], settle_s=3.0, steps=[[1.0, 8.0], [0.0, 5.0]])
+    data["foxglove"] = {"listen": listen, "mcap": mcap}
+    return plan_from_mapping(data, "short_damp")
+
+
+def fly_plan(plan, out, client=None):
+    async def make():
+        if client is not None:
+            await asyncio.to_thread(client.start)
+        return lockstep_vehicle(plan, Scenario(seed=SEED))
+    result = asyncio.run(fly(make, plan, out, quiet=True, report=False))
+    if client is not None:
+        client.stop(quiet_s=0.3)
+    assert result.status is MissionStatus.OK, result.status_text
+    return result
+
+
+@pytest.fixture(scope="module")
+def damped(tmp_path_factory):
+    """The short damping mission with a client subscribed to every channel, and the same mission
+    flown without any live view or recording."""
+    out = tmp_path_factory.mktemp("live-damped")
+    port = free_tcp_port()
+    client = FoxgloveClient(f"ws://127.0.0.1:{port}", TOPICS)
+    result = fly_plan(damping_plan(f"127.0.0.1:{port}"), out, client)
+    assert client.error is None, client.error
+    bare = tmp_path_factory.mktemp("damped-bare")
+    fly_plan(damping_plan(mcap=False), bare)
+    assert not (bare / "run.mcap").exists()
+    return out, result, client, bare
+
+
+def test_the_predictions_leave_the_flight_logs_byte_identical(damped):
+    out, _, _, bare = damped
+    for name in ("identification.csv", "damping-MPC.csv"):
+        assert sha256(out / name) == sha256(bare / name), name
+
+
+def test_mpc_predictions_are_published_at_10_hz_during_the_damping(damped):
+    out, result, client, _ = damped
+    specs = channel_specs(0.03)
+    by_topic = {c["topic"]: c for c in client.channels.values()}
+    for topic in PRED_TOPICS:
+        assert json.loads(by_topic[topic]["schema"]) == specs[topic]["schema"]
+        assert specs[topic]["rate_hz"] == 10.0
+    rows = [r for name, r in csv_rows(out) if name == "damping-MPC.csv"]
+    stepped = [float(r["t"]) for r in rows if r["filled"] == "0.0"]
+    pred = client.of("/mpc/prediction")
+    assert pred == [(ts, m) for tp, ts, m in mcap_messages(out / "run.mcap") if tp == "/mpc/prediction"]
+    t = [m["t_s"] for _, m in pred]
+    assert [ts for ts, _ in pred] == [round(x * 1e9) for x in t] and set(t) <= set(stepped)
+    span = stepped[-1] - stepped[0]
+    assert len(pred) / span == pytest.approx(10.0, rel=0.03)
+    assert all(0.089 < b - a < 0.121 for a, b in zip(t, t[1:]))  # every 3 or 4 ticks of 30 ms
+    for _, m in pred:
+        d = m["delay_ticks"]
+        assert d >= 1 and m["controller"] == "MPC"
+        n = len(m["t_pred_s"])
+        assert n == math.ceil(166 / 3) and all(len(m[k]) == n for k in ("v_n_mps", "theta_n_rad", "v_e_mps",
+                                                                         "theta_e_rad"))
+        assert m["t_pred_s"][0] == pytest.approx(m["t_s"] + (d + 1) * 0.03)
+        assert m["t_pred_s"][1] - m["t_pred_s"][0] == pytest.approx(0.09)
+    assert result.live.published["/mpc/prediction"] == len(pred)
+
+
+def replayed_mpc(out, plan):
+    """The flight's MPC built again from the run's model and fed the damping log's measurements
+    and the step references (the /reference channel of run.mcap), tick by tick; yields (row,
+    the controller, the reference) after each tick, with the setpoint it computed checked against
+    the log's (the same controller, bit for bit)."""
+    from companion.control.base import Measurement
+    from companion.control.factory import build_controller
+    from companion.ident.model import LinearModel, ModelKind
+
+    ctl = build_controller("MPC", {ModelKind.DELAY: LinearModel.load(out / "model-dmdc.json")}, plan, 0.0)
+    refs = [(ts, (m["v_ref_n_mps"], m["v_ref_e_mps"])) for tp, ts, m in mcap_messages(out / "run.mcap")
+            if tp == "/reference" and m["stage"] == "damping MPC"]
+    ctl.reset()
+    for _, r in (x for x in csv_rows(out) if x[0] == "damping-MPC.csv"):
+        t_ns = round(float(r["t"]) * 1e9)
+        ref = [v for ts, v in refs if ts <= t_ns][-1]
+        m = Measurement(float(r["t"]), float(r["v_n"]), float(r["v_e"]), float(r["theta_n"]), float(r["theta_e"]))
+        if r["filled"] != "0.0":
+            ctl.observe(m, ref)
+            continue
+        a = ctl.step(m, ref)
+        assert (repr(a[0]), repr(a[1])) == (r["sp_a_n"], r["sp_a_e"]), r["t"]
+        yield r, ctl, ref
+
+
+def test_mpc_predictions_equal_the_controllers_at_the_same_vehicle_time(damped):
+    out, _, client, _ = damped
+    pred = {m["t_s"]: m for _, m in client.of("/mpc/prediction")}
+    seen = 0
+    for r, ctl, ref in replayed_mpc(out, damping_plan()):
+        m = pred.get(float(r["t"]))
+        if m is None:
+            continue
+        seen += 1
+        for axis, v_sp, name in ((ctl.north, ref[0], "n"), (ctl.east, ref[1], "e")):
+            d, v, theta = axis.prediction(v_sp)
+            assert d == m["delay_ticks"]
+            assert m[f"v_{name}_mps"] == pytest.approx(v[::3], abs=0.51e-4)  # published to 4 decimals
+            assert m[f"theta_{name}_rad"] == pytest.approx(theta[::3], abs=0.51e-4)
+    assert seen == len(pred) > 50
+
+
+def test_one_step_predictions_beside_what_was_measured_at_the_next_tick(damped):
+    out, _, client, _ = damped
+    rows = {float(r["t"]): r for name, r in csv_rows(out) if name == "damping-MPC.csv"}
+    times = sorted(rows)
+    one = client.of("/model/one_step")
+    pred_t = [m["t_s"] for _, m in client.of("/mpc/prediction")]
+    assert len(one) >= len(pred_t) - 2 and len(one) > 50
+    at = {m["predicted_at_s"] for _, m in one}
+    assert at <= set(pred_t)
+    errors = []
+    for t_ns, m in one:
+        r = rows[m["t_s"]]
+        assert t_ns == round(m["t_s"] * 1e9)
+        assert times[times.index(m["t_s"]) - 1] == m["predicted_at_s"]  # the next tick
+        for q, unit, col in (("v", "mps", "v"), ("theta", "rad", "theta")):
+            for a in "ne":
+                assert m[f"measured_{q}_{a}_{unit}"] == value(r[f"{col}_{a}"])  # the log's row, exactly
+        errors.append(abs(m["predicted_v_n_mps"] - m["measured_v_n_mps"]))
+    assert m["model"] == "dmdc"
+    # the fitted model one tick ahead: centimetres per second at most (the sensor's noise is 0.02 m/s)
+    assert sorted(errors)[len(errors) // 2] < 0.03, sorted(errors)[len(errors) // 2]
+    # and the value equals the replayed controller's own one-step prediction
+    replay = {float(r["t"]): (ctl.north.one_step(), ctl.east.one_step()) for r, ctl, _ in
+              replayed_mpc(out, damping_plan()) if float(r["t"]) in at}
+    for _, m in one:
+        (pv_n, pth_n), (pv_e, pth_e) = replay[m["predicted_at_s"]]
+        assert (m["predicted_v_n_mps"], m["predicted_theta_n_rad"], m["predicted_v_e_mps"],
+                m["predicted_theta_e_rad"]) == (pv_n, pth_n, pv_e, pth_e)
+
+
+def test_the_prediction_is_the_augmented_models_rollout_and_changes_nothing(damped):
+    """AxisMPC.prediction (Phi X + Gamma U, condensed) against the augmented model stepped tick by
+    tick from the same estimate with the unconstrained law's moves written out (-H^-1 f), and
+    the law's outputs the same to the last bit with and without predictions."""
+    import dataclasses as dc
+
+    import numpy as np
+
+    from companion.control.mpc import AxisMPC
+    from companion.control.qp import blocking_matrix
+    from companion.ident.model import LinearModel
+
+    out = damped[0]
+    model = LinearModel.load(out / "model-dmdc.json")
+    rows = [r for name, r in csv_rows(out) if name == "damping-MPC.csv" and r["filled"] == "0.0"]
+    for settings in (dc.replace(AxisMPC(model).settings, input_delay_steps=2),
+                     dc.replace(AxisMPC(model).settings, input_delay_steps=1, move_blocks=None, Nc=40)):
+        a, b = AxisMPC(model, settings), AxisMPC(model, settings)
+        d, T = settings.input_delay_steps, blocking_matrix(a.blocks)
+        checked = 0
+        for i, r in enumerate(rows[:400]):
+            v, th, v_sp = float(r["v_n"]), float(r["theta_n"]), 1.0 if i > 100 else 0.0
+            assert a.step(v, th, v_sp) == b.step(v, th, v_sp)
+            if i % 37:
+                continue
+            _, v_pred, th_pred = a.prediction(v_sp)
+            x, ap = a.kalman.x.copy(), list(a._applied)
+            X = x
+            for u in ap[:d]:
+                X = a.Aa @ X + a.Ba[:, 0] * u
+            r_dev = v_sp - a.y_trim[0]
+            U = -a._Hinv @ a.linear_term(X, r_dev, a.m_r * r_dev + a.m_d * X[-2], ap[-2])
+            assert U[0] == pytest.approx(ap[-1], abs=1e-12)
+            U[0] = ap[-1]
+            moves = T @ U
+            Y = []
+            for j in range(settings.Np):
+                X = a.Aa @ X + a.Ba[:, 0] * moves[min(j, len(moves) - 1)]
+                Y.append(a.Cc[:2] @ X)
+            Y = np.array(Y)
+            assert v_pred == pytest.approx(Y[:, 0] + a.y_trim[0], abs=1e-9)
+            assert th_pred == pytest.approx(Y[:, 1] + a.y_trim[1] + x[-1], abs=1e-9)
+            assert a.one_step()[0] == pytest.approx(float(a.Cm[0] @ (a.Aa @ x + a.Ba[:, 0] * ap[0])) + a.y_trim[0])
+            checked += 1
+        assert checked > 5
+        assert (a.kalman.x == b.kalman.x).all() and a.state() == b.state()
+
+
+def test_armed_comes_from_the_session_and_a_campaign_point_records_run_mcap(tmp_path):
+    from companion.campaign import run_point
+
+    plan = short_plan(count=2)
+    record = run_point(plan, Scenario(seed=SEED), str(tmp_path / "p"), "p", {}, "x", report=False)
+    assert record["status"].startswith("ok"), record["status"]
+    out = tmp_path / "p"
+    msgs = mcap_messages(out / "run.mcap")
+    rows = csv_rows(out)
+    by_topic = {t: [(ts, m) for tp, ts, m in msgs if tp == t] for t in TOPICS}
+    check_rows_equal_csv(by_topic, rows)
+    armed = [m["armed"] for _, m in by_topic["/vehicle/state"]]
+    assert all(a is True for a in armed), armed  # every logged row was flown armed
+    stages = [m["stage"] for _, m in by_topic["/stage"]]
+    assert stages[0] == "connecting" and stages[-1] == "ok"
+    assert any(m["message"] == "landed and disarmed" for _, m in by_topic["/events"])
+    # the session's state as it is at each row (false too), and unknown without a session (an exported run)
+    with LiveView(FoxgloveSettings(), None, mcap_path=tmp_path / "armed.mcap") as live:
+        key = live.opened(out / "identification.csv", list(rows[0][1]), {})
+        for i, (_, r) in enumerate(rows[:4]):
+            live.armed = None if i == 3 else (lambda i=i: i != 1)
+            live.row(key, list(r.values()))
+    assert [m["armed"] for tp, _, m in mcap_messages(tmp_path / "armed.mcap") if tp == "/vehicle/state"] == [
+        True, False, True, None]
+
+
+def test_a_client_connecting_mid_step_gets_every_tick_from_the_next_one_on(tmp_path):
+    """Subscribed while a log is being written (no log starts and no event comes before the end of
+    its step): it has every /vehicle/state message from the tick after the subscription on (or
+    earlier), none missing after its first."""
+    port = free_tcp_port()
+    plan = short_plan(count=3, listen=f"127.0.0.1:{port}")
+    client = FoxgloveClient(f"ws://127.0.0.1:{port}", TOPICS)
+
+    async def make():
+        vehicle = lockstep_vehicle(plan, Scenario(seed=SEED))
+
+        async def connect_later():  # half a second of wall time into the identification
+            while vehicle.telemetry.state.mode_name != "OFFBOARD":
+                await asyncio.sleep(0.01)
+            await asyncio.sleep(0.5)
+            await asyncio.to_thread(client.start)
+        tasks.append(asyncio.get_running_loop().create_task(connect_later()))
+        return vehicle
+    tasks: list = []
+    result = asyncio.run(fly(make, plan, tmp_path, quiet=True, report=False))
+    client.stop(quiet_s=0.3)
+    assert result.status is MissionStatus.OK, result.status_text
+    assert client.error is None, client.error
+    rows = [r for _, r in csv_rows(tmp_path)]
+    got = client.of("/vehicle/state")
+    joined = result.live.joined_s
+    assert joined and got
+    t_rows = [round(float(r["t"]) * 1e9) for r in rows]
+    first = t_rows.index(got[0][0])
+    assert 0 < first < len(rows) - 100, (first, len(rows))  # mid-log, well before its end
+    assert [t for t, _ in got] == t_rows[first:]  # none lost from the first on
+    # from the tick after the subscription at the latest (the rows not yet encoded when it came
+    # in, up to a pump's worth, go to the new client too)
+    assert got[0][0] <= min(t for t in t_rows if t > round(joined[0] * 1e9))

@@ -186,6 +186,8 @@ class AxisMPC:
         T = blocking_matrix(self.blocks)  # the Nc per-tick moves from the block values
         Phi, Gamma = condensed(Aa, Ba, Cc, Np, Nc)
         Gamma = Gamma @ T
+        vt = np.sort(np.concatenate([np.arange(0, 3 * Np, 3), np.arange(1, 3 * Np, 3)]))
+        self._Phi_vt, self._Gamma_vt = Phi[vt], Gamma[vt]  # the v and theta rows: prediction() only
         wy2 = np.tile(np.square(s.w_y), Np)
         S = np.zeros((Np, Nc))  # full input sequence from the moves
         for i in range(Np):
@@ -359,6 +361,50 @@ class AxisMPC:
         ap.append(u0)
         self.a = u0 + self.u_trim
         return self.a
+
+    def prediction(self, v_sp: float) -> tuple[int, np.ndarray, np.ndarray]:
+        """What the last :meth:`step` planned, ``Y = Phi X + Gamma U``: (d, v (Np,) m/s,
+        theta (Np,) rad), absolute units, the outputs predicted d + 1 .. d + Np ticks after the
+        step's measurement (d = ``input_delay_steps``: the state when its move acts, predicted
+        from the estimate through the moves still pending). ``v_sp`` (m/s) is the reference the
+        step was given. U is the block moves of that step: the first the move applied, the rest
+        the QP's plan when the constrained law solved one (or its optimum was feasible), else the
+        unconstrained law's. theta is the swing as the sensor reads it (the estimated bias
+        included), comparable with the measured one.
+
+        Computed only when asked (a few small products): the step's law, its estimate and its
+        outputs are untouched (nothing of the MPC is written). Call it right after step(), never
+        after observe()."""
+        d = self.settings.input_delay_steps
+        if d < 1:
+            raise ValueError("prediction() needs input_delay_steps >= 1 (the previous move is the law's u_prev)")
+        N, ap, x = self.Aa.shape[0], self._applied, self.kalman.x
+        zc = np.empty(N + d + 3)
+        zc[:N] = x
+        zc[N:N + d] = ap[:d]  # the moves that were pending at the step (the newest, ap[-1], is its own)
+        zc[N + d] = v_sp - self._y_trim[0]
+        zc[N + d + 1] = ap[-2]  # u_prev at the step: the move before
+        zc[-1] = 1.0
+        nb = self._nb
+        if self._qp is not None and self.last_status in (QPStatus.INACTIVE, QPStatus.OSQP) \
+                and self._U_prev is not None:
+            U = np.array(self._U_prev, dtype=float)
+        else:
+            U = self._law[:nb] @ zc
+        U[0] = ap[-1]  # the move applied (the unconstrained law's to the last bit, a fallback's clip)
+        X = x
+        for j in range(d):
+            X = self.Aa @ X + self.Ba[:, 0] * ap[j]
+        Y = self._Phi_vt @ X + self._Gamma_vt @ U
+        return d, Y[0::2] + self._y_trim[0], Y[1::2] + (self._y_trim[1] + float(x[-1]))
+
+    def one_step(self) -> tuple[float, float]:
+        """The model's prediction of the next tick's measurement (v m/s, theta rad, absolute: the
+        estimator's prior, from the estimate and the move acting over the next interval), to
+        hold against what is measured there. Right after step() or observe(); writes nothing."""
+        X = self.Aa @ self.kalman.x + self.Ba[:, 0] * self._applied[0]
+        y = self.Cm @ X
+        return float(y[0]) + self._y_trim[0], float(y[1]) + self._y_trim[1]
 
     def observe(self, v: float, theta: float, v_sp: float) -> None:
         """A tick at which no new move can be sent (a missed tick, filled from the autopilot's

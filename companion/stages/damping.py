@@ -22,7 +22,7 @@ import numpy as np
 from companion.control.base import Controller, Measurement, SetpointKind
 from companion.frames import along
 from companion.ident.online import PayloadChange, PayloadMonitor, hover_thrust_of
-from companion.logs import FlightLogWriter, read_log
+from companion.logs import FlightLogWriter, prediction_sink, read_log
 from companion.plans import FlightPlan
 from companion.px4 import Setpoint
 from companion.report.metrics import schedule_metrics
@@ -206,6 +206,8 @@ async def _fly_one(vehicle, ctl: Controller, schedule: StepSchedule, unit: tuple
     sp = hold
     ctl.reset()
     hold_integrators = getattr(ctl, "hold_integrators", lambda hold: None)
+    sink = prediction_sink()  # the live view: the controller's predictions (10 Hz), computed only for it
+    predictions = sink.controller(name, ctl) if sink is not None else None
     try:
         async for s in vehicle.telemetry.ticks():
             est = {}
@@ -218,7 +220,7 @@ async def _fly_one(vehicle, ctl: Controller, schedule: StepSchedule, unit: tuple
                 paused_steps.add(k)
                 ref = (0.0, 0.0)
             hold_integrators(k == 0)
-            compute, state = math.nan, {}
+            compute, state, m = math.nan, {}, None
             if s.filled:  # a missed tick: recorded from the autopilot's samples, the setpoint in force
                 a_ne = s.acc_sp_ned[:2] if sp.type_mask == hold.type_mask else sp.acc[:2]
                 run.filled += 1
@@ -240,7 +242,8 @@ async def _fly_one(vehicle, ctl: Controller, schedule: StepSchedule, unit: tuple
                     a_ne = s.acc_sp_ned[:2]
                 else:
                     failure = _stale(ctl, s, safety.max_measurement_age_s)
-                    out = ctl.step(_measurement(s), ref) if failure is None else (math.nan, math.nan)
+                    m = _measurement(s)
+                    out = ctl.step(m, ref) if failure is None else (math.nan, math.nan)
                     compute, state = ctl.last_compute_s, ctl.state()
                     if failure is None and not all(math.isfinite(x) for x in out):
                         failure = ControllerFailure(f"{name} gave a non-finite setpoint {out} at t = {s.t_s:.2f} s")
@@ -265,6 +268,8 @@ async def _fly_one(vehicle, ctl: Controller, schedule: StepSchedule, unit: tuple
                         a_ne = out
                 vehicle.offboard.send_setpoint(sp)
             writer.append(log_row(s, sp, paused_stage(name) if paused else f"damping-{name}", k, **state, **est))
+            if predictions is not None and m is not None:  # a tick the controller stepped
+                predictions(s.t_s, m, ref)
             progress(progress_of(f"damping {name}" + (" (paused)" if paused else ""), s,
                                  Setpoint.velocity_ne(ref[0], ref[1], p_d, yaw), k, len(schedule)))
             ticks["t"].append(s.t_s)
