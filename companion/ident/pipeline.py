@@ -270,6 +270,17 @@ def _fit_thesis_dmdc(data: IdData, q: int | None, p: int | None, common: dict, s
 
 # Issue 29, item 3: on a flight exciting both axes, the swing has one frequency (one cable) and the
 # fits should be alike; these are the targets benchmarks/real_flights.py and the tests hold them to.
+# Measured on the real two-axis flight (manual steps, swings up to 31 deg): 0.4864 Hz on both axes;
+# NMAE N 0.138, E 0.171 (searched; 1.23x). Why E is worse, looked for: not the angles' frame or
+# sign (each angle answers its own axis's acceleration with a positive gain, the other's under
+# 0.9 deg of rotation), nor the vehicle (a_sp -> dv/dt gains 0.74 / 0.77, lags 3 / 4 ticks, drag
+# alike); E's unexplained acceleration moves from -0.03 m/s^2 in the training 60 % to -0.13 in the
+# test 40 % (N's 0.17 -> 0.18), which the 20 s free runs integrate into E's velocity error (0.20 vs
+# N's 0.12). The MPC's horizon error, which estimates that disturbance, narrows the gap (searched:
+# E 0.070, N 0.064, 1.10x) and at one (q, p) = (20, 12) reverses it (0.053 vs 0.064). A joint
+# 4-output model (both axes' inputs and outputs) lowers N's angle error (0.155 -> 0.093) but not
+# E's: cross-coupling is not E's problem. E's swing gain is 6 % above N's (the potentiometer
+# joystick's scale, or the cable's attachment). Neither axis meets the 60/40 target 0.05 here.
 BOTH_AXES_FREQUENCY_TOLERANCE = 0.03
 BOTH_AXES_NMAE_RATIO = 1.5
 
