@@ -926,19 +926,24 @@ class Predictions:
 def prediction_json(t_s: float, d: int, ts_s: float, v_n, theta_n, v_e, theta_e, head: str) -> str | None:
     """/mpc/prediction's JSON: the horizon's vehicle times (every ``PREDICTION_STRIDE`` th tick from
     d + 1 ticks after ``t_s``) and the predicted v (m/s) and theta (rad) per axis, to
-    ``PREDICTION_DECIMALS`` decimals; None when a prediction is not finite."""
+    ``PREDICTION_DECIMALS`` decimals (one ``%`` of one template for the five series: a third of
+    what rounding and ``json.dumps`` of each cost); None when a prediction is not finite."""
     import numpy as np
 
     k = PREDICTION_STRIDE
-    Y = np.round(np.vstack([v_n[::k], theta_n[::k], v_e[::k], theta_e[::k]]), PREDICTION_DECIMALS)
+    ticks = np.arange(d + 1, d + 1 + len(v_n), k)
+    Y = np.vstack([t_s + ticks * ts_s, v_n[::k], theta_n[::k], v_e[::k], theta_e[::k]])
     if not np.isfinite(Y).all():
         return None
-    ticks = np.arange(d + 1, d + 1 + len(v_n), k)
-    times = np.round(t_s + ticks * ts_s, 6)
-    dumps = json.dumps
-    return (f'{{"t_s":{t_s!r},{head},"delay_ticks":{d},"t_pred_s":{dumps(times.tolist())},'
-            f'"v_n_mps":{dumps(Y[0].tolist())},"theta_n_rad":{dumps(Y[1].tolist())},'
-            f'"v_e_mps":{dumps(Y[2].tolist())},"theta_e_rad":{dumps(Y[3].tolist())}}}')
+    series = _series_template(Y.shape[1]) % tuple(Y.ravel().tolist())
+    return f'{{"t_s":{t_s!r},{head},"delay_ticks":{d},{series}}}'
+
+
+@functools.lru_cache(maxsize=8)
+def _series_template(n: int) -> str:
+    numbers = "[" + ",".join([f"%.{PREDICTION_DECIMALS}f"] * n) + "]"
+    return ",".join(f'"{name}":{numbers}' for name in ("t_pred_s", "v_n_mps", "theta_n_rad", "v_e_mps",
+                                                         "theta_e_rad"))
 
 
 def one_step_json(t_s: float, pend, m, head: str, model: str) -> str:
