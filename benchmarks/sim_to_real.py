@@ -17,6 +17,17 @@ Figures per flight and gains:
 - f, zeta: the swing mode's frequency and damping ratio, plant / real, measured the same way on
   both (:func:`companion.ident.swing_mode.fit_swing_mode`, the swing driven by the measured
   acceleration).
+``--params-from FILE.ulg`` (issue 29, item 2): the vehicle's own PX4 settings read from a ULog
+(:mod:`sim.ulog_params`: velocity PID, attitude P, rate PID, hover thrust, MPC_ACC_HOR,
+MPC_JERK_MAX); the replays are flown with the identification gains (without), the file's three
+velocity gains alone, and all of the file's flight-control parameters the plant has, and the output
+says which the plant has no counterpart for. ``--check-attitude`` adds the plant's attitude step
+with the file's gains beside the real attitude response in the ULog (tilt against the tilt its
+acceleration setpoint asks for). With ``--params-from`` the last line's figures are those of the
+file's gains; targets (issue 29): corr >= 0.9, peak within 10 %, frequency within 3 %, v NMAE <= 0.03.
+``--lengths 1=1.045,2=2.08``: the replay's cable length per nominal length (the effective pendulum
+is longer than the cable); with ``--calibrate`` and ``--params-from`` the drag and damping search
+flies the file's gains and these lengths (replay options only, the plant's defaults stay).
 Last line: ``worst single-pendulum sim/real: corr C, peak P %, frequency F %``.
 """
 
@@ -40,6 +51,7 @@ from sim.autopilot import PositionTarget  # noqa: E402
 from sim.params import PayloadKind, PayloadParams, Scenario  # noqa: E402
 from sim.plant import Plant  # noqa: E402
 from sim.scripted import enter_offboard, take_off  # noqa: E402
+from sim.ulog_params import VELOCITY_GAINS, plant_params, read_ulog_params  # noqa: E402
 
 DATA = Path(os.environ.get("SWINGDAMP_REAL_FLIGHTS",
                            Path(__file__).resolve().parents[2] / "shared" / "data" / "real-flights"))
@@ -49,7 +61,8 @@ GAINS = (("identification gains", IDENTIFICATION_GAINS), ("PX4 defaults", ()))
 
 
 def flights() -> list[Path]:
-    return sorted(DATA.glob("*.csv"))
+    """The shared flights whose payload the file name gives (the two-axis flight's does not)."""
+    return sorted(p for p in DATA.glob("*.csv") if "double_pend" in p.name or re.search(r"_l-.*mp-", p.name))
 
 
 def single_pendulum(path: Path) -> bool:
@@ -82,10 +95,9 @@ class Replay:
 def replay(path: Path, gains=IDENTIFICATION_GAINS, **payload) -> Replay:
     """The plant flying the flight's recorded velocity setpoints."""
     log = read_log(path)
-    plant = Plant(Scenario(payload=payload_of(path, **payload)))
+    # as the vehicle's parameters at boot (MPC_THR_HOVER seeds the hover-thrust estimate there)
+    plant = Plant(Scenario(payload=payload_of(path, **payload), px4=tuple(gains)))
     ap = plant.autopilot
-    for name, value in gains:
-        ap.set_param(name, value)
     z = take_off(plant, 5.0, hover_s=3.0)
     sp_n, sp_e = np.nan_to_num(log["sp_v_n"]), np.nan_to_num(log["sp_v_e"])
     enter_offboard(plant, PositionTarget(pos=(NAN, NAN, z), vel=(sp_n[0], sp_e[0], NAN)))
@@ -123,25 +135,167 @@ HEADER = (f"{'flight':36} {'gains':21} {'v NMAE':>6} {'th NMAE':>8} {'corr':>6} 
           f"{'f Hz sim/real (err)':>22} {'zeta sim/real':>13}")
 
 
-def calibrate(paths: list[Path]) -> tuple[float, float]:
+def replay_lengths(text: str) -> dict[float, float]:
+    """``--lengths 1=1.045,2=2.08``: the replay's cable length (m) for the flights of each
+    nominal length in the file names (the effective pendulum is longer than the cable: README
+    of the real flights)."""
+    pairs = (item.split("=") for item in text.split(","))
+    return {float(nominal): float(length) for nominal, length in pairs}
+
+
+def length_over(path: Path, lengths: dict[float, float]) -> dict:
+    """The payload override that sets this flight's replay cable length, if ``lengths`` has one."""
+    nominal = payload_of(path).cable_length_m
+    return {"cable_length_m": lengths[nominal]} if single_pendulum(path) and nominal in lengths else {}
+
+
+def calibrate(paths: list[Path], gains=IDENTIFICATION_GAINS, drags=(0.0, 0.0025, 0.005, 0.0075, 0.01),
+              dampings=(0.0, 0.001), lengths: dict[float, float] | None = None) -> tuple[float, float]:
     """The payload drag area and cable damping that make the plant's swing damping ratio match
     the real flights' (least squares on the relative error of zeta over the single-pendulum
-    flights, identification gains); the peak and correlation are printed for each candidate."""
+    flights, flown with ``gains``: the identification gains, or a ULog's with ``--params-from``);
+    the peak and correlation are printed for each candidate. For the replay only: the result is
+    printed, the plant's defaults are not changed."""
     singles = [p for p in paths if single_pendulum(p)]
     best = None
     print(f"{'drag m^2':>9} {'damping':>8}  per flight: zeta sim/real, corr, peak error")
-    for drag in (0.0, 0.0025, 0.005, 0.0075, 0.01):
-        for damping in (0.0, 0.001):
+    for drag in drags:
+        for damping in dampings:
             cost, cells = 0.0, []
             for p in singles:
-                f = figures(replay(p, drag_area_m2=drag, cable_damping_nms=damping))
+                f = figures(replay(p, gains, drag_area_m2=drag, cable_damping_nms=damping,
+                                   **length_over(p, lengths or {})))
                 cost += (f["zeta"][0] / f["zeta"][1] - 1.0) ** 2
                 cells.append(f"{f['zeta'][0]:.4f}/{f['zeta'][1]:.4f} {f['theta_corr']:+.2f} {f['peak_error']:+.0%}")
             print(f"{drag:9.4f} {damping:8.4f}  " + "   ".join(cells) + f"   cost {cost:.3f}", flush=True)
             if best is None or cost < best[0]:
                 best = (cost, drag, damping)
-    print(f"calibrated: payload.drag_area_m2 = {best[1]:g}, payload.cable_damping_nms = {best[2]:g}")
+    print(f"calibrated for these gains: payload.drag_area_m2 = {best[1]:g}, payload.cable_damping_nms = {best[2]:g} "
+          f"(replay option: --drag {best[1]:g} --damping {best[2]:g})")
     return best[1], best[2]
+
+
+def ulog_gain_sets(path: Path) -> tuple:
+    """The replay's gain sets from a ULog: without (the identification gains), the file's
+    velocity gains alone, all of the file's flight-control parameters the plant takes; prints
+    what is taken and what the plant has no counterpart for."""
+    params = read_ulog_params(path)
+    taken, left_out = plant_params(params)
+    print(f"parameters from {path.name}:")
+    for name, value in taken.items():
+        note = " (the plant uses it in its auto modes only, not in an OFFBOARD replay)" if name == "MPC_ACC_HOR" else ""
+        print(f"  {name:18} {value:<10g} -> plant's {name}{note}")
+    for name, why in left_out.items():
+        shown = f"{params[name]:g}" if name in params else "-"
+        print(f"  {name:18} {shown:<10} no counterpart: {why}")
+    velocity = tuple((n, taken[n]) for n in VELOCITY_GAINS if n in taken)
+    return (("identification gains", IDENTIFICATION_GAINS), ("ULog velocity gains", velocity),
+            ("ULog gains", tuple(taken.items())))
+
+
+ATT_DT_S = 0.005  # the ULog's vehicle_attitude period (200 Hz)
+
+
+def _tilt_ne(bz_n, bz_e, bz_d):
+    """The thrust direction's tilt toward North and East (rad) from the body z axis (NED)."""
+    return np.arctan2(-bz_n, bz_d), np.arctan2(-bz_e, bz_d)
+
+
+def _body_z(q):
+    w, x, y, z = (np.asarray(c) for c in q)
+    return 2 * (x * z + w * y), 2 * (y * z - w * x), 1 - 2 * (x * x + y * y)
+
+
+def fit_tilt_lag(sp: np.ndarray, tilt: np.ndarray, dt: float) -> tuple[float, float, float]:
+    """``(delay_s, tau_s, r2)``: the first-order lag with a pure delay that best maps the tilt
+    setpoint onto the tilt (least squares, both mean-removed; rows N and E, columns time)."""
+    from scipy.signal import lfilter
+
+    sp = sp - sp.mean(axis=1, keepdims=True)
+    tilt = tilt - tilt.mean(axis=1, keepdims=True)
+    best = (math.inf, 0.0, 0.0)
+    for d in range(0, 21):
+        u = np.concatenate([np.repeat(sp[:, :1], d, axis=1), sp[:, :sp.shape[1] - d]], axis=1)
+        for tau in np.arange(0.005, 0.4, 0.005):
+            a = math.exp(-dt / tau)
+            y = lfilter([1 - a], [1, -a], u, axis=1, zi=u[:, :1] * a)[0]
+            cost = float(np.sum((y - tilt) ** 2))
+            if cost < best[0]:
+                best = (cost, d * dt, tau)
+    return best[1], best[2], 1.0 - best[0] / float(np.sum(tilt ** 2))
+
+
+def _attitude_step_rise(gains: tuple, step_rad: float = 0.2) -> float:
+    """10-90 % rise time (s) of the plant's pitch on an offboard attitude step (no payload)."""
+    from sim.autopilot import AttitudeTarget
+    from sim.cascade import quat_from_euler, quat_to_euler
+
+    plant = Plant(Scenario(payload=PayloadParams(kind=PayloadKind.NONE), px4=tuple(gains)))
+    ap = plant.autopilot
+    z = take_off(plant, 5.0, hover_s=2.0)
+    hold = PositionTarget(pos=(NAN, NAN, z), vel=(0.0, 0.0, NAN))
+    enter_offboard(plant, hold)
+    for _ in range(50):  # 1 s of hover in OFFBOARD, the setpoint streamed (no offboard loss)
+        ap.set_position_target(hold)
+        plant.advance(0.02)
+    thrust = ap.thrust_sp / math.cos(step_rad)
+    q_step = quat_from_euler(0.0, step_rad, quat_to_euler(plant.truth().attitude_q)[2])
+    pitch = []
+    for _ in range(int(1.0 / ATT_DT_S)):
+        ap.set_attitude_target(AttitudeTarget(q_step, (0.0, 0.0, 0.0), thrust))
+        plant.advance(ATT_DT_S)
+        pitch.append(quat_to_euler(plant.truth().attitude_q)[1])
+    p = np.asarray(pitch)
+    t10, t90 = np.argmax(p >= 0.1 * step_rad), np.argmax(p >= 0.9 * step_rad)
+    return float((t90 - t10) * ATT_DT_S)
+
+
+def check_attitude(ulog: Path, gains: dict) -> None:
+    """The plant's attitude loop with the file's gains against the real one: the tilt against the
+    tilt its thrust setpoint asks for, fitted as a delay and a first-order lag, on the ULog's own
+    flight and on the plant (no payload) flying the ULog's velocity setpoints; and the plant's
+    10-90 % rise time on a 0.2 rad attitude step."""
+    from pyulog import ULog
+
+    u = ULog(str(ulog), ["vehicle_attitude", "vehicle_local_position_setpoint"])
+    att = u.get_dataset("vehicle_attitude").data
+    sp = u.get_dataset("vehicle_local_position_setpoint").data
+    ok = np.isfinite(sp["vx"]) & np.isfinite(sp["thrust[0]"])
+    t_sp = sp["timestamp"][ok]
+    t_att = att["timestamp"][(att["timestamp"] >= t_sp[0]) & (att["timestamp"] <= t_sp[-1])]
+    k = np.clip(np.searchsorted(t_sp, t_att, side="right") - 1, 0, len(t_sp) - 1)
+    thr = [sp[f"thrust[{i}]"][ok][k] for i in range(3)]
+    real_sp = np.array(_tilt_ne(-thr[0], -thr[1], -thr[2]))
+    ia = np.isin(att["timestamp"], t_att)
+    real = np.array(_tilt_ne(*_body_z([att[f"q[{i}]"][ia] for i in range(4)])))
+    # in flight only: the log ends on the ground with the vehicle tipped over (tilt > 2 rad)
+    over = np.flatnonzero(np.max(np.abs(real), axis=0) > 0.6)
+    end = (over[0] - int(1.0 / ATT_DT_S)) if len(over) else real.shape[1]
+    rows = [("real (ULog)", fit_tilt_lag(real_sp[:, :end], real[:, :end], ATT_DT_S))]
+    # the plant, no payload, flying the ULog's velocity setpoints at 50 Hz
+    vx, vy = sp["vx"][ok], sp["vy"][ok]
+    for label, g in (("plant, ULog gains", tuple(gains.items())), ("plant, default gains", ())):
+        plant = Plant(Scenario(payload=PayloadParams(kind=PayloadKind.NONE), px4=g))
+        ap = plant.autopilot
+        z = take_off(plant, 5.0, hover_s=2.0)
+        enter_offboard(plant, PositionTarget(pos=(NAN, NAN, z), vel=(vx[0], vy[0], NAN)))
+        q, q_sp = [], []
+        for j in range(len(vx)):
+            ap.set_position_target(PositionTarget(pos=(NAN, NAN, z), vel=(vx[j], vy[j], NAN)))
+            for _ in range(4):
+                plant.advance(ATT_DT_S)
+                tm = plant.telemetry()
+                q.append(tm.attitude_q)
+                q_sp.append(tm.attitude_sp_q)
+        q, q_sp = np.array(q).T, np.array(q_sp).T
+        rows.append((label, fit_tilt_lag(np.array(_tilt_ne(*_body_z(q_sp))), np.array(_tilt_ne(*_body_z(q))),
+                                         ATT_DT_S), _attitude_step_rise(g)))
+    print("attitude loop: tilt against its setpoint, fitted delay + first-order lag (N and E together)")
+    print(f"  {'':22} {'delay ms':>8} {'tau ms':>7} {'-3 dB Hz':>8} {'R^2':>6} {'0.2 rad step 10-90 % ms':>24}")
+    for label, (delay, tau, r2), *rise in rows:
+        step = f"{rise[0] * 1e3:24.0f}" if rise else f"{'-':>24}"
+        print(f"  {label:22} {delay * 1e3:8.0f} {tau * 1e3:7.0f} {1 / (2 * math.pi * tau):8.2f} {r2:6.3f} {step}",
+              flush=True)
 
 
 def main() -> None:
@@ -149,22 +303,41 @@ def main() -> None:
     ap.add_argument("--calibrate", action="store_true", help="search the payload drag and cable damping")
     ap.add_argument("--drag", type=float, help="payload.drag_area_m2 for the replays (default: the scenario's)")
     ap.add_argument("--damping", type=float, help="payload.cable_damping_nms for the replays")
+    ap.add_argument("--params-from", type=Path, metavar="FILE.ulg",
+                    help="replay with the vehicle's PX4 gains read from this ULog's parameters")
+    ap.add_argument("--check-attitude", action="store_true",
+                    help="with --params-from: the plant's attitude step against the ULog's attitude response")
+    ap.add_argument("--singles", action="store_true", help="only the single-pendulum flights")
+    ap.add_argument("--lengths", type=replay_lengths, default={}, metavar="L=LEN,...",
+                    help="replay cable length per nominal length, e.g. 1=1.045,2=2.08 (m)")
+    ap.add_argument("--drags", type=lambda t: tuple(float(x) for x in t.split(",")),
+                    help="--calibrate's drag areas (m^2, comma-separated)")
+    ap.add_argument("--dampings", type=lambda t: tuple(float(x) for x in t.split(",")),
+                    help="--calibrate's cable dampings (N m s/rad, comma-separated)")
     args = ap.parse_args()
+    grid = {k: v for k, v in (("drags", args.drags), ("dampings", args.dampings)) if v is not None}
     paths = flights()
+    if args.singles:
+        paths = [p for p in paths if single_pendulum(p)]
+    gain_sets = GAINS
+    if args.params_from is not None:
+        gain_sets = ulog_gain_sets(args.params_from)
+        if args.check_attitude:
+            check_attitude(args.params_from, dict(gain_sets[-1][1]))
     if not paths:
         sys.exit(f"sim_to_real: no real flights in {DATA} (they come from the thesis author's public flight "
                  f"logs, not shipped; set SWINGDAMP_REAL_FLIGHTS)")
     if args.calibrate:
-        calibrate(paths)
+        calibrate(paths, gain_sets[-1][1] if args.params_from else IDENTIFICATION_GAINS, lengths=args.lengths, **grid)
         return
     over = {k: v for k, v in (("drag_area_m2", args.drag), ("cable_damping_nms", args.damping)) if v is not None}
     print(HEADER)
     worst = {"corr": 1.0, "peak": 0.0, "f": 0.0}
     for path in paths:
-        for label, gains in GAINS:
-            f = figures(replay(path, gains, **over))
+        for label, gains in gain_sets:
+            f = figures(replay(path, gains, **over, **length_over(path, args.lengths)))
             print(line(path.name, label, f), flush=True)
-            if label == GAINS[0][0] and single_pendulum(path):
+            if label == gain_sets[-1 if args.params_from else 0][0] and single_pendulum(path):
                 worst = {"corr": min(worst["corr"], f["theta_corr"]), "peak": max(worst["peak"], abs(f["peak_error"])),
                          "f": max(worst["f"], abs(f["f_error"]))}
     print(f"worst single-pendulum sim/real: corr {worst['corr']:.2f}, peak {worst['peak']:.0%}, "
