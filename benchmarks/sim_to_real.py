@@ -3,9 +3,12 @@
 Each shared real flight (``$SWINGDAMP_REAL_FLIGHTS`` or ``shared/data/real-flights``) is replayed
 through the plant with the same payload (from the file name; the double pendulum as m1 0.2, m2
 0.1 kg, l1 0.5, l2 0.62 m): the plant flies the recorded North/East velocity setpoints as OFFBOARD
-velocity setpoints under its PX4-like PID. The real flights were flown with the thesis's softer
-identification gains (MPC_XY_VEL_P_ACC 1.5, I 0.3: our plans' identification gains); PX4's
-defaults are shown beside them. The plant's payload drag and cable damping are its scenario
+velocity setpoints under its PX4-like PID. The real flights were taken to be flown with the
+thesis's softer identification gains (MPC_XY_VEL_P_ACC 1.5, I 0.3: our plans' identification
+gains; PX4's defaults are shown beside them); their own acceleration setpoints say otherwise:
+regressed on the velocity error, its integral and the velocity's derivative they give P 1.55-1.58,
+I 0.77-0.81, D 0.30-0.33 (R^2 0.98-0.995) on all three payload flights, the shared ULog's
+1.59 / 0.80 / 0.32 (``--params-from`` prints this per flight). The plant's payload drag and cable damping are its scenario
 defaults (``--drag``/``--damping`` override them; ``--calibrate`` searches them, the method the
 defaults were chosen by).
 
@@ -61,8 +64,12 @@ GAINS = (("identification gains", IDENTIFICATION_GAINS), ("PX4 defaults", ()))
 
 
 def flights() -> list[Path]:
+    return sorted(DATA.glob("*.csv"))
+
+
+def payload_flights() -> list[Path]:
     """The shared flights whose payload the file name gives (the two-axis flight's does not)."""
-    return sorted(p for p in DATA.glob("*.csv") if "double_pend" in p.name or re.search(r"_l-.*mp-", p.name))
+    return [p for p in flights() if "double_pend" in p.name or re.search(r"_l-.*mp-", p.name)]
 
 
 def single_pendulum(path: Path) -> bool:
@@ -92,15 +99,30 @@ class Replay:
     ts: float
 
 
-def replay(path: Path, gains=IDENTIFICATION_GAINS, **payload) -> Replay:
-    """The plant flying the flight's recorded velocity setpoints."""
+LEAD_IN_S = 15.0  # s: the replay's ramp to the record's first velocity setpoint
+
+
+def replay(path: Path, gains=IDENTIFICATION_GAINS, lead_in_s: float = 0.0, **payload) -> Replay:
+    """The plant flying the flight's recorded velocity setpoints. The records start in flight at
+    about 1 m/s: the plant reaches that first setpoint on a ``lead_in_s`` ramp (0: a step from
+    hover, which swings the payload some 5 degrees more than the real one at the record's start:
+    the l = 2 m flight's whole peak error with the ULog's gains) and holds it 3 s. The default 0
+    keeps benchmarks/real_flights.py's figures; this script's command line ramps LEAD_IN_S."""
     log = read_log(path)
     # as the vehicle's parameters at boot (MPC_THR_HOVER seeds the hover-thrust estimate there)
     plant = Plant(Scenario(payload=payload_of(path, **payload), px4=tuple(gains)))
     ap = plant.autopilot
     z = take_off(plant, 5.0, hover_s=3.0)
     sp_n, sp_e = np.nan_to_num(log["sp_v_n"]), np.nan_to_num(log["sp_v_e"])
-    enter_offboard(plant, PositionTarget(pos=(NAN, NAN, z), vel=(sp_n[0], sp_e[0], NAN)))
+    if lead_in_s > 0.0:
+        enter_offboard(plant, PositionTarget(pos=(NAN, NAN, z), vel=(0.0, 0.0, NAN)))
+        n_ramp, n_hold = int(round(lead_in_s / log.ts)), int(round(3.0 / log.ts))
+        for k in range(n_ramp + n_hold):
+            s = min(1.0, (k + 1) / n_ramp)
+            ap.set_position_target(PositionTarget(pos=(NAN, NAN, z), vel=(s * sp_n[0], s * sp_e[0], NAN)))
+            plant.advance(log.ts)
+    else:
+        enter_offboard(plant, PositionTarget(pos=(NAN, NAN, z), vel=(sp_n[0], sp_e[0], NAN)))
     v, th = np.empty(len(log)), np.empty(len(log))
     for k in range(len(log)):
         ap.set_position_target(PositionTarget(pos=(NAN, NAN, z), vel=(sp_n[k], sp_e[k], NAN)))
@@ -150,7 +172,8 @@ def length_over(path: Path, lengths: dict[float, float]) -> dict:
 
 
 def calibrate(paths: list[Path], gains=IDENTIFICATION_GAINS, drags=(0.0, 0.0025, 0.005, 0.0075, 0.01),
-              dampings=(0.0, 0.001), lengths: dict[float, float] | None = None) -> tuple[float, float]:
+              dampings=(0.0, 0.001), lengths: dict[float, float] | None = None,
+              lead_in_s: float = LEAD_IN_S) -> tuple[float, float]:
     """The payload drag area and cable damping that make the plant's swing damping ratio match
     the real flights' (least squares on the relative error of zeta over the single-pendulum
     flights, flown with ``gains``: the identification gains, or a ULog's with ``--params-from``);
@@ -163,7 +186,7 @@ def calibrate(paths: list[Path], gains=IDENTIFICATION_GAINS, drags=(0.0, 0.0025,
         for damping in dampings:
             cost, cells = 0.0, []
             for p in singles:
-                f = figures(replay(p, gains, drag_area_m2=drag, cable_damping_nms=damping,
+                f = figures(replay(p, gains, lead_in_s, drag_area_m2=drag, cable_damping_nms=damping,
                                    **length_over(p, lengths or {})))
                 cost += (f["zeta"][0] / f["zeta"][1] - 1.0) ** 2
                 cells.append(f"{f['zeta'][0]:.4f}/{f['zeta'][1]:.4f} {f['theta_corr']:+.2f} {f['peak_error']:+.0%}")
@@ -173,6 +196,24 @@ def calibrate(paths: list[Path], gains=IDENTIFICATION_GAINS, drags=(0.0, 0.0025,
     print(f"calibrated for these gains: payload.drag_area_m2 = {best[1]:g}, payload.cable_damping_nms = {best[2]:g} "
           f"(replay option: --drag {best[1]:g} --damping {best[2]:g})")
     return best[1], best[2]
+
+
+def flown_velocity_gains(path: Path) -> tuple[float, float, float, float]:
+    """``(P, I, D, R^2)``: the North velocity PID a flight was flown with, read off its own
+    acceleration setpoint (least squares of a_N_sp on the velocity error, its integral, minus the
+    velocity's derivative low-passed at PX4's MPC_VELD_LP 5 Hz, and a constant)."""
+    from scipy.signal import lfilter
+
+    log = read_log(path)
+    v, vsp, a = log["v_n"], log["sp_v_n"], log["a_n_sp"]
+    ok = np.isfinite(v) & np.isfinite(vsp) & np.isfinite(a)
+    e = np.where(ok, vsp - v, 0.0)
+    alpha = log.ts / (log.ts + 1.0 / (2.0 * math.pi * 5.0))
+    dv = lfilter([alpha], [1.0, alpha - 1.0], np.gradient(np.nan_to_num(v), log.ts))
+    x = np.column_stack([e, np.cumsum(e) * log.ts, -dv, np.ones_like(e)])[ok]
+    c, *_ = np.linalg.lstsq(x, a[ok], rcond=None)
+    r2 = 1.0 - float(np.var(a[ok] - x @ c) / np.var(a[ok]))
+    return float(c[0]), float(c[1]), float(c[2]), r2
 
 
 def ulog_gain_sets(path: Path) -> tuple:
@@ -189,6 +230,10 @@ def ulog_gain_sets(path: Path) -> tuple:
         shown = f"{params[name]:g}" if name in params else "-"
         print(f"  {name:18} {shown:<10} no counterpart: {why}")
     velocity = tuple((n, taken[n]) for n in VELOCITY_GAINS if n in taken)
+    print("the velocity PID each flight was flown with, from its own acceleration setpoint (P / I / D, R^2):")
+    for flight in payload_flights():
+        p, i, d, r2 = flown_velocity_gains(flight)
+        print(f"  {flight.name[:44]:44} {p:.2f} / {i:.2f} / {d:.2f}  ({r2:.3f})")
     return (("identification gains", IDENTIFICATION_GAINS), ("ULog velocity gains", velocity),
             ("ULog gains", tuple(taken.items())))
 
@@ -308,6 +353,8 @@ def main() -> None:
     ap.add_argument("--check-attitude", action="store_true",
                     help="with --params-from: the plant's attitude step against the ULog's attitude response")
     ap.add_argument("--singles", action="store_true", help="only the single-pendulum flights")
+    ap.add_argument("--lead-in", type=float, default=LEAD_IN_S, metavar="S",
+                    help=f"ramp to the record's first setpoint over S s (default {LEAD_IN_S:g}; 0: step from hover)")
     ap.add_argument("--lengths", type=replay_lengths, default={}, metavar="L=LEN,...",
                     help="replay cable length per nominal length, e.g. 1=1.045,2=2.08 (m)")
     ap.add_argument("--drags", type=lambda t: tuple(float(x) for x in t.split(",")),
@@ -316,7 +363,7 @@ def main() -> None:
                     help="--calibrate's cable dampings (N m s/rad, comma-separated)")
     args = ap.parse_args()
     grid = {k: v for k, v in (("drags", args.drags), ("dampings", args.dampings)) if v is not None}
-    paths = flights()
+    paths = payload_flights()
     if args.singles:
         paths = [p for p in paths if single_pendulum(p)]
     gain_sets = GAINS
@@ -328,14 +375,15 @@ def main() -> None:
         sys.exit(f"sim_to_real: no real flights in {DATA} (they come from the thesis author's public flight "
                  f"logs, not shipped; set SWINGDAMP_REAL_FLIGHTS)")
     if args.calibrate:
-        calibrate(paths, gain_sets[-1][1] if args.params_from else IDENTIFICATION_GAINS, lengths=args.lengths, **grid)
+        calibrate(paths, gain_sets[-1][1] if args.params_from else IDENTIFICATION_GAINS, lengths=args.lengths,
+                  lead_in_s=args.lead_in, **grid)
         return
     over = {k: v for k, v in (("drag_area_m2", args.drag), ("cable_damping_nms", args.damping)) if v is not None}
     print(HEADER)
     worst = {"corr": 1.0, "peak": 0.0, "f": 0.0}
     for path in paths:
         for label, gains in gain_sets:
-            f = figures(replay(path, gains, **over, **length_over(path, args.lengths)))
+            f = figures(replay(path, gains, args.lead_in, **over, **length_over(path, args.lengths)))
             print(line(path.name, label, f), flush=True)
             if label == gain_sets[-1 if args.params_from else 0][0] and single_pendulum(path):
                 worst = {"corr": min(worst["corr"], f["theta_corr"]), "peak": max(worst["peak"], abs(f["peak_error"])),
