@@ -5,10 +5,13 @@ The whole id_then_damp mission in lockstep on every point (as benchmarks/payload
 {0.1, 0.2, 0.3} kg x l in {0.5, 1, 2} m, plus S4 and S5), flown with PID, PID+ZV, PID+ZVD, LQR,
 MPC and MinTime (companion.control.min_time: the time-optimal transfer flown with the LQR around
 it), through the campaign runner on 2 workers; ``--noise-free`` flies every mission (the
-identification too) with the plant's sensor noise off, which separates what the controllers do
-from what the 2 % band on a velocity measured with 0.02 m/s of noise does to the figure. On each controller's first step (0 -> 1 m/s):
+identification too) with the plant's sensor noise off. On each controller's first step (0 -> 1 m/s):
 its transfer time (the later of 2 % velocity settling and 1-degree swing settling, the step
-figures of companion.report.metrics), its peak swing, and T* of the point's grey-box model
+figures of companion.report.metrics: the velocity read on its 0.3 s average, an excursion from the
+2 % band counting only past 3 sigma of that average's noise, sigma estimated from the log at rest
+before the step, so that the figure measures the controller and not the sensor; noise-free it is
+the plain 2 % band), its overshoot (on the same average), its peak swing, and T* of the point's
+grey-box model
 (model-greybox.json, with its attitude-loop lag) for that step, |a| <= safety.max_acceleration_mps2,
 slew <= damping.mpc.slew_mps3, and the controller's own peak swing as the swing bound
 (companion.control.physical_limit); the ratio transfer / T*. S4's T* is that of the single
@@ -18,15 +21,18 @@ The line before the last: the largest over the points of the better of LQR and M
 target for them: 1.3); last line: ``worst ratio to the physical limit: X``, the largest over the
 points of MinTime's (target 1.15, with overshoot <= 10 %).
 
-Measured (December 17, this machine): with the sensor noise off, MinTime 1.04-1.08 on 9 of the
-11 points, 1.79 on 0.3 kg on 2 m and 5.42 on S4 (last line 5.42), overshoot <= 7.4 %; best of
-LQR/MPC 1.49-2.35. With the noise on, last line 15.65 and 11.85 for LQR/MPC: every controller's
-velocity settling is the last excursion of the 0.3 s average of a velocity measured with 0.02 m/s
-of noise out of the 2 % band (the same seed's at 18.4 s on most points), while MinTime's swing
-settles within 0.89-0.96 T* (S4 5.47), and the raw velocity's noise alone (about 3 sigma over a
-step) reads as 6-7 % overshoot.
+Measured (December 17, this machine, with the noise-aware velocity figures of
+companion.report.metrics): with the sensor noise off, every settling time is the plain 2 % band's
+(re-read from the same 66 logs: equal), MinTime 1.04-1.08 on 9 of the 11 points, 1.79 on 0.3 kg
+on 2 m and 5.42 on S4 (last line 5.42), overshoot <= 7.1 %; best of LQR/MPC 1.49-2.35. With the
+noise on, MinTime 1.08-1.12 on 10 of the 11 points and 5.47 on S4 (last line 5.47), overshoot
+<= 2.7 % except S4's 7.6 %; best of LQR/MPC 1.56-2.53 (their velocity settles in 2.7-9.7 s, the
+LQR's integral creeping: LQR 4.5-9.7 s, MPC 2.7-5.9 s), while their swing settles within
+0.99-1.37 T*. Under the plain 2 % band the same noisy logs read MinTime's velocity settling at
+12.9-18.5 s on 10 of the 11 points (1.36-6.22 s now), LQR's at 13.5-19.5 s, MPC's at 3.4-19.5 s:
+the last noise excursion of the 0.3 s average (sigma 0.0067 m/s against a 0.02 m/s band).
 
-    .venv/bin/python benchmarks/physical_limit.py                 # the whole grid (~5 min here)
+    .venv/bin/python benchmarks/physical_limit.py                 # the whole grid (16-40 min on this shared host)
     .venv/bin/python benchmarks/physical_limit.py --points 2      # the first two points only
     .venv/bin/python benchmarks/physical_limit.py --out DIR --figures DIR   # keep flights, draw
     .venv/bin/python benchmarks/physical_limit.py --noise-free              # sensor noise off
