@@ -19,7 +19,10 @@ Figures per flight and gains:
 - peak: the largest |theta| (deg), plant / real;
 - f, zeta: the swing mode's frequency and damping ratio, plant / real, measured the same way on
   both (:func:`companion.ident.swing_mode.fit_swing_mode`, the swing driven by the measured
-  acceleration).
+  acceleration);
+- from 10 s: corr and peak error past the record's first step (the real payload enters it with a
+  swing from before the record, which no replay knows: on l = 1 m that step holds the flight's
+  largest real swing, 23.5 degrees, against 21.5-22.7 on the later steps alike).
 ``--params-from FILE.ulg`` (issue 29, item 2): the vehicle's own PX4 settings read from a ULog
 (:mod:`sim.ulog_params`: velocity PID, attitude P, rate PID, hover thrust, MPC_ACC_HOR,
 MPC_JERK_MAX); the replays are flown with the identification gains (without), the file's three
@@ -132,7 +135,12 @@ def replay(path: Path, gains=IDENTIFICATION_GAINS, lead_in_s: float = 0.0, **pay
     return Replay(v, th, log["v_n"], log["theta_n"] - np.nanmean(log["theta_n"]), log.ts)
 
 
+SETTLE_S = 10.0  # s: the record's first step, flown from a swing state the replay does not know
+
+
 def figures(r: Replay) -> dict:
+    """The replay's figures (module docstring); ``*_late``: the same from SETTLE_S on, past the
+    first step, which the real payload takes with a swing left from before the record began."""
     ok = np.isfinite(r.real_v) & np.isfinite(r.real_theta)
     th = r.theta - r.theta.mean()
     sim_mode, real_mode = fit_swing_mode(r.theta, r.v, r.ts), fit_swing_mode(r.real_theta, r.real_v, r.ts)
@@ -143,18 +151,28 @@ def figures(r: Replay) -> dict:
             "peak_deg": (peak_sim, peak_real), "peak_error": peak_sim / peak_real - 1.0,
             "f_hz": (sim_mode.frequency_hz, real_mode.frequency_hz),
             "f_error": sim_mode.frequency_hz / real_mode.frequency_hz - 1.0,
-            "zeta": (sim_mode.damping_ratio, real_mode.damping_ratio)}
+            "zeta": (sim_mode.damping_ratio, real_mode.damping_ratio),
+            **_late(th, r, ok)}
+
+
+def _late(th: np.ndarray, r: Replay, ok: np.ndarray) -> dict:
+    k = int(round(SETTLE_S / r.ts))
+    late = ok.copy()
+    late[:k] = False
+    peak_sim, peak_real = math.degrees(np.max(np.abs(th[k:]))), math.degrees(np.nanmax(np.abs(r.real_theta[k:])))
+    return {"theta_corr_late": float(np.corrcoef(th[late], r.real_theta[late])[0, 1]),
+            "peak_error_late": peak_sim / peak_real - 1.0}
 
 
 def line(name: str, label: str, f: dict) -> str:
     return (f"{name[:36]:36} {label:21} {f['v_nmae']:6.3f} {f['theta_nmae']:8.3f} {f['theta_corr']:+6.2f} "
             f"{f['peak_deg'][0]:5.1f}/{f['peak_deg'][1]:4.1f} ({f['peak_error']:+4.0%}) "
             f"{f['f_hz'][0]:.3f}/{f['f_hz'][1]:.3f} ({f['f_error']:+5.1%}) "
-            f"{f['zeta'][0]:.3f}/{f['zeta'][1]:.3f}")
+            f"{f['zeta'][0]:.3f}/{f['zeta'][1]:.3f}  {f['theta_corr_late']:+5.2f} {f['peak_error_late']:+4.0%}")
 
 
 HEADER = (f"{'flight':36} {'gains':21} {'v NMAE':>6} {'th NMAE':>8} {'corr':>6} {'peak deg (err)':>17} "
-          f"{'f Hz sim/real (err)':>22} {'zeta sim/real':>13}")
+          f"{'f Hz sim/real (err)':>22} {'zeta sim/real':>13}  {'from ' + format(SETTLE_S, 'g') + ' s: corr, peak'}")
 
 
 def replay_lengths(text: str) -> dict[float, float]:
@@ -270,8 +288,9 @@ def fit_tilt_lag(sp: np.ndarray, tilt: np.ndarray, dt: float) -> tuple[float, fl
     return best[1], best[2], 1.0 - best[0] / float(np.sum(tilt ** 2))
 
 
-def _attitude_step_rise(gains: tuple, step_rad: float = 0.2) -> float:
-    """10-90 % rise time (s) of the plant's pitch on an offboard attitude step (no payload)."""
+def _attitude_step(gains: tuple, step_rad: float = 0.2, dt_s: float = 0.0025) -> tuple[float, float]:
+    """``(rise_s, overshoot)``: 10-90 % rise time and overshoot of the plant's true pitch on an
+    offboard attitude step of ``step_rad`` from hover (no payload), sampled every ``dt_s``."""
     from sim.autopilot import AttitudeTarget
     from sim.cascade import quat_from_euler, quat_to_euler
 
@@ -286,20 +305,20 @@ def _attitude_step_rise(gains: tuple, step_rad: float = 0.2) -> float:
     thrust = ap.thrust_sp / math.cos(step_rad)
     q_step = quat_from_euler(0.0, step_rad, quat_to_euler(plant.truth().attitude_q)[2])
     pitch = []
-    for _ in range(int(1.0 / ATT_DT_S)):
+    for _ in range(int(1.0 / dt_s)):
         ap.set_attitude_target(AttitudeTarget(q_step, (0.0, 0.0, 0.0), thrust))
-        plant.advance(ATT_DT_S)
+        plant.advance(dt_s)
         pitch.append(quat_to_euler(plant.truth().attitude_q)[1])
     p = np.asarray(pitch)
     t10, t90 = np.argmax(p >= 0.1 * step_rad), np.argmax(p >= 0.9 * step_rad)
-    return float((t90 - t10) * ATT_DT_S)
+    return float((t90 - t10) * dt_s), float(p.max() / step_rad - 1.0)
 
 
 def check_attitude(ulog: Path, gains: dict) -> None:
     """The plant's attitude loop with the file's gains against the real one: the tilt against the
     tilt its thrust setpoint asks for, fitted as a delay and a first-order lag, on the ULog's own
     flight and on the plant (no payload) flying the ULog's velocity setpoints; and the plant's
-    10-90 % rise time on a 0.2 rad attitude step."""
+    10-90 % rise time and overshoot on a 0.2 rad attitude step."""
     from pyulog import ULog
 
     u = ULog(str(ulog), ["vehicle_attitude", "vehicle_local_position_setpoint"])
@@ -334,11 +353,12 @@ def check_attitude(ulog: Path, gains: dict) -> None:
                 q_sp.append(tm.attitude_sp_q)
         q, q_sp = np.array(q).T, np.array(q_sp).T
         rows.append((label, fit_tilt_lag(np.array(_tilt_ne(*_body_z(q_sp))), np.array(_tilt_ne(*_body_z(q))),
-                                         ATT_DT_S), _attitude_step_rise(g)))
+                                         ATT_DT_S), _attitude_step(g)))
     print("attitude loop: tilt against its setpoint, fitted delay + first-order lag (N and E together)")
-    print(f"  {'':22} {'delay ms':>8} {'tau ms':>7} {'-3 dB Hz':>8} {'R^2':>6} {'0.2 rad step 10-90 % ms':>24}")
-    for label, (delay, tau, r2), *rise in rows:
-        step = f"{rise[0] * 1e3:24.0f}" if rise else f"{'-':>24}"
+    print(f"  {'':22} {'delay ms':>8} {'tau ms':>7} {'-3 dB Hz':>8} {'R^2':>6} "
+          f"{'0.2 rad step: 10-90 % ms, overshoot':>36}")
+    for label, (delay, tau, r2), *step_fig in rows:
+        step = f"{step_fig[0][0] * 1e3:28.0f} {step_fig[0][1]:+7.1%}" if step_fig else f"{'-':>36}"
         print(f"  {label:22} {delay * 1e3:8.0f} {tau * 1e3:7.0f} {1 / (2 * math.pi * tau):8.2f} {r2:6.3f} {step}",
               flush=True)
 
