@@ -35,6 +35,17 @@ file's gains; targets (issue 29): corr >= 0.9, peak within 10 %, frequency withi
 is longer than the cable); with ``--calibrate`` and ``--params-from`` the drag and damping search
 flies the file's gains and these lengths (replay options only, the plant's defaults stay).
 Last line: ``worst single-pendulum sim/real: corr C, peak P %, frequency F %``.
+
+Found (December 17, ``--singles --params-from log_120_no_load_velocity_steps.ulg``, 15 s lead-in):
+with the file's gains l = 2 m meets every target (corr 0.91, peak -1 %, f +1.6 %, v NMAE 0.017;
+with ``--lengths 2=2.08`` 0.94, -2 %, -0.1 %, 0.015); l = 1 m does not: corr 0.81 (0.89 with
+``--lengths 1=1.045``, the length that puts f within 0.4 %), peak -10 % (-7 % past the first step).
+Drag and cable damping do not close it (``--calibrate`` at 0.0025-0.02 m^2: corr 0.83-0.88, the
+peak moves < 2 points). Per 10 s window the l = 1 m swing correlates at 0.89-0.96; what is missing
+is amplitude between the large steps (real 8-15 deg, plant 3-9 deg) while the plant's velocity
+overshoots more on the large steps (peak 1.44-1.48 m/s, real 1.31-1.37). The plant's attitude
+loop with the file's gains is faster than the vehicle's (``--check-attitude``: tilt lag 35 + 50
+ms against the ULog's 40 + 85 ms).
 """
 
 from __future__ import annotations
