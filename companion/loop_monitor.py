@@ -1,6 +1,14 @@
-"""The companion's own real-time health, per stage: how long its event loop was unavailable (a
-monitor task's wake-up lag), how late its control ticks were (wall time from the
-LOCAL_POSITION_NED that starts a tick to the setpoint sent for it), and its CPU time per tick.
+"""The companion's own real-time health, per stage: how long its event loop was unavailable, how
+late its control ticks were (wall time from the LOCAL_POSITION_NED that starts a tick to the
+setpoint sent for it), and its CPU time per tick.
+
+The loop's unavailability is timed at its selector (:class:`_TimedSelector`, put in front of the
+running loop's own): every pass of the loop, the time it ran callbacks without polling its
+sockets (a computation on the loop) and how late its poll came back after the next timer was due
+(the process not scheduled: a busy or confined machine). That costs two clock reads per pass and
+no wake-up of its own; a timer that samples the lag every 10 ms (the fallback on a loop without a
+selector, e.g. the Windows proactor) woke the process 100 times a second, about a tenth of the
+companion's CPU on a slow computer.
 
 :class:`StageFigures` is plain numbers (tested on plain values); :class:`LoopMonitor` is the
 asyncio edge that samples the loop. PX4 declares offboard lost after COM_OF_LOSS_T (1.0 s) of
@@ -16,8 +24,9 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-LAG_PERIOD_S = 0.01  # the monitor's sleep: stalls shorter than this can go unseen
+LAG_PERIOD_S = 0.01  # the fallback timer's period: stalls shorter than this can go unseen
 STALL_S = 0.02  # a wake-up later than this is a stall of ours (the session drops RTT samples across it)
+LAG_FLOOR_S = 0.001  # a pass's lag at or under this is the poll's own millisecond rounding, not kept
 
 
 @dataclass
@@ -44,10 +53,11 @@ class StageFigures:
 
 
 class LoopMonitor:
-    """Samples the event loop's lag every ``LAG_PERIOD_S`` (when ``sample_lag``: over a real link;
-    in lockstep the wall clock means nothing and only CPU is counted) and splits the figures by
-    stage. ``lateness`` is the vehicle's deque of tick latencies (wall s), read as it grows;
-    ``vehicle_time`` returns the vehicle's clock (s); ``on_stall(lag_s)`` hears every stall."""
+    """Measures the event loop's lag (when ``sample_lag``: over a real link; in lockstep the wall
+    clock means nothing and only CPU is counted) at the running loop's selector, or with a timer
+    every ``LAG_PERIOD_S`` where the loop has none, and splits the figures by stage. ``lateness``
+    is the vehicle's deque of tick latencies (wall s), read as it grows; ``vehicle_time`` returns
+    the vehicle's clock (s); ``on_stall(lag_s)`` hears every stall."""
 
     def __init__(self, ts: float, vehicle_time=lambda: math.nan, lateness=None, sample_lag: bool = True,
                  on_stall=lambda lag_s: None):
@@ -58,22 +68,28 @@ class LoopMonitor:
         self.on_stall = on_stall
         self.stages: list[StageFigures] = []
         self._timer: asyncio.TimerHandle | None = None
+        self._selector: _TimedSelector | None = None
         self._due = 0.0
         self._cpu0 = self._t0 = self._wall0 = 0.0
         self._late_seen = 0
         self.stalls = 0
         self.worst: list[tuple[float, str, float]] = []  # the longest stalls: (lag s, stage, vehicle time s)
-        self.last_beat = time.perf_counter()
+        self.last_beat = time.perf_counter()  # when the loop last polled (or the fallback timer ran)
+        self._wait_lag = 0.0  # how long what the loop's last poll returned may have waited for us, s
 
     def stalled(self) -> bool:
-        """The loop has not let the monitor run for longer than a stall: whatever is read now
-        waited for us, not for the link."""
-        return self.sample_lag and time.perf_counter() - self.last_beat > LAG_PERIOD_S + STALL_S
+        """The loop was unavailable for longer than a stall just before, or is now: whatever is read
+        now waited for us, not for the link."""
+        if not self.sample_lag:
+            return False
+        if self._selector is not None:
+            return self._wait_lag > STALL_S or time.perf_counter() - self.last_beat > STALL_S
+        return time.perf_counter() - self.last_beat > LAG_PERIOD_S + STALL_S
 
     def stage(self, name: str) -> None:
         """Close the current stage and open ``name``."""
         self._close()
-        self.stages.append(StageFigures(name))
+        self.stages.append(StageFigures(name, lags_s=[0.0] if self.sample_lag else []))
         self._cpu0, self._t0, self._wall0 = time.process_time(), self.vehicle_time(), time.perf_counter()
 
     def _close(self) -> None:
@@ -97,25 +113,28 @@ class LoopMonitor:
         if self.sample_lag:
             self._loop = loop
             self.last_beat = time.perf_counter()
-            self._due = loop.time() + LAG_PERIOD_S
-            self._timer = loop.call_at(self._due, self._beat)
+            inner = getattr(loop, "_selector", None)  # asyncio's selector loops keep it there (CPython 3.4-3.13)
+            if callable(getattr(inner, "select", None)) and not isinstance(inner, _TimedSelector):
+                self._selector = _TimedSelector(inner, self)
+                loop._selector = self._selector
+            else:
+                self._due = loop.time() + LAG_PERIOD_S
+                self._timer = loop.call_at(self._due, self._beat)
         return self
 
     async def __aexit__(self, *exc) -> None:
         if self._timer is not None:
             self._timer.cancel()
             self._timer = None
+        if self._selector is not None:
+            self._loop._selector = self._selector.inner
+            self._selector = None
         self._close()
 
-    def _beat(self) -> None:
-        """The monitor's timer callback (a plain timer, no task: a few microseconds per beat):
-        how late it runs is the loop's lag; it re-arms itself LAG_PERIOD_S later."""
-        loop = self._loop
-        now = loop.time()
-        lag = now - self._due
-        self.last_beat = time.perf_counter()
-        self._due = now + LAG_PERIOD_S
-        self._timer = loop.call_at(self._due, self._beat)
+    def _lag(self, lag: float) -> None:
+        """One measured unavailability of the loop, s."""
+        if lag <= LAG_FLOOR_S:
+            return
         if self.stages:
             self.stages[-1].lags_s.append(lag)
         if lag > STALL_S:
@@ -123,6 +142,17 @@ class LoopMonitor:
             self.worst = sorted(self.worst + [(lag, self.stages[-1].name if self.stages else "",
                                                self.vehicle_time())], reverse=True)[:5]
             self.on_stall(lag)
+
+    def _beat(self) -> None:
+        """The fallback timer's callback (a plain timer, no task): how late it runs is the loop's
+        lag; it re-arms itself LAG_PERIOD_S later."""
+        loop = self._loop
+        now = loop.time()
+        lag = now - self._due
+        self.last_beat = time.perf_counter()
+        self._due = now + LAG_PERIOD_S
+        self._timer = loop.call_at(self._due, self._beat)
+        self._lag(lag)
 
     def summary(self) -> dict:
         """Per stage (in order; a stage entered twice is merged) and ``overall``."""
@@ -163,3 +193,35 @@ def format_loop_line(summary: dict) -> str:
 
 def _fmt(x, digits: int = 1) -> str:
     return "n/a" if x is None or not math.isfinite(x) else f"{x:.{digits}f}"
+
+
+class _TimedSelector:
+    """The running loop's selector with each poll timed (everything else is the selector's own).
+
+    A pass of the loop is callbacks, then a poll. The callbacks' run (from the last poll's return
+    to this poll) is time in which nothing the loop waits for could be served; a poll that comes
+    back later than the timeout the loop gave it (its next timer) is time the process was not
+    running. The larger of the two is the pass's lag. What a poll returns at once after a long run
+    of callbacks waited for them (:meth:`LoopMonitor.stalled`)."""
+
+    def __init__(self, inner, monitor: LoopMonitor):
+        self.inner = inner
+        self._monitor = monitor
+
+    def select(self, timeout=None):
+        mon = self._monitor
+        t0 = time.perf_counter()
+        ran = t0 - mon.last_beat
+        events = self.inner.select(timeout)
+        t1 = time.perf_counter()
+        mon.last_beat = t1
+        waited = t1 - t0
+        late = waited - timeout if timeout is not None and timeout > 0 else 0.0
+        mon._wait_lag = max(late, ran if waited < LAG_FLOOR_S else 0.0)
+        lag = ran if ran > late else late
+        if lag > LAG_FLOOR_S:
+            mon._lag(lag)
+        return events
+
+    def __getattr__(self, name):
+        return getattr(self.inner, name)
