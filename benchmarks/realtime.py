@@ -85,6 +85,10 @@ def main() -> None:
               f"{f['ticks']:>6d}")
     o = loop.get("overall", {})
     print(f"stalls > 20 ms: {o.get('stalls')}, round trips dropped across them: {o.get('rtt_dropped')}")
+    if o.get("reader_wakeups"):
+        print(f"link: {o['datagrams']} datagrams in {o['reader_wakeups']} wake-ups "
+              f"({o['datagrams'] / o['reader_wakeups']:.2f} per wake-up), {o['held_reads']} read after a hold, "
+              f"{o['early_positions']} tick positions arrived during a hold")
     for w in o.get("worst_stalls") or []:
         print(f"  stall {w['ms']:.1f} ms in {w['stage'] or 'start'} at vehicle time {w['t_s']:.2f} s")
     for name, c in (s.get("controllers") or {}).items():

@@ -31,6 +31,8 @@ import math
 import os
 import re
 import socket
+import struct
+import sys
 import time
 from dataclasses import dataclass
 
@@ -244,15 +246,24 @@ class Link:
             self._hand_on(msgs, time.perf_counter())
         return bool(msgs)
 
-    def _hand_on(self, msgs: list, rx: float) -> None:
-        for m in msgs:
-            m.rx_time = rx  # when read (perf_counter s), for latency measurements
+    def _hand_on(self, msgs: list, rx: float | None) -> None:
+        if rx is not None:  # None: each message has its own rx_time already
+            for m in msgs:
+                m.rx_time = rx  # when read (perf_counter s), for latency measurements
         self.received += len(msgs)
         if self.on_messages is not None:
             self.on_messages(msgs)
         else:
             for m in msgs:
                 self._queue.put_nowait(m)
+
+    def hold_reads(self, until: float) -> None:
+        """Leave what arrives unread until loop time ``until`` (s), then read it in one batch with
+        each message's ``rx_time`` its arrival (the kernel's time stamp). A link that cannot time
+        its arrivals (a byte stream) reads on as before."""
+
+    def resume_reads(self) -> None:
+        """End a :meth:`hold_reads` now."""
 
     def send(self, msg) -> None:
         if self._closed:
@@ -287,6 +298,10 @@ class Link:
 
 MAX_DATAGRAM = 65535
 MAX_DATAGRAMS_PER_WAKE = 64  # then the loop runs its other callbacks before reading on
+# Linux's SO_TIMESTAMPNS (asm-generic/socket.h; Python's socket module does not name it): every
+# datagram carries its arrival (CLOCK_REALTIME, a struct timespec of two C longs) as SCM_TIMESTAMPNS
+SO_TIMESTAMPNS = 35
+_TIMESPEC = struct.Struct("@ll")
 
 
 class UdpLink(Link):
@@ -296,6 +311,11 @@ class UdpLink(Link):
     (up to MAX_DATAGRAMS_PER_WAKE) and hands their messages on in one batch: PX4 sends one
     datagram per message, and on a slow computer several wait by the time the loop wakes, so one
     wake-up (and one pass of the session's timers) serves them all.
+
+    :meth:`hold_reads` (Linux, where the kernel time-stamps each datagram) takes the socket off
+    the loop until a given time: the vehicle holds between control ticks, when nothing read would
+    change what it does before the next tick's position, so that one wake-up reads the messages a
+    tick's worth of streams sends (about ten at 33 Hz), each timed at its arrival, not at its read.
     """
 
     def __init__(self, endpoint: Endpoint, **ids):
@@ -308,7 +328,10 @@ class UdpLink(Link):
         self.errors = 0  # receive errors (e.g. ICMP port unreachable: the peer went away) and failed sends
         self.datagrams = 0
         self.wakeups = 0  # reader callbacks that read at least one datagram
+        self.held = 0  # holds (hold_reads) that ended with datagrams waiting
         self.description = f"{endpoint}"
+        self._timestamps = False  # the kernel time-stamps arrivals (SO_TIMESTAMPNS): holds are possible
+        self._hold: asyncio.TimerHandle | None = None
 
     @classmethod
     async def open(cls, connection: str | Endpoint, **ids) -> "UdpLink":
@@ -322,9 +345,36 @@ class UdpLink(Link):
             sock.close()
             raise ConnectionError(f"cannot open {ep}: {exc.strerror}") from None
         sock.setblocking(False)
+        if sys.platform.startswith("linux"):
+            try:
+                sock.setsockopt(socket.SOL_SOCKET, SO_TIMESTAMPNS, 1)
+                link._timestamps = True
+            except OSError:
+                pass
         link.sock, link._loop = sock, asyncio.get_running_loop()
         link._loop.add_reader(sock.fileno(), link._read_ready)
         return link
+
+    def hold_reads(self, until: float) -> None:
+        if not self._timestamps or self.sock is None or self._closed:
+            return
+        if self._hold is not None:
+            self._hold.cancel()
+        else:
+            self._loop.remove_reader(self.sock.fileno())
+        self._hold = self._loop.call_at(until, self._end_hold)
+
+    def resume_reads(self) -> None:
+        if self._hold is not None:
+            self._hold.cancel()
+            self._end_hold()
+
+    def _end_hold(self) -> None:
+        self._hold = None
+        if self.sock is None:
+            return
+        self._loop.add_reader(self.sock.fileno(), self._read_ready)
+        self._read_held()
 
     def _read_ready(self) -> None:
         sock, msgs, n = self.sock, [], 0
@@ -349,6 +399,42 @@ class UdpLink(Link):
         if msgs:
             self._hand_on(msgs, time.perf_counter())
 
+    def _read_held(self) -> None:
+        """What waited in the socket during a hold, each message timed at its datagram's arrival
+        (perf_counter s, from the kernel's CLOCK_REALTIME stamp) and marked with ``held_s``, how
+        long it waited."""
+        sock, msgs, n = self.sock, [], 0
+        codec, space = self._codec, socket.CMSG_SPACE(_TIMESPEC.size)
+        now, wall = time.perf_counter(), time.time()
+        while n < MAX_DATAGRAMS_PER_WAKE:
+            try:
+                data, anc, _flags, addr = sock.recvmsg(MAX_DATAGRAM, space)
+            except (BlockingIOError, InterruptedError):
+                break
+            except OSError:
+                self.errors += 1
+                continue
+            n += 1
+            got = codec.decode(data)
+            if not got:
+                continue
+            if self.mode == "udpin":
+                self.peer = addr
+            held = 0.0
+            for level, kind, cdata in anc:
+                if level == socket.SOL_SOCKET and kind == SO_TIMESTAMPNS and len(cdata) >= _TIMESPEC.size:
+                    sec, nsec = _TIMESPEC.unpack_from(cdata)
+                    held = min(max(wall - (sec + nsec * 1e-9), 0.0), 1.0)  # a clock step cannot make it more
+            for m in got:
+                m.rx_time, m.held_s = now - held, held
+            msgs += got
+        if n:
+            self.datagrams += n
+            self.wakeups += 1
+            self.held += 1
+        if msgs:
+            self._hand_on(msgs, None)
+
     def _send_bytes(self, data: bytes) -> None:
         if self.peer is None:
             return  # udpin before anyone has talked to us: nowhere to send yet
@@ -360,6 +446,9 @@ class UdpLink(Link):
             self.errors += 1
 
     def close(self) -> None:
+        if self._hold is not None:
+            self._hold.cancel()
+            self._hold = None
         if self.sock is not None:
             if self._loop is not None and not self._loop.is_closed():
                 self._loop.remove_reader(self.sock.fileno())

@@ -354,7 +354,7 @@ async def run_mission(vehicle, plan: FlightPlan, out_dir: Path, *, models: dict 
         if writer is not None:
             result.rows = writer.rows
             writer.close(status=result.status_text)
-        result.loop = _loop_figures(monitor, session)
+        result.loop = _loop_figures(monitor, session, vehicle)
         write_summary(result)
     try:
         if report:
@@ -397,10 +397,16 @@ def _say_designs(designs: dict, say) -> None:
             f"tolerates {dsg['tolerates_s'] * 1e3:.0f} ms on its model")
 
 
-def _loop_figures(monitor, session) -> dict:
-    """The loop monitor's per-stage figures with the session's stall and dropped-RTT counts."""
+def _loop_figures(monitor, session, vehicle) -> dict:
+    """The loop monitor's per-stage figures with the session's dropped-RTT count and, over a UDP
+    link, what its reader did: datagrams, wake-ups that read any, holds between ticks that ended
+    with datagrams waiting, and ticks whose position arrived during a hold."""
     out = monitor.summary()
     out["overall"].update(rtt_dropped=session.rtt_dropped)
+    link = getattr(vehicle, "link", None)
+    if hasattr(link, "wakeups"):
+        out["overall"].update(datagrams=link.datagrams, reader_wakeups=link.wakeups, held_reads=link.held,
+                              early_positions=getattr(vehicle, "early_positions", 0))
     return out
 
 

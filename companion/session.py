@@ -618,6 +618,12 @@ class Px4Session:
     def has_output(self) -> bool:
         return bool(self._out)
 
+    def awaiting_reply(self, now: float) -> bool:
+        """An answer of the autopilot is awaited: a command's ACK, an operation's (mode, parameter,
+        arming) or one of our TIMESYNCs sent in the last second (its round trip is only true if
+        it is read as it arrives)."""
+        return bool(self._ops or self.tracker.pending) or any(now - sent < 1.0 for sent in self._timesync_sent.values())
+
     def output(self, now: float) -> list:
         """What is queued to send, after the setpoint keep-alive's check at ``now``: the cheap
         part of :meth:`poll`, for every received batch (the timers, retries and watchdog run in

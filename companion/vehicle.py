@@ -32,6 +32,9 @@ from companion.px4 import NAN, M, Mode, Setpoint
 from companion.session import (COMPANION_IDS, CommandRefused, LinkLost, NoHeartbeat, Operation, Px4Session,
                                Sample, VehicleError, VehicleState, stream_requests)
 
+HOLD_GUARD_MIN_S = 0.004  # a hold of the link's reads ends at least this long before the next tick's position
+HOLD_MIN_S = 0.002  # a shorter hold is not worth its timer
+
 __all__ = ["Action", "CommandRefused", "LinkLost", "LinkVehicle", "LockstepVehicle", "NoHeartbeat", "Offboard",
            "Param", "Sample", "SessionVehicle", "Telemetry", "Vehicle", "VehicleError"]
 
@@ -166,6 +169,7 @@ class _OffboardPart:
         v._flush()
         if v._position_rx is not None:  # first setpoint after this LOCAL_POSITION_NED
             v.latencies_s.append(time.perf_counter() - v._position_rx)
+            v._after_tick(v._position_rx)
             v._position_rx = None
 
     @contextlib.asynccontextmanager
@@ -271,6 +275,10 @@ class SessionVehicle:
 
     def _flush(self) -> None:
         raise NotImplementedError
+
+    def _after_tick(self, position_rx: float) -> None:
+        """A tick's setpoint is sent (``position_rx``: when its LOCAL_POSITION_NED arrived,
+        perf_counter s); an adapter may rest until the next tick is due."""
 
     @property
     def codec(self) -> MavlinkCodec:
@@ -389,6 +397,9 @@ class LinkVehicle(SessionVehicle):
         self._position_waiters: list[asyncio.Future] = []  # re-checked after a batch with a position
         self._group: asyncio.TaskGroup | None = None
         self._tasks: list[asyncio.Task] = []
+        self._position_held = 0.0  # how long the last LOCAL_POSITION_NED waited in a hold of the link, s
+        self.hold_guard_s = HOLD_GUARD_MIN_S  # how long before the next tick's position a hold ends, s
+        self.early_positions = 0  # ticks whose position arrived during a hold (the guard then grows)
 
     async def __aenter__(self) -> "LinkVehicle":
         self.link.on_messages = self._on_messages  # handled as they are decoded, not through a queue
@@ -439,8 +450,32 @@ class LinkVehicle(SessionVehicle):
                 f.set_result(None)
 
     def _flush(self) -> None:
-        for msg in self.session.poll(self._now()):
+        session, now = self.session, self._now()
+        for msg in session.poll(now):
             self.link.send(msg)
+        if session.awaiting_reply(now):
+            self.link.resume_reads()  # the answer is read as it arrives (a round trip is timed by it)
+
+    def _after_tick(self, position_rx: float) -> None:
+        """Hold the link's reads until ``hold_guard_s`` before the next tick's position is due
+        (this one's arrival + Ts at the autopilot's clock rate): until then nothing read changes
+        what a stage does, and one wake-up instead of about four reads what the streams sent
+        meanwhile, each message timed at its arrival. Not while an answer is awaited, nor once the
+        link is lost. A position that arrived during a hold (its tick was late by ``held_s``)
+        widens the guard; on time, it shrinks back towards HOLD_GUARD_MIN_S."""
+        session = self.session
+        interval = self.sample_time_s / session.state.time_rate
+        if self._position_held > 0.0:
+            self.early_positions += 1
+            self.hold_guard_s = min(0.5 * interval, self.hold_guard_s + 2.0 * self._position_held + 0.001)
+        else:
+            self.hold_guard_s = max(HOLD_GUARD_MIN_S, 0.99 * self.hold_guard_s)
+        now = self._now()
+        if session.lost is not None or session.awaiting_reply(now):
+            return
+        until = now - (time.perf_counter() - position_rx) + interval - self.hold_guard_s
+        if until - now > HOLD_MIN_S:
+            self.link.hold_reads(until)
 
     def _on_messages(self, msgs: list) -> None:
         """The messages of the datagrams read in one wake-up, as the link decodes them (in its
@@ -451,8 +486,10 @@ class LinkVehicle(SessionVehicle):
                 session.note_stall(now)  # what is read now waited for us, not for the link
             position = False
             for msg in msgs:
-                if session.on_message(msg, now) == "LOCAL_POSITION_NED":
+                held = getattr(msg, "held_s", 0.0)  # read after a hold: it arrived that much earlier
+                if session.on_message(msg, now - held) == "LOCAL_POSITION_NED":
                     self._position_rx = getattr(msg, "rx_time", None)
+                    self._position_held = held
                     position = True
             for msg in session.output(now):  # replies and the keep-alive; the timers run in _housekeeping
                 self.link.send(msg)

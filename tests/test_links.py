@@ -26,6 +26,7 @@ from companion.link import (ACCEPTED, ConnectionStringError, Endpoint, SerialLin
 from companion.session import StreamRequest, stream_requests
 from sim.endpoint import SimEndpoint
 from sim.params import Scenario
+from sim.process import free_udp_port
 from sim.plant import Plant
 from sim.stream_endpoint import Framer, Px4RateLimit, Uart
 from tests.link_plant import LinkPlant, TcpProxy, fly, short_plan
@@ -271,6 +272,49 @@ def test_missing_busy_and_forbidden_serial_devices_say_so_in_one_line():
     assert denied == ("serial device /dev/ttyAMA0: permission denied: add yourself to the dialout group "
                       "(sudo usermod -aG dialout $USER, then log in again)")
     assert "in use by another program?" in _serial_error("/dev/ttyS1", OSError(errno.EBUSY, "Device or resource busy"))
+
+
+def test_a_held_udp_link_reads_at_the_hold_end_each_message_timed_at_its_arrival():
+    """Datagrams that arrive while the reads are held wait in the socket and come in one batch at
+    the hold's end, each with its kernel arrival time as rx_time (what tick latencies are
+    measured from), not the read's; resume_reads ends a hold at once."""
+    async def go():
+        from companion.link import MavlinkCodec, UdpLink
+        link = await UdpLink.open(f"udpin://127.0.0.1:{free_udp_port()}")
+        if not link._timestamps:
+            link.close()
+            pytest.skip("this kernel does not time-stamp datagrams (SO_TIMESTAMPNS): links do not hold")
+        port = link.sock.getsockname()[1]
+        batches: list[tuple[float, list]] = []
+        link.on_messages = lambda msgs: batches.append((time.perf_counter(), msgs))
+        codec = MavlinkCodec(1, 1)
+        loop = asyncio.get_running_loop()
+        with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as tx:
+            def send(k):
+                tx.sendto(codec.encode(M.MAVLink_heartbeat_message(2, 12, 0, k, 4, 3)), ("127.0.0.1", port))
+                return time.perf_counter()
+            link.hold_reads(loop.time() + 0.15)
+            sent = []
+            for k in range(3):
+                sent.append(send(k))
+                await asyncio.sleep(0.03)
+            await asyncio.sleep(0.15)
+            assert len(batches) == 1 and [m.custom_mode for m in batches[0][1]] == [0, 1, 2]
+            read_at, msgs = batches[0]
+            for m, t in zip(msgs, sent):
+                assert abs(m.rx_time - t) < 0.005 and m.held_s == pytest.approx(read_at - t, abs=0.005)
+            assert msgs[0].held_s > 0.1 and link.held == 1
+            link.hold_reads(loop.time() + 10.0)
+            send(3)
+            await asyncio.sleep(0.05)
+            assert len(batches) == 1
+            link.resume_reads()
+            assert len(batches) == 2 and batches[1][1][0].custom_mode == 3
+            send(4)  # reading as before
+            await asyncio.sleep(0.05)
+            assert len(batches) == 3 and not hasattr(batches[2][1][0], "held_s")
+        link.close()
+    asyncio.run(go())
 
 
 def test_tcp_that_cannot_connect_or_listen_says_so():

@@ -38,3 +38,7 @@ def test_a_short_mission_at_1x_on_a_slow_companion_computer(confined, tmp_path):
     for name, run in r.summary["damping"].items():  # it kept up: (almost) no tick missed
         assert run["filled"] <= 0.01 * run["rows"], (name, run["filled"], run["rows"])
     assert overall["rtt_dropped"] >= 0 and r.summary["designs"]["MPC"]["tolerates_s"] >= 0
+    if overall.get("held_reads"):  # Linux time-stamps datagrams: the reads rest between ticks
+        flown = r.summary["rows"] + sum(run["rows"] for run in r.summary["damping"].values())
+        assert overall["held_reads"] >= 0.5 * flown, (overall["held_reads"], flown)
+        assert overall["early_positions"] <= 0.1 * overall["held_reads"], overall["early_positions"]
