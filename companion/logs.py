@@ -178,6 +178,7 @@ class FlightLogWriter:
         self.path = Path(path)
         self.path.parent.mkdir(parents=True, exist_ok=True)
         self.columns = list(COLUMNS) + [c for c in extra_columns if c not in COLUMNS]
+        self._defaults = [(c, "" if c in TEXT_COLUMNS else math.nan) for c in self.columns]  # a missing cell's value
         self.meta = {"format": FORMAT, "version": VERSION, "ts": 0.03, "columns": self.columns,
                      "units": COLUMNS, "start_time": _dt.datetime.now(_dt.timezone.utc).isoformat(),
                      "versions": versions(),
@@ -196,7 +197,8 @@ class FlightLogWriter:
         self._sink_key = self._sink.opened(self.path, self.columns, self.meta) if self._sink is not None else None
 
     def append(self, row: dict[str, Any]) -> None:
-        cells = [_fmt(row.get(c, "" if c in TEXT_COLUMNS else math.nan)) for c in self.columns]
+        get = row.get  # a float is its repr (nan, inf and -inf too, as _fmt writes them), on every tick
+        cells = [repr(v) if type(v := get(c, d)) is float else _fmt(v) for c, d in self._defaults]
         self._csv.writerow(cells)
         if self._sink is not None:
             self._sink.row(self._sink_key, cells)
