@@ -139,9 +139,11 @@ async def _fly(vehicle_factory, plan, out_dir: Path, meta, quiet, models, live, 
 
 
 def _clock_to(live, vehicle) -> None:
-    """The live view's events stamped with the vehicle's time (its latest telemetry)."""
+    """The live view's events stamped with the vehicle's time (its latest telemetry), and its
+    state's ``armed`` the session's."""
     if live is not None:
         live.clock = lambda: vehicle.telemetry.state.t_s
+        live.armed = lambda: vehicle.telemetry.state.armed
 
 
 def _tee(first, second):
