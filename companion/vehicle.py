@@ -166,7 +166,7 @@ class _OffboardPart:
         """Send now and keep streaming it until replaced (only inside :meth:`session`)."""
         v = self._v
         v.session.send_setpoint(sp)
-        v._flush()
+        v._send_output()
         if v._position_rx is not None:  # first setpoint after this LOCAL_POSITION_NED
             v.latencies_s.append(time.perf_counter() - v._position_rx)
             v._after_tick(v._position_rx)
@@ -275,6 +275,11 @@ class SessionVehicle:
 
     def _flush(self) -> None:
         raise NotImplementedError
+
+    def _send_output(self) -> None:
+        """Send what the session has queued now (a setpoint just set); an adapter whose timers run
+        elsewhere may skip them here."""
+        self._flush()
 
     def _after_tick(self, position_rx: float) -> None:
         """A tick's setpoint is sent (``position_rx``: when its LOCAL_POSITION_NED arrived,
@@ -455,6 +460,12 @@ class LinkVehicle(SessionVehicle):
             self.link.send(msg)
         if session.awaiting_reply(now):
             self.link.resume_reads()  # the answer is read as it arrives (a round trip is timed by it)
+
+    def _send_output(self) -> None:
+        """What the session has queued (the tick's setpoint) without its timers: those run in
+        :meth:`_housekeeping` every 50 ms, not on every tick."""
+        for msg in self.session.output(self._now()):
+            self.link.send(msg)
 
     def _after_tick(self, position_rx: float) -> None:
         """Hold the link's reads until ``hold_guard_s`` before the next tick's position is due
