@@ -34,7 +34,7 @@ topic               rate     fields
 /mpc/prediction     10 Hz    during an MPC's damping: t_pred_s (every third tick of its horizon,
                              from when the move acts), v_n/v_e_mps, theta_n/theta_e_rad (to 4
                              decimals), delay_ticks, controller
-/model/one_step     10 Hz    the controller's model's prediction of the next tick's measurement,
+/model/one_step     10 Hz    the controller's model's (MPC, LQR, MinTime) prediction of the next tick's measurement,
                              beside it: predicted_/measured_ v_*_mps and theta_*_rad, predicted_at_s
 /scene              10 Hz    foxglove.SceneUpdate: the vehicle, the cable and the payload in
                              frame ``nwu`` (x north, y west, z up)
@@ -815,11 +815,12 @@ class LiveView:
     def controller(self, name: str, ctl) -> "Predictions | None":
         """A :data:`companion.logs.PREDICTION_SINK`: the feed of one controller's flight (called on
         its stepped ticks by the damping stage), or None when ``ctl`` predicts nothing (its axes
-        have no ``prediction``: only the MPC's do)."""
+        have no ``one_step``: the shapers and the PID). The MPC's axes also predict their horizon
+        (``prediction``); the LQR's (and MinTime's) give their planar model's one step."""
         north, east = getattr(ctl, "north", None), getattr(ctl, "east", None)
-        if not all(hasattr(a, "prediction") and hasattr(a, "one_step") for a in (north, east)):
+        if not all(hasattr(a, "one_step") for a in (north, east)):
             return None
-        model = getattr(getattr(north, "model", None), "method", "")
+        model = getattr(getattr(north, "model", None), "method", "") or ("physical" if hasattr(north, "params") else "")
         return Predictions(self, name, north, east, self.ts_s, str(model))
 
     # ------------------------------------------------------------ the mission's callbacks
@@ -890,9 +891,10 @@ def _next_due(due_ns: int, t_ns: int, period_ns: int) -> int:
 
 class Predictions:
     """One damping controller's predictions, on its stepped ticks (``feed(t_s, measurement,
-    reference)``, the damping stage's hook): at ``PREDICTION_HZ`` of vehicle time, /mpc/prediction
-    (each axis's :meth:`companion.control.mpc.AxisMPC.prediction` over the horizon) and the
-    model's one-step prediction (:meth:`~companion.control.mpc.AxisMPC.one_step`), published on
+    reference)``, the damping stage's hook): at ``PREDICTION_HZ`` of vehicle time, for the MPC
+    /mpc/prediction (each axis's :meth:`companion.control.mpc.AxisMPC.prediction` over the
+    horizon), and for the MPC, the LQR and MinTime the model's one-step prediction
+    (:meth:`~companion.control.mpc.AxisMPC.one_step`, :meth:`~companion.control.lqr.AxisLQR.one_step`), published on
     /model/one_step at the next tick beside what was measured there (when that tick was stepped:
     a missed one in between drops it). Nothing is computed on the other ticks."""
 
@@ -903,6 +905,7 @@ class Predictions:
         self._one_step = None  # (t_s, (v_n, theta_n), (v_e, theta_e)) predicted for the next tick
         self._head = f'"controller":{_quote(name)}'
         self._model = f'"model":{_quote(model)}'
+        self._horizon = hasattr(north, "prediction")  # the MPC's: /mpc/prediction too
 
     def __call__(self, t_s: float, m, reference) -> None:
         pend = self._one_step
@@ -916,10 +919,11 @@ class Predictions:
             return
         self._next_ns = _next_due(self._next_ns, t_ns, self._period_ns)
         n, e = self.north, self.east
-        d, v_n, th_n = n.prediction(reference[0])
-        _, v_e, th_e = e.prediction(reference[1])
-        self.live._log_made("/mpc/prediction", prediction_json, (t_s, d, self.ts_s, v_n, th_n, v_e, th_e, self._head),
-                            t_ns)
+        if self._horizon:
+            d, v_n, th_n = n.prediction(reference[0])
+            _, v_e, th_e = e.prediction(reference[1])
+            self.live._log_made("/mpc/prediction", prediction_json,
+                                (t_s, d, self.ts_s, v_n, th_n, v_e, th_e, self._head), t_ns)
         self._one_step = (t_s, n.one_step(), e.one_step())
 
 

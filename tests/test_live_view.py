@@ -282,6 +282,10 @@ def test_export_makes_the_same_row_messages_from_the_csvs(watched, tmp_path, cap
     assert "run.mcap" in capsys.readouterr().out
     exported = mcap_messages(tmp_path / "run.mcap")
     recorded = mcap_messages(out / "run.mcap")
+    states = [m for tp, _, m in recorded if tp == "/vehicle/state"]
+    assert states and all(m["armed"] is True for m in states)  # the session's, in flight
+    recorded = [(tp, ts, {**m, "armed": None} if tp == "/vehicle/state" else m)  # the CSVs do not hold it
+                for tp, ts, m in recorded]
     for topic in list(ROW_TOPICS) + ["/scene"]:
         assert [m for m in exported if m[0] == topic] == [m for m in recorded if m[0] == topic], topic
     assert main(["export", str(tmp_path), "--mcap"]) == 2
@@ -363,12 +367,12 @@ def test_the_shipped_layout_is_the_generated_one_and_names_our_channels():
 PRED_TOPICS = ("/mpc/prediction", "/model/one_step")
 
 
-def damping_plan(listen: str = "", mcap: bool = True):
+def damping_plan(listen: str = "", mcap: bool = True, controllers=("MPC",)):
     """flightplans/id_then_damp.toml cut short (12 identification steps, the MPC alone, one step
     and back), in lockstep."""
     data = tomllib.loads((ROOT / "flightplans" / "id_then_damp.toml").read_text())
     data["identification"]["generated"]["count"] = 12
-    data["damping"].update(controllers=["MPC"], settle_s=3.0, steps=[[1.0, 8.0], [0.0, 5.0]])
+    data["damping"].update(controllers=list(controllers), settle_s=3.0, steps=[[1.0, 8.0], [0.0, 5.0]])
     data["foxglove"] = {"listen": listen, "mcap": mcap}
     return plan_from_mapping(data, "short_damp")
 
@@ -479,7 +483,7 @@ def test_one_step_predictions_beside_what_was_measured_at_the_next_tick(damped):
     out, _, client, _ = damped
     rows = {float(r["t"]): r for name, r in csv_rows(out) if name == "damping-MPC.csv"}
     times = sorted(rows)
-    one = client.of("/model/one_step")
+    one = [(t, m) for t, m in client.of("/model/one_step") if m["controller"] == "MPC"]
     pred_t = [m["t_s"] for _, m in client.of("/mpc/prediction")]
     assert len(one) >= len(pred_t) - 2 and len(one) > 50
     at = {m["predicted_at_s"] for _, m in one}
@@ -503,6 +507,58 @@ def test_one_step_predictions_beside_what_was_measured_at_the_next_tick(damped):
         (pv_n, pth_n), (pv_e, pth_e) = replay[m["predicted_at_s"]]
         assert (m["predicted_v_n_mps"], m["predicted_theta_n_rad"], m["predicted_v_e_mps"],
                 m["predicted_theta_e_rad"]) == (pv_n, pth_n, pv_e, pth_e)
+
+
+def test_the_lqrs_planar_model_one_tick_ahead_beside_what_was_measured(tmp_path):
+    """The LQR records its grey box's one-step prediction (no horizon) at 10 Hz of its damping,
+    beside the log's own measurement at the next stepped tick."""
+    out = tmp_path
+    fly_plan(damping_plan(controllers=("LQR",)), out)
+    msgs = mcap_messages(out / "run.mcap")
+    rows = {float(r["t"]): r for name, r in csv_rows(out) if name == "damping-LQR.csv"}
+    times = sorted(rows)
+    one = [m for tp, _, m in msgs if tp == "/model/one_step"]
+    assert not [m for tp, _, m in msgs if tp == "/mpc/prediction"] and {m["controller"] for m in one} == {"LQR"}
+    span = times[-1] - times[0]
+    assert len(one) / span == pytest.approx(10.0, rel=0.05)
+    errors = []
+    for m in one:
+        assert m["model"] == "physical"
+        r = rows[m["t_s"]]
+        assert times[times.index(m["t_s"]) - 1] == m["predicted_at_s"]
+        for q, unit, col in (("v", "mps", "v"), ("theta", "rad", "theta")):
+            for a in "ne":
+                assert m[f"measured_{q}_{a}_{unit}"] == value(r[f"{col}_{a}"])
+        errors.append(abs(m["predicted_v_n_mps"] - m["measured_v_n_mps"]))
+    assert sorted(errors)[len(errors) // 2] < 0.03, sorted(errors)[len(errors) // 2]
+
+
+def test_the_lqrs_one_step_is_its_planar_model_from_the_measured_state():
+    """AxisLQR.one_step: Ad [v, theta - trim, theta_dot, a_f] + Bd u with the tick's measurement,
+    its filtered theta_dot, the lag state before this tick and the setpoint that acts next (the
+    one sent ``delay_steps`` ticks ago), written out with numpy; stepping is unchanged by it."""
+    import numpy as np
+
+    from companion.control.lqr import AxisLQR
+    from companion.ident.physical import PendulumParams
+
+    params = PendulumParams(1.2, 0.2, 1.0, c_theta=0.01, c_air=0.3, lag_s=0.08)
+    for delay in (0, 2):
+        a, b = AxisLQR(params, 0.03, theta_trim=0.01, delay_steps=delay), AxisLQR(params, 0.03, theta_trim=0.01,
+                                                                                 delay_steps=delay)
+        sent = []
+        rng = np.random.default_rng(3)
+        for k in range(60):
+            v, th, v_sp = 0.02 * k + rng.normal(0, 0.01), 0.05 * math.sin(k / 7) + 0.01, 1.0
+            a_f = a.a_f
+            thd_prev, th_prev = a.theta_dot, a.theta_prev
+            u = a.step(v, th, v_sp)
+            assert u == b.step(v, th, v_sp)
+            sent.append(u)
+            thd = thd_prev + a.alpha * ((th - 0.01 - th_prev) / 0.03 - thd_prev) if th_prev is not None else thd_prev
+            acting = sent[-1 - delay] if len(sent) > delay else 0.0
+            x = a.Ad @ np.array([v, th - 0.01, thd, a_f]) + a.Bd[:, 0] * acting
+            assert a.one_step() == pytest.approx((x[0], x[1] + 0.01), abs=1e-12)
 
 
 def test_the_prediction_is_the_augmented_models_rollout_and_changes_nothing(damped):

@@ -110,6 +110,8 @@ class AxisLQR:
         self.a = 0.0
         self.a_f = 0.0  # the autopilot's lagged acceleration, from the setpoints that acted
         self._pending = [0.0] * self.delay_steps  # sent, not acting yet (oldest first)
+        self._measured = (0.0, 0.0, 0.0, 0.0)  # this tick's [v, theta - trim, theta_dot, a_f], for one_step
+        self._acting = 0.0  # the setpoint acting over the next interval, for one_step
 
     def step(self, v: float, theta: float, v_sp: float) -> float:
         theta = theta - self.theta_trim
@@ -141,6 +143,7 @@ class AxisLQR:
             acting = self._pending.pop(0)
         else:
             acting = a
+        self._acting = acting
         lag = self._lag
         self.a_f = lag * self.a_f + (1.0 - lag) * acting
 
@@ -150,11 +153,22 @@ class AxisLQR:
         self._update(v, theta - self.theta_trim, v_sp)
         self._act(self.a)
 
+    def one_step(self) -> tuple[float, float]:
+        """The model's prediction of the next tick's measurement (v m/s, theta rad, absolute): this
+        tick's measured state [v, theta, theta_dot, a_f] carried one tick by the discrete planar
+        model with the setpoint acting over it. Right after step() or observe(); writes nothing."""
+        (a0, a1, _, _), b = self._Ad, self._Bd
+        v, theta, theta_dot, a_f = self._measured
+        u = self._acting
+        return (a0[0] * v + a0[1] * theta + a0[2] * theta_dot + a0[3] * a_f + b[0] * u,
+                a1[0] * v + a1[1] * theta + a1[2] * theta_dot + a1[3] * a_f + b[1] * u + self.theta_trim)
+
     def _update(self, v: float, theta: float, v_sp: float) -> None:
         if self.theta_prev is not None:
             raw = (theta - self.theta_prev) / self.ts
             self.theta_dot += self.alpha * (raw - self.theta_dot)
         self.theta_prev = theta
+        self._measured = (v, theta, self.theta_dot, self.a_f)
         if self.integrating:
             self.z = min(max(self.z + (v_sp - v) * self.ts, -self.integral_limit), self.integral_limit)
 
