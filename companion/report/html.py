@@ -99,6 +99,10 @@ def metrics_tables(run: RunRecord) -> list[str]:
         out.append(table_html(["figure of merit"] + names, rows, f"metrics-step-{k}",
                               f"step {k}: {along(*w.v_from, run.unit):+g} -> {along(*w.v_to, run.unit):+g} m/s "
                               f"(along {run.axis})"))
+    out.append("<p>Velocity figures read the velocity on its 0.3 s average: an excursion from the 2 % band "
+               "counts only past 3 sigma of that average's noise (measured from the log at rest before the "
+               "step); overshoot on the same average. Swing band 1 degree. T* is the noise-free minimum "
+               "swing-free transfer time at the controller's own peak swing.</p>")
     missing = [c.name for c in run.controllers if not c.steps]
     if missing:
         out.append(f"<p>No finished step for {', '.join(missing)} (the flight stopped before the end of a step).</p>")
