@@ -129,6 +129,7 @@ class MqttBridge:
 
     BACKOFF_S = (0.5, 1.0, 2.0, 4.0, 8.0, 10.0)
     FLUSH_S = 3.0  # at the end, how long the queue may take to reach the broker
+    CLOSE_S = 2.0  # then how long the client may take to say goodbye before it is cancelled again
 
     def __init__(self, settings: MqttSettings, abort=None, pause: asyncio.Event | None = None,
                  warn: Callable[[str], None] = lambda m: None):
@@ -204,11 +205,19 @@ class MqttBridge:
         if self._queue.qsize():
             self.dropped += self._queue.qsize()
             self.warn(f"MQTT: {self._queue.qsize()} messages not delivered (the broker was away at the end)")
-        self._task.cancel()
-        try:
-            await self._task
-        except asyncio.CancelledError:
-            pass
+        # aiomqtt's Client.__aexit__ (2.5) waits without a timeout for the broker to answer the
+        # DISCONNECT; over TLS that answer was seen never to come (the run ended, its process did
+        # not). The cancellation that brought it there is spent, so it is cancelled once more.
+        for _ in range(2):
+            self._task.cancel()
+            done, _pending = await asyncio.wait({self._task}, timeout=self.CLOSE_S)
+            if done:
+                break
+        else:
+            self.warn(f"MQTT: the client did not close within {2 * self.CLOSE_S:g} s; left behind")
+            return
+        if not self._task.cancelled() and self._task.exception() is not None:
+            raise self._task.exception()  # a crash of the client task is the run's, as before
 
     def _client(self):
         import aiomqtt
