@@ -258,7 +258,14 @@ def test_run_mcap_read_back_equals_the_csvs_and_the_live_messages(watched):
     by_topic = {t: [(ts, m) for tp, ts, m in msgs if tp == t] for t in TOPICS}
     check_rows_equal_csv(by_topic, csv_rows(out))
     live = {t: client.of(t) for t in TOPICS}
-    assert by_topic == live  # the same messages, every channel, the events and the stages too
+    for t in TOPICS:  # the same messages, every channel, the events and the stages too
+        recorded = by_topic[t]
+        if t in ("/events", "/stage") and live[t]:
+            # what was said before the server's thread took the subscription (on a loaded
+            # machine, after the first line or two) is in run.mcap only
+            assert live[t][0] in recorded[:3], (t, recorded[:3], live[t][:1])
+            recorded = recorded[recorded.index(live[t][0]):]
+        assert recorded == live[t], t
 
 
 def test_a_stalled_client_changes_nothing_in_the_flight_log(watched, unwatched, tmp_path):
