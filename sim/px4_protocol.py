@@ -353,8 +353,8 @@ class Px4Protocol:
 
     def _set_interval(self, msg_id: float, interval_us: float, p3: float = 0.0, p4: float = 0.0,
                       p7: float = 0.0) -> Result:
-        """PX4's ``MavlinkReceiver::set_message_interval``: FAILED for HEARTBEAT and for a param3,
-        param4 or response target (param7) other than 0; an interval that is neither < 0 (off)
+        """PX4's ``MavlinkReceiver::set_message_interval``: FAILED for HEARTBEAT, for an id no
+        stream has and for a param3, param4 or response target (param7) other than 0; an interval that is neither < 0 (off)
         nor > 0 (NaN too) restores the default rate."""
         if not _finite(msg_id):
             return Result.DENIED
@@ -363,8 +363,8 @@ class Px4Protocol:
             return Result.FAILED
         if any(_finite(q) and int(q + 0.5) != 0 for q in (p3, p4, p7)):
             return Result.FAILED
-        if mid not in DEFAULT_RATES_HZ:
-            return Result.DENIED
+        if mid not in DEFAULT_RATES_HZ:  # no stream of that id: PX4_ERROR, acked FAILED as the others
+            return Result.FAILED
         s = self._streams[mid]
         if not (interval_us < 0 or interval_us > 0):
             s.interval_us = int(round(1e6 / DEFAULT_RATES_HZ[mid]))

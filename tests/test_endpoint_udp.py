@@ -140,7 +140,7 @@ def test_set_message_interval_gives_the_rate_in_vehicle_time(speed):
         rates = measured_rate(c, 4.0 if speed == 1.0 else 10.0)
         for name, hz in rates.items():
             assert hz == pytest.approx(50.0, rel=0.05), name
-        assert c.command(M.MAV_CMD_SET_MESSAGE_INTERVAL, 99999, 20000) == M.MAV_RESULT_DENIED
+        assert c.command(M.MAV_CMD_SET_MESSAGE_INTERVAL, 99999, 20000) == M.MAV_RESULT_FAILED  # PX4's answer
         dv = c.latest["DEBUG_VECT"]
         assert dv.name == "PAYLOAD" and abs(dv.x) < 0.05 and dv.z > 1.0  # angles (rad), tension (N)
     c.close()
