@@ -377,41 +377,28 @@ class UdpLink(Link):
         self._read_held()
 
     def _read_ready(self) -> None:
-        sock, msgs, n = self.sock, [], 0
-        codec = self._codec
-        while n < MAX_DATAGRAMS_PER_WAKE:
-            try:
-                data, addr = sock.recvfrom(MAX_DATAGRAM)
-            except (BlockingIOError, InterruptedError):
-                break
-            except OSError:  # e.g. ICMP port unreachable reported on the socket
-                self.errors += 1
-                continue
-            n += 1
-            got = codec.decode(data)
-            if got:
-                msgs += got
-                if self.mode == "udpin":
-                    self.peer = addr
-        if n:
-            self.datagrams += n
-            self.wakeups += 1
-        if msgs:
-            self._hand_on(msgs, time.perf_counter())
+        self._read(held=False)
 
     def _read_held(self) -> None:
-        """What waited in the socket during a hold, each message timed at its datagram's arrival
-        (perf_counter s, from the kernel's CLOCK_REALTIME stamp) and marked with ``held_s``, how
-        long it waited."""
+        self._read(held=True)
+
+    def _read(self, held: bool) -> None:
+        """Every datagram waiting (up to MAX_DATAGRAMS_PER_WAKE), handed on in one batch. After a
+        hold (``held``) each message is timed at its datagram's arrival (perf_counter s, from the
+        kernel's CLOCK_REALTIME stamp) and marked with ``held_s``, how long it waited; otherwise
+        the batch is timed at its read."""
         sock, msgs, n = self.sock, [], 0
         codec, space = self._codec, socket.CMSG_SPACE(_TIMESPEC.size)
         now, wall = time.perf_counter(), time.time()
         while n < MAX_DATAGRAMS_PER_WAKE:
             try:
-                data, anc, _flags, addr = sock.recvmsg(MAX_DATAGRAM, space)
+                if held:
+                    data, anc, _flags, addr = sock.recvmsg(MAX_DATAGRAM, space)
+                else:
+                    data, addr = sock.recvfrom(MAX_DATAGRAM)
             except (BlockingIOError, InterruptedError):
                 break
-            except OSError:
+            except OSError:  # e.g. ICMP port unreachable reported on the socket
                 self.errors += 1
                 continue
             n += 1
@@ -420,20 +407,21 @@ class UdpLink(Link):
                 continue
             if self.mode == "udpin":
                 self.peer = addr
-            held = 0.0
-            for level, kind, cdata in anc:
-                if level == socket.SOL_SOCKET and kind == SO_TIMESTAMPNS and len(cdata) >= _TIMESPEC.size:
-                    sec, nsec = _TIMESPEC.unpack_from(cdata)
-                    held = min(max(wall - (sec + nsec * 1e-9), 0.0), 1.0)  # a clock step cannot make it more
-            for m in got:
-                m.rx_time, m.held_s = now - held, held
+            if held:
+                wait = 0.0
+                for level, kind, cdata in anc:
+                    if level == socket.SOL_SOCKET and kind == SO_TIMESTAMPNS and len(cdata) >= _TIMESPEC.size:
+                        sec, nsec = _TIMESPEC.unpack_from(cdata)
+                        wait = min(max(wall - (sec + nsec * 1e-9), 0.0), 1.0)  # a clock step cannot make it more
+                for m in got:
+                    m.rx_time, m.held_s = now - wait, wait
             msgs += got
         if n:
             self.datagrams += n
             self.wakeups += 1
-            self.held += 1
+            self.held += held
         if msgs:
-            self._hand_on(msgs, None)
+            self._hand_on(msgs, None if held else time.perf_counter())
 
     def _send_bytes(self, data: bytes) -> None:
         if self.peer is None:
