@@ -23,9 +23,11 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from companion.dialect import PX4, Dialect, DialectError, dialect_for, tilt_acceleration
+from companion.payload_position import GlobalFix, PendulumFill, interpolate, swing_fix
 from companion.takeover import ControlWatch, Takeover
 from companion.px4 import (NAN, PRESTREAM_MIN_HZ, PRESTREAM_S, M, Mode, Setpoint, custom_mode,
-                           decode_custom_mode, mode_name, param_from_wire, param_to_wire, result_name)
+                           decode_custom_mode, result_name)
 
 COMPANION_IDS = (245, M.MAV_COMP_ID_ONBOARD_COMPUTER)
 PARAM_ATTEMPTS = 5  # PARAM_REQUEST_READs / PARAM_SETs before a parameter is given up on
@@ -72,11 +74,17 @@ def prestream_ok(times_s: list[float], now_s: float) -> bool:
 class VehicleState:
     """The autopilot as the companion sees it. SI units, NED, radians.
 
-    ``payload_vector`` is the DEBUG_VECT name carrying (theta_N, theta_E, tension), or None.
-    Fields ending in ``_at`` are in the session's clock (the ``now`` of the message's arrival).
+    ``payload_vector`` is the DEBUG_VECT name carrying (theta_N, theta_E, tension), or None;
+    ``payload_sysid`` the MAVLink system of a payload that reports its own GLOBAL_POSITION_INT
+    (:mod:`companion.payload_position`), or None. ``dialect`` names the modes and reads what
+    differs between autopilots (:mod:`companion.dialect`). Fields ending in ``_at`` are in the
+    session's clock (the ``now`` of the message's arrival).
     """
 
     payload_vector: str | None = "PAYLOAD"
+    payload_sysid: int | None = None
+    dialect: Dialect = PX4
+    autopilot_id: int | None = None  # the autopilot's HEARTBEAT autopilot field
     sysid: int | None = None
     heartbeat_at: float = -math.inf
     mode_seen_at: float = -math.inf  # last HEARTBEAT or CURRENT_MODE
@@ -104,12 +112,15 @@ class VehicleState:
     home_seen: int = 0
     prearm_ok: bool | None = None  # SYS_STATUS health bit; None until a SYS_STATUS arrived
     n_positions: int = 0
-    n_payload: int = 0  # DEBUG_VECTs of the payload sensor received
+    n_payload: int = 0  # DEBUG_VECTs of the payload sensor (or the payload's own positions) received
     n_stale: int = 0  # samples that arrived after a newer one (reordered on the link), dropped
     # the autopilot's own recent samples, one per LOCAL_POSITION_NED (Sample.of at its time)
     history: collections.deque = field(default_factory=lambda: collections.deque(maxlen=64))
     # (arrival in the session's clock, vehicle time) of recent LOCAL_POSITION_NEDs
     arrivals: collections.deque = field(default_factory=lambda: collections.deque(maxlen=200))
+    # with payload_sysid: the vehicle's recent GLOBAL_POSITION_INTs, and the swing between the payload's reports
+    global_history: collections.deque = field(default_factory=lambda: collections.deque(maxlen=64))
+    payload_fill: PendulumFill = field(default_factory=PendulumFill)
     _mode_name: tuple = field(default=(None, ""), repr=False, compare=False)  # (custom_mode, its name)
 
     @property
@@ -128,7 +139,7 @@ class VehicleState:
     @property
     def mode_name(self) -> str:
         if self._mode_name[0] != self.custom_mode:  # named once per mode change, not per sample
-            self._mode_name = (self.custom_mode, mode_name(*self.mode))
+            self._mode_name = (self.custom_mode, self.dialect.mode_name(self.custom_mode))
         return self._mode_name[1]
 
     @property
@@ -150,6 +161,7 @@ class VehicleState:
                 return "HEARTBEAT_OTHER"
             if self.sysid is None:
                 self.sysid = msg.get_srcSystem()
+                self.autopilot_id = msg.autopilot
             elif msg.get_srcSystem() != self.sysid:
                 return "OTHER_SYSTEM"
             self.heartbeat_at = self.mode_seen_at = now
@@ -157,12 +169,18 @@ class VehicleState:
             self.armed = bool(msg.base_mode & M.MAV_MODE_FLAG_SAFETY_ARMED)
             self.system_status = msg.system_status
         elif self.sysid is None or msg.get_srcSystem() != self.sysid:
+            if t == "GLOBAL_POSITION_INT" and msg.get_srcSystem() == self.payload_sysid and self.payload_sysid:
+                return self._payload_position(msg)
             return "OTHER_SYSTEM"
         elif t == "LOCAL_POSITION_NED":
             if msg.time_boot_ms / 1000.0 <= self.t_s:  # overtaken on the link: older than what we have
                 self.n_stale += 1
                 return "STALE"
             self.t_s = msg.time_boot_ms / 1000.0
+            if self.payload_sysid is not None:  # the swing at this sample, from the payload's last report
+                filled = self.payload_fill.at(self.t_s, self.acc_sp_ned)
+                if filled is not None:
+                    self.payload_angles, self.payload_t_s = filled
             self.position_at = now
             self.position_ned = (msg.x, msg.y, msg.z)
             self.velocity_ned = (msg.vx, msg.vy, msg.vz)
@@ -178,9 +196,17 @@ class VehicleState:
             self.attitude_rpy = (msg.roll, msg.pitch, msg.yaw)
         elif t == "ATTITUDE_TARGET":
             self.thrust = msg.thrust
+            if self.dialect.acc_from_attitude_target:  # ArduPilot: the PID's output is the tilt asked for
+                self.acc_sp_ned = tilt_acceleration(msg.q)
         elif t == "POSITION_TARGET_LOCAL_NED":
-            self.acc_sp_ned = (msg.afx, msg.afy, msg.afz)
+            if not self.dialect.acc_from_attitude_target:
+                self.acc_sp_ned = (msg.afx, msg.afy, msg.afz)
             self.vel_sp_ned = (msg.vx, msg.vy, msg.vz)
+        elif t == "GLOBAL_POSITION_INT":
+            if self.payload_sysid is not None:
+                fix = GlobalFix.of(msg)
+                if not self.global_history or fix.t_s > self.global_history[-1].t_s:
+                    self.global_history.append(fix)
         elif t == "DEBUG_VECT":
             if self.payload_vector is not None and msg.name == self.payload_vector:
                 if msg.time_usec * 1e-6 <= self.payload_t_s:  # overtaken on the link
@@ -196,7 +222,7 @@ class VehicleState:
             self.statustexts.append((now, msg.severity, msg.text))
             del self.statustexts[:-200]
         elif t == "PARAM_VALUE":
-            self.params[msg.param_id] = param_from_wire(msg.param_value, msg.param_type)
+            self.params[msg.param_id] = self.dialect.param_from_wire(msg.param_value, msg.param_type)
             self.param_types[msg.param_id] = msg.param_type
             self.param_seen[msg.param_id] = self.param_seen.get(msg.param_id, 0) + 1
         elif t == "SYS_STATUS":
@@ -205,6 +231,22 @@ class VehicleState:
             self.home_alt_m = msg.altitude / 1000.0
             self.home_seen += 1
         return t
+
+    def _payload_position(self, msg) -> str:
+        """The payload's own GLOBAL_POSITION_INT: its swing against the vehicle's position then."""
+        fix = GlobalFix.of(msg)
+        if self.payload_fill.fix is not None and fix.t_s <= self.payload_fill.fix.t_s:  # overtaken on the link
+            self.n_stale += 1
+            return "STALE"
+        vehicle = interpolate(self.global_history, fix.t_s)
+        swing = swing_fix(vehicle, fix) if vehicle is not None else None
+        if swing is None:
+            return "PAYLOAD_POSITION"
+        self.payload_fill.update(swing)
+        self.payload_angles = swing.angles
+        self.payload_t_s = swing.t_s
+        self.n_payload += 1
+        return "PAYLOAD_POSITION"
 
 
 @dataclass(frozen=True)
@@ -397,7 +439,7 @@ class ModeOp(Operation):
         refused = [r for r in pc.results if r not in (M.MAV_RESULT_ACCEPTED, M.MAV_RESULT_IN_PROGRESS)]
         if refused:
             self._finish(error=CommandRefused(self.what, refused[-1], st.last_text(self.started)))
-        elif pc.results and st.custom_mode == self.mode.custom_mode and st.mode_seen_at >= self.started:
+        elif pc.results and st.custom_mode == st.dialect.custom_mode(self.mode) and st.mode_seen_at >= self.started:
             self._finish(self.mode)
         elif pc.timed_out:
             self._finish(error=CommandRefused(self.what, None, f"no COMMAND_ACK after {pc.attempts} tries"))
@@ -456,7 +498,8 @@ class StreamRequest:
     essential: bool  # a refusal ends the connection; otherwise it is a warning
 
 
-def stream_requests(sample_time_s: float, payload_vector: str | None, imu_swing: bool | None = None) -> list[StreamRequest]:
+def stream_requests(sample_time_s: float, payload_vector: str | None, imu_swing: bool | None = None,
+                    payload_sysid: int | None = None) -> list[StreamRequest]:
     """SET_MESSAGE_INTERVAL requests for what the flights read, and off (-1) for PX4's default
     streams the session never reads (each costs the companion a frame to take apart).
 
@@ -465,7 +508,10 @@ def stream_requests(sample_time_s: float, payload_vector: str | None, imu_swing:
     sample is at most Ts/2 old. The attitude, the thrust and the accelerometer come once per
     tick, unless the swing is estimated from the IMU (``imu_swing``; default: when there is no
     payload sensor), which needs the accelerometer and the attitude as fresh as the position.
-    Without a sensor DEBUG_VECT is off. HEARTBEAT is not requested (PX4 answers that with FAILED).
+    Without a sensor DEBUG_VECT is off. With a payload that reports its own position
+    (``payload_sysid``) the vehicle's GLOBAL_POSITION_INT comes at twice the control rate (the
+    swing is the payload's position against it), else it is off. HEARTBEAT is not requested
+    (PX4 answers that with FAILED).
     """
     fast, tick = int(round(sample_time_s / 2 * 1e6)), int(round(sample_time_s * 1e6))
     imu = fast if (payload_vector is None if imu_swing is None else imu_swing) else tick
@@ -478,7 +524,8 @@ def stream_requests(sample_time_s: float, payload_vector: str | None, imu_swing:
             StreamRequest(M.MAVLINK_MSG_ID_HIGHRES_IMU, imu, False),  # the swing estimator's accelerometer
             StreamRequest(M.MAVLINK_MSG_ID_EXTENDED_SYS_STATE, 100_000, False),
             StreamRequest(M.MAVLINK_MSG_ID_ATTITUDE_QUATERNION, -1, False),
-            StreamRequest(M.MAVLINK_MSG_ID_GLOBAL_POSITION_INT, -1, False)]
+            StreamRequest(M.MAVLINK_MSG_ID_GLOBAL_POSITION_INT, fast if payload_sysid is not None else -1,
+                          payload_sysid is not None)]
 
 
 # ---------------------------------------------------------------------- the session
@@ -497,13 +544,17 @@ class Px4Session:
 
     def __init__(self, own: tuple[int, int] = COMPANION_IDS, payload_vector: str | None = "PAYLOAD",
                  sample_time_s: float = 0.03, watchdog_s: float = 0.5, command_retry_s: float = 0.5,
-                 command_attempts: int = 8, heartbeat_period_s: float = 1.0):
+                 command_attempts: int = 8, heartbeat_period_s: float = 1.0, autopilot: str = "auto",
+                 payload_sysid: int | None = None):
         self.own = own
         self.description = "link"  # named in the watchdog's verdict
         self.sample_time_s = sample_time_s
         self.watchdog_s = watchdog_s
         self.heartbeat_period_s = heartbeat_period_s
         self.state = VehicleState(payload_vector=payload_vector)
+        self.autopilot = "auto"
+        self.incompatible: str | None = None  # the plan's autopilot is not the one that answered
+        self.configure(autopilot, payload_sysid)
         self.tracker = CommandTracker(own=own, retry_s=command_retry_s, attempts=command_attempts)
         self.lost: str | None = None
         self.warnings: list[str] = []
@@ -525,6 +576,31 @@ class Px4Session:
         self.rtt_dropped = 0
         self._listening_since = -math.inf
         self.control = ControlWatch()  # who is in charge: the takeover, once someone else took the vehicle
+
+    def configure(self, autopilot: str = "auto", payload_sysid: int | None = None) -> None:
+        """The plan's autopilot ("auto": PX4's dialect unless the HEARTBEAT says ArduPilot) and
+        the payload's own MAVLink system, if the swing comes from its position; before connecting."""
+        dialect_for(autopilot)  # a clear error for a bad name
+        self.autopilot = autopilot
+        if autopilot != "auto" or self.state.autopilot_id is None:
+            self.state.dialect = dialect_for(autopilot)
+            self.state._mode_name = (None, "")
+        self.state.payload_sysid = payload_sysid
+
+    @property
+    def dialect(self) -> Dialect:
+        return self.state.dialect
+
+    def _heard_autopilot(self, autopilot_id: int) -> None:
+        """The first autopilot HEARTBEAT: its dialect, or why the plan's cannot fly it."""
+        ardupilot = autopilot_id == M.MAV_AUTOPILOT_ARDUPILOTMEGA
+        if self.autopilot == "auto":
+            self.state.dialect = dialect_for(autopilot_id if ardupilot else "px4")
+            self.state._mode_name = (None, "")
+        elif ardupilot != (self.autopilot == "ardupilot"):
+            found = "ArduPilot" if ardupilot else f"autopilot type {autopilot_id}"
+            self.incompatible = (f"the plan's autopilot is {self.autopilot!r} but the vehicle's HEARTBEAT says "
+                                 f"{found}: set autopilot = \"auto\" (or the right one) in the plan's [flight]")
 
     @property
     def takeover(self) -> Takeover | None:
@@ -564,7 +640,10 @@ class Px4Session:
     def on_message(self, msg, now: float) -> str:
         """Feed one decoded message that arrived at ``now``; returns its type."""
         self._clock = max(self._clock, now)
+        first = self.state.autopilot_id is None
         t = self.state.apply(msg, now)
+        if first and self.state.autopilot_id is not None:
+            self._heard_autopilot(self.state.autopilot_id)
         if (t == "HEARTBEAT" or t == "CURRENT_MODE") and self.lost is None:
             st = self.state
             if self.control.observe(st.mode_name, st.armed, now, st.t_s) is not None:
@@ -659,15 +738,18 @@ class Px4Session:
         self._stream = None
         if self.control.takeover is not None:
             return
-        self._out.append(M.MAVLink_command_long_message(*self.target, M.MAV_CMD_DO_SET_MODE, 0,
-                                                        M.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, *Mode.HOLD.value,
+        p1, p2, p3 = self.dialect.set_mode_params(Mode.HOLD)
+        self._out.append(M.MAVLink_command_long_message(*self.target, M.MAV_CMD_DO_SET_MODE, 0, p1, p2, p3,
                                                         0, 0, 0, 0))
         for op in self._ops:
             op._finish(error=LinkLost(f"link lost: {reason}"))
         self._ops = []
 
     def check(self) -> None:
-        """Raise TakenOver once someone else took the vehicle, LinkLost once the watchdog fired."""
+        """Raise TakenOver once someone else took the vehicle, LinkLost once the watchdog fired,
+        VehicleError when the plan's autopilot is not the one that answered."""
+        if self.incompatible is not None:
+            raise VehicleError(self.incompatible)
         if self.control.takeover is not None:
             raise self.taken_over_error()
         if self.lost is not None:
@@ -693,15 +775,19 @@ class Px4Session:
             armed = bool(params and params[0] == 1)
             self.control.asked(arm=armed, disarm=not armed)
         elif command == M.MAV_CMD_NAV_TAKEOFF:
-            self.control.asked((Mode.TAKEOFF.name, Mode.HOLD.name))
+            self.control.asked(self.dialect.takeoff_modes)
         elif command == M.MAV_CMD_NAV_LAND:
             self.control.asked((Mode.LAND.name, Mode.HOLD.name), disarm=True)
         elif command == M.MAV_CMD_DO_SET_MODE and len(params) >= 3:
-            self.control.asked((mode_name(int(params[1]), int(params[2])),))
+            value = custom_mode(int(params[1]), int(params[2])) if self.dialect is PX4 else int(params[1])
+            self.control.asked((self.dialect.mode_name(value),))
 
     def set_mode(self, mode: Mode, now: float) -> ModeOp:
         self.check()
-        params = (M.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, *mode.value)
+        try:
+            params = self.dialect.set_mode_params(mode)
+        except DialectError as exc:
+            raise VehicleError(str(exc)) from None
         self._asking(M.MAV_CMD_DO_SET_MODE, params)
         self.tracker.target = self.target
         pc, msg = self.tracker.start(M.MAV_CMD_DO_SET_MODE, params, now)
@@ -731,7 +817,7 @@ class Px4Session:
         retry_s = self.param_retry_s if retry_s is None else retry_s
         if name not in self.state.param_types:
             raise VehicleError(f"parameter {name}: its type is unknown (read it before setting it)")
-        raw = param_to_wire(value, self.state.param_types[name] != M.MAV_PARAM_TYPE_REAL32)
+        raw = self.dialect.param_to_wire(value, self.state.param_types[name])
         op = ParamOp(name, value, raw, now, retry_s, attempts, self.state.param_seen.get(name, 0))
         self._out.append(op.message(self.target))
         return self._start(op)
@@ -760,7 +846,7 @@ class Px4Session:
 
     def _send_stream(self) -> None:
         t = self.vehicle_now()
-        self._out.append(self._stream.message(self.target, int(t * 1000)))
+        self._out.append(self.dialect.setpoint_message(self._stream, self.target, int(t * 1000), self.state))
         self._last_sent_t = t
         self._stream_times.append(t)
         del self._stream_times[:-200]
@@ -771,7 +857,11 @@ class Px4Session:
         if not all(math.isfinite(v) for v in sp.controlled()):
             raise VehicleError(f"refusing to send a non-finite setpoint {sp}")
         self._stream = sp
-        self._send_stream()
+        try:
+            self._send_stream()
+        except DialectError as exc:
+            self._stream = None
+            raise VehicleError(str(exc)) from None
         self._keep_alive_s = 1.5 * self.sample_time_s
 
     def start_stream(self, sp: Setpoint) -> None:
@@ -783,7 +873,8 @@ class Px4Session:
         self._stream = None
 
     def prestream_ok(self) -> bool:
-        return prestream_ok(self._stream_times, self.vehicle_now())
+        """PX4's pre-stream rule is met (always, for a dialect without one: ArduPilot's GUIDED)."""
+        return not self.dialect.prestream or prestream_ok(self._stream_times, self.vehicle_now())
 
 
 __all__ = ["COMPANION_IDS", "CommandOp", "CommandRefused", "CommandTracker", "LinkLost", "ModeOp", "NoHeartbeat",

@@ -32,6 +32,7 @@ from sim.params import PayloadKind, Scenario
 from sim.sensors import NoiseSource
 from sim.wind import Wind
 
+AUTOPILOTS = ("px4", "ardupilot")  # the autopilots the plant can speak as
 RATE_LOOP_HZ = 500
 TICK_US = 1_000_000 // RATE_LOOP_HZ
 ATTITUDE_DIV = 2  # 250 Hz
@@ -83,9 +84,15 @@ class Truth:
 class Plant:
     """Quadrotor + payload + PX4-like autopilot, advanced in vehicle time."""
 
-    def __init__(self, scenario: Scenario | None = None, external_motors: bool = False):
+    def __init__(self, scenario: Scenario | None = None, external_motors: bool = False, autopilot: str = "px4"):
         """``external_motors``: no autopilot of ours; the rotor thrust commands (N) are set with
-        :meth:`set_motors` (real PX4 flying the plant as its external simulator, sim/hil.py)."""
+        :meth:`set_motors` (real PX4 flying the plant as its external simulator, sim/hil.py).
+        ``autopilot``: "px4" (the default) or "ardupilot" (:class:`sim.ardupilot.ArduCopter`: the
+        same cascade behind ArduPilot Copter's modes and GUIDED rules; its link speaks ArduPilot's
+        MAVLink, :func:`sim.protocols.protocol_for`)."""
+        if autopilot not in AUTOPILOTS:
+            raise ValueError(f"autopilot must be one of {', '.join(AUTOPILOTS)}, got {autopilot!r}")
+        self.autopilot_kind = autopilot
         self.scenario = scenario = scenario or Scenario()
         self.external_motors = external_motors
         self._motor_ext = [0.0, 0.0, 0.0, 0.0]
@@ -101,8 +108,12 @@ class Plant:
         nz = scenario.noise
         self._imu_sd = math.hypot(nz.accel_mps2, nz.imu_vibration_mps2) if nz.enabled else 0.0
         self._wind = Wind(scenario.wind, np.random.default_rng(wind_seq))
-        self.autopilot = Autopilot(scenario.vehicle, dict(scenario.px4), events=scenario.events,
-                                   has_rc=scenario.has_rc)  # the events fire in position_tick (50 Hz)
+        if autopilot == "ardupilot":
+            from sim.ardupilot import ArduCopter as autopilot_class
+        else:
+            autopilot_class = Autopilot
+        self.autopilot = autopilot_class(scenario.vehicle, dict(scenario.px4), events=scenario.events,
+                                         has_rc=scenario.has_rc)  # the events fire in position_tick (50 Hz)
         self.autopilot.home = tuple(scenario.initial.position_m)
         self.f_ext = np.zeros(3)  # extra force on the vehicle (N, NED), for tests
         self._wind_v = self._wind.update(0.0, 0.0).copy()
