@@ -240,6 +240,7 @@ async def run_mission(vehicle, plan: FlightPlan, out_dir: Path, *, models: dict 
     realtime = getattr(vehicle, "realtime", False)
     offload = Offloader(process=realtime).start()
     session = vehicle.session
+    session.configure(plan.autopilot, plan.payload_sysid)  # the dialect (companion.dialect) and the payload's system
     monitor = LoopMonitor(plan.sample_time_s, vehicle_time=lambda: session.state.t_s,
                           lateness=vehicle.latencies_s, sample_lag=realtime,
                           on_stall=lambda lag: session.note_stall(vehicle._now()))
@@ -430,23 +431,28 @@ async def _after_link_loss(vehicle, wait_s: float = 5.0) -> str:
             + (" (its offboard-loss failsafe)" if st.mode_name in ("RTL", "HOLD", "LAND") else ""))
 
 
-def lockstep_vehicle(plan: FlightPlan, scenario, signing_key: bytes | None = None):
+def lockstep_vehicle(plan: FlightPlan, scenario, signing_key: bytes | None = None, autopilot: str | None = None):
     """The plant of ``scenario`` (a :class:`sim.params.Scenario`) in this process, in lockstep;
-    with ``signing_key`` both sides hold it and sign."""
+    with ``signing_key`` both sides hold it and sign. ``autopilot``: what the plant speaks as
+    ("px4", "ardupilot"; default: the plan's, PX4 for "auto")."""
     from companion.vehicle import LockstepVehicle
     from sim.plant import Plant
 
-    plant = Plant(scenario)
+    if autopilot is None:
+        autopilot = "ardupilot" if plan.autopilot == "ardupilot" else "px4"
+    plant = Plant(scenario, autopilot=autopilot)
     plant.warm_up()
     return LockstepVehicle(plant, payload_vector=plan.payload_vector, sample_time_s=plan.sample_time_s,
                            signing_key=signing_key, plant_signing_key=signing_key, imu_swing=plan.estimated_angles)
 
 
-def run_lockstep(plan: FlightPlan, scenario, out_dir: Path, **kw) -> MissionResult:
+def run_lockstep(plan: FlightPlan, scenario, out_dir: Path, autopilot: str | None = None, **kw) -> MissionResult:
     """The whole mission against the plant in this process, in lockstep: deterministic for a
-    scenario and seed (tests, benchmarks, campaigns). ``kw`` as for :func:`run_mission`."""
+    scenario and seed (tests, benchmarks, campaigns); ``autopilot`` as for
+    :func:`lockstep_vehicle`, ``kw`` as for :func:`run_mission`."""
     meta = {"plant": "lockstep", "scenario": scenario, **kw.pop("meta", {})}
-    return asyncio.run(run_mission(lockstep_vehicle(plan, scenario), plan, out_dir, meta=meta, **kw))
+    return asyncio.run(run_mission(lockstep_vehicle(plan, scenario, autopilot=autopilot), plan, out_dir, meta=meta,
+                                   **kw))
 
 
 def json_clean(o):

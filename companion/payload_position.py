@@ -7,11 +7,11 @@ The angles follow from the payload's position relative to the vehicle's at the p
 ``time_boot_ms`` (the vehicle's own GLOBAL_POSITION_INTs interpolated there): r = p - q in NED,
 theta_N = atan2(r_N, r_D), theta_E = atan2(r_E, r_D) (the plant's and the sensor's convention),
 their rates from the relative velocity. Between two reports (the control ticks come at 1/Ts,
-about three times as often) :class:`PendulumFill` carries the last fix forward with the
-pendulum the grey box identifies, theta'' = -(g theta + a) / l per axis, with the line length l
-measured by the fix itself and the vehicle's acceleration setpoint a as its input; it fills
-for at most ``FILL_MAX_S`` after a fix, so a payload that stops reporting is stale for the
-controllers within their ``max_measurement_age_s``.
+about three times as often) :class:`PendulumFill`, a Kalman filter on the pendulum the grey box
+identifies, theta'' = -(g theta + a) / l per axis (the line length l measured by the reports,
+the vehicle's acceleration setpoint a as its input), corrects with each report and carries the
+estimate to every tick; it fills for at most ``FILL_MAX_S`` after a report, so a payload that
+stops reporting is stale for the controllers within their ``max_measurement_age_s``.
 """
 
 from __future__ import annotations
@@ -23,6 +23,9 @@ EARTH_RADIUS_M = 6_371_000.0  # the flat-earth radius of sim/px4_protocol.py's g
 G = 9.80665
 FILL_MAX_S = 0.35  # a fix is carried forward this long (vehicle s): 3.5 report periods at 10 Hz
 FILL_STEP_S = 0.005  # the integration step of the fill
+POSITION_SD_M = 0.02  # what the filter assumes of a reported position's noise (each of vehicle and payload)
+VELOCITY_SD_MPS = 0.03  # and of a reported velocity's (cm/s resolution, the vehicle's estimate)
+ACC_SD_MPS2 = 0.3  # the acceleration the pendulum model leaves out
 
 
 @dataclass(frozen=True)
@@ -103,38 +106,86 @@ def swing_fix(vehicle: GlobalFix, payload: GlobalFix) -> SwingFix | None:
 
 
 class PendulumFill:
-    """The swing between reports: the latest :class:`SwingFix` carried forward by the linear
-    pendulum driven by the vehicle's acceleration (module docstring)."""
+    """The swing between and across reports: per axis a Kalman filter on the linear pendulum
+    theta'' = -(g theta + a) / l (state [theta, theta_dot], the vehicle's acceleration setpoint a
+    as its input), corrected by each report's angle and rate and carried forward to every tick.
+    The reports' noise is a position's (``POSITION_SD_M`` on the vehicle and on the payload: a
+    GPS or an EKF, and the 1e-7 deg / 1 cm of GLOBAL_POSITION_INT) and the model's what the
+    pendulum leaves out (the cable's pull on the vehicle, the autopilot's tracking: ``ACC_SD_MPS2``
+    of unmodelled acceleration); the line length is the reports' running mean."""
 
     def __init__(self) -> None:
         self.fix: SwingFix | None = None
-        self._t = math.nan
+        self.length_m = math.nan
+        self._t = math.nan  # the time of the filter's state (the latest report)
         self._x: list[list[float]] = []  # per axis [theta, theta_dot] at self._t
+        self._p: list[list[float]] = []  # per axis [P00, P01, P11]
 
-    def update(self, fix: SwingFix) -> None:
+    def reset(self) -> None:
+        self.__init__()
+
+    def update(self, fix: SwingFix, acc_ne=(0.0, 0.0)) -> None:
+        """Correct with one report (predicted to its time first)."""
+        l = fix.length_m if not math.isfinite(self.length_m) else self.length_m + 0.1 * (fix.length_m - self.length_m)
+        self.length_m = l
+        r_theta = (math.sqrt(2.0) * POSITION_SD_M / l) ** 2
+        r_rate = (math.sqrt(2.0) * VELOCITY_SD_MPS / l) ** 2
+        if self.fix is None or fix.t_s - self._t > FILL_MAX_S or fix.t_s < self._t:
+            self._x = [[fix.angles[i], fix.rates[i]] for i in range(2)]
+            self._p = [[r_theta, 0.0, r_rate] for _ in range(2)]
+        else:
+            self._x, self._p = self._predict(self._x, self._p, fix.t_s - self._t, acc_ne)
+            for i in range(2):
+                x, (p00, p01, p11) = self._x[i], self._p[i]
+                # two scalar updates: the angle, then the rate
+                k0, k1 = p00 / (p00 + r_theta), p01 / (p00 + r_theta)
+                nu = fix.angles[i] - x[0]
+                x[0] += k0 * nu
+                x[1] += k1 * nu
+                p00, p01, p11 = (1 - k0) * p00, (1 - k0) * p01, p11 - k1 * p01
+                k0, k1 = p01 / (p11 + r_rate), p11 / (p11 + r_rate)
+                nu = fix.rates[i] - x[1]
+                x[0] += k0 * nu
+                x[1] += k1 * nu
+                p00, p01, p11 = p00 - k0 * p01, (1 - k1) * p01, (1 - k1) * p11
+                self._p[i] = [p00, p01, p11]
         self.fix = fix
         self._t = fix.t_s
-        self._x = [[fix.angles[0], fix.rates[0]], [fix.angles[1], fix.rates[1]]]
+
+    def _predict(self, xs, ps, dt: float, acc_ne):
+        a = [v if math.isfinite(v) else 0.0 for v in acc_ne[:2]]
+        l = self.length_m
+        w2 = G / l
+        q = (ACC_SD_MPS2 / l) ** 2
+        xs = [list(x) for x in xs]
+        ps = [list(p) for p in ps]
+        t = 0.0
+        while t < dt - 1e-9:  # semi-implicit Euler, the acceleration held over the step
+            h = min(FILL_STEP_S, dt - t)
+            for x, p, ax in zip(xs, ps, a):
+                x[1] += h * (-w2 * x[0] - ax / l)
+                x[0] += h * x[1]
+                # P <- A P A^T + Q h with A = [[1 - w2 h^2, h], [-w2 h, 1]] (the same step)
+                a00, a01, a10 = 1.0 - w2 * h * h, h, -w2 * h
+                p00, p01, p11 = p
+                n00 = a00 * a00 * p00 + 2 * a00 * a01 * p01 + a01 * a01 * p11
+                n01 = a00 * a10 * p00 + (a00 + a01 * a10) * p01 + a01 * p11
+                n11 = a10 * a10 * p00 + 2 * a10 * p01 + p11 + q * h
+                p[0], p[1], p[2] = n00, n01, n11
+            t += h
+        return xs, ps
 
     def at(self, t_s: float, acc_ne) -> tuple[tuple[float, float], float] | None:
-        """((theta_N, theta_E), the time they are for) at vehicle time ``t_s``: the fix itself up
-        to its own time, carried forward within FILL_MAX_S of it; None before any fix or past that."""
+        """((theta_N, theta_E), the time they are for) at vehicle time ``t_s``: the filter's
+        estimate carried forward within FILL_MAX_S of the latest report; None before any report
+        or past that."""
         fix = self.fix
-        if fix is None:
+        if fix is None or t_s - self._t > FILL_MAX_S:
             return None
-        if t_s <= fix.t_s + 1e-9:
-            return fix.angles, fix.t_s
-        if t_s - fix.t_s > FILL_MAX_S:
-            return None
-        a = [a if math.isfinite(a) else 0.0 for a in acc_ne[:2]]
-        w2 = G / fix.length_m
-        while self._t < t_s - 1e-9:  # semi-implicit Euler, the acceleration held over the step
-            h = min(FILL_STEP_S, t_s - self._t)
-            for x, ax in zip(self._x, a):
-                x[1] += h * (-w2 * x[0] - ax / fix.length_m)
-                x[0] += h * x[1]
-            self._t += h
-        return (self._x[0][0], self._x[1][0]), t_s
+        if t_s <= self._t + 1e-9:
+            return (self._x[0][0], self._x[1][0]), self._t
+        xs, _ = self._predict(self._x, self._p, t_s - self._t, acc_ne)
+        return (xs[0][0], xs[1][0]), t_s
 
 
 __all__ = ["FILL_MAX_S", "GlobalFix", "PendulumFill", "SwingFix", "interpolate", "ned_offset", "swing_fix"]

@@ -62,7 +62,8 @@ class FoxgloveSection:
 class FlightSection:
     takeoff_altitude_m: float = spec(2.5, ge=0.5, le=100.0)  # above home
     sample_time_s: float = spec(0.03, ge=0.005, le=0.1)  # Ts of the control ticks and logs
-    payload_angles: str = "debug_vect:PAYLOAD"  # or "none", "estimated", "estimated+debug_vect:NAME"
+    payload_angles: str = "debug_vect:PAYLOAD"  # or "none", "estimated", "estimated+debug_vect:NAME", "position:SYSID"
+    autopilot: str = "auto"  # "px4", "ardupilot", or "auto": the HEARTBEAT's autopilot field decides (companion.dialect)
 
 
 @dataclass(frozen=True)
@@ -168,6 +169,7 @@ class FlightPlan:
     takeoff_altitude_m: float = FlightSection.takeoff_altitude_m
     sample_time_s: float = FlightSection.sample_time_s
     payload_angles: str = FlightSection.payload_angles
+    autopilot: str = FlightSection.autopilot
     safety: SafetyLimits = field(default_factory=SafetyLimits)
     identification: IdentificationPlan | None = None
     damping: DampingPlan | None = None
@@ -180,6 +182,12 @@ class FlightPlan:
         """The DEBUG_VECT name carrying a payload sensor's swing angles, or None (no sensor)."""
         _, _, vector = self.payload_angles.partition("debug_vect:")
         return vector or None
+
+    @property
+    def payload_sysid(self) -> int | None:
+        """The MAVLink system of a payload that reports its own position (``position:SYSID``), or None."""
+        _, _, sysid = self.payload_angles.partition("position:")
+        return int(sysid) if sysid else None
 
     @property
     def estimated_angles(self) -> bool:
@@ -222,22 +230,28 @@ def not_flyable(plan: FlightPlan) -> str | None:
     if plan.identification is None and plan.damping is None:
         return "the plan has neither [identification] nor [damping]; nothing to fly"
     needs_angles = [c for c in (plan.damping.controllers if plan.damping else ()) if not c.startswith("PID")]
-    if needs_angles and plan.payload_vector is None and not plan.estimated_angles:
+    if needs_angles and plan.payload_vector is None and plan.payload_sysid is None and not plan.estimated_angles:
         return (f"{' and '.join(needs_angles)} damping needs the payload's swing angles, but "
                 f"flight.payload_angles is 'none' (no payload sensor): fly the PID only, give the angles' "
-                f"source (debug_vect:NAME), or estimate them from the IMU ('estimated')")
+                f"source (debug_vect:NAME, or position:SYSID for a payload reporting its own position), or "
+                f"estimate them from the IMU ('estimated')")
     return None
 
 
 def parse_payload_source(value: str, key: str = "flight.payload_angles") -> str:
-    """'none', 'debug_vect:NAME' (a sensor), 'estimated' (from the IMU) or
-    'estimated+debug_vect:NAME' (from the IMU, the sensor logged beside the estimate)."""
+    """'none', 'debug_vect:NAME' (a sensor), 'estimated' (from the IMU),
+    'estimated+debug_vect:NAME' (from the IMU, the sensor logged beside the estimate) or
+    'position:SYSID' (from the GLOBAL_POSITION_INT of the payload's own MAVLink system, 1-255,
+    against the vehicle's: companion.payload_position)."""
     if value in ("none", "estimated"):
+        return value
+    p = re.fullmatch(r"position:([0-9]{1,3})", value)
+    if p and 1 <= int(p.group(1)) <= 255:
         return value
     m = re.fullmatch(r"(estimated\+)?debug_vect:([A-Za-z0-9_]{1,10})", value)
     if not m:
-        raise PlanError(f"{key}: expected 'none', 'debug_vect:NAME' (NAME up to 10 characters), 'estimated' or "
-                        f"'estimated+debug_vect:NAME', got {value!r}")
+        raise PlanError(f"{key}: expected 'none', 'debug_vect:NAME' (NAME up to 10 characters), 'estimated', "
+                        f"'estimated+debug_vect:NAME' or 'position:SYSID' (SYSID 1-255), got {value!r}")
     return value
 
 
@@ -286,6 +300,9 @@ def _build_plan(data, default_name, source) -> FlightPlan:
         parse_payload_source(flight.payload_angles)
     except PlanError as exc:
         raise SchemaError("flight.payload_angles", str(exc).split(": ", 1)[1]) from None
+    from companion.dialect import AUTOPILOTS
+    if flight.autopilot not in AUTOPILOTS:
+        raise SchemaError("flight.autopilot", f"must be one of {', '.join(AUTOPILOTS)}, got {flight.autopilot!r}")
     safety = build(SafetyLimits, data.get("safety", {}), "safety")
     if safety.altitude_min_m >= safety.altitude_max_m:
         raise SchemaError("safety.altitude_min_m", f"must be below safety.altitude_max_m ({safety.altitude_max_m})")
@@ -317,7 +334,7 @@ def _build_plan(data, default_name, source) -> FlightPlan:
     return FlightPlan(name=name, connection=conn.url, heartbeat_timeout_s=conn.heartbeat_timeout_s,
                       signing_key_file=key_file, provision_signing=conn.provision_signing,
                       takeoff_altitude_m=alt, sample_time_s=flight.sample_time_s,
-                      payload_angles=flight.payload_angles, safety=safety, identification=ident, damping=damping,
+                      payload_angles=flight.payload_angles, autopilot=flight.autopilot, safety=safety, identification=ident, damping=damping,
                       mqtt=mqtt, foxglove=foxglove, source=source)
 
 

@@ -238,14 +238,16 @@ class VehicleState:
         if self.payload_fill.fix is not None and fix.t_s <= self.payload_fill.fix.t_s:  # overtaken on the link
             self.n_stale += 1
             return "STALE"
+        self.n_payload += 1
         vehicle = interpolate(self.global_history, fix.t_s)
         swing = swing_fix(vehicle, fix) if vehicle is not None else None
-        if swing is None:
+        if swing is None:  # no vehicle position then, or the payload not below the vehicle (on the ground)
+            self.payload_fill.fix = None
+            self.payload_angles = (NAN, NAN)
             return "PAYLOAD_POSITION"
-        self.payload_fill.update(swing)
+        self.payload_fill.update(swing, self.acc_sp_ned)
         self.payload_angles = swing.angles
         self.payload_t_s = swing.t_s
-        self.n_payload += 1
         return "PAYLOAD_POSITION"
 
 
@@ -515,6 +517,15 @@ def stream_requests(sample_time_s: float, payload_vector: str | None, imu_swing:
     """
     fast, tick = int(round(sample_time_s / 2 * 1e6)), int(round(sample_time_s * 1e6))
     imu = fast if (payload_vector is None if imu_swing is None else imu_swing) else tick
+    if payload_sysid is not None:  # the payload's own position, not a DEBUG_VECT (ArduPilot has no such stream)
+        return [StreamRequest(M.MAVLINK_MSG_ID_LOCAL_POSITION_NED, fast, True),
+                StreamRequest(M.MAVLINK_MSG_ID_POSITION_TARGET_LOCAL_NED, fast, False),
+                StreamRequest(M.MAVLINK_MSG_ID_ATTITUDE, imu, False),
+                StreamRequest(M.MAVLINK_MSG_ID_ATTITUDE_TARGET, fast, False),
+                StreamRequest(M.MAVLINK_MSG_ID_HIGHRES_IMU, imu, False),
+                StreamRequest(M.MAVLINK_MSG_ID_EXTENDED_SYS_STATE, 100_000, False),
+                StreamRequest(M.MAVLINK_MSG_ID_ATTITUDE_QUATERNION, -1, False),
+                StreamRequest(M.MAVLINK_MSG_ID_GLOBAL_POSITION_INT, fast, True)]
     return [StreamRequest(M.MAVLINK_MSG_ID_LOCAL_POSITION_NED, fast, True),
             StreamRequest(M.MAVLINK_MSG_ID_POSITION_TARGET_LOCAL_NED, fast, False),
             StreamRequest(M.MAVLINK_MSG_ID_ATTITUDE, imu, False),

@@ -121,10 +121,14 @@ class ArduCopter(Autopilot):
         return
 
     def arming_refusal(self, heading_check: bool = True) -> str | None:
+        """Why arming is refused now; ``heading_check=False``: the pre-arm checks alone (the
+        SYS_STATUS bit), without the mode and landed checks of the arming itself."""
         if self.t_s < self.gps_ready_s:
             return "PreArm: Need Position Estimate"
         if self.battery_warning >= 2:
             return "PreArm: Battery critical"
+        if not heading_check:
+            return None
         if self.ap_mode != GUIDED:
             return f"Arm: Mode {MODE_NAMES.get(self.ap_mode, self.ap_mode)} not armable without RC"
         if self.landed_state != LandedState.ON_GROUND:

@@ -248,7 +248,9 @@ class SimEndpoint:
         self.protocol = first.protocol  # the companion's link (the first one)
 
     def _protocol(self) -> Px4Protocol:
-        return Px4Protocol(self.plant, signing_key=self.signing_key)
+        """PX4's protocol, or ArduPilot's for a plant built as ArduPilot (sim.protocols)."""
+        from sim.protocols import protocol_for
+        return protocol_for(self.plant, signing_key=self.signing_key)
 
     def _add(self, name: str, ch: Channel) -> None:
         self.channels[name] = ch

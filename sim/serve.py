@@ -26,6 +26,9 @@ def build_parser(prog: str = "python -m sim") -> argparse.ArgumentParser:
     ap.add_argument("--cable-length", type=float, metavar="M", help="override the cable length")
     ap.add_argument("--wind", metavar="N,E,D", help="constant wind (m/s, NED), e.g. 2,0,0")
     ap.add_argument("--seed", type=int, help="override the scenario's seed")
+    ap.add_argument("--autopilot", choices=["px4", "ardupilot"], default="px4",
+                    help="the autopilot the plant speaks as (default px4; ardupilot: ArduPilot Copter's modes, GUIDED "
+                         "and its slung payload as MAVLink system 2, sim/ardupilot.py)")
     ap.add_argument("--speed", type=float, default=1.0, help="vehicle time per wall time (default 1)")
     ap.add_argument("--bind", default=f"{DEFAULT_BIND[0]}:{DEFAULT_BIND[1]}", help="UDP address to listen on")
     ap.add_argument("--target", default=f"{DEFAULT_TARGET[0]}:{DEFAULT_TARGET[1]}",
@@ -118,7 +121,7 @@ def main(argv: list[str] | None = None, prog: str = "python -m sim") -> int:
     if args.fly or args.out:
         print(f"{prog}: --fly and --out go with --px4-sitl", file=sys.stderr)
         return 2
-    plant = Plant(scenario)
+    plant = Plant(scenario, autopilot=args.autopilot)
     plant.warm_up()
     links = dict(udp=not args.no_udp, tcp=tcp, serial=args.serial, serial_data_rate=args.serial_rate)
     gcs = None if args.no_gcs else ((DEFAULT_GCS_BIND[0], args.gcs_port if args.gcs_port is not None

@@ -100,12 +100,34 @@ def stop_reason(abort, monitor: SafetyMonitor, s: Sample, label: str = "") -> Ve
     return None
 
 
+async def autopilot_param_name(vehicle: Vehicle, name: str) -> str:
+    """The autopilot's name for the plan's parameter ``name`` (PX4's names, or the autopilot's
+    own): the session's dialect gives the candidates (ArduPilot: PSC_VELXY_P, then master's
+    PSC_NE_VEL_P), and the first the autopilot answers is it."""
+    session = getattr(vehicle, "session", None)
+    try:
+        names = session.dialect.param_names(name) if session is not None else (name,)
+    except ValueError as exc:
+        raise VehicleError(str(exc)) from None
+    for candidate in names[:-1]:
+        try:
+            await vehicle.param.get(candidate)
+            return candidate
+        except (LinkLost, TakenOver):
+            raise
+        except VehicleError:
+            continue
+    return names[-1]
+
+
 @contextlib.asynccontextmanager
 async def gain_overrides(vehicle: Vehicle, gains, report=lambda msg: None):
-    """Apply PX4 parameter overrides with PARAM_SET and restore the old values afterwards."""
+    """Apply parameter overrides with PARAM_SET and restore the old values afterwards; names as
+    the plan gives them (PX4's), translated for the autopilot (:func:`autopilot_param_name`)."""
     old = []
     try:
         for name, value in gains:
+            name = await autopilot_param_name(vehicle, name)
             before = await vehicle.param.get(name)
             old.append((name, before))
             await vehicle.param.set(name, value)

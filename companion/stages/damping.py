@@ -79,6 +79,22 @@ async def fly_damping(vehicle: Vehicle, plan: FlightPlan, controllers: list[Cont
                       swing_period_s: float | None = None, pause: asyncio.Event | None = None,
                       refit: Refit | None = None, payload_reference: float | None = None,
                       estimator=None, offload=None) -> None:
+    """:func:`_fly_damping` under the autopilot dialect's damping parameters (ArduPilot: GUIDED's
+    acceleration setpoints not tracked by its velocity loop, the widest jerk limit, as PX4 flies
+    them; none for PX4), restored after landing."""
+    session = getattr(vehicle, "session", None)
+    overrides = session.dialect.damping_params() if session is not None else ()
+    async with gain_overrides(vehicle, overrides, report):
+        await _fly_damping(vehicle, plan, controllers, out_dir, meta, runs, progress, report, abort, swing_period_s,
+                           pause, refit, payload_reference, estimator, offload)
+
+
+async def _fly_damping(vehicle: Vehicle, plan: FlightPlan, controllers: list[Controller], out_dir: Path,
+                       meta: dict, runs: list[ControllerRun], progress: Callable[[Progress], None] = lambda p: None,
+                       report: Callable[[str], None] = lambda m: None, abort: asyncio.Event | None = None,
+                       swing_period_s: float | None = None, pause: asyncio.Event | None = None,
+                       refit: Refit | None = None, payload_reference: float | None = None,
+                       estimator=None, offload=None) -> None:
     """Fly every controller in turn; each finished (or interrupted) run is appended to ``runs``
     as it ends, so that a failure later keeps what was flown. While ``pause`` is set the step
     schedule stops and the controller holds a zero-velocity reference (the paused step's
