@@ -15,7 +15,10 @@ grey-box model
 (model-greybox.json, with its attitude-loop lag) for that step, |a| <= safety.max_acceleration_mps2,
 slew <= damping.mpc.slew_mps3, and the controller's own peak swing as the swing bound
 (companion.control.physical_limit); the ratio transfer / T*. S4's T* is that of the single
-pendulum the grey box fits to the double one.
+pendulum the grey box fits to the double one with the double pendulum's second mode (1.12 Hz,
+from the identification) appended and left still too (physical_limit.with_modes): no transfer
+that leaves the payload hanging still is shorter. On today's S4 grey box, noise-free: T* 1.08 ->
+1.38 s with no swing bound, 1.20 -> 1.38 at 9.7 deg, 1.86 -> 2.07 at 4.1 deg.
 
 The line before the last: the largest over the points of the better of LQR and MPC (the issue's
 target for them: 1.3); last line: ``worst ratio to the physical limit: X``, the largest over the
@@ -34,6 +37,7 @@ the last noise excursion of the 0.3 s average (sigma 0.0067 m/s against a 0.02 m
 
     .venv/bin/python benchmarks/physical_limit.py                 # the whole grid (16-40 min on this shared host)
     .venv/bin/python benchmarks/physical_limit.py --points 2      # the first two points only
+    .venv/bin/python benchmarks/physical_limit.py --points 0.3/2,S4   # these points only
     .venv/bin/python benchmarks/physical_limit.py --out DIR --figures DIR   # keep flights, draw
     .venv/bin/python benchmarks/physical_limit.py --noise-free              # sensor noise off
 """
@@ -52,7 +56,7 @@ ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 
 from companion.campaign import parse_grid, run_campaign  # noqa: E402
-from companion.control.physical_limit import minimum_transfer  # noqa: E402
+from companion.control.physical_limit import minimum_transfer, model_modes, with_modes  # noqa: E402
 from companion.ident.model import LinearModel  # noqa: E402
 from companion.plans import load_plan  # noqa: E402
 from companion.report.metrics import transfer_figures  # noqa: E402
@@ -65,10 +69,37 @@ NEW = "MinTime"  # the last line: issue 26's controller of item 3
 GRID = [(m, l) for m in (0.1, 0.2, 0.3) for l in (0.5, 1.0, 2.0)]
 
 
-def fly(plan, out: Path, n_points: int | None, noise_free: bool = False):
-    """[(name, point record, folder)] of the grid points (the first ``n_points``) and S4, S5."""
-    names = [f"payload_mass={m:g},cable_length={l:g}" for m, l in GRID] + ["S4", "S5"]
-    keep = names[:n_points] if n_points else names
+POINT_NAMES = [f"payload_mass={m:g},cable_length={l:g}" for m, l in GRID] + ["S4", "S5"]
+
+
+def chosen_points(spec: str | None) -> list[str]:
+    """The point names ``--points`` asks for: all without it; N, the first N; or a comma list
+    of S4, S5 and grid points as MASS/LENGTH (kg/m, e.g. ``0.3/2,S4``). ValueError otherwise."""
+    if not spec:
+        return list(POINT_NAMES)
+    if spec.strip().isdigit():
+        n = int(spec)
+        if n < 1:
+            raise ValueError(f"--points N needs N >= 1, got {n}")
+        return POINT_NAMES[:n]
+    keep = []
+    for item in (s.strip() for s in spec.split(",") if s.strip()):
+        if item.upper() in ("S4", "S5"):
+            keep.append(item.upper())
+            continue
+        try:
+            m, l = (float(x) for x in item.split("/"))
+        except ValueError:
+            raise ValueError(f"--points: {item!r} is neither S4, S5 nor MASS/LENGTH (e.g. 0.3/2)") from None
+        if (m, l) not in GRID:
+            raise ValueError(f"--points: {item!r} is not a grid point (masses 0.1, 0.2, 0.3 kg; lengths 0.5, 1, 2 m)")
+        keep.append(f"payload_mass={m:g},cable_length={l:g}")
+    return [n for n in POINT_NAMES if n in keep]
+
+
+def fly(plan, out: Path, keep: list[str], noise_free: bool = False):
+    """[(name, point record, folder)] of the points named in ``keep`` (:func:`chosen_points`)."""
+    names = POINT_NAMES
     rows = []
     grid = [(m, l) for (m, l), n in zip(GRID, names) if n in keep]
     if grid:  # one campaign on both workers: the masses x lengths asked for, then only those kept
@@ -99,7 +130,8 @@ def quiet(scenario: Scenario, noise_free: bool) -> Scenario:
 def evaluate(plan, record: dict, folder: Path) -> dict:
     """{controller: figures of its first step, with t_star_s, transfer_time_s, transfer_ratio},
     and "_free" the T* with no swing bound, "_model" the grey box."""
-    model = LinearModel.load(folder / "model-greybox.json")
+    grey = LinearModel.load(folder / "model-greybox.json")
+    model = with_modes(grey, model_modes(grey))  # a double pendulum's further modes left still too
     a_max, slew = plan.safety.max_acceleration_mps2, plan.damping.mpc.slew_mps3
     out = {}
     try:
@@ -149,17 +181,28 @@ def cell(x, fmt):
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    ap.add_argument("--points", type=int, help="fly only the first N points (of the 9 grid points, S4, S5)")
+    ap.add_argument("--points", help="fly only these points: N (the first N of the 9 grid points, S4, S5) "
+                    "or a comma list of S4, S5, MASS/LENGTH (e.g. 0.3/2,S4)")
     ap.add_argument("--out", type=Path, help="keep the flights here (and reuse those already flown)")
     ap.add_argument("--figures", type=Path, help="draw transfer time against peak swing, one PNG per point")
+    ap.add_argument("--controllers", help=f"fly only these (comma list of {', '.join(CONTROLLERS)})")
     ap.add_argument("--noise-free", action="store_true", help="the plant's sensor noise off (identification too)")
     args = ap.parse_args()
+    try:
+        keep = chosen_points(args.points)
+    except ValueError as exc:
+        ap.error(str(exc))
     plan = load_plan(ROOT / "flightplans" / "id_then_damp.toml")
-    plan = dataclasses.replace(plan, damping=dataclasses.replace(plan.damping, controllers=CONTROLLERS))
+    flown = CONTROLLERS
+    if args.controllers:
+        flown = tuple(c.strip() for c in args.controllers.split(",") if c.strip())
+        if not flown or set(flown) - set(CONTROLLERS):
+            ap.error(f"--controllers: {args.controllers!r}: each must be one of {', '.join(CONTROLLERS)}")
+    plan = dataclasses.replace(plan, damping=dataclasses.replace(plan.damping, controllers=flown))
     t0 = time.perf_counter()
     with tempfile.TemporaryDirectory() as tmp:
         out = args.out or Path(tmp)
-        rows = fly(plan, out, args.points, args.noise_free)
+        rows = fly(plan, out, keep, args.noise_free)
         wall = time.perf_counter() - t0
         print(f"limits: |a| <= {plan.safety.max_acceleration_mps2:g} m/s^2, slew <= {plan.damping.mpc.slew_mps3:g} "
               f"m/s^3; first step 0 -> 1 m/s; per controller: transfer time (s) / peak swing (deg) / "

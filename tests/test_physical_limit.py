@@ -251,3 +251,43 @@ def test_a_lower_bound_on_t_star_changes_nothing_but_the_search():
                                                                                math.radians(6.0)).t_star_s
     assert math.isnan(lim.t_star_s(0.0, 1.0, {"peak_theta_deg": 0.5}))  # none within STEP_LIMIT_MAX_S
     assert math.isnan(lim.t_star_s(1.0, 1.0))
+
+
+def test_a_further_swing_mode_is_left_still_whatever_its_share_of_the_swing():
+    """with_modes: a second mode (a double pendulum's) appended to the grey box; the transfer on
+    the augmented model leaves that mode still, checked on the mode itself integrated finely
+    (its lagged drive, 100 substeps a tick) with the profile, and costs time over the one-mode
+    T*; no further mode changes nothing. model_modes reads the modes a grey box carries."""
+    from scipy.integrate import solve_ivp
+
+    from companion.control.physical_limit import model_modes, with_modes
+
+    m = greybox()
+    A, B, C, ts = with_modes(m, [])
+    assert np.array_equal(A, m.A) and np.array_equal(C, m.C)
+    f2, z2 = 1.1, 0.02
+    two = minimum_transfer(with_modes(m, [(f2, z2)]), 1.0, 4.0, 20.0)
+    one = minimum_transfer(m, 1.0, 4.0, 20.0)
+    assert two.t_star_s > one.t_star_s
+    w = 2 * math.pi * f2
+    tau = -ts / math.log(m.A[3, 3])
+    a = np.append(two.a_full, two.a_hold)
+
+    def rhs(t, y):  # [q, q', a_f]; the setpoint held over each tick
+        u = a[min(int(t / ts + 1e-9), len(a) - 1)]
+        return [y[1], -w * w * y[0] - 2 * z2 * w * y[1] + y[2], (u - y[2]) / tau]
+
+    t_end = two.t_star_s + 3.0
+    y0 = [0.0, 0.0, two.x[0, 3]]
+    sol = solve_ivp(rhs, (0.0, t_end), y0, max_step=ts / 100, t_eval=np.arange(0, t_end, ts / 10), rtol=1e-9, atol=1e-12)
+    q, qd = sol.y[0], sol.y[1]
+    amp = np.hypot(q - two.a_hold / w ** 2, qd / w)  # about the mode's rest under the held input
+    after = sol.t >= two.t_star_s
+    assert amp[after].max() < 0.01 * amp.max()
+    # without the condition the same mode keeps swinging after the one-mode transfer
+    a = np.append(one.a_full, one.a_hold)
+    sol = solve_ivp(rhs, (0.0, t_end), y0, max_step=ts / 100, t_eval=np.arange(0, t_end, ts / 10), rtol=1e-9, atol=1e-12)
+    amp1 = np.hypot(sol.y[0] - one.a_hold / w ** 2, sol.y[1] / w)
+    assert amp1[sol.t >= one.t_star_s].max() > 0.1 * amp1.max()
+    m.params["swing_modes_hz"] = [0.6, f2]
+    assert model_modes(m) == [(f2, 0.0)]

@@ -11,6 +11,7 @@ from companion.control import defaults, swing_scaling
 from companion.control.base import TwoAxis
 from companion.control.lqr import AxisLQR
 from companion.control.min_time import AxisMinTime, TransferProfiles, plan_changes
+from companion.control.physical_limit import model_modes, with_modes
 from companion.control.pid import AutopilotPID
 from companion.control.shaping import ShapedPID
 from companion.control.mpc import AxisMPC, MPCSettings
@@ -121,7 +122,10 @@ def build_controller(name: str, models: dict[str, LinearModel], plan: FlightPlan
                 p = PendulumParams(**m.params["lqr_design"])
             Q = swing_scaling.lqr_weights(d.lqr.Q, _swing_ratio(models, axis, plan))
             Q = (Q[0] * defaults.MIN_TIME_INTEGRAL_SCALE, *Q[1:])
-            A, B, C = discrete_matrices(p, ts)
+            # the transfers on the model of the measured swing (the first mode's pendulum; the LQR
+            # around them is designed on the highest mode's, as the LQR is), every further mode of a
+            # double pendulum appended so that the transfer leaves it still too
+            A, B, C, _ = with_modes((*discrete_matrices(params_from_model(m), ts), ts), model_modes(m))
             # the time-optimal transfers (HiGHS LPs, 0.1-0.3 s each) are solved here, in the worker
             # that builds the design, never in a tick. Each axis's bounds are the plan's times its
             # share of the steps' direction: the two axes' profiles are then the along-direction
@@ -281,11 +285,12 @@ def step_limit(models: dict[str, LinearModel], plan: FlightPlan):
     """The physical limit the damping steps are graded against
     (:class:`companion.control.physical_limit.StepLimit`): the grey box of the axis the steps
     run along (North when diagonal), |a| <= safety.max_acceleration_mps2 and slew <=
-    damping.mpc.slew_mps3; None without a white- or grey-box model."""
+    damping.mpc.slew_mps3, with a double pendulum's further modes (they too must be left still);
+    None without a white- or grey-box model."""
     from companion.control.physical_limit import StepLimit
 
     un, ue = plan.damping.unit
     m, _ = model_for(models, ModelKind.PHYSICAL, "N" if abs(un) >= abs(ue) else "E")
     if m is None:
         return None
-    return StepLimit.of(m, plan.safety.max_acceleration_mps2, plan.damping.mpc.slew_mps3)
+    return StepLimit.of(with_modes(m, model_modes(m)), plan.safety.max_acceleration_mps2, plan.damping.mpc.slew_mps3)

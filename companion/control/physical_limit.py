@@ -79,6 +79,75 @@ def _matrices(model):
     return A, B[:, 0], C, float(ts)
 
 
+def model_modes(model) -> list[tuple[float, float]]:
+    """The swing modes a grey box carries beyond its own pendulum's, as (frequency Hz, damping
+    ratio): a double pendulum's (:mod:`companion.ident.pipeline`, ``params["swing_modes_hz"]``,
+    the first being the model's own) from the second on; the highest mode's damping ratio from
+    the pendulum the pipeline fits to it (``params["lqr_design"]``), 0 for the others (a mode
+    taken undamped asks the transfer to leave it still regardless). [] for a single mode."""
+    params = getattr(model, "params", None) or {}
+    freqs = [float(f) for f in params.get("swing_modes_hz") or []][1:]
+    if not freqs:
+        return []
+    zetas = [0.0] * len(freqs)
+    top = params.get("lqr_design")
+    if top:
+        from companion.ident.physical import PendulumParams, continuous_matrices
+
+        Ac, _ = continuous_matrices(PendulumParams(**top))
+        w2, c = -Ac[2, 1], -Ac[2, 2]  # theta'' = -w^2 theta - 2 zeta w theta' + ...
+        zetas[-1] = float(c / (2 * math.sqrt(w2))) if w2 > 0 else 0.0
+    return list(zip(freqs, zetas))
+
+
+def with_modes(model, modes, lag_index: int = 3):
+    """(A, B, C, ts): the discrete model (a LinearModel or a tuple, as :func:`minimum_transfer`
+    takes it) with one oscillator per (frequency Hz, damping ratio) in ``modes`` appended to its
+    state, q'' + 2 zeta w q' + w^2 q = a_f, driven by the model's lagged acceleration (state
+    ``lag_index``, the grey box's a_f: a_f' = (a - a_f) / tau, tau from its discrete pole; the
+    setpoint itself when the model has no lag), held over each step as the model holds it. The
+    outputs are the model's. A mode of a double pendulum is driven by the force on the vehicle,
+    so by a_f up to a factor: the terminal condition of a transfer (every state at rest) leaves
+    each such mode still whatever its share of the measured swing, which the model need not know.
+    q in m/s^2 / w^2 (s^2 m/s^2), q' its rate."""
+    from scipy.linalg import expm
+
+    A, b, C, ts = _matrices(model)
+    n = A.shape[0]
+    modes = list(modes)
+    if not modes:
+        return A, b.reshape(-1, 1), C, ts
+    alpha = float(A[lag_index, lag_index])
+    lagged = alpha > 1e-12
+    tau = -ts / math.log(alpha) if lagged else 0.0
+    m = 2 * len(modes)
+    Aa = np.zeros((n + m, n + m))
+    Aa[:n, :n] = A
+    Ba = np.zeros(n + m)
+    Ba[:n] = b
+    for i, (f_hz, zeta) in enumerate(modes):
+        if not (math.isfinite(f_hz) and f_hz > 0 and math.isfinite(zeta) and zeta >= 0):
+            raise ValueError(f"a swing mode needs a positive frequency and a damping ratio >= 0, got ({f_hz!r}, {zeta!r})")
+        w = 2 * math.pi * f_hz
+        # continuous [q, q', a_f, a] (a held): exact over one step, a_f's own row the model's
+        M = np.zeros((4, 4))
+        M[0, 1] = 1.0
+        M[1, 0], M[1, 1] = -w * w, -2 * zeta * w
+        if lagged:
+            M[1, 2] = 1.0
+            M[2, 2], M[2, 3] = -1.0 / tau, 1.0 / tau
+        else:
+            M[1, 3] = 1.0
+        E = expm(M * ts)
+        r = n + 2 * i
+        Aa[r:r + 2, r:r + 2] = E[:2, :2]
+        Aa[r:r + 2, lag_index] = E[:2, 2] if lagged else 0.0
+        Ba[r:r + 2] = E[:2, 3]
+    Ca = np.zeros((C.shape[0], n + m))
+    Ca[:, :n] = C
+    return Aa, Ba.reshape(-1, 1), Ca, ts
+
+
 def equilibrium(A: np.ndarray, b: np.ndarray, c_v: np.ndarray, v: float) -> tuple[np.ndarray, float]:
     """(x, u) with x = A x + b u and c_v x = v: the model at rest at velocity v (m/s)."""
     n = A.shape[0]
