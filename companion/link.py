@@ -133,7 +133,8 @@ SESSION_MSG_IDS = frozenset(c.id for c in (
     mavlink.MAVLink_position_target_local_ned_message, mavlink.MAVLink_debug_vect_message,
     mavlink.MAVLink_highres_imu_message, mavlink.MAVLink_statustext_message, mavlink.MAVLink_param_value_message,
     mavlink.MAVLink_sys_status_message, mavlink.MAVLink_home_position_message,
-    mavlink.MAVLink_command_ack_message, mavlink.MAVLink_timesync_message))
+    mavlink.MAVLink_command_ack_message, mavlink.MAVLink_timesync_message,
+    mavlink.MAVLink_global_position_int_message))  # a payload's own position (payload_angles = "position:SYSID")
 
 
 class MavlinkCodec:

@@ -28,7 +28,7 @@ from typing import AsyncIterator, Callable, Protocol
 from companion.link import SESSION_MSG_IDS, Link, MavlinkCodec
 from companion.link_budget import fit_streams
 from mavsign import timestamp_now
-from companion.px4 import NAN, M, Mode, Setpoint
+from companion.px4 import M, Mode, Setpoint
 from companion.session import (COMPANION_IDS, CommandRefused, LinkLost, NoHeartbeat, Operation, Px4Session,
                                Sample, VehicleError, VehicleState, stream_requests)
 
@@ -91,12 +91,17 @@ class _ActionPart:
         v = self._v
         await v._run(v.session.set_mode(mode, v._now()), timeout_s)
 
-    async def arm(self, ready_timeout_s: float = 20.0) -> None:
-        """Wait for PX4's pre-arm checks (SYS_STATUS health bit), then arm. PX4 refuses arming
-        with TEMPORARILY_REJECTED for a while after boot ("heading estimate not stable"):
-        retried once a second within ``ready_timeout_s``."""
+    async def arm(self, ready_timeout_s: float | None = None) -> None:
+        """Wait for the pre-arm checks (SYS_STATUS health bit), then arm (ArduPilot: in GUIDED,
+        the mode its takeoff runs in; the dialect says). PX4 refuses arming with
+        TEMPORARILY_REJECTED for a while after boot ("heading estimate not stable"), ArduPilot
+        with FAILED until its EKF uses GPS: retried once a second within ``ready_timeout_s``
+        (the dialect's by default: 20 s on PX4, 90 s on ArduPilot)."""
         v = self._v
         st = v.session.state
+        dialect = v.session.dialect
+        if ready_timeout_s is None:
+            ready_timeout_s = dialect.arm_ready_timeout_s
         deadline = v._now() + ready_timeout_s
         try:
             await v._wait_until(lambda: st.prearm_ok is not False, ready_timeout_s, "pre-arm checks")
@@ -105,12 +110,14 @@ class _ActionPart:
         except VehicleError:
             raise VehicleError(f"the autopilot's pre-arm checks did not pass within {ready_timeout_s:g} s "
                                f"({st.last_text() or 'no reason given'})") from None
+        if dialect.arm_mode is not None:
+            await self.set_mode(dialect.arm_mode)
         while True:
             try:
                 await v.command(M.MAV_CMD_COMPONENT_ARM_DISARM, 1, what="arm")
                 break
             except CommandRefused as exc:
-                if exc.result != M.MAV_RESULT_TEMPORARILY_REJECTED or v._now() + 1.0 > deadline:
+                if exc.result not in dialect.arm_retry_results or v._now() + 1.0 > deadline:
                     raise
                 await v._sleep(1.0)
         await v._wait_until(lambda: st.armed, 5.0, "armed in HEARTBEAT")
@@ -119,15 +126,17 @@ class _ActionPart:
         await self._v.command(M.MAV_CMD_COMPONENT_ARM_DISARM, 0, what="disarm")
 
     async def takeoff(self, altitude_m: float, timeout_s: float = 60.0) -> None:
-        """Take off to ``altitude_m`` above home and wait until PX4 holds there."""
+        """Take off to ``altitude_m`` above home and wait until the autopilot holds there (PX4:
+        in Hold; ArduPilot: still in GUIDED, the climb done; the dialect says)."""
         v = self._v
         st = v.session.state
+        dialect = v.session.dialect
         seen = st.home_seen
         await v.command(M.MAV_CMD_REQUEST_MESSAGE, M.MAVLINK_MSG_ID_HOME_POSITION, what="home position")
         await v._wait_until(lambda: st.home_seen > seen, 5.0, "HOME_POSITION")
-        await v.command(M.MAV_CMD_NAV_TAKEOFF, NAN, 0, 0, NAN, NAN, NAN, st.home_alt_m + altitude_m, what="takeoff")
-        await v._wait_until(lambda: st.mode_name == "HOLD" and st.in_air and -st.position_ned[2] > 0.8 * altitude_m,
-                            timeout_s, f"takeoff to {altitude_m} m and Hold")
+        await v.command(M.MAV_CMD_NAV_TAKEOFF, *dialect.takeoff_params(altitude_m, st.home_alt_m), what="takeoff")
+        await v._wait_until(lambda: dialect.took_off(st, altitude_m), timeout_s,
+                            f"takeoff to {altitude_m} m and {dialect.hover_name}")
 
     async def hold(self) -> None:
         await self.set_mode(Mode.HOLD)
@@ -329,7 +338,8 @@ class SessionVehicle:
         st = self.session.state
         codec = self.codec
         # what the link carries (a serial radio's bytes per second), before anything is waited for
-        budget = fit_streams(stream_requests(self.sample_time_s, st.payload_vector, self.imu_swing), self.link_bytes_per_s,
+        budget = fit_streams(stream_requests(self.sample_time_s, st.payload_vector, self.imu_swing,
+                                             payload_sysid=st.payload_sysid), self.link_bytes_per_s,
                              self.sample_time_s, signed=self.signing_key is not None)
         if not budget.fits:
             raise VehicleError(budget.explanation)
@@ -382,6 +392,9 @@ class SessionVehicle:
         if st.payload_vector is not None and st.n_payload == p0:
             raise VehicleError(f"no DEBUG_VECT {st.payload_vector!r} (the payload angles) within {window_s:g} s: "
                                f"check the payload sensor, or fly with --payload-angles none")
+        if st.payload_sysid is not None and st.n_payload == p0:
+            raise VehicleError(f"no GLOBAL_POSITION_INT from the payload's system {st.payload_sysid} within "
+                               f"{window_s:g} s: check the payload's own GPS link, or fly with --payload-angles none")
 
 
 # ---------------------------------------------------------------------- over a link (asyncio)
@@ -573,11 +586,11 @@ class LockstepVehicle(SessionVehicle):
 
     def __init__(self, plant, *, plant_signing_key: bytes | None = None, faults=None, **kw):
         from sim.faults import DelayLine
-        from sim.px4_protocol import Px4Protocol
+        from sim.protocols import protocol_for
 
         super().__init__(**kw)
         self.plant = plant
-        self.protocol = Px4Protocol(plant, signing_key=plant_signing_key)
+        self.protocol = protocol_for(plant, signing_key=plant_signing_key)  # PX4's, or ArduPilot's
         # a faulty link between the two (sim.faults.LinkFaults, or a (down, up) pair), in vehicle time
         if faults is not None and not isinstance(faults, tuple):
             faults = (faults, dataclasses.replace(faults, seed=faults.seed + 1))

@@ -166,7 +166,7 @@ def test_a_skipped_signed_frame_leaves_replay_protection_and_signing_alone():
 def test_frames_in_one_datagram_and_a_frame_split_across_two():
     mav = M.MAVLink(None, 1, 1)
     a = M.MAVLink_heartbeat_message(2, 12, 0, 0, 3, 3).pack(mav)
-    b = M.MAVLink_global_position_int_message(1, 2, 3, 4, 5, 6, 7, 8, 9).pack(mav)
+    b = M.MAVLink_vfr_hud_message(1.0, 2.0, 3, 4, 5.0, 6.0).pack(mav)  # a message the session never reads
     c = M.MAVLink_local_position_ned_message(7, 1, 2, 3, 4, 5, 6).pack(mav)
     codec = MavlinkCodec(245, 191, wanted=SESSION_MSG_IDS)
     data = b"\x00\x01" + a + b + c
