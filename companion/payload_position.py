@@ -4,7 +4,7 @@ component 35; a payload with its own GPS) sends GLOBAL_POSITION_INT at about 10 
 numerics, no I/O.
 
 The angles follow from the payload's position relative to the vehicle's at the payload's
-``time_boot_ms`` (the vehicle's own GLOBAL_POSITION_INTs interpolated there): r = p - q in NED,
+``time_boot_ms`` (a line through the vehicle's own GLOBAL_POSITION_INTs within ``SMOOTH_S`` of it): r = p - q in NED,
 theta_N = atan2(r_N, r_D), theta_E = atan2(r_E, r_D) (the plant's and the sensor's convention),
 their rates from the relative velocity. Between two reports (the control ticks come at 1/Ts,
 about three times as often) :class:`PendulumFill`, a Kalman filter on the pendulum the grey box
@@ -23,6 +23,7 @@ EARTH_RADIUS_M = 6_371_000.0  # the flat-earth radius of sim/px4_protocol.py's g
 G = 9.80665
 FILL_MAX_S = 0.35  # a fix is carried forward this long (vehicle s): 3.5 report periods at 10 Hz
 FILL_STEP_S = 0.005  # the integration step of the fill
+SMOOTH_S = 0.1  # the vehicle's fixes within this of a payload report make its position then (a line through them)
 POSITION_SD_M = 0.02  # what the filter assumes of a reported position's noise (each of vehicle and payload)
 VELOCITY_SD_MPS = 0.03  # and of a reported velocity's (cm/s resolution, the vehicle's estimate)
 ACC_SD_MPS2 = 0.3  # the acceleration the pendulum model leaves out
@@ -51,28 +52,35 @@ def ned_offset(a: GlobalFix, b: GlobalFix) -> tuple[float, float, float]:
     return n, e, a.alt_m - b.alt_m
 
 
-def interpolate(history, t_s: float) -> GlobalFix | None:
-    """The vehicle's fix at ``t_s`` from its recent fixes (oldest first): linear between the two
-    around it, carried by its velocity past the newest (at most 0.2 s), None when there is none."""
+def interpolate(history, t_s: float, span_s: float = SMOOTH_S) -> GlobalFix | None:
+    """The vehicle's fix at ``t_s`` from its recent fixes (oldest first): a least-squares line
+    in time through those within ``span_s`` of it (each coordinate; the velocity averaged), so
+    that a white noise on each fix is averaged down; carried by the newest fix's velocity past
+    it (at most 0.2 s); None when there is none near."""
     if not history:
         return None
     newest = history[-1]
-    if t_s >= newest.t_s:
-        dt = t_s - newest.t_s
-        if dt > 0.2:
-            return None
-        return _moved(newest, dt)
-    after = None
-    for f in reversed(history):
-        if f.t_s <= t_s:
-            if after is None or after.t_s <= f.t_s:
-                return f
-            w = (t_s - f.t_s) / (after.t_s - f.t_s)
-            return GlobalFix(t_s, f.lat_deg + w * (after.lat_deg - f.lat_deg), f.lon_deg + w * (after.lon_deg - f.lon_deg),
-                             f.alt_m + w * (after.alt_m - f.alt_m),
-                             tuple(x + w * (y - x) for x, y in zip(f.vel_ned, after.vel_ned)))
-        after = f
-    return None  # older than every fix kept
+    if t_s - newest.t_s > 0.2 or t_s < history[0].t_s - 1e-9:
+        return None
+    near = [f for f in history if abs(f.t_s - t_s) <= span_s]
+    if len(near) < 3:
+        return _moved(newest, t_s - newest.t_s) if t_s >= newest.t_s else min(history, key=lambda f: abs(f.t_s - t_s))
+    n = len(near)
+    tm = sum(f.t_s for f in near) / n
+    stt = sum((f.t_s - tm) ** 2 for f in near)
+
+    def at(values):
+        mean = sum(values) / n
+        if stt <= 0.0:
+            return mean
+        slope = sum((f.t_s - tm) * (v - mean) for f, v in zip(near, values)) / stt
+        return mean + slope * (t_s - tm)
+    lat0 = near[0].lat_deg
+    lon0 = near[0].lon_deg
+    lat = lat0 + at([f.lat_deg - lat0 for f in near])  # offsets: a degree's float has no room for 1e-9 sums
+    lon = lon0 + at([f.lon_deg - lon0 for f in near])
+    vel = tuple(sum(f.vel_ned[i] for f in near) / n for i in range(3))
+    return GlobalFix(t_s, lat, lon, at([f.alt_m for f in near]), vel)
 
 
 def _moved(f: GlobalFix, dt: float) -> GlobalFix:

@@ -208,3 +208,153 @@ def test_any_bytes_are_survived(data):
     proto = Px4Protocol(plant)
     proto.receive_datagram(data)
     assert not plant.autopilot.armed
+
+
+# ---------------------------------------------------------------------- the plant speaking ArduPilot (issue 30)
+
+def ardupilot_plant(**kw):
+    from sim.ardupilot import ArduPilotProtocol
+
+    plant = Plant(Scenario(seed=3), autopilot="ardupilot")
+    return plant, ArduPilotProtocol(plant, **kw)
+
+
+def fly_for(plant, proto, seconds):
+    """Advance the plant, collecting what the protocol sends (decoded)."""
+    out = []
+    end = plant.time_s + seconds
+    while plant.time_s < end:
+        plant.step()
+        if proto.pending():
+            out.extend(decode(proto.poll()))
+    return out
+
+
+def setpoint(proto, mask, pos=(0.0, 0.0, 0.0), vel=(0.0, 0.0, 0.0), acc=(0.0, 0.0, 0.0)):
+    msg = M.MAVLink_set_position_target_local_ned_message(0, 1, 1, M.MAV_FRAME_LOCAL_NED, mask, *pos, *vel, *acc, 0, 0)
+    return decode(proto.receive_datagram(msg.pack(GCS)))
+
+
+def airborne_in_guided(altitude_m=3.0):
+    from sim.ardupilot import GPS_READY_S, GUIDED
+
+    plant, proto = ardupilot_plant()
+    fly_for(plant, proto, GPS_READY_S + 0.2)
+    assert ack(proto, M.MAV_CMD_DO_SET_MODE, 1, GUIDED) == M.MAV_RESULT_ACCEPTED
+    assert ack(proto, M.MAV_CMD_COMPONENT_ARM_DISARM, 1) == M.MAV_RESULT_ACCEPTED
+    assert ack(proto, M.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, 0, 0, 0, altitude_m) == M.MAV_RESULT_ACCEPTED
+    fly_for(plant, proto, 8.0)
+    assert plant.autopilot.submode == "pos" and -plant.telemetry().position_m[2] == pytest.approx(altitude_m, abs=0.15)
+    return plant, proto
+
+
+def test_ardupilot_plant_heartbeat_arming_delay_and_takeoff_rules():
+    from sim.ardupilot import GPS_READY_S, GUIDED
+
+    plant, proto = ardupilot_plant()
+    hb = [m for m in fly_for(plant, proto, 1.2) if m.get_type() == "HEARTBEAT"]
+    assert hb and hb[-1].autopilot == M.MAV_AUTOPILOT_ARDUPILOTMEGA and hb[-1].custom_mode == 0  # STABILIZE
+    assert ack(proto, M.MAV_CMD_COMPONENT_ARM_DISARM, 1) == M.MAV_RESULT_FAILED  # EKF not on GPS yet
+    assert ack(proto, M.MAV_CMD_DO_SET_MODE, 1, GUIDED) == M.MAV_RESULT_FAILED  # GUIDED needs a position too
+    fly_for(plant, proto, GPS_READY_S)
+    assert ack(proto, M.MAV_CMD_COMPONENT_ARM_DISARM, 1) == M.MAV_RESULT_FAILED  # STABILIZE: no RC here
+    assert ack(proto, M.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, 0, 0, 0, 3.0) == M.MAV_RESULT_FAILED  # disarmed
+    assert ack(proto, M.MAV_CMD_DO_SET_MODE, 1, 3) == M.MAV_RESULT_FAILED  # AUTO: not flown by the plant
+    assert ack(proto, M.MAV_CMD_DO_SET_MODE, 1, GUIDED) == M.MAV_RESULT_ACCEPTED
+    out = fly_for(plant, proto, 0.05)
+    assert [m.custom_mode for m in out if m.get_type() == "HEARTBEAT"][:1] == [GUIDED]  # announced at once
+    assert not any(m.get_type() == "CURRENT_MODE" for m in out)
+    assert ack(proto, M.MAV_CMD_COMPONENT_ARM_DISARM, 1) == M.MAV_RESULT_ACCEPTED
+    assert ack(proto, M.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, 0, 0, 0, 3.0) == M.MAV_RESULT_ACCEPTED
+    fly_for(plant, proto, 8.0)
+    assert plant.autopilot.ap_mode == GUIDED and plant.autopilot.submode == "pos"  # still GUIDED, holding
+    assert -plant.telemetry().position_m[2] == pytest.approx(3.0, abs=0.15)
+    assert ack(proto, M.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, 0, 0, 0, 5.0) == M.MAV_RESULT_FAILED  # not landed
+
+
+def test_ardupilot_guided_masks_the_silent_drop_the_partial_mask_stop_and_no_ack():
+    plant, proto = airborne_in_guided()
+    ap = plant.autopilot
+    d0 = plant.telemetry().position_m[2]
+    # acceleration + D position (0x0C3B): taken as acceleration alone, the D position 2 m higher dropped
+    assert setpoint(proto, 0x0C3B, pos=(0.0, 0.0, d0 - 2.0), acc=(0.5, 0.0, 0.0)) == []  # never a COMMAND_ACK
+    assert ap.submode == "accel" and ap._cmd_acc == (0.5, 0.0, 0.0)
+    out = []
+    for _ in range(20):
+        out += fly_for(plant, proto, 0.1)
+        setpoint(proto, 0x0C3B, pos=(0.0, 0.0, d0 - 2.0), acc=(0.5, 0.0, 0.0))
+    pt = [m for m in out if m.get_type() == "POSITION_TARGET_LOCAL_NED"]
+    assert pt and pt[-1].type_mask == 0x0C3F and pt[-1].afx == pytest.approx(0.5)
+    tm = plant.telemetry()
+    assert tm.velocity_mps[0] > 0.5 and abs(tm.position_m[2] - d0) < 0.3  # accelerating north, not climbing 2 m
+    # one acceleration ignored (0x0D3F: afz's bit): the group is ignored, nothing else used -> stop
+    setpoint(proto, 0x0D3F, acc=(0.5, 0.0, 0.0))
+    assert ap.submode == "velaccel" and ap._cmd_vel == (0.0, 0.0, 0.0) and ap._cmd_acc == (0.0, 0.0, 0.0)
+    for _ in range(40):
+        fly_for(plant, proto, 0.1)
+        setpoint(proto, 0x0D3F, acc=(0.5, 0.0, 0.0))
+    assert abs(plant.telemetry().velocity_mps[0]) < 0.1  # stopped
+    # PX4's acceleration + D position mask (2363: afz ignored too) stops ArduPilot the same way
+    setpoint(proto, 2363, pos=(0.0, 0.0, d0), acc=(1.0, 0.0, 0.0))
+    assert ap._cmd_acc == (0.0, 0.0, 0.0)
+    # outside GUIDED a setpoint is ignored and no POSITION_TARGET_LOCAL_NED is sent
+    assert ack(proto, M.MAV_CMD_DO_SET_MODE, 1, 17) == M.MAV_RESULT_ACCEPTED  # BRAKE
+    setpoint(proto, 0x0C3F, acc=(1.0, 0.0, 0.0))
+    assert ap._cmd_acc == (0.0, 0.0, 0.0)
+    assert not any(m.get_type() == "POSITION_TARGET_LOCAL_NED" for m in fly_for(plant, proto, 1.0))
+
+
+def test_ardupilot_guid_timeout_stops_the_vehicle_and_stays_in_guided():
+    from sim.ardupilot import GUIDED
+
+    plant, proto = airborne_in_guided()
+    ap = plant.autopilot
+    for _ in range(20):  # 2 s of 1 m/s^2 north, then silence
+        setpoint(proto, 0x0C3F, acc=(1.0, 0.0, 0.0))
+        fly_for(plant, proto, 0.1)
+    assert plant.telemetry().velocity_mps[0] > 1.0
+    fly_for(plant, proto, 2.5)
+    assert not ap.timed_out  # 2.5 s < GUID_TIMEOUT (3 s)
+    fly_for(plant, proto, 0.7)
+    assert ap.timed_out and ap.ap_mode == GUIDED
+    fly_for(plant, proto, 6.0)
+    assert abs(plant.telemetry().velocity_mps[0]) < 0.1 and ap.ap_mode == GUIDED  # braked and holding
+
+
+def test_ardupilot_parameters_and_streams_as_ardupilot_answers_them():
+    plant, proto = ardupilot_plant()
+    read = lambda name: decode(proto.receive_datagram(  # noqa: E731
+        M.MAVLink_param_request_read_message(1, 1, name.encode(), -1).pack(GCS)))
+    (pv,) = read("PSC_VELXY_P")
+    assert pv.param_type == M.MAV_PARAM_TYPE_REAL32 and pv.param_value == pytest.approx(
+        plant.autopilot.params["MPC_XY_VEL_P_ACC"])
+    assert read("PSC_NE_VEL_P") == [] and read("MPC_XY_VEL_P_ACC") == []  # unknown names: no answer
+    (pv,) = read("GUID_OPTIONS")
+    assert (pv.param_value, pv.param_type) == (0.0, M.MAV_PARAM_TYPE_INT32)  # a plain float, not bytewise
+    (pv,) = decode(proto.receive_datagram(M.MAVLink_param_set_message(1, 1, b"GUID_OPTIONS", 32.0,
+                                                                     M.MAV_PARAM_TYPE_INT32).pack(GCS)))
+    assert pv.param_value == 32.0 and plant.autopilot.ap_params["GUID_OPTIONS"] == 32.0
+    (pv,) = decode(proto.receive_datagram(M.MAVLink_param_set_message(1, 1, b"PSC_VELXY_P", 1.5,
+                                                                     M.MAV_PARAM_TYPE_REAL32).pack(GCS)))
+    assert plant.autopilot.params["MPC_XY_VEL_P_ACC"] == 1.5
+    assert ack(proto, M.MAV_CMD_SET_MESSAGE_INTERVAL, M.MAVLINK_MSG_ID_DEBUG_VECT, -1) == M.MAV_RESULT_FAILED
+    assert ack(proto, M.MAV_CMD_SET_MESSAGE_INTERVAL, M.MAVLINK_MSG_ID_GLOBAL_POSITION_INT, 15000) == \
+        M.MAV_RESULT_ACCEPTED
+
+
+def test_ardupilot_plant_payload_reports_as_its_own_system_at_10_hz_once_we_have_spoken():
+    plant, proto = ardupilot_plant()
+    before = fly_for(plant, proto, 2.0)
+    assert not any(m.get_srcSystem() == 2 for m in before)  # no route to us yet
+    ack(proto, M.MAV_CMD_REQUEST_MESSAGE, M.MAVLINK_MSG_ID_HOME_POSITION)  # anything we send teaches the route
+    out = fly_for(plant, proto, 3.0)
+    gpi = [m for m in out if m.get_type() == "GLOBAL_POSITION_INT" and m.get_srcSystem() == 2]
+    assert all(m.get_srcComponent() == 35 for m in gpi)
+    assert len(gpi) in (30, 31)  # 10 Hz
+    hb = [m for m in out if m.get_type() == "HEARTBEAT" and m.get_srcSystem() == 2]
+    assert len(hb) == 3 and hb[0].autopilot == M.MAV_AUTOPILOT_INVALID
+    truth = plant.truth()
+    last = gpi[-1]
+    home = plant.scenario.home
+    assert last.alt % 10 == 0  # whole centimetres
+    assert last.alt / 1000.0 == pytest.approx(home.alt_m - truth.payload_position_m[2], abs=0.02)

@@ -273,3 +273,140 @@ def test_the_keep_alive_does_not_resend_just_before_the_stages_next_setpoint():
         s.on_message(position(t), 0.0)
         resent += len(sent(s, 0.0, "SET_POSITION_TARGET_LOCAL_NED"))
     assert resent == 2
+
+
+# ---------------------------------------------------------------------- ArduPilot's dialect (issue 30)
+
+_AP = M.MAVLink(None, 1, 1)
+_PAYLOAD = M.MAVLink(None, 2, 35)
+
+
+def ardupilot(msg, mav=_AP):
+    (decoded,) = _PARSER.parse_buffer(msg.pack(mav))
+    return decoded
+
+
+def ap_heartbeat(mode: int = 0, armed: bool = False):
+    base = M.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED | (M.MAV_MODE_FLAG_SAFETY_ARMED if armed else 0)
+    return ardupilot(M.MAVLink_heartbeat_message(M.MAV_TYPE_QUADROTOR, M.MAV_AUTOPILOT_ARDUPILOTMEGA, base, mode, 3, 3))
+
+
+def ap_position(t_s, d=-2.5, vd=0.0):
+    return ardupilot(M.MAVLink_local_position_ned_message(int(round(t_s * 1000)), 0, 0, d, 0, 0, vd))
+
+
+def test_the_heartbeat_picks_ardupilots_dialect_and_its_modes_go_by_their_roles():
+    s = Px4Session()
+    s.on_message(ap_heartbeat(4), 0.0)
+    assert s.dialect.name == "ardupilot"
+    assert s.state.mode_name == "OFFBOARD"  # GUIDED: the companion flies it
+    s.on_message(ap_heartbeat(17), 0.1)
+    assert s.state.mode_name == "HOLD"  # BRAKE
+    s.on_message(ap_heartbeat(5), 0.2)
+    assert s.state.mode_name == "LOITER"
+    op = s.set_mode(Mode.HOLD, 1.0)
+    (cmd,) = sent(s, 1.0, "COMMAND_LONG")
+    assert (cmd.command, cmd.param1, cmd.param2) == (M.MAV_CMD_DO_SET_MODE, M.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, 17)
+    s.on_message(ardupilot(M.MAVLink_command_ack_message(M.MAV_CMD_DO_SET_MODE, 0, 0, 0, 245, 191)), 1.1)
+    s.on_message(ap_heartbeat(17), 1.2)
+    assert op.done and op.result() is Mode.HOLD
+    assert connected().dialect.name == "px4"  # a PX4 HEARTBEAT keeps PX4's
+
+
+def test_a_plan_for_px4_refuses_an_ardupilot_and_the_other_way_round():
+    s = Px4Session(autopilot="px4")
+    s.on_message(ap_heartbeat(), 0.0)
+    with pytest.raises(VehicleError, match="plan's autopilot is 'px4' but the vehicle's HEARTBEAT says ArduPilot"):
+        s.check()
+    s = Px4Session(autopilot="ardupilot")
+    s.on_message(heartbeat(), 0.0)
+    with pytest.raises(VehicleError, match="'ardupilot' but the vehicle's HEARTBEAT says autopilot type 12"):
+        s.check()
+    with pytest.raises(ValueError, match="autopilot must be one of auto, px4, ardupilot"):
+        Px4Session(autopilot="inav")
+
+
+def test_ardupilot_setpoints_hold_altitude_with_our_own_loop_never_a_d_position():
+    s = Px4Session()
+    s.on_message(ap_heartbeat(4, armed=True), 0.0)
+    s.on_message(ap_position(1.0, d=-2.0, vd=0.5), 0.0)  # 0.5 m below the 2.5 m asked for, sinking
+    s.start_stream(Setpoint.velocity_ne(1.0, -0.5, -2.5, 0.3))
+    (vel,) = sent(s, 0.0, "SET_POSITION_TARGET_LOCAL_NED")
+    assert vel.type_mask == 0x09C7  # velocities (all three), yaw; no position, no acceleration group
+    assert (vel.vx, vel.vy) == (1.0, -0.5) and vel.vz == pytest.approx(-0.5)  # climb at 1/s x 0.5 m
+    assert vel.yaw == pytest.approx(0.3)
+    s.send_setpoint(Setpoint.acceleration_ne(0.8, 0.1, -2.5, 0.3))
+    (acc,) = sent(s, 0.0, "SET_POSITION_TARGET_LOCAL_NED")
+    assert acc.type_mask == 0x083F  # all three accelerations go together
+    assert (acc.afx, acc.afy) == pytest.approx((0.8, 0.1))
+    assert acc.afz == pytest.approx(1.0 * -0.5 - 1.5 * 0.5)  # PD on the altitude: up, and against the sink
+    s.on_message(ap_position(1.03, d=-2.5, vd=0.0), 0.03)  # on the altitude: no vertical correction
+    s.send_setpoint(Setpoint.acceleration_ne(0.8, 0.1, -2.5, 0.3))
+    (acc,) = sent(s, 0.03, "SET_POSITION_TARGET_LOCAL_NED")
+    assert acc.afz == 0.0
+    assert s.prestream_ok()  # GUIDED needs no pre-stream
+
+
+def test_ardupilot_parameters_travel_as_plain_floats_and_takeoff_is_above_home():
+    s = Px4Session()
+    s.on_message(ap_heartbeat(), 0.0)
+    s.on_message(ardupilot(M.MAVLink_param_value_message(b"GUID_OPTIONS", 32.0, M.MAV_PARAM_TYPE_INT32, 900, 3)), 0.1)
+    assert s.state.params["GUID_OPTIONS"] == 32.0  # not PX4's bytewise INT32
+    op = s.set_param("GUID_OPTIONS", 0, 0.2)
+    (msg,) = sent(s, 0.2, "PARAM_SET")
+    assert (msg.param_value, msg.param_type) == (0.0, M.MAV_PARAM_TYPE_INT32)
+    assert not op.done
+    assert s.dialect.param_names("MPC_XY_VEL_P_ACC") == ("PSC_VELXY_P", "PSC_NE_VEL_P")
+    with pytest.raises(ValueError, match="MPC_XY_CRUISE has no ArduPilot counterpart"):
+        s.dialect.param_names("MPC_XY_CRUISE")
+    assert s.dialect.takeoff_params(2.5, 584.0)[6] == 2.5  # metres above home, not AMSL as PX4's
+    assert Px4Session().dialect.takeoff_params(2.5, 584.0)[6] == 586.5
+
+
+def gpi(mav, t_s, north_m=0.0, east_m=0.0, down_m=0.0, vel=(0.0, 0.0, 0.0), lat0=47.3977419, lon0=8.5455938,
+        alt0=500.0):
+    """A GLOBAL_POSITION_INT at NED (north, east, down) from (lat0, lon0, alt0), as GLOBAL_POSITION_INT rounds it."""
+    lat = lat0 + math.degrees(north_m / 6_371_000.0)
+    lon = lon0 + math.degrees(east_m / (6_371_000.0 * math.cos(math.radians(lat0))))
+    return ardupilot(M.MAVLink_global_position_int_message(
+        int(round(t_s * 1000)), int(round(lat * 1e7)), int(round(lon * 1e7)), int(round((alt0 - down_m) * 1000)),
+        0, *(int(round(v * 100)) for v in vel), 0), mav)
+
+
+def test_payload_angles_from_the_payload_systems_position_and_the_pendulum_between_reports():
+    s = Px4Session(payload_vector=None, payload_sysid=2)
+    s.on_message(ap_heartbeat(4, armed=True), 0.0)
+    theta0 = math.radians(10.0)
+    r_n, r_d = 2.0 * math.sin(theta0), 2.0 * math.cos(theta0)  # a 2 m line swung 10 deg north, at rest
+    for k in range(11):  # the vehicle's own fixes at 100 Hz, hovering
+        s.on_message(gpi(_AP, 9.95 + 0.01 * k), 0.0)
+    assert s.on_message(gpi(_PAYLOAD, 10.0, r_n, 0.0, r_d), 0.0) == "PAYLOAD_POSITION"
+    assert s.state.n_payload == 1
+    assert s.state.payload_angles[0] == pytest.approx(theta0, abs=math.radians(0.5))  # cm/1e-7 deg rounding
+    assert s.state.payload_angles[1] == pytest.approx(0.0, abs=math.radians(0.5))
+    # between reports each vehicle sample carries the swing on: a 2 m pendulum, 0.09 s later, no acceleration
+    s.on_message(ap_position(10.09), 0.0)
+    w = math.sqrt(9.80665 / 2.0)
+    assert s.state.payload_t_s == pytest.approx(10.09)
+    assert s.state.payload_angles[0] == pytest.approx(theta0 * math.cos(w * 0.09), abs=math.radians(0.5))
+    assert s.state.payload_angles[0] < theta0 - math.radians(0.1)  # it did move, as the pendulum does
+    # without reports the fill stops: the controllers see the angles age
+    s.on_message(ap_position(10.5), 0.0)
+    assert s.state.payload_t_s == pytest.approx(10.09)
+    # the payload on the ground beside the vehicle (not below it): counted, but no swing
+    s.on_message(gpi(_PAYLOAD, 10.6, 0.3, 0.0, 0.0), 0.0)
+    assert s.state.n_payload == 2 and math.isnan(s.state.payload_angles[0])
+    # other systems' positions are not the payload's
+    s.on_message(gpi(M.MAVLink(None, 3, 1), 10.7, 0.3, 0.0, 2.0), 0.0)
+    assert s.state.n_payload == 2
+
+
+def test_stream_requests_with_a_payload_system_ask_for_the_vehicles_global_position():
+    from companion.session import stream_requests
+
+    reqs = {r.msg_id: r for r in stream_requests(0.03, None, payload_sysid=2)}
+    assert reqs[M.MAVLINK_MSG_ID_GLOBAL_POSITION_INT].interval_us == 15_000
+    assert reqs[M.MAVLINK_MSG_ID_GLOBAL_POSITION_INT].essential
+    assert M.MAVLINK_MSG_ID_DEBUG_VECT not in reqs  # ArduPilot has no such stream: not asked at all
+    reqs = {r.msg_id: r for r in stream_requests(0.03, "PAYLOAD")}
+    assert reqs[M.MAVLINK_MSG_ID_GLOBAL_POSITION_INT].interval_us == -1
