@@ -230,7 +230,7 @@ def fly_for(plant, proto, seconds):
     return out
 
 
-def setpoint(proto, mask, pos=(0.0, 0.0, 0.0), vel=(0.0, 0.0, 0.0), acc=(0.0, 0.0, 0.0)):
+def ap_setpoint(proto, mask, pos=(0.0, 0.0, 0.0), vel=(0.0, 0.0, 0.0), acc=(0.0, 0.0, 0.0)):
     msg = M.MAVLink_set_position_target_local_ned_message(0, 1, 1, M.MAV_FRAME_LOCAL_NED, mask, *pos, *vel, *acc, 0, 0)
     return decode(proto.receive_datagram(msg.pack(GCS)))
 
@@ -277,29 +277,29 @@ def test_ardupilot_guided_masks_the_silent_drop_the_partial_mask_stop_and_no_ack
     ap = plant.autopilot
     d0 = plant.telemetry().position_m[2]
     # acceleration + D position (0x0C3B): taken as acceleration alone, the D position 2 m higher dropped
-    assert setpoint(proto, 0x0C3B, pos=(0.0, 0.0, d0 - 2.0), acc=(0.5, 0.0, 0.0)) == []  # never a COMMAND_ACK
+    assert ap_setpoint(proto, 0x0C3B, pos=(0.0, 0.0, d0 - 2.0), acc=(0.5, 0.0, 0.0)) == []  # never a COMMAND_ACK
     assert ap.submode == "accel" and ap._cmd_acc == (0.5, 0.0, 0.0)
     out = []
     for _ in range(20):
         out += fly_for(plant, proto, 0.1)
-        setpoint(proto, 0x0C3B, pos=(0.0, 0.0, d0 - 2.0), acc=(0.5, 0.0, 0.0))
+        ap_setpoint(proto, 0x0C3B, pos=(0.0, 0.0, d0 - 2.0), acc=(0.5, 0.0, 0.0))
     pt = [m for m in out if m.get_type() == "POSITION_TARGET_LOCAL_NED"]
     assert pt and pt[-1].type_mask == 0x0C3F and pt[-1].afx == pytest.approx(0.5)
     tm = plant.telemetry()
     assert tm.velocity_mps[0] > 0.5 and abs(tm.position_m[2] - d0) < 0.3  # accelerating north, not climbing 2 m
     # one acceleration ignored (0x0D3F: afz's bit): the group is ignored, nothing else used -> stop
-    setpoint(proto, 0x0D3F, acc=(0.5, 0.0, 0.0))
+    ap_setpoint(proto, 0x0D3F, acc=(0.5, 0.0, 0.0))
     assert ap.submode == "velaccel" and ap._cmd_vel == (0.0, 0.0, 0.0) and ap._cmd_acc == (0.0, 0.0, 0.0)
     for _ in range(40):
         fly_for(plant, proto, 0.1)
-        setpoint(proto, 0x0D3F, acc=(0.5, 0.0, 0.0))
+        ap_setpoint(proto, 0x0D3F, acc=(0.5, 0.0, 0.0))
     assert abs(plant.telemetry().velocity_mps[0]) < 0.1  # stopped
     # PX4's acceleration + D position mask (2363: afz ignored too) stops ArduPilot the same way
-    setpoint(proto, 2363, pos=(0.0, 0.0, d0), acc=(1.0, 0.0, 0.0))
+    ap_setpoint(proto, 2363, pos=(0.0, 0.0, d0), acc=(1.0, 0.0, 0.0))
     assert ap._cmd_acc == (0.0, 0.0, 0.0)
     # outside GUIDED a setpoint is ignored and no POSITION_TARGET_LOCAL_NED is sent
     assert ack(proto, M.MAV_CMD_DO_SET_MODE, 1, 17) == M.MAV_RESULT_ACCEPTED  # BRAKE
-    setpoint(proto, 0x0C3F, acc=(1.0, 0.0, 0.0))
+    ap_setpoint(proto, 0x0C3F, acc=(1.0, 0.0, 0.0))
     assert ap._cmd_acc == (0.0, 0.0, 0.0)
     assert not any(m.get_type() == "POSITION_TARGET_LOCAL_NED" for m in fly_for(plant, proto, 1.0))
 
@@ -310,7 +310,7 @@ def test_ardupilot_guid_timeout_stops_the_vehicle_and_stays_in_guided():
     plant, proto = airborne_in_guided()
     ap = plant.autopilot
     for _ in range(20):  # 2 s of 1 m/s^2 north, then silence
-        setpoint(proto, 0x0C3F, acc=(1.0, 0.0, 0.0))
+        ap_setpoint(proto, 0x0C3F, acc=(1.0, 0.0, 0.0))
         fly_for(plant, proto, 0.1)
     assert plant.telemetry().velocity_mps[0] > 1.0
     fly_for(plant, proto, 2.5)
