@@ -1,9 +1,14 @@
 """Identification flights of the plant for the identification tests: the companion's own
-identification stage flown through the lockstep vehicle (cached per payload)."""
+identification stage flown through the lockstep vehicle, cached per payload: in this process,
+and on disk for every pytest-xdist worker of the same session (``$SWINGDAMP_ID_FLIGHTS``, set by
+tests/conftest.py in the controller: the first worker to need a flight flies it, under a lock,
+the others read its log)."""
 
 from __future__ import annotations
 
+import fcntl
 import functools
+import os
 import tempfile
 import tomllib
 from pathlib import Path
@@ -14,7 +19,7 @@ from companion.plans import plan_from_mapping
 from sim.params import PayloadParams, Scenario
 
 ID_GAINS = {"MPC_XY_VEL_P_ACC": 1.5, "MPC_XY_VEL_I_ACC": 0.3, "MPC_XY_VEL_D_ACC": 0.2}
-_RUNS = Path(tempfile.mkdtemp(prefix="swingdamp-id-flights-"))
+_RUNS = Path(os.environ.get("SWINGDAMP_ID_FLIGHTS") or tempfile.mkdtemp(prefix="swingdamp-id-flights-"))
 
 
 def id_plan(seed: int = 2021, count: int = 30):
@@ -41,6 +46,12 @@ def short_id_plan(count: int, connection: str | None = None, **sections):
 def id_flight(payload_mass_kg: float, cable_length_m: float, seed: int = 2021, count: int = 30) -> FlightLog:
     s = Scenario(payload=PayloadParams(mass_kg=payload_mass_kg, cable_length_m=cable_length_m), seed=seed)
     out = _RUNS / f"mp{payload_mass_kg}-l{cable_length_m}-s{seed}-n{count}"
-    result = run_lockstep(id_plan(seed, count), s, out)
-    assert result.status.value == "ok", result.status_text
-    return read_log(result.log)
+    done = out / "flown"  # written once the flight's log is complete
+    _RUNS.mkdir(parents=True, exist_ok=True)
+    with open(_RUNS / f"{out.name}.lock", "w") as lock:
+        fcntl.flock(lock, fcntl.LOCK_EX)  # another worker flying the same flight: wait for it
+        if not done.exists():
+            result = run_lockstep(id_plan(seed, count), s, out)
+            assert result.status.value == "ok", result.status_text
+            done.write_text(result.log)
+    return read_log(done.read_text())

@@ -1,0 +1,81 @@
+"""The test suite's wall time per tier (issue 27 targets: ``make test`` <= 5 minutes where the
+plant alone runs 80x, <= 15 on a slow 2-core machine; ``make test-fast`` <= 2 minutes).
+
+Prints the plant's own speed first (``benchmarks/plant_speed.py``'s figure, one run, to read the
+minutes against the issue's 80x), then runs each tier as the Makefile states it (``make -s
+test-TIER``: unit and lockstep over the pytest-xdist workers, udp and external one test at a
+time) and prints its wall time, exit code and pytest's closing line. The last line, ``make test
+minutes: X``, is the tiers' sum (``make test`` runs the same tests in two pytest runs, unit +
+lockstep and then udp + external, so it collects twice instead of four times and packs the first
+two tiers together: it is a little shorter), or with ``--make`` the time of ``make test`` itself.
+``--tiers unit,lockstep`` times some tiers only. Run it on a quiet machine: the udp tier is paced
+by the wall clock and the others share its two cores.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import re
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parent.parent
+sys.path.insert(0, str(ROOT))
+
+TIERS = ("unit", "lockstep", "udp", "external")
+
+
+def run(target: str) -> tuple[float, int, str]:
+    """``make -s TARGET`` in the repository: (wall s, exit code, pytest's closing line)."""
+    t0 = time.perf_counter()
+    proc = subprocess.run(["make", "-s", "--no-print-directory", target], cwd=ROOT, capture_output=True, text=True,
+                          env={**os.environ, "PYTHONDONTWRITEBYTECODE": "1"})
+    wall = time.perf_counter() - t0
+    lines = [ln for ln in (proc.stdout + proc.stderr).splitlines()
+             if re.search(r"\d+ (passed|failed|error|skipped|deselected)", ln)]
+    if proc.returncode not in (0, 5):
+        sys.stderr.write((proc.stdout + proc.stderr)[-3000:])
+    return wall, proc.returncode, "; ".join(ln.strip("= ") for ln in lines) or "(no summary line)"
+
+
+def plant_speed() -> float:
+    """The plant's real-time factor in-process, one 200 s run (benchmarks/plant_speed.py)."""
+    from benchmarks.plant_speed import one_run
+    from sim.params import Scenario
+    from sim.plant import Plant
+
+    Plant(Scenario()).advance(1.0)  # JIT warm-up
+    return one_run()
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--tiers", default=",".join(TIERS), help="comma-separated tiers to time (default: all)")
+    ap.add_argument("--make", action="store_true", help="also time `make test` itself; the last line is its time")
+    args = ap.parse_args()
+    tiers = [t.strip() for t in args.tiers.split(",") if t.strip()]
+    bad = [t for t in tiers if t not in TIERS]
+    if bad:
+        ap.error(f"unknown tier(s) {', '.join(bad)}: choose from {', '.join(TIERS)}")
+    print(f"plant alone: {plant_speed():.1f}x real time", flush=True)
+    total, failed = 0.0, False
+    for tier in tiers:
+        wall, code, summary = run(f"test-{tier}")
+        total += wall
+        failed |= code not in (0, 5)
+        print(f"{tier:9s} {wall / 60:6.2f} min  (exit {code}; {summary})", flush=True)
+    print(f"tiers summed: {total / 60:.2f} min")
+    if args.make:
+        wall, code, summary = run("test")
+        failed |= code != 0
+        print(f"make test  {wall / 60:6.2f} min  (exit {code}; {summary})")
+        total = wall
+    print(f"make test minutes: {total / 60:.1f}")
+    return 1 if failed else 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
