@@ -218,6 +218,8 @@ def _load_plan_with_overrides(args):
         changes["connection"] = args.connect
     if args.payload_angles:
         changes["payload_angles"] = parse_payload_source(args.payload_angles, "--payload-angles")
+    if getattr(args, "plan_autopilot", None):
+        changes["autopilot"] = args.plan_autopilot
     if getattr(args, "signing_key_file", None):
         changes["signing_key_file"] = args.signing_key_file
     if getattr(args, "mqtt", None):
@@ -345,6 +347,16 @@ def _demo_scenario(args):
     return with_overrides(s, payload_mass_kg=args.payload_mass, cable_length_m=args.cable_length, seed=args.seed)
 
 
+def _demo_autopilot(plan, args):
+    """The plan for a plant speaking ``--autopilot``: an ArduPilot plant has no DEBUG_VECT, so a
+    plan reading one takes its payload's own position (system 2, as ArduPilot SITL's payload)."""
+    if args.autopilot == "ardupilot" and plan.payload_vector is not None and not args.payload_angles:
+        print("swingdamp demo: the ArduPilot plant has no DEBUG_VECT: the swing comes from its payload's own "
+              "position (--payload-angles position:2)", flush=True)
+        plan = dataclasses.replace(plan, payload_angles="position:2")
+    return plan
+
+
 def _cmd_demo(args: argparse.Namespace) -> int:
     """Fly the demo plan against the built-in plant: as its own process over MAVLink/UDP (the
     product's real path), or in this process in lockstep (deterministic, no sockets)."""
@@ -354,7 +366,7 @@ def _cmd_demo(args: argparse.Namespace) -> int:
     args.connect = None
     args.model = None
     try:
-        plan = _load_plan_with_overrides(args)
+        plan = _demo_autopilot(_load_plan_with_overrides(args), args)
         scenario = _demo_scenario(args)
         out = output_folder(args.out or f"runs/demo-{time.strftime('%Y%m%d-%H%M%S')}")
         key = signing_key_of(plan)
@@ -370,7 +382,7 @@ def _cmd_demo(args: argparse.Namespace) -> int:
         from companion.mission import lockstep_vehicle
 
         async def make():
-            return lockstep_vehicle(plan, scenario, signing_key=key)
+            return lockstep_vehicle(plan, scenario, signing_key=key, autopilot=args.autopilot)
         try:
             result = asyncio.run(fly(make, plan, out, meta={**meta, "plant": "lockstep"}))
         except BadInput as exc:
@@ -417,6 +429,7 @@ def _demo_over_udp(args, plan, out: Path, meta: dict):
     client_port = free_udp_port()
     plan = dataclasses.replace(plan, connection=f"udpin://127.0.0.1:{client_port}")
     sim_args = ["--seed", str(args.seed)] if args.seed is not None else []
+    sim_args += ["--autopilot", args.autopilot]
     if plan.signing_key_file:  # the plant holds the same key, as a PX4 with it on its SD card
         sim_args += ["--signing-key-file", plan.signing_key_file]
     if args.scenario:
@@ -650,6 +663,9 @@ def build_parser() -> argparse.ArgumentParser:
                       help="udp: the plant as its own process over MAVLink/UDP (default); inprocess: in this "
                            "process in lockstep (deterministic, as fast as the machine allows)")
     demo.add_argument("--seed", type=int, help="the plant's random seed (noise, wind)")
+    demo.add_argument("--autopilot", choices=["px4", "ardupilot"], default="px4",
+                      help="the autopilot the plant speaks as (ardupilot: Copter's modes and GUIDED, its payload as "
+                           "MAVLink system 2; the plan's autopilot 'auto' follows the HEARTBEAT)")
     demo.add_argument("--out", help="output folder (default runs/demo-<time>)")
     demo.add_argument("--payload-angles", help="override the plan's payload-angle source")
     demo.add_argument("--json", action="store_true", help="print one JSON summary as the last line")
@@ -669,7 +685,9 @@ def build_parser() -> argparse.ArgumentParser:
                                       "serial:///dev/ttyAMA0:921600 (default: the plan's)")
     fl.add_argument("--out", required=True, help="folder for the flight log")
     fl.add_argument("--payload-angles", help="none | debug_vect:NAME | estimated | estimated+debug_vect:NAME "
-                                             "(overrides the plan)")
+                                             "| position:SYSID (overrides the plan)")
+    fl.add_argument("--autopilot", dest="plan_autopilot", choices=["auto", "px4", "ardupilot"],
+                    help="the autopilot's dialect (overrides the plan's flight.autopilot; auto: from its HEARTBEAT)")
     fl.add_argument("--model", action="append", help="fitted model JSON for the damping flights (repeatable: "
                                                      "a delay model for the MPC, a physical one for the LQR; one "
                                                      "per axis to fly each axis on its own)")

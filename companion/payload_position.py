@@ -9,7 +9,8 @@ theta_N = atan2(r_N, r_D), theta_E = atan2(r_E, r_D) (the plant's and the sensor
 their rates from the relative velocity. Between two reports (the control ticks come at 1/Ts,
 about three times as often) :class:`PendulumFill`, a Kalman filter on the pendulum the grey box
 identifies, theta'' = -(g theta + a) / l per axis (the line length l measured by the reports,
-the vehicle's acceleration setpoint a as its input), corrects with each report and carries the
+the vehicle's acceleration a as its input: from its accelerometer and attitude, its setpoint
+without them), corrects with each report and carries the
 estimate to every tick; it fills for at most ``FILL_MAX_S`` after a report, so a payload that
 stops reporting is stale for the controllers within their ``max_measurement_age_s``.
 """
@@ -26,7 +27,7 @@ FILL_STEP_S = 0.005  # the integration step of the fill
 SMOOTH_S = 0.1  # the vehicle's fixes within this of a payload report make its position then (a line through them)
 POSITION_SD_M = 0.02  # what the filter assumes of a reported position's noise (each of vehicle and payload)
 VELOCITY_SD_MPS = 0.03  # and of a reported velocity's (cm/s resolution, the vehicle's estimate)
-ACC_SD_MPS2 = 0.3  # the acceleration the pendulum model leaves out
+ACC_SD_MPS2 = 0.3  # the acceleration the pendulum model leaves out (the accelerometer's noise and vibration, drag)
 
 
 @dataclass(frozen=True)
@@ -90,6 +91,18 @@ def _moved(f: GlobalFix, dt: float) -> GlobalFix:
     return GlobalFix(f.t_s + dt, f.lat_deg + dlat, f.lon_deg + dlon, f.alt_m - vd * dt, f.vel_ned)
 
 
+def acceleration_ned(f_frd, rpy) -> tuple[float, float, float]:
+    """The NED acceleration (m/s^2) of a vehicle whose accelerometer reads the specific force
+    ``f_frd`` (body FRD) at attitude ``rpy`` (roll, pitch, yaw; ZYX): R f + g e_D."""
+    cr, sr, cp, sp = math.cos(rpy[0]), math.sin(rpy[0]), math.cos(rpy[1]), math.sin(rpy[1])
+    cy, sy = math.cos(rpy[2]), math.sin(rpy[2])
+    fx, fy, fz = f_frd
+    n = cp * cy * fx + (sr * sp * cy - cr * sy) * fy + (cr * sp * cy + sr * sy) * fz
+    e = cp * sy * fx + (sr * sp * sy + cr * cy) * fy + (cr * sp * sy - sr * cy) * fz
+    d = -sp * fx + sr * cp * fy + cr * cp * fz
+    return n, e, d + G
+
+
 @dataclass(frozen=True)
 class SwingFix:
     """The swing at one payload report: angles (rad), their rates (rad/s), the line length (m)."""
@@ -115,7 +128,7 @@ def swing_fix(vehicle: GlobalFix, payload: GlobalFix) -> SwingFix | None:
 
 class PendulumFill:
     """The swing between and across reports: per axis a Kalman filter on the linear pendulum
-    theta'' = -(g theta + a) / l (state [theta, theta_dot], the vehicle's acceleration setpoint a
+    theta'' = -(g theta + a) / l (state [theta, theta_dot], the vehicle's acceleration a
     as its input), corrected by each report's angle and rate and carried forward to every tick.
     The reports' noise is a position's (``POSITION_SD_M`` on the vehicle and on the payload: a
     GPS or an EKF, and the 1e-7 deg / 1 cm of GLOBAL_POSITION_INT) and the model's what the

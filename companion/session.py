@@ -24,7 +24,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from companion.dialect import PX4, Dialect, DialectError, dialect_for, tilt_acceleration
-from companion.payload_position import GlobalFix, PendulumFill, interpolate, swing_fix
+from companion.payload_position import GlobalFix, PendulumFill, acceleration_ned, interpolate, swing_fix
 from companion.takeover import ControlWatch, Takeover
 from companion.px4 import (NAN, PRESTREAM_MIN_HZ, PRESTREAM_S, M, Mode, Setpoint, custom_mode,
                            decode_custom_mode, result_name)
@@ -178,7 +178,7 @@ class VehicleState:
                 return "STALE"
             self.t_s = msg.time_boot_ms / 1000.0
             if self.payload_sysid is not None:  # the swing at this sample, from the payload's last report
-                filled = self.payload_fill.at(self.t_s, self.acc_sp_ned)
+                filled = self.payload_fill.at(self.t_s, self.pivot_acceleration())
                 if filled is not None:
                     self.payload_angles, self.payload_t_s = filled
             self.position_at = now
@@ -232,6 +232,14 @@ class VehicleState:
             self.home_seen += 1
         return t
 
+    def pivot_acceleration(self) -> tuple:
+        """The vehicle's NED acceleration (m/s^2), what drives the payload's pendulum: from the
+        accelerometer and the attitude (R f + g), the acceleration setpoint without them."""
+        f, rpy = self.specific_force, self.attitude_rpy
+        if all(math.isfinite(v) for v in (*f, *rpy)):
+            return acceleration_ned(f, rpy)
+        return self.acc_sp_ned
+
     def _payload_position(self, msg) -> str:
         """The payload's own GLOBAL_POSITION_INT: its swing against the vehicle's position then."""
         fix = GlobalFix.of(msg)
@@ -245,7 +253,7 @@ class VehicleState:
             self.payload_fill.fix = None
             self.payload_angles = (NAN, NAN)
             return "PAYLOAD_POSITION"
-        self.payload_fill.update(swing, self.acc_sp_ned)
+        self.payload_fill.update(swing, self.pivot_acceleration())
         self.payload_angles = swing.angles
         self.payload_t_s = swing.t_s
         return "PAYLOAD_POSITION"

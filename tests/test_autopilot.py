@@ -238,3 +238,42 @@ def test_same_scenario_and_seed_give_identical_trajectories():
     assert np.array_equal(runs[0][0], runs[1][0])
     assert np.array_equal(runs[0][1], runs[1][1]) and np.array_equal(runs[0][2], runs[1][2])
     assert not np.array_equal(runs[0][1], runs[2][1])
+
+
+# ---------------------------------------------------------------------- the plant speaking ArduPilot (issue 30)
+
+def _swing_periods(result) -> dict:
+    """Each controller's swing settling in periods, per step."""
+    return {r.name: [s.get("swing_periods", math.inf) for s in r.steps] for r in result.damping}
+
+
+def test_the_quick_mission_on_the_ardupilot_speaking_plant_matches_the_px4_speaking_one(tmp_path):
+    """The whole quick id-then-damp mission in lockstep on the plant speaking ArduPilot (GUIDED,
+    our altitude loop, the dialect told by the HEARTBEAT, the swing from the payload's own
+    GLOBAL_POSITION_INT at 10 Hz) and on the plant speaking PX4 (OFFBOARD, DEBUG_VECT): both fly to
+    the end with every swing settled, the same line length, and the swing settles within a period
+    of the PX4-speaking figure, controller by controller."""
+    import dataclasses
+
+    from companion.mission import MissionStatus, run_lockstep
+    from companion.plans import load_plan
+    from tests.conftest import ROOT
+
+    plan = load_plan(ROOT / "flightplans" / "quick_id_then_damp.toml")
+    assert plan.autopilot == "auto"
+    scenario = Scenario(seed=11)
+    ap = run_lockstep(dataclasses.replace(plan, payload_angles="position:2"), scenario, tmp_path / "ardupilot",
+                      autopilot="ardupilot")
+    px4 = run_lockstep(plan, scenario, tmp_path / "px4")
+    assert ap.status is MissionStatus.OK, ap.status_text
+    assert px4.status is MissionStatus.OK, px4.status_text
+    log = (tmp_path / "ardupilot" / "identification.csv").read_text()
+    assert ",OFFBOARD,identification," in log  # GUIDED, by its role: the fits took its rows
+    length = scenario.payload.cable_length_m
+    assert ap.fits["physical"]["cable_length"] == pytest.approx(length, rel=0.05)
+    assert ap.fits["physical"]["cable_length"] == pytest.approx(px4.fits["physical"]["cable_length"], rel=0.03)
+    periods_ap, periods_px4 = _swing_periods(ap), _swing_periods(px4)
+    for name in ("LQR", "MPC"):
+        mean_ap, mean_px4 = np.mean(periods_ap[name]), np.mean(periods_px4[name])
+        assert mean_ap <= mean_px4 + 1.0, (name, periods_ap, periods_px4)
+        assert max(periods_ap[name]) < 2.5, (name, periods_ap)
