@@ -171,7 +171,8 @@ class ArduPilotDialect(Dialect):
         if not (math.isfinite(p_d) and math.isfinite(v_d)):
             p_d, v_d = sp.pos[2], 0.0  # no position yet: no correction
         if sp.type_mask == MASK_VEL_NE_POS_D:
-            mask, vel, acc = AP_MASK_VELOCITY, (sp.vel[0], sp.vel[1], self.altitude.velocity(sp.pos[2], p_d)), (0.0,) * 3
+            mask, acc = AP_MASK_VELOCITY, (0.0,) * 3
+            vel = (sp.vel[0], sp.vel[1], self.altitude.velocity(sp.pos[2], p_d))
         elif sp.type_mask == MASK_ACC_NE_POS_D:
             mask, vel = AP_MASK_ACCELERATION, (0.0,) * 3
             acc = (sp.acc[0], sp.acc[1], self.altitude.acceleration(sp.pos[2], p_d, v_d))

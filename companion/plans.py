@@ -63,7 +63,7 @@ class FlightSection:
     takeoff_altitude_m: float = spec(2.5, ge=0.5, le=100.0)  # above home
     sample_time_s: float = spec(0.03, ge=0.005, le=0.1)  # Ts of the control ticks and logs
     payload_angles: str = "debug_vect:PAYLOAD"  # or "none", "estimated", "estimated+debug_vect:NAME", "position:SYSID"
-    autopilot: str = "auto"  # "px4", "ardupilot", or "auto": the HEARTBEAT's autopilot field decides (companion.dialect)
+    autopilot: str = "auto"  # "px4", "ardupilot", or "auto": the HEARTBEAT's autopilot field says (companion.dialect)
 
 
 @dataclass(frozen=True)
@@ -334,8 +334,8 @@ def _build_plan(data, default_name, source) -> FlightPlan:
     return FlightPlan(name=name, connection=conn.url, heartbeat_timeout_s=conn.heartbeat_timeout_s,
                       signing_key_file=key_file, provision_signing=conn.provision_signing,
                       takeoff_altitude_m=alt, sample_time_s=flight.sample_time_s,
-                      payload_angles=flight.payload_angles, autopilot=flight.autopilot, safety=safety, identification=ident, damping=damping,
-                      mqtt=mqtt, foxglove=foxglove, source=source)
+                      payload_angles=flight.payload_angles, autopilot=flight.autopilot, safety=safety,
+                      identification=ident, damping=damping, mqtt=mqtt, foxglove=foxglove, source=source)
 
 
 def _damping(d, safety: SafetyLimits) -> DampingPlan:

@@ -246,7 +246,8 @@ class ArduCopter(Autopilot):
             p = self.params
             self._ramp.step(tgt, p["MPC_XY_CRUISE"], self.ap_params["WPNAV_SPEED_UP"] / 100.0, p["MPC_Z_VEL_MAX_DN"],
                             p["MPC_ACC_HOR"], dt)
-            if self._ramp.pos[2] == tgt[2] and abs(est.pos[2] - tgt[2]) < 0.1 and self.landed_state == LandedState.IN_AIR:
+            reached = self._ramp.pos[2] == tgt[2] and abs(est.pos[2] - tgt[2]) < 0.1
+            if reached and self.landed_state == LandedState.IN_AIR:
                 self.submode = "pos"
                 self._hold_here(tgt)
             return tuple(self._ramp.pos), tuple(self._ramp.vel), nan3, yaw

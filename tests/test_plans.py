@@ -55,6 +55,9 @@ BAD = [
     (with_("flight.takeoff_altitude_m", 30.0), "outside the safety altitude band"),
     (with_("flight.sample_time_s", 0.5), "flight.sample_time_s: must be <= 0.1"),
     (with_("flight.payload_angles", "joystick"), "flight.payload_angles: expected 'none', 'debug_vect:NAME'"),
+    (with_("flight.payload_angles", "position:0"), "'position:SYSID' (SYSID 1-255), got 'position:0'"),
+    (with_("flight.payload_angles", "position:300"), "'position:SYSID' (SYSID 1-255), got 'position:300'"),
+    (with_("flight.autopilot", "inav"), "flight.autopilot: must be one of auto, px4, ardupilot, got 'inav'"),
     (with_("connection.url", "ftp://x:1"), "connection.url: unknown scheme 'ftp'"),
     (with_("safety.geofence_radius_m", 0), "safety.geofence_radius_m: must be > 0"),
     (with_("safety.altitude_min_m", 30.0), "safety.altitude_min_m: must be below safety.altitude_max_m"),
@@ -139,3 +142,13 @@ def test_safety_monitor_aborts_on_swing_geofence_altitude_and_speed():
     assert "altitude" in mon.check(sample(pos=(0.0, 0.0, -6.0)))
     assert "horizontal speed" in mon.check(sample(vel=(3.5, 0.0, 0.0)))
     assert "disarmed" in mon.check(sample(armed=False))
+
+
+def test_an_ardupilot_plan_with_the_payloads_own_position():
+    from companion.plans import not_flyable
+
+    plan = load_plan(ROOT / "flightplans" / "ardupilot_quick.toml")
+    assert plan.autopilot == "ardupilot" and plan.payload_sysid == 2 and plan.payload_vector is None
+    assert not_flyable(plan) is None  # LQR and MPC have their angles
+    assert load_plan(ROOT / "flightplans" / "quick_id_then_damp.toml").autopilot == "auto"
+    assert load_plan(ROOT / "flightplans" / "quick_id_then_damp.toml").payload_sysid is None
