@@ -1,8 +1,10 @@
-"""A small pymavlink client for the plant (pymavlink's codec on a plain UDP socket); the plant
-process itself is :class:`sim.process.SimProcess`."""
+"""A small pymavlink client for the plant (pymavlink's codec on a plain UDP socket), and the
+speed factor the udp tier flies the plant at; the plant process itself is
+:class:`sim.process.SimProcess`."""
 
 from __future__ import annotations
 
+import functools
 import math
 import socket
 import time
@@ -13,6 +15,24 @@ from pymavlink.dialects.v20 import development as mavlink
 
 NAN = math.nan
 M = mavlink
+
+
+@functools.lru_cache(maxsize=None)
+def sustained_speed() -> float:
+    """The speed factor this machine sustains now for a flight over UDP (the demo's own choice:
+    :mod:`companion.demo_speed`'s CPU and scheduler probes, at least 1x), measured once per
+    process."""
+    from companion.demo_speed import measure_cost, measure_lateness, pick_speed
+
+    choice = pick_speed(measure_cost(), measure_lateness())
+    return choice.speed if choice.feasible else 1.0
+
+
+def flight_speed(wanted: float) -> float:
+    """The speed to fly a udp test's plant at: ``wanted``, or what the machine sustains when
+    that is less (a test whose subject is not the speed factor itself: under load a flight at 10x
+    misses PX4's deadlines and the heartbeat that a quiet machine meets)."""
+    return min(wanted, sustained_speed())
 
 
 class MavClient:

@@ -146,8 +146,8 @@ def test_a_2_s_blackout_mid_damping_the_companion_and_the_autopilot_agree(tmp_pa
 
 
 def test_the_udp_fault_proxy_carries_a_real_flight_and_its_latency(tmp_path):
-    """`python -m sim.faults` between `python -m sim --speed 5` and `swingdamp fly`: 20 ms each
-    way in vehicle time (4 ms of wall time) and 10 % loss; the flight completes and the
+    """`python -m sim.faults` between `python -m sim --speed 5` (or what the machine sustains)
+    and `swingdamp fly`: 20 ms each way in vehicle time (4 ms of wall time at 5x) and 10 % loss; the flight completes and the
     companion measures at least the latency injected (loopback adds its own, and on a busy
     machine a scheduling hiccup of the three processes counts five times in vehicle time: the
     exact figure is checked in lockstep above)."""
@@ -157,17 +157,19 @@ def test_the_udp_fault_proxy_carries_a_real_flight_and_its_latency(tmp_path):
     import sys
 
     from sim.process import SimProcess, free_udp_port
+    from tests.sim_process import flight_speed
     env = {**os.environ, "PYTHONPATH": str(ROOT)}
+    speed = flight_speed(5.0)
     proxy_port, client_port = free_udp_port(), free_udp_port()
     proxy = subprocess.Popen([sys.executable, "-m", "sim.faults", "--autopilot-port", f"127.0.0.1:{proxy_port}",
-                              "--client", f"127.0.0.1:{client_port}", "--speed", "5", "--latency-ms", "20",
+                              "--client", f"127.0.0.1:{client_port}", "--speed", str(speed), "--latency-ms", "20",
                               "--loss", "0.1", "--seed", "3"], cwd=ROOT, stdout=subprocess.PIPE, text=True, env=env)
     try:
         assert "relaying" in proxy.stdout.readline()
         plan = tmp_path / "pid.toml"
         plan.write_text('name = "pid"\n[damping]\ncontrollers = ["PID"]\nsettle_s = 1.0\n'
                         'steps = [[1.0, 4.0], [0.0, 4.0]]\n')
-        with SimProcess(proxy_port, speed=5.0):
+        with SimProcess(proxy_port, speed=speed):
             r = subprocess.run([sys.executable, "-m", "companion.cli", "fly", "--plan", str(plan), "--connect",
                                 f"udpin://127.0.0.1:{client_port}", "--out", str(tmp_path / "out"), "--json"],
                                cwd=ROOT, capture_output=True, text=True, timeout=180, env=env)

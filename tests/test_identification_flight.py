@@ -1,5 +1,6 @@
-"""The identification flight end to end: `swingdamp fly` against `python -m sim --speed 10`
-over real UDP, and the companion surviving the plant being killed mid-flight."""
+"""The identification flight end to end: `swingdamp fly` against `python -m sim --speed 10` (or
+the speed the machine sustains, tests.sim_process.flight_speed) over real UDP, and the companion
+surviving the plant being killed mid-flight."""
 
 import json
 import os
@@ -14,7 +15,7 @@ import pytest
 
 from companion.logs import read_log
 from companion.plans import load_plan
-from tests.sim_process import M, MavClient
+from tests.sim_process import M, MavClient, flight_speed
 from sim.process import ROOT, SimProcess, free_udp_port
 
 PLAN = ROOT / "flightplans" / "id_only.toml"
@@ -26,14 +27,22 @@ def swingdamp(*args, **kw):
 
 
 def test_identification_flight_over_udp(tmp_path):
+    """flightplans/id_only.toml cut to 9 of its 30 steps (three returns to the start): the
+    mechanism over UDP is the same for every step; the whole 30-step flight over UDP is flown by
+    test_demo.py (inside the demo's mission) and in lockstep by tests/id_flights.py."""
+    short = tmp_path / "id_only.toml"
+    short.write_text(PLAN.read_text().replace("count = 30", "count = 9"))
+    plan = load_plan(short)
+    assert len(plan.identification.steps) == 9
     port = free_udp_port()
-    with SimProcess(port, speed=10.0) as sim:
-        fly = swingdamp("fly", "--plan", str(PLAN), "--connect", f"udpin://127.0.0.1:{port}", "--out",
-                        str(tmp_path), "--json")
+    with SimProcess(port, speed=flight_speed(10.0)) as sim:
+        fly = swingdamp("fly", "--plan", str(short), "--connect", f"udpin://127.0.0.1:{port}", "--out",
+                        str(tmp_path / "out"), "--json")
         out, err = fly.communicate(timeout=240)
         assert fly.returncode == 0, out + err
         summary = json.loads(out.strip().splitlines()[-1])
-        assert summary["status"] == "ok" and summary["rows"] > 3000
+        flown_s = plan.identification.settle_s + sum(step.dwell_s for step in plan.identification.steps)
+        assert summary["status"] == "ok" and summary["rows"] >= 0.95 * flown_s / 0.03
         # PX4 gains are back to their old values
         c = MavClient()
         c.peer = ("127.0.0.1", sim.port)
@@ -48,7 +57,6 @@ def test_identification_flight_over_udp(tmp_path):
     assert len(log) == summary["rows"]
     dt = np.diff(log["t"])
     assert dt.max() <= 2 * 0.03 + 1e-9 and np.median(dt) == pytest.approx(0.03)
-    plan = load_plan(PLAN)
     assert log.meta["plan"]["name"] == "id_only" and log.meta["status"] == "ok"
     # the velocity follows each step (last second of each step within 0.2 m/s: the PID is lightly
     # damped with a payload), and overall
@@ -66,7 +74,7 @@ def test_identification_flight_over_udp(tmp_path):
 
 def test_companion_survives_the_plant_being_killed(tmp_path):
     port = free_udp_port()
-    sim = SimProcess(port, speed=10.0)
+    sim = SimProcess(port, speed=flight_speed(10.0))
     fly = swingdamp("fly", "--plan", str(PLAN), "--connect", f"udpin://127.0.0.1:{port}", "--out", str(tmp_path),
                     "--json")
     err_lines = []  # (wall time, line) read by a thread
@@ -103,7 +111,7 @@ def test_kill_9_of_the_companion_keeps_the_log_and_the_plant_failsafes(tmp_path)
     sidecar says it is incomplete, and the plant leaves OFFBOARD as PX4 would (Return, since
     COM_OBL_RC_ACT falls through to NAV_RCL_ACT without RC)."""
     port = free_udp_port()
-    with SimProcess(port, speed=5.0) as sim:
+    with SimProcess(port, speed=flight_speed(5.0)) as sim:
         fly = swingdamp("fly", "--plan", str(PLAN), "--connect", f"udpin://127.0.0.1:{port}", "--out",
                         str(tmp_path))
         deadline = time.monotonic() + 120
@@ -133,7 +141,7 @@ def test_a_companion_started_before_the_plant_waits_for_its_heartbeat(tmp_path):
                     "--json")
     time.sleep(3.0)  # nothing is there yet
     assert fly.poll() is None
-    with SimProcess(port, speed=10.0):
+    with SimProcess(port, speed=flight_speed(10.0)):
         out, err = fly.communicate(timeout=120)
     assert fly.returncode == 0, out + err
     assert json.loads(out.strip().splitlines()[-1])["status"] == "ok"

@@ -34,6 +34,7 @@ from companion.mission import MissionStatus, lockstep_vehicle
 from companion.plans import PlanError, plan_from_mapping
 from sim.params import Scenario
 from sim.process import ROOT, SimProcess, free_udp_port
+from tests.sim_process import flight_speed
 from tests.foxglove_client import FoxgloveClient
 from tests.id_flights import short_id_plan
 
@@ -345,7 +346,7 @@ def test_a_udp_flight_live_equals_its_csv(tmp_path):
     async def make():
         await asyncio.to_thread(client.start)
         return await make_link()
-    with SimProcess(udp, "--seed", str(SEED), speed=10.0):
+    with SimProcess(udp, "--seed", str(SEED), speed=flight_speed(10.0)):
         result = asyncio.run(fly(make, plan, tmp_path, quiet=True))
     client.stop()
     assert result.status is MissionStatus.OK, result.status_text

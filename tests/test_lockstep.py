@@ -1,5 +1,5 @@
-"""The one flight loop end to end: the whole id_then_damp mission in lockstep is deterministic
-(byte-identical logs and models from two runs with the same seed), and a crash in the link
+"""The one flight loop end to end: the whole mission in lockstep is deterministic (byte-identical
+logs and models from two runs with the same seed), and a crash in the link
 vehicle's reader task ends a UDP flight with that exception's own message."""
 
 import asyncio
@@ -14,6 +14,7 @@ from companion.mission import MissionStatus, run_mission
 from companion.plans import load_plan
 from companion.vehicle import LinkVehicle
 from sim.process import ROOT, SimProcess, free_udp_port
+from tests.sim_process import flight_speed
 
 LOGS = ("identification.csv", "damping-PID.csv", "damping-LQR.csv", "damping-MPC.csv")
 MODELS = ("model-dmdc.json", "model-greybox.json")
@@ -23,11 +24,29 @@ def sha256(path) -> str:
     return hashlib.sha256(path.read_bytes()).hexdigest()
 
 
+def short_plan_file(tmp_path):
+    """flightplans/id_then_damp.toml with 12 of its 30 identification steps and two damping steps
+    (out and back): every stage of the mission, a third of its vehicle time."""
+    text = (ROOT / "flightplans" / "id_then_damp.toml").read_text()
+    text = text.replace("count = 30", "count = 12").replace(
+        "steps = [[1.0, 20.0], [0.0, 12.0], [-1.0, 20.0], [0.0, 12.0]]", "steps = [[1.0, 12.0], [-1.0, 12.0]]")
+    assert "count = 12" in text and "[-1.0, 12.0]]" in text
+    path = tmp_path / "short.toml"
+    path.write_text(text)
+    return path
+
+
 def test_the_whole_mission_in_lockstep_is_deterministic(tmp_path):
+    """Every stage (identification, fits, PID / LQR / MPC damping) on a shortened id_then_damp:
+    determinism is a property of the mechanism, not of the plan's length. The whole id_then_damp
+    in lockstep is flown by test_faults.py (through a faulty link) and test_reidentification.py
+    (S6), its 30-step identification by test_payloads.py on eleven payloads, and over UDP by
+    test_demo.py."""
     outs = [tmp_path / "a", tmp_path / "b"]
+    plan = short_plan_file(tmp_path)
     procs = [subprocess.Popen([sys.executable, "-m", "companion.cli", "demo", "--plant", "inprocess", "--seed", "11",
-                               "--out", str(out), "--json"], cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
-                              text=True, env={**os.environ, "PYTHONPATH": str(ROOT)})
+                               "--plan", str(plan), "--out", str(out), "--json"], cwd=ROOT, stdout=subprocess.PIPE,
+                              stderr=subprocess.PIPE, text=True, env={**os.environ, "PYTHONPATH": str(ROOT)})
              for out in outs]  # side by side: the machine's load must not matter
     for p in procs:
         out, err = p.communicate(timeout=600)
@@ -61,7 +80,7 @@ def test_a_crash_in_the_reader_task_ends_the_flight_with_its_own_message(tmp_pat
         vehicle.session.on_message = crashing
         return await run_mission(vehicle, plan, tmp_path)
 
-    with SimProcess(port, speed=10.0):
+    with SimProcess(port, speed=flight_speed(10.0)):
         result = asyncio.run(asyncio.wait_for(fly(), 120))
     assert result.status is MissionStatus.FAILED
     assert result.reason == "RuntimeError: injected reader crash", result.reason

@@ -21,6 +21,7 @@ from companion.plans import PlanError, plan_from_mapping
 from companion.stages.common import AbortRequest, Progress
 from sim.params import Scenario
 from sim.process import ROOT, SimProcess, free_udp_port
+from tests.sim_process import flight_speed
 from tests.id_flights import short_id_plan
 from tests.mqtt_broker import OPENSSL, Broker, free_tcp_port, needs_mosquitto
 
@@ -93,10 +94,10 @@ async def fly_watched(port: int, factory, plan, out, on_message=None, **auth):
 
 
 def fly_over_udp(broker, plan, port: int, out, on_message):
-    """The mission against the plant as its own process (10x) over UDP, watched on ``broker``,
-    which is stopped afterwards."""
+    """The mission against the plant as its own process (10x, or what the machine sustains) over
+    UDP, watched on ``broker``, which is stopped afterwards."""
     try:
-        with SimProcess(port, "--seed", str(SEED), speed=10.0):
+        with SimProcess(port, "--seed", str(SEED), speed=flight_speed(10.0)):
             return asyncio.run(fly_watched(broker.port, _link_vehicle(plan), plan, out, on_message))
     finally:
         broker.stop()

@@ -24,7 +24,7 @@ from sim.params import Scenario
 from sim.plant import Plant
 from sim.process import ROOT, SimProcess
 from sim.px4_protocol import M, Px4Protocol
-from tests.sim_process import MavClient
+from tests.sim_process import MavClient, flight_speed
 
 KEY = hashlib.sha256(b"swingdamp test key").digest()
 SHORT = {"name": "short", "identification": {"settle_s": 1.0, "steps": [[1.0, 3.0], [0.0, 3.0]]}}
@@ -113,7 +113,7 @@ def test_fuzzed_and_replayed_signed_frames_are_never_taken():
 def test_over_udp_an_unsigned_client_cannot_arm_and_a_signed_companion_flies(tmp_path):
     kf = key_file(tmp_path)
     c = MavClient()
-    with SimProcess(c.port, "--signing-key-file", str(kf), speed=10.0) as sim:
+    with SimProcess(c.port, "--signing-key-file", str(kf), speed=flight_speed(10.0)) as sim:
         assert "signing required" in sim.banner
         c.wait(lambda m: m.get_type() == "HEARTBEAT", 10.0, "a heartbeat")  # parsed, not verified
         c.wait_vehicle_time(HEADING_STABLE_S + 0.5 - c.time_s)
@@ -126,7 +126,7 @@ def test_over_udp_an_unsigned_client_cannot_arm_and_a_signed_companion_flies(tmp
     plan.write_text('name = "short"\n[identification]\nsettle_s = 1.0\nsteps = [[1.0, 3.0], [0.0, 3.0]]\n')
     from sim.process import free_udp_port
     port = free_udp_port()
-    with SimProcess(port, "--signing-key-file", str(kf), speed=10.0):
+    with SimProcess(port, "--signing-key-file", str(kf), speed=flight_speed(10.0)):
         t0 = time.monotonic()
         r = subprocess.run([sys.executable, "-m", "companion.cli", "fly", "--plan", str(plan), "--connect",
                             f"udpin://127.0.0.1:{port}", "--out", str(tmp_path / "out"), "--signing-key-file",

@@ -151,22 +151,24 @@ def test_a_ground_station_takes_over_during_a_re_identification(tmp_path, models
 
 def test_over_udp_the_pilots_switch_ends_the_run_and_nothing_follows(tmp_path):
     """`python -m sim --scenario scenarios/pilot_takeover.toml` (the RC switch to Position 15 s
-    into OFFBOARD) and `swingdamp fly` over real UDP at 4x: exit code 4, the status, and the
-    plant's count of what arrived once the takeover was shown. Over a real link a setpoint already
+    into OFFBOARD) and `swingdamp fly` over real UDP at 4x (or what the machine sustains): exit
+    code 4, the status, and the plant's count of what arrived once the takeover was shown. Over a real link a setpoint already
     in flight when the companion learnt of it may still arrive: within 0.2 s of vehicle time (50 ms
-    of wall time at 4x), never later."""
+    of wall time at 4x, more at a lower speed), never later."""
     import json
     import os
     import subprocess
     import sys
 
     from sim.process import ROOT, SimProcess, free_udp_port
+    from tests.sim_process import flight_speed
     plan = tmp_path / "id.toml"
     plan.write_text('name = "id"\n[identification]\nsettle_s = 2.0\n'
                     'steps = [[1.0, 5.0], [0.0, 5.0], [-1.0, 5.0], [0.0, 5.0]]\n'
                     '[identification.gains]\nMPC_XY_VEL_P_ACC = 1.5\n')
     port = free_udp_port()
-    with SimProcess(port, "--scenario", str(ROOT / "scenarios" / "pilot_takeover.toml"), "--no-gcs", speed=4.0) as sim:
+    with SimProcess(port, "--scenario", str(ROOT / "scenarios" / "pilot_takeover.toml"), "--no-gcs",
+                    speed=flight_speed(4.0)) as sim:
         r = subprocess.run([sys.executable, "-m", "companion.cli", "fly", "--plan", str(plan), "--connect",
                             f"udpin://127.0.0.1:{port}", "--out", str(tmp_path / "out"), "--json"], cwd=ROOT,
                            capture_output=True, text=True, timeout=240, env={**os.environ, "PYTHONPATH": str(ROOT)})
@@ -211,18 +213,20 @@ def fly_until_a_ground_station_holds(plan, connection: str, out_dir, gcs) -> tup
 
 def test_over_udp_a_ground_stations_hold_on_its_own_link_ends_the_run(tmp_path):
     """A second MAVLink client on the plant's ground-station link (as QGroundControl on PX4
-    SITL's 18570/14550) commands Hold while `swingdamp fly` identifies in OFFBOARD: PX4 accepts it
+    SITL's 18570/14550) commands Hold while `swingdamp fly` identifies in OFFBOARD (4x, or what the
+    machine sustains): PX4 accepts it
     at once, and the companion stops (exit code 4), naming a ground station or the pilot."""
     import json
 
     from sim.process import SimProcess, free_udp_port
-    from tests.sim_process import MavClient
+    from tests.sim_process import MavClient, flight_speed
     plan = tmp_path / "id.toml"
     plan.write_text('name = "id"\n[identification]\nsettle_s = 2.0\n'
                     'steps = [[1.0, 5.0], [0.0, 5.0], [-1.0, 5.0], [0.0, 5.0], [1.0, 5.0], [0.0, 5.0]]\n')
     port, gcs = free_udp_port(), MavClient()
     try:
-        with SimProcess(port, "--gcs-port", str(free_udp_port()), "--gcs-target", f"127.0.0.1:{gcs.port}", speed=4.0):
+        with SimProcess(port, "--gcs-port", str(free_udp_port()), "--gcs-target", f"127.0.0.1:{gcs.port}",
+                        speed=flight_speed(4.0)):
             code, out, err = fly_until_a_ground_station_holds(plan, f"udpin://127.0.0.1:{port}", tmp_path / "out", gcs)
     finally:
         gcs.close()
