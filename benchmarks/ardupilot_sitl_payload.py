@@ -1,0 +1,216 @@
+"""Issue 30, item 4: the quick id-then-damp mission against ArduPilot Copter SITL's own slung
+payload (libraries/SITL/SIM_SlungPayload.cpp: a physics model none of us wrote), the companion
+speaking ArduPilot's dialect (GUIDED, our altitude loop) and taking the swing from the payload's
+own GLOBAL_POSITION_INT (``position:2``, 10 Hz), as docs/ardupilot-sitl.md describes.
+
+SITL runs in a network namespace of its own (``unshare -n``: its TCP ports bind every
+interface), the companion connects to SERIAL0 (TCP 5760) through a small relay of ours that
+answers SITL's TERRAIN_REQUESTs with flat ground (without terrain data the payload never falls,
+docs/ardupilot-sitl.md fact 10). Skips (says why, exit 0) without the build at
+``/work/ardupilot/build/sitl/bin/arducopter`` (``ARDUPILOT_SITL`` overrides) or without the
+permission to make a namespace.
+
+    python benchmarks/ardupilot_sitl_payload.py                    # 2 m, 0.5 kg (SIM_SLUP_LINELEN, _WEIGHT)
+    python benchmarks/ardupilot_sitl_payload.py --grid             # 1 m and 2 m x 0.3 kg and 0.5 kg
+
+Prints per payload the mission's status, the fitted line length against SIM_SLUP_LINELEN and each
+controller's swing settling in periods (mean over the plan's steps); last line
+``ardupilot sitl swing periods LQR/MPC: X/Y`` (the means over the payloads flown).
+
+Measured 2026-12-17 (SITL f04add8b1b0e at --speedup 1, quad 3.0 kg, SIM_SLUP_WEIGHT 0.5,
+LINELEN 2, DRAG 1; the shared 2-core host at load 10-12; 256 s): status ok, the fitted line
+1.987 m (-0.7 % of SIM_SLUP_LINELEN; target 10 %), swing settling per step LQR 0.76/1.11
+periods, MPC 1.32/3.09 (the MPC's return step over the issue's 2 periods); last line
+``ardupilot sitl swing periods LQR/MPC: 0.93/2.20``. The first try lost the link for 0.51 s when
+SITL armed for the damping flights (no LOCAL_POSITION_NED; SITL writes its log then): the
+companion's telemetry watchdog is 2 s here (``WATCHDOG_S``).
+"""
+
+from __future__ import annotations
+
+import argparse
+import asyncio
+import dataclasses
+import math
+import os
+import shutil
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parent.parent
+sys.path.insert(0, str(ROOT))
+
+BINARY = Path(os.environ.get("ARDUPILOT_SITL", "/work/ardupilot/build/sitl/bin/arducopter"))
+COPTER_PARM = BINARY.parents[3] / "Tools" / "autotest" / "default_params" / "copter.parm"
+SITL_PORT = 5760
+RELAY_PORT = 15760
+TERRAIN_AMSL_M = 584  # the default home's (CMAC) altitude
+LAST = "ardupilot sitl swing periods LQR/MPC"
+WATCHDOG_S = 2.0
+
+
+def skip(reason: str) -> int:
+    print(f"skipped: {reason}")
+    print(f"{LAST}: skipped")
+    return 0
+
+
+# ---------------------------------------------------------------------- the terrain relay
+
+async def relay(say) -> asyncio.AbstractServer:
+    """TCP RELAY_PORT <-> SITL's SERIAL0, answering TERRAIN_REQUEST with flat ground."""
+    from pymavlink.dialects.v20 import ardupilotmega as apm
+
+    async def client(reader, writer):
+        for _ in range(200):  # SITL may still be starting
+            try:
+                up_r, up_w = await asyncio.open_connection("127.0.0.1", SITL_PORT)
+                break
+            except OSError:
+                await asyncio.sleep(0.1)
+        else:
+            writer.close()
+            return
+        mav = apm.MAVLink(None, srcSystem=250, srcComponent=190)
+        parser = apm.MAVLink(None)
+        parser.robust_parsing = True
+        state = {"asked": False, "blocks": 0}
+
+        async def down():  # SITL -> companion, answering terrain requests on the way
+            while data := await up_r.read(65536):
+                writer.write(data)
+                for msg in parser.parse_buffer(data) or []:
+                    t = msg.get_type()
+                    if t == "HEARTBEAT" and msg.get_srcSystem() == 1 and not state["asked"]:
+                        state["asked"] = True  # TERRAIN_REQUEST is only sent when streamed
+                        up_w.write(mav.command_long_encode(1, 1, apm.MAV_CMD_SET_MESSAGE_INTERVAL, 0,
+                                                           apm.MAVLINK_MSG_ID_TERRAIN_REQUEST, 200_000,
+                                                           0, 0, 0, 0, 0).pack(mav))
+                    elif t == "TERRAIN_REQUEST":
+                        for bit in range(56):
+                            if msg.mask & (1 << bit):
+                                up_w.write(mav.terrain_data_encode(msg.lat, msg.lon, msg.grid_spacing, bit,
+                                                                   [TERRAIN_AMSL_M] * 16).pack(mav))
+                                state["blocks"] += 1
+                    elif t == "STATUSTEXT" and "SlungPayload" in msg.text:
+                        say(f"SITL: {msg.text}")
+
+        async def up():
+            while data := await reader.read(65536):
+                up_w.write(data)
+
+        try:
+            await asyncio.gather(down(), up())
+        except (ConnectionError, OSError, asyncio.CancelledError):
+            pass
+        finally:
+            say(f"relay closed ({state['blocks']} terrain blocks answered)")
+            writer.close()
+            up_w.close()
+
+    return await asyncio.start_server(client, "127.0.0.1", RELAY_PORT)
+
+
+# ---------------------------------------------------------------------- one payload
+
+def start_sitl(workdir: Path, length_m: float, mass_kg: float, speedup: int) -> subprocess.Popen:
+    workdir.mkdir(parents=True, exist_ok=True)
+    extra = workdir / "slung.parm"
+    extra.write_text(f"SIM_SLUP_ENABLE 1\nSIM_SLUP_WEIGHT {mass_kg}\nSIM_SLUP_LINELEN {length_m}\n"
+                     f"SIM_SLUP_DRAG 1\nSIM_SLUP_SYSID 2\n")
+    cmd = ["nice", "-n", "10", str(BINARY), "--model", "quad", "--speedup", str(speedup),
+           "--defaults", f"{COPTER_PARM},{extra}", "-I0", "--wipe"]
+    return subprocess.Popen(cmd, cwd=workdir, stdout=open(workdir / "arducopter.log", "w"), stderr=subprocess.STDOUT)
+
+
+async def fly_one(plan, out: Path, say):
+    from companion.link import open_link
+    from companion.mission import run_mission
+    from companion.vehicle import LinkVehicle
+
+    server = await relay(say)
+    try:
+        link = await open_link(f"tcpout://127.0.0.1:{RELAY_PORT}")
+        # SITL on this shared 2-core host stalls for tenths of a second at times (its dataflash log at
+        # arming): a 2 s telemetry watchdog instead of the 0.5 s one
+        vehicle = LinkVehicle(link, payload_vector=None, sample_time_s=plan.sample_time_s, watchdog_s=WATCHDOG_S)
+        return await run_mission(vehicle, plan, out, say=say, report=False)
+    finally:
+        server.close()
+
+
+def run_payload(plan, length_m: float, mass_kg: float, speedup: int, out_root: Path) -> dict:
+    work = Path(tempfile.mkdtemp(prefix="swingdamp-ap-sitl-"))
+    proc = start_sitl(work, length_m, mass_kg, speedup)
+    t0 = time.time()
+    say = lambda m: print(f"  [{time.time() - t0:6.1f} s] {m}", flush=True)  # noqa: E731
+    say(f"arducopter pid {proc.pid} in {work} (SIM_SLUP_LINELEN {length_m}, SIM_SLUP_WEIGHT {mass_kg})")
+    try:
+        result = asyncio.run(fly_one(plan, out_root / f"l{length_m:g}-m{mass_kg:g}", say))
+    finally:
+        proc.terminate()
+        try:
+            proc.wait(10)
+        except subprocess.TimeoutExpired:
+            proc.kill()
+        shutil.rmtree(work, ignore_errors=True)
+    periods = {r.name: [s.get("swing_periods", math.inf) for s in r.steps] for r in result.damping}
+    fit = result.fits.get("physical", {})
+    return {"length": length_m, "mass": mass_kg, "status": result.status_text, "l_fit": fit.get("cable_length"),
+            "periods": periods, "wall_s": time.time() - t0}
+
+
+def mean(values) -> float:
+    values = [v for v in values if v is not None]
+    return sum(values) / len(values) if values else math.nan
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--plan", default=str(ROOT / "flightplans" / "quick_id_then_damp.toml"))
+    ap.add_argument("--length", type=float, default=2.0, help="SIM_SLUP_LINELEN (m)")
+    ap.add_argument("--mass", type=float, default=0.5, help="SIM_SLUP_WEIGHT (kg)")
+    ap.add_argument("--grid", action="store_true", help="1 m and 2 m lines x 0.3 kg and 0.5 kg")
+    ap.add_argument("--speedup", type=int, default=1, help="SITL's --speedup (the companion follows its clock)")
+    ap.add_argument("--out", default=None, help="run folders (default: a temporary folder)")
+    ap.add_argument("--inside", action="store_true", help=argparse.SUPPRESS)
+    args = ap.parse_args(argv)
+    if not BINARY.exists():
+        return skip(f"no ArduPilot SITL build at {BINARY} (docs/ardupilot-sitl.md; ARDUPILOT_SITL overrides)")
+    if not args.inside:  # into a network namespace of our own, loopback up
+        if shutil.which("unshare") is None or shutil.which("ip") is None:
+            return skip("unshare or ip not found (SITL must run in a network namespace of its own)")
+        inner = " ".join([sys.executable, str(Path(__file__).resolve()), "--inside", *(argv or sys.argv[1:])])
+        rc = subprocess.run(["unshare", "-n", "sh", "-c", f"ip link set lo up && exec {inner}"]).returncode
+        if rc == 126 or rc == 1 and os.geteuid() != 0:
+            return skip("cannot make a network namespace (unshare -n needs root or user namespaces)")
+        return rc
+    from companion.plans import load_plan
+
+    plan = dataclasses.replace(load_plan(args.plan), autopilot="ardupilot", payload_angles="position:2",
+                               connection=f"tcpout://127.0.0.1:{RELAY_PORT}", heartbeat_timeout_s=60.0)
+    out_root = Path(args.out or tempfile.mkdtemp(prefix="swingdamp-ap-runs-"))
+    payloads = [(l, m) for l in (1.0, 2.0) for m in (0.3, 0.5)] if args.grid else [(args.length, args.mass)]
+    rows = []
+    for length, mass in payloads:
+        print(f"payload {mass:g} kg on {length:g} m: flying {Path(args.plan).name} against ArduPilot SITL", flush=True)
+        row = run_payload(plan, length, mass, args.speedup, out_root)
+        rows.append(row)
+        l_fit = row["l_fit"]
+        err = f"{100 * (l_fit / length - 1):+.1f} %" if l_fit else "n/a"
+        print(f"  status {row['status']}; fitted l = {l_fit if l_fit is None else round(l_fit, 3)} m ({err} of "
+              f"SIM_SLUP_LINELEN); swing periods " + ", ".join(
+                  f"{n} {'/'.join(f'{p:.2f}' for p in ps)}" for n, ps in row["periods"].items())
+              + f"; {row['wall_s']:.0f} s", flush=True)
+    print(f"run folders: {out_root}")
+    lqr = mean(mean(r["periods"].get("LQR", [])) for r in rows)
+    mpc = mean(mean(r["periods"].get("MPC", [])) for r in rows)
+    print(f"{LAST}: {lqr:.2f}/{mpc:.2f}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
