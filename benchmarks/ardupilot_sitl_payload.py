@@ -44,7 +44,8 @@ ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 
 BINARY = Path(os.environ.get("ARDUPILOT_SITL", "/work/ardupilot/build/sitl/bin/arducopter"))
-COPTER_PARM = BINARY.parents[3] / "Tools" / "autotest" / "default_params" / "copter.parm"
+TREE = BINARY.parents[3] if len(BINARY.parents) > 3 else BINARY.parent  # build/sitl/bin/arducopter in the tree
+COPTER_PARM = TREE / "Tools" / "autotest" / "default_params" / "copter.parm"
 SITL_PORT = 5760
 RELAY_PORT = 15760
 TERRAIN_AMSL_M = 584  # the default home's (CMAC) altitude
