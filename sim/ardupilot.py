@@ -80,6 +80,9 @@ class ArduCopter(Autopilot):
     """ArduPilot Copter's commander and GUIDED mode over the plant's cascade (module docstring)."""
 
     def __init__(self, *args, gps_ready_s: float = GPS_READY_S, **kw):
+        if kw.get("events"):
+            raise ValueError("the scenario's [[events]] are PX4's (its modes and failsafes): the ArduPilot plant "
+                             "does not fly them")
         super().__init__(*args, **kw)
         self.ap_mode = STABILIZE
         self.ap_params = {name: spec[0] for name, spec in AP_PARAMS.items()}
