@@ -201,7 +201,8 @@ def test_on_the_plant_both_axes_on_the_diagonal(grey_box, tmp_path):
     plan, result, out = fly(grey_box, tmp_path, ["LQR", MIN_TIME], 45.0)
     new, lqr = result.controllers[MIN_TIME], result.controllers["LQR"]
     assert new["transfer_ratio"] <= 1.8 and new["overshoot"] <= 0.10, new
-    assert new["transfer_time_s"] <= 0.5 * lqr["transfer_time_s"], (new, lqr)
+    # the LQR flies its own step response (factory, ResponseProfiles): measured 1.99 s here, MinTime 1.54
+    assert new["transfer_time_s"] < lqr["transfer_time_s"] and lqr["transfer_ratio"] <= 1.8, (new, lqr)
     schedule = StepSchedule(plan.damping.steps, lead_s=plan.damping.settle_s)
     w = schedule.windows[0]
     log = read_log(out / f"damping-{MIN_TIME}.csv")
@@ -211,3 +212,40 @@ def test_on_the_plant_both_axes_on_the_diagonal(grey_box, tmp_path):
                          0.0, math.sqrt(0.5), w.t1_s - schedule.lead_s, t_star_s=new["t_star_s"])
         print(axis, {k: round(m[k], 3) for k in ("overshoot", "settling_s", "swing_settling_s", "transfer_ratio")})
         assert m["overshoot"] <= 0.10 and m["transfer_ratio"] <= 1.8, (axis, m)
+
+
+def test_the_lqr_tracks_its_own_step_response_with_the_integral_on_the_model_error():
+    """ResponseProfiles: the LQR law's own step response on its model (hold feed-forward, the
+    integral held) is the reference; on its own model with the loop's delay the LQR flown by
+    AxisMinTime reproduces it exactly (setpoints and velocity), settles at the step and holds
+    it; with an input bias its integral (against the response, not the step) removes the error;
+    the factory builds the plan's LQR so for a single-mode grey box, the plain law otherwise."""
+    from companion.control import defaults
+    from companion.control.lqr import AxisLQR, lqr_gain
+    from companion.control.min_time import ResponseProfiles
+
+    A, B, C = discrete_matrices(P, TS)
+    Q = (defaults.LQR_Q[0] * defaults.LQR_INTEGRAL_SCALE, *defaults.LQR_Q[1:])
+    resp = ResponseProfiles(A, B, C, TS, lqr_gain(P, Q, defaults.LQR_R))
+    rows = resp.for_change(0.5)
+    assert rows is resp.for_change(-2.0) and rows[0][1] == 0.0  # one unit response, from rest
+    end = np.array(rows[-1][1:])
+    assert np.allclose(end, resp.x_eq, atol=1e-5) and rows[-1][0] == pytest.approx(resp.u_eq, abs=1e-5)
+    for delay in (0, 1):
+        ctl = AxisMinTime(P, TS, resp, Q, defaults.LQR_R, delay_steps=delay)
+        v, th, a = fly_model(ctl, [0.0] * 5 + [0.8] * 500, extra_delay=delay)
+        u = 0.8 * np.array([r[0] for r in rows])
+        assert np.allclose(a[5:5 + len(u)], u, atol=1e-9)
+        n = len(rows)
+        assert np.allclose(v[5 + delay:5 + delay + n], 0.8 * np.array([r[1] for r in rows]), atol=1e-9)
+        assert abs(v[-1] - 0.8) < 1e-4 and abs(ctl.z) < 1e-6  # nothing for the integral to carry
+    ctl = AxisMinTime(P, TS, resp, Q, defaults.LQR_R)
+    v, _, _ = fly_model(ctl, [0.0] * 5 + [1.0] * 600, bias=0.1)
+    assert np.abs(v[-30:] - 1.0).max() < 0.005
+    plan = mission_plan()
+    m = physical_model(P, TS, "greybox")
+    lqr = build_controller("LQR", {ModelKind.PHYSICAL: m}, plan)
+    assert isinstance(lqr.north, AxisMinTime) and isinstance(lqr.north.profiles, ResponseProfiles)
+    m.params["lqr_design"] = {k: m.params[k] for k in PendulumParams.__dataclass_fields__}
+    plain = build_controller("LQR", {ModelKind.PHYSICAL: m}, plan)
+    assert type(plain.north) is AxisLQR

@@ -40,3 +40,17 @@ MIN_TIME_LOCAL_DELAY_TICKS = 1
 # (K_v / K_z), slow against a 2 % band; the feed-forward leaves the integral the model's drag
 # and gain errors to carry, in about 1-3 s with 40 x (steady error 0.011 -> 0.005 m/s, noisy)
 MIN_TIME_INTEGRAL_SCALE = 40.0
+# the LQR with two degrees of freedom (companion.control.min_time.ResponseProfiles, flown by
+# AxisMinTime): a step of the velocity reference is flown as the law's own step response on the
+# model (the hold feed-forward, the integral held), tracked by the same gain, with the integral
+# on the velocity's error against that response instead of against the step. The seed's law
+# winds its integral up over the transient and lets it creep back over its ~10 s time constant
+# (K_v / K_z), a 2 % band's worth of velocity for seconds: its velocity settled in 4.5-10 s
+# while the swing settled in 1-1.4 T*. Its integral then carries only the model's errors (drag,
+# gain, wind), at LQR_INTEGRAL_SCALE x the plan's weight as MinTime's. Measured on the first step,
+# noise on, the plan's Q (transfer s / ratio to T*): 0.1 kg on 0.5 m 10.18 / 7.38 plain, 2.14 /
+# 1.55 at 1 x, 1.78 / 1.38 at 10 x, 1.39 / 1.13 at 40 x; 0.1 kg on 2 m 6.19 / 2.58, 2.89 / 1.46
+# at 40 x; 0.3 kg on 2 m 10.75 / 4.78, 2.83 / 1.52; 0.2 kg on 0.5 m 10.18 / 7.54, 1.36 / 1.13;
+# 0.1 kg on 1 m 1.96 / 1.26 at 40 x (100 x: 1.31-1.33 on 2 m, 1.77 on 1 m)
+LQR_RESPONSE_REFERENCE = True
+LQR_INTEGRAL_SCALE = 40.0

@@ -9,8 +9,8 @@ import numpy as np
 
 from companion.control import defaults, swing_scaling
 from companion.control.base import TwoAxis
-from companion.control.lqr import AxisLQR
-from companion.control.min_time import AxisMinTime, TransferProfiles, plan_changes
+from companion.control.lqr import AxisLQR, lqr_gain
+from companion.control.min_time import AxisMinTime, ResponseProfiles, TransferProfiles, plan_changes
 from companion.control.physical_limit import model_modes, with_modes
 from companion.control.pid import AutopilotPID
 from companion.control.shaping import ShapedPID
@@ -78,7 +78,9 @@ def build_controller(name: str, models: dict[str, LinearModel], plan: FlightPlan
                      median_rtt_s: float = 0.0):
     """PID -> the autopilot's own velocity PID (velocity setpoints); LQR, MPC and MinTime (the
     time-optimal transfer flown with the LQR around it, :mod:`companion.control.min_time`) ->
-    TwoAxis acceleration controllers.
+    TwoAxis acceleration controllers. The LQR flies its own step response on its model as the
+    reference (:class:`companion.control.min_time.ResponseProfiles`, the integral on the error
+    against it; ``defaults.LQR_RESPONSE_REFERENCE``), the plain law for a double pendulum.
 
     ``models`` maps ModelKind.PHYSICAL and DELAY to fitted models, and :func:`axis_key` (kind,
     axis) to a second axis's. An axis identified on its own flies its own model with its trims;
@@ -105,7 +107,19 @@ def build_controller(name: str, models: dict[str, LinearModel], plan: FlightPlan
             if "lqr_design" in m.params:  # several swing modes: designed on the highest (ident.pipeline)
                 p = PendulumParams(**m.params["lqr_design"])
             Q = swing_scaling.lqr_weights(d.lqr.Q, _swing_ratio(models, axis, plan))
-            return AxisLQR(p, ts, Q, d.lqr.R, theta_trim=float(m.y_trim[1]) if own else 0.0, delay_steps=extra)
+            trim = float(m.y_trim[1]) if own else 0.0
+            # a double pendulum's LQR is designed on its highest mode's pendulum, whose step
+            # response is not the vehicle's: it flies the plain law (measured on S4, noise on:
+            # transfer 3.85 s plain, 4.27 s tracking that pendulum's response)
+            if not defaults.LQR_RESPONSE_REFERENCE or "lqr_design" in m.params:
+                return AxisLQR(p, ts, Q, d.lqr.R, theta_trim=trim, delay_steps=extra)
+            # two degrees of freedom: the law's own step response on the model (the hold
+            # feed-forward, the integral held) is the reference the same gain tracks, and the
+            # integral runs on the velocity's error against it (defaults.LQR_RESPONSE_REFERENCE)
+            Q = (Q[0] * defaults.LQR_INTEGRAL_SCALE, *Q[1:])
+            A, B, C = discrete_matrices(p, ts)
+            response = ResponseProfiles(A, B, C, ts, lqr_gain(p, Q, d.lqr.R))
+            return AxisMinTime(p, ts, response, Q, d.lqr.R, theta_trim=trim, delay_steps=extra)
 
         return TwoAxis("LQR", axis_lqr("N"), axis_lqr("E"), max_acc_mps2=amax)
     if name == MIN_TIME:

@@ -76,6 +76,38 @@ class TransferProfiles:
         return None
 
 
+class ResponseProfiles:
+    """The LQR's own step response as a reference (the LQR of the plan, issue 26): per m/s of
+    velocity change, the law a = u_eq v_sp + K (x_eq v_sp - x) (the hold feed-forward, the
+    integral held) flown from rest on the discrete model (A, B) (x = [v, theta, theta_dot, a_f],
+    each setpoint acting at once: :class:`AxisMinTime` adds the loop's delay), until it is at
+    the new equilibrium within ``tol`` or ``horizon_s``; ``K`` the LQR's gain on [z, v, theta,
+    theta_dot, a_f]. The same interface as :class:`TransferProfiles` (``profiles`` one unit
+    response, any change flown scaled: the model is linear); ``t_star_s`` holds its length."""
+
+    def __init__(self, A, B, C, ts: float, K, horizon_s: float = 30.0, tol: float = 1e-6):
+        A, B, C = np.asarray(A, dtype=float), np.asarray(B, dtype=float), np.asarray(C, dtype=float)
+        self.ts = float(ts)
+        x1, u1 = equilibrium(A, B[:, 0], C[0], 1.0)
+        self.x_eq = tuple(float(x) for x in x1)
+        self.u_eq = float(u1)
+        k = np.asarray(K, dtype=float).ravel()[1:]
+        x = np.zeros(A.shape[0])
+        rows = []
+        for _ in range(int(round(horizon_s / ts))):
+            u = u1 + float(k @ (x1 - x))
+            rows.append((u, *(float(v) for v in x)))
+            if np.abs(x - x1).max() < tol and abs(u - u1) < tol:
+                break
+            x = A @ x + B[:, 0] * u
+        self.profiles = [(1.0, tuple(rows))]
+        self.t_star_s = [(len(rows) - 1) * self.ts]
+
+    def for_change(self, dv: float):
+        """The unit response's rows for any change (scaled by dv by the caller)."""
+        return self.profiles[0][1]
+
+
 class AxisMinTime(AxisLQR):
     """One axis of the minimum-time controller (see the module docstring); ``profiles`` a
     :class:`TransferProfiles` built on this axis's model (the LQR's ``discrete_matrices``)."""
