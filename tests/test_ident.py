@@ -47,6 +47,34 @@ def test_dmdc_recovers_a_known_delay_system_exactly():
     assert np.array_equal(est.A_[2:, :2], np.eye(2)) and np.all(est.B_[2:] == 0)
 
 
+def test_dmdc_with_window_offsets_recovers_a_system_under_a_piecewise_constant_disturbance():
+    """Issue 29, item 4: an unknown input offset per window (a wind's drag) biases plain DMDc;
+    with the offsets eliminated (offset_window) the fit is exact again."""
+    n, w = 3000, 100
+    seg, (A0, A1, B) = lti_segment(n)
+    offsets = np.random.default_rng(7).normal(scale=2.0, size=n // w + 1)
+    d = offsets[np.maximum(np.arange(n) - 1, 0) // w]  # constant over each window of regression columns
+    y = np.zeros((n, 2))
+    for k in range(1, n - 1):
+        y[k + 1] = A0 @ y[k] + A1 @ y[k - 1] + B[:, 0] * (seg.u[k, 0] + d[k])
+    seg.y = y
+    plain = DMDc(n_delays=2).fit([seg])
+    assert np.abs(plain.G_[:, 4:] - B).max() > 1e-3 or np.abs(plain.G_[:, :4] - np.hstack([A0, A1])).max() > 1e-3
+    est = DMDc(n_delays=2, offset_window=w).fit([seg])
+    assert np.allclose(est.G_, np.hstack([A0, A1, B]), atol=1e-8)
+    assert est.to_model(0.03).params["offset_window"] == w
+    # the same data, the same model (deterministic), and windows of a different length are not exact
+    assert np.array_equal(DMDc(n_delays=2, offset_window=w).fit([seg]).G_, est.G_)
+    assert not np.allclose(DMDc(n_delays=2, offset_window=w + 37).fit([seg]).G_, est.G_, atol=1e-6)
+
+
+def test_search_refuses_an_unknown_criterion():
+    from companion.ident.search import search
+
+    with pytest.raises(IdentificationError, match="unknown selection criterion 'free'"):
+        search(None, "dmdc", criterion="free")
+
+
 def test_dmdc_equals_pydmd_on_the_same_matrix():
     rng = np.random.default_rng(1)
     seg, _ = lti_segment(800, seed=3)

@@ -13,8 +13,12 @@ from companion.ident.model import LinearModel, ModelKind
 from companion.ident.signals import IdentificationError, Segment
 
 
-def delay_regressors(segments: list[Segment], q: int, input_delay: int = 0) -> tuple[np.ndarray, np.ndarray]:
-    """Omega (q ny + nu, m) and Y' (ny, m), columns from every segment (no column spans two)."""
+def delay_regressors(segments: list[Segment], q: int, input_delay: int = 0,
+                     offset_window: int | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """Omega (q ny + nu, m) and Y' (ny, m), columns from every segment (no column spans two).
+
+    ``offset_window`` (samples): each segment's columns are cut into windows of that many, and
+    each window's mean is removed from its columns of Omega and Y' (:func:`remove_window_means`)."""
     cols, targets = [], []
     for s in segments:
         y, u = s.y, s.u
@@ -24,11 +28,31 @@ def delay_regressors(segments: list[Segment], q: int, input_delay: int = 0) -> t
             continue
         idx = np.arange(start, n - 1)
         blocks = [y[idx - j] for j in range(q)] + [u[idx - input_delay]]
-        cols.append(np.hstack(blocks).T)
-        targets.append(y[idx + 1].T)
+        omega, target = np.hstack(blocks).T, y[idx + 1].T
+        if offset_window:
+            omega, target = remove_window_means(omega, target, offset_window)
+        cols.append(omega)
+        targets.append(target)
     if not cols:
         raise IdentificationError(f"the data are too short for {q} delays")
     return np.hstack(cols), np.hstack(targets)
+
+
+def remove_window_means(omega: np.ndarray, y_next: np.ndarray, window: int) -> tuple[np.ndarray, np.ndarray]:
+    """Omega and Y' (columns in time order) less each window's mean (windows of ``window``
+    columns; a short last window joins the one before): the regression with an unknown constant
+    offset per window, the offsets eliminated (Frisch-Waugh-Lovell). What a slowly varying
+    disturbance (a wind's drag, a setpoint bias) adds to every row in a window drops out of the
+    fit instead of biasing [A | A_d | B]."""
+    m = omega.shape[1]
+    bounds = list(range(0, m, window)) + [m]
+    if len(bounds) > 2 and bounds[-1] - bounds[-2] < window // 2:
+        del bounds[-2]
+    omega, y_next = omega.copy(), y_next.copy()
+    for a, b in zip(bounds[:-1], bounds[1:]):
+        omega[:, a:b] -= omega[:, a:b].mean(axis=1, keepdims=True)
+        y_next[:, a:b] -= y_next[:, a:b].mean(axis=1, keepdims=True)
+    return omega, y_next
 
 
 def dmdc_regression(omega: np.ndarray, y_next: np.ndarray, rank: int | None = None) -> np.ndarray:
@@ -59,19 +83,23 @@ def companion_form(G: np.ndarray, ny: int, q: int) -> tuple[np.ndarray, np.ndarr
 
 class DMDc:
     """``DMDc(n_delays=q, rank=p, input_delay=d).fit(segments)``; learned ``G_``, ``A_``,
-    ``B_``, ``C_`` (companion form), ``singular_values_``."""
+    ``B_``, ``C_`` (companion form), ``singular_values_``. ``offset_window`` (samples): an
+    unknown input offset per window of that many samples, eliminated from the fit
+    (:func:`remove_window_means`; None: none)."""
 
     method = "dmdc"
 
-    def __init__(self, n_delays: int = 10, rank: int | None = None, input_delay: int = 0):
+    def __init__(self, n_delays: int = 10, rank: int | None = None, input_delay: int = 0,
+                 offset_window: int | None = None):
         self.n_delays = n_delays
         self.rank = rank
         self.input_delay = input_delay
+        self.offset_window = offset_window
 
     def fit(self, segments: list[Segment]) -> "DMDc":
         if self.n_delays < 1:
             raise IdentificationError(f"n_delays must be >= 1, got {self.n_delays}")
-        omega, y_next = delay_regressors(segments, self.n_delays, self.input_delay)
+        omega, y_next = delay_regressors(segments, self.n_delays, self.input_delay, self.offset_window)
         if omega.shape[1] < omega.shape[0] * 3:
             raise IdentificationError(f"{omega.shape[1]} samples are too few for {self.n_delays} delays "
                                       f"(need at least {omega.shape[0] * 3})")
@@ -88,7 +116,8 @@ class DMDc:
             raise IdentificationError("a model with input latency needs the latency in its state; "
                                       "use input_delay = 0 for controller models")
         params = {"q": self.n_delays, "p": self.rank if self.rank is not None else len(self.singular_values_),
-                  "input_delay": self.input_delay}
+                  "input_delay": self.input_delay,
+                  **({"offset_window": self.offset_window} if self.offset_window else {})}
         params.update(kw.pop("params", {}))
         return LinearModel(self.A_, self.B_, self.C_, ts, kind=ModelKind.DELAY, method=self.method,
                            n_delays=self.n_delays, params=params, **kw)

@@ -20,6 +20,7 @@ from companion.ident.signals import IdData, Segment, smooth
 NAMES = ("cable_length_m", "payload_mass_kg", "c_theta", "c_air", "input_gain", "lag_s")
 LOWER = np.log([0.1, 0.01, 1e-6, 1e-4, 0.3, 0.005])
 UPPER = np.log([10.0, 3.0, 1.0, 3.0, 3.0, 1.0])
+OFFSET_BOUND = 5.0  # m/s^2: the window offsets' bound (window_offsets)
 
 
 def _windows(segments: list[Segment], ts: float, window_s: float):
@@ -47,12 +48,14 @@ def _simulate_batch(A, B, X0, U):
 
 
 def fit_greybox(data: IdData, start: PendulumParams, window_s: float = 10.0, max_nfev: int = 200,
-                fit_mass: bool = False):
+                fit_mass: bool = False, window_offsets: bool = False):
     """Least-squares refinement of ``start``; returns (LinearModel, PendulumParams, info).
 
     The payload mass stays at the start value (the RLS estimate, or the known mass) unless
     ``fit_mass``: with it free, m_p and l trade off against each other (the swing frequency
-    fixes only (m_Q + m_p)/l) and both drift by several per cent."""
+    fixes only (m_Q + m_p)/l) and both drift by several per cent. ``window_offsets``: each
+    shooting window's input gets an unknown constant offset (m/s^2, a wind's drag), fitted with
+    the parameters and dropped from the model."""
     wins = _windows(data.train_full, data.ts, window_s)
     if not wins:
         raise ValueError("too little data for the grey-box windows")
@@ -62,26 +65,32 @@ def fit_greybox(data: IdData, start: PendulumParams, window_s: float = 10.0, max
     scale = data.y_range
 
     free = [0, 1, 2, 3, 4, 5] if fit_mass else [0, 2, 3, 4, 5]
+    n_off = len(wins) if window_offsets else 0
 
     def params_of(zf):
         z = z0.copy()
-        z[free] = zf
+        z[free] = zf[:len(free)]
         v = np.exp(z)
         return PendulumParams(start.vehicle_mass_kg, v[1], v[0], v[2], v[3], v[4], v[5])
 
     def residuals(z):
         A, B, _ = discrete_matrices(params_of(z), data.ts)
-        Y = _simulate_batch(A, B, X0, U)
+        Uw = U + z[len(free):, None] if n_off else U
+        Y = _simulate_batch(A, B, X0, Uw)
         return ((Y - Yt) / scale).ravel()
 
     z0 = np.log([start.cable_length_m, start.payload_mass_kg, max(start.c_theta, 1e-5), max(start.c_air, 1e-3),
                  start.input_gain, max(start.lag_s, 0.05)])
     z0 = np.clip(z0, LOWER + 1e-9, UPPER - 1e-9)
-    res = least_squares(residuals, z0[free], bounds=(LOWER[free], UPPER[free]), x_scale=1.0, max_nfev=max_nfev)
+    lo, hi = np.concatenate([LOWER[free], np.full(n_off, -OFFSET_BOUND)]), \
+        np.concatenate([UPPER[free], np.full(n_off, OFFSET_BOUND)])
+    res = least_squares(residuals, np.concatenate([z0[free], np.zeros(n_off)]), bounds=(lo, hi), x_scale=1.0,
+                        max_nfev=max_nfev)
     p = params_of(res.x)
     info = {"cost": float(res.cost), "nfev": int(res.nfev), "windows": len(wins), "success": bool(res.success),
             "fitted": [NAMES[i] for i in free],
-            "start": dict(zip(NAMES, np.exp(z0).tolist()))}
+            "start": dict(zip(NAMES, np.exp(z0).tolist())),
+            **({"window_offsets": res.x[len(free):].tolist()} if n_off else {})}
     model = physical_model(p, data.ts, "greybox", axis=data.axis, u_trim=data.u_trim, y_trim=data.y_trim,
                            params={"fit": info})
     return model, p, info

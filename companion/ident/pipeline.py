@@ -33,6 +33,19 @@ PX4_DEFAULT_VELOCITY_GAINS = {"MPC_XY_VEL_P_ACC": 1.8, "MPC_XY_VEL_I_ACC": 0.4, 
 LQR_MODE_NOTE = "the LQR is designed on the highest swing mode"
 
 
+# Issue 29, item 4: fits that survive wind. What wind does to today's fits, measured on the plant
+# (benchmarks/wind_flights.py: S3, l = 2 m, with 4 m/s RMS gusts, against the same flight calm):
+# see benchmarks/real_flights.py's wind rows. The disturbance-aware fit (fit_logs(disturbance=True)):
+DISTURBANCE_WINDOW_S = 4.0  # one unknown input offset per 4 s of data (DMDc; grey box: per shooting window)
+DISTURBANCE_FIT = {
+    "dmdc": f"an input offset per {DISTURBANCE_WINDOW_S:g} s eliminated from the regression; (q, p) by the "
+            f"MPC's horizon NMAE on the validation data",
+    "havok": "(q, p) by the MPC's horizon NMAE on the validation data",
+    "whitebox": "none (the white box's estimates are the swing's frequency and the swing's pull)",
+    "greybox": f"an input offset per {DISTURBANCE_WINDOW_S:g} s shooting window, fitted with the parameters",
+}
+
+
 def velocity_gains_of(log: FlightLog) -> tuple[float, float, float] | None:
     """(P, I, D) the autopilot flew the identification with, from our log's plan; None if unknown."""
     plan = log.meta.get("plan")
@@ -122,7 +135,7 @@ def accelerometer_calibration(calibrations: list[dict]) -> dict | None:
 def fit_logs(logs: list[FlightLog], method: str = "dmdc", axis: str = "N", q: int | None = None,
              p: int | None = None, payload_mass_kg: float | None = None, airframe: Airframe = Airframe(),
              max_points: int | None = None, stabilise: bool = False,
-             protocol: str = "split") -> tuple[LinearModel, dict]:
+             protocol: str = "split", disturbance: bool = False) -> tuple[LinearModel, dict]:
     """Fit ``method`` to the logs and validate. ``protocol`` "split" (the default): train on the
     first 60 % of each log, test on the rest; "thesis": the thesis author's in-sample protocol on
     one log as his code executes it (:mod:`companion.ident.thesis`: for DMDc his units, error and
@@ -130,7 +143,10 @@ def fit_logs(logs: list[FlightLog], method: str = "dmdc", axis: str = "N", q: in
     with his figures; ``summary["protocol_options"]`` names what distinguishes it.
     ``stabilise``: a DMDc/HAVOK model with eigenvalues outside the unit circle is contracted
     onto the unit circle (:meth:`LinearModel.contracted`); the summary gives the NMAE before
-    and after (the cost of doing it)."""
+    and after (the cost of doing it). ``disturbance``: the fit for flights in wind
+    (DISTURBANCE_FIT): DMDc with an input offset per DISTURBANCE_WINDOW_S and (q, p) chosen by
+    the MPC's horizon NMAE, HAVOK chosen by it, the grey box with an input offset per shooting
+    window; ``summary["disturbance_fit"]`` says which."""
     if method not in METHODS:
         raise IdentificationError(f"unknown method {method!r}; choose one of {', '.join(METHODS)}")
     if protocol not in PROTOCOLS:
@@ -147,16 +163,23 @@ def fit_logs(logs: list[FlightLog], method: str = "dmdc", axis: str = "N", q: in
                   input_names=(f"a_{axis.lower()}_sp",), provenance=_provenance(logs))
     if protocol == "thesis":
         summary["protocol_options"] = data.thesis.protocol.options()
+    window = None
+    if disturbance:
+        if protocol != "split":
+            raise IdentificationError("the disturbance-aware fit is for the held-out split protocol only")
+        window = int(round(DISTURBANCE_WINDOW_S / data.ts)) if method == "dmdc" else None
+        summary["disturbance_fit"] = DISTURBANCE_FIT[method]
     if method in ("dmdc", "havok"):
         if (q is None or p is None) and not (data.thesis is not None and method == "dmdc"):
-            result = search(data, method, max_points=max_points)
+            result = search(data, method, max_points=max_points, criterion="horizon" if disturbance else "nmae",
+                            offset_window=window)
             q = q or result.q
             p = p or result.p
             summary["search"] = {"table": [list(r) for r in result.table], "complete": result.complete,
                                  "seconds": result.seconds, "validation_nmae": result.validation_nmae}
         if data.thesis is not None and method == "dmdc":
             return _fit_thesis_dmdc(data, q, p, common, summary, stabilise)
-        est = (DMDc if method == "dmdc" else HAVOK)(q, p).fit(data.train_full)
+        est = (DMDc(q, p, offset_window=window) if method == "dmdc" else HAVOK(q, p)).fit(data.train_full)
         model = est.to_model(data.ts, **common)
         model.params["svd_rank"] = int(p)  # p: a re-fit at the same (q, p) needs it (n_states is q x outputs)
         summary.update(q=q, p=p)
@@ -177,15 +200,16 @@ def fit_logs(logs: list[FlightLog], method: str = "dmdc", axis: str = "N", q: in
         if "mode_warning" in est:
             summary["swing_modes_hz"] = est["swing_modes_hz"]
             summary["mode_warning"] = est["mode_warning"]
+        shooting = dict(window_s=DISTURBANCE_WINDOW_S, window_offsets=True) if disturbance else {}
         if method == "greybox":
-            model, params, _ = fit_greybox(data, params)
+            model, params, _ = fit_greybox(data, params, **shooting)
         if "swing_modes_hz" in est:
             # several modes (a double pendulum): the model is the first mode's, and the LQR is
             # designed on the highest mode's equivalent pendulum (LQR_MODE_NOTE)
             model.params["swing_modes_hz"] = est["swing_modes_hz"]
             _, top = fit_whitebox(data, airframe, payload_mass_kg, velocity_gains=gains, mode=-1, mass_ratio=ratio)
             if method == "greybox":
-                _, top, _ = fit_greybox(data, top)
+                _, top, _ = fit_greybox(data, top, **shooting)
             model.params["lqr_design"] = dataclasses.asdict(top)
             summary["lqr_design_cable_length"] = top.cable_length_m
         model.axis, model.u_trim, model.y_trim = axis, data.u_trim, data.y_trim

@@ -10,7 +10,7 @@ import numpy as np
 
 from companion.ident.dmdc import DMDc
 from companion.ident.havok import HAVOK
-from companion.ident.metrics import nmae
+from companion.ident.metrics import horizon_nmae, nmae
 from companion.ident.signals import IdData, IdentificationError
 
 DEFAULT_Q = (2, 4, 6, 8, 10, 12, 15, 20, 25, 30)
@@ -36,10 +36,21 @@ class SearchResult:
     seconds: float  # how long it took (reported, never decided on)
 
 
-def search(data: IdData, method: str = "dmdc", grid=None, max_points: int | None = None) -> SearchResult:
+def search(data: IdData, method: str = "dmdc", grid=None, max_points: int | None = None,
+           criterion: str = "nmae", offset_window: int | None = None) -> SearchResult:
     """Fit each (q, p) on the training part and score it on the validation part; at most
-    ``max_points`` pairs of the grid, in its order (None: all of them)."""
-    cls = {"dmdc": DMDc, "havok": HAVOK}[method]
+    ``max_points`` pairs of the grid, in its order (None: all of them). ``criterion`` "nmae":
+    the 20 s open-loop runs' NMAE; "horizon": the MPC's horizon NMAE (its Kalman estimate of
+    state and disturbance, :func:`companion.ident.metrics.horizon_nmae`), which does not charge a
+    model for a disturbance no model predicts. ``offset_window`` (DMDc): an input offset per
+    window of that many samples (:class:`DMDc`)."""
+    if criterion not in ("nmae", "horizon"):
+        raise IdentificationError(f"unknown selection criterion {criterion!r}; choose nmae or horizon")
+    if method == "dmdc":
+        cls = lambda q, p: DMDc(q, p, offset_window=offset_window)  # noqa: E731
+    else:
+        cls = HAVOK
+    score_of = nmae if criterion == "nmae" else horizon_nmae
     grid = list(grid or default_grid())
     complete = max_points is None or max_points >= len(grid)
     if not complete:
@@ -49,7 +60,7 @@ def search(data: IdData, method: str = "dmdc", grid=None, max_points: int | None
     for q, p in grid:
         try:
             model = cls(q, p).fit(data.train).to_model(data.ts)
-            score, _ = nmae(model, data.validation, data.y_range)
+            score, _ = score_of(model, data.validation, data.y_range)
         except (IdentificationError, ValueError, FloatingPointError, OverflowError, np.linalg.LinAlgError):
             continue
         table.append((q, p, score))
