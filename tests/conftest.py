@@ -239,6 +239,8 @@ def pytest_collection_modifyitems(config, items):
         try:
             tier, why = tier_of(item)
         except NoTier as exc:
+            if hasattr(config, "workerinput"):  # an xdist worker: its exit reason is not shown, say it here
+                sys.__stderr__.write(f"test tiers: {exc}\n")
             pytest.exit(f"test tiers: {exc}", returncode=pytest.ExitCode.USAGE_ERROR)
         item.user_properties.append(("tier", tier))
         item.user_properties.append(("tier_from", why))
