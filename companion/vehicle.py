@@ -32,8 +32,10 @@ from companion.px4 import M, Mode, Setpoint
 from companion.session import (COMPANION_IDS, CommandRefused, LinkLost, NoHeartbeat, Operation, Px4Session,
                                Sample, VehicleError, VehicleState, stream_requests)
 
-HOLD_GUARD_MIN_S = 0.004  # a hold of the link's reads ends at least this long before the next tick's position
+HOLD_GUARD_MIN_S = 0.0015  # a hold of the link's reads ends at least this long before the next tick's position
 HOLD_MIN_S = 0.002  # a shorter hold is not worth its timer
+HOUSEKEEPING_S = 0.05  # the session's timers run after a batch read at least this long after their last run, s
+HOUSEKEEPING_IDLE_S = 0.07  # ... and by a timer of their own when no batch came for this long (a silent link), s
 
 __all__ = ["Action", "CommandRefused", "LinkLost", "LinkVehicle", "LockstepVehicle", "NoHeartbeat", "Offboard",
            "Param", "Sample", "SessionVehicle", "Telemetry", "Vehicle", "VehicleError"]
@@ -418,16 +420,20 @@ class LinkVehicle(SessionVehicle):
         self._position_held = 0.0  # how long the last LOCAL_POSITION_NED waited in a hold of the link, s
         self.hold_guard_s = HOLD_GUARD_MIN_S  # how long before the next tick's position a hold ends, s
         self.early_positions = 0  # ticks whose position arrived during a hold (the guard then grows)
+        self._housekept = -math.inf  # loop time of the timers' last run
+        self._housekeeping_timer: asyncio.TimerHandle | None = None
 
     async def __aenter__(self) -> "LinkVehicle":
         self.link.on_messages = self._on_messages  # handled as they are decoded, not through a queue
         self._group = asyncio.TaskGroup()
         await self._group.__aenter__()
-        self._tasks = [self._group.create_task(self._guard(self._reader), name="mavlink-reader"),
-                       self._group.create_task(self._guard(self._housekeeping), name="mavlink-housekeeping")]
+        self._tasks = [self._group.create_task(self._guard(self._reader), name="mavlink-reader")]
+        self._housekeep()
         return self
 
     async def __aexit__(self, et, exc, tb) -> None:
+        if self._housekeeping_timer is not None:
+            self._housekeeping_timer.cancel()
         for t in self._tasks:
             t.cancel()
         try:
@@ -476,7 +482,7 @@ class LinkVehicle(SessionVehicle):
 
     def _send_output(self) -> None:
         """What the session has queued (the tick's setpoint) without its timers: those run in
-        :meth:`_housekeeping` every 50 ms, not on every tick."""
+        :meth:`_housekeep` every 50 ms or so, not on every tick."""
         for msg in self.session.output(self._now()):
             self.link.send(msg)
 
@@ -515,8 +521,11 @@ class LinkVehicle(SessionVehicle):
                     self._position_rx = getattr(msg, "rx_time", None)
                     self._position_held = held
                     position = True
-            for msg in session.output(now):  # replies and the keep-alive; the timers run in _housekeeping
-                self.link.send(msg)
+            if asyncio.get_running_loop().time() - self._housekept >= HOUSEKEEPING_S:
+                self._housekeep()  # the timers too, in this wake-up rather than one of their own
+            else:
+                for msg in session.output(now):  # replies and the keep-alive
+                    self.link.send(msg)
             self._wake(position)
         except Exception as exc:  # noqa: BLE001 - recorded and raised by the flight as itself
             self._failure = exc
@@ -533,13 +542,28 @@ class LinkVehicle(SessionVehicle):
                 msgs.append(msg)
             self._on_messages(msgs)
 
-    async def _housekeeping(self) -> None:
-        """The session's timers: HEARTBEAT, TIMESYNC, command and parameter retries, the watchdog."""
-        while True:
-            self._flush()
-            if self.session.lost is not None:
-                self._wake()
-            await asyncio.sleep(0.05)
+    def _housekeep(self) -> None:
+        """The session's timers (HEARTBEAT, TIMESYNC, command and parameter retries, the watchdog)
+        and what they queue. They run in the wake-up of a batch read HOUSEKEEPING_S after their
+        last run (in flight, every other tick's), and by a timer of their own only when the link
+        has been silent for HOUSEKEEPING_IDLE_S. A wake-up of their own every 50 ms cost about
+        100 us of CPU each here (an asyncio pass, whatever it does): 3-5 % of the damping tick's.
+        ``__aexit__`` cancels the timer."""
+        loop = asyncio.get_running_loop()
+        self._housekept = loop.time()
+        if self._housekeeping_timer is not None:
+            self._housekeeping_timer.cancel()
+        self._housekeeping_timer = loop.call_at(self._housekept + HOUSEKEEPING_IDLE_S, self._housekeep_idle)
+        self._flush()
+        if self.session.lost is not None:
+            self._wake()
+
+    def _housekeep_idle(self) -> None:
+        try:
+            self._housekeep()
+        except Exception as exc:  # noqa: BLE001 - recorded and raised by the flight as itself
+            self._failure = exc
+            self._wake()
 
     async def _wait_until(self, predicate, timeout_s: float, what: str, allow_lost: bool = False,
                           on_position: bool = False):

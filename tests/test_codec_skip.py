@@ -99,7 +99,8 @@ def pymavlink_reference(parser, pieces):
 def key(m):
     """Everything a decoded message carries (NaNs compared by repr)."""
     return (m.get_type(), repr(m.to_dict()), bytes(m.get_msgbuf()), m.get_payload(), m.get_crc(),
-            vars(m.get_header()), m.get_signed(), m.get_link_id(), type(m))
+            vars(m.get_header()), m.get_signed(), m.get_link_id(), type(m),
+            repr(sorted((k, v) for k, v in vars(m).items() if k != "_header")))  # every attribute, as pymavlink sets it
 
 
 @pytest.mark.parametrize("signed", [False, True])

@@ -290,9 +290,11 @@ def test_a_held_udp_link_reads_at_the_hold_end_each_message_timed_at_its_arrival
         codec = MavlinkCodec(1, 1)
         loop = asyncio.get_running_loop()
         with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as tx:
-            def send(k):
-                tx.sendto(codec.encode(M.MAVLink_heartbeat_message(2, 12, 0, k, 4, 3)), ("127.0.0.1", port))
-                return time.perf_counter()
+            def send(k):  # (before, after) the datagram was sent: under load the two can be ms apart
+                frame = codec.encode(M.MAVLink_heartbeat_message(2, 12, 0, k, 4, 3))
+                t0 = time.perf_counter()
+                tx.sendto(frame, ("127.0.0.1", port))
+                return t0, time.perf_counter()
             link.hold_reads(loop.time() + 0.15)
             sent = []
             for k in range(3):
@@ -301,8 +303,9 @@ def test_a_held_udp_link_reads_at_the_hold_end_each_message_timed_at_its_arrival
             await asyncio.sleep(0.15)
             assert len(batches) == 1 and [m.custom_mode for m in batches[0][1]] == [0, 1, 2]
             read_at, msgs = batches[0]
-            for m, t in zip(msgs, sent):
-                assert abs(m.rx_time - t) < 0.005 and m.held_s == pytest.approx(read_at - t, abs=0.005)
+            for m, (t0, t1) in zip(msgs, sent):  # the kernel's arrival time, between the two
+                assert t0 - 0.001 < m.rx_time < t1 + 0.001
+                assert m.held_s == pytest.approx(read_at - m.rx_time, abs=0.005)
             assert msgs[0].held_s > 0.1 and link.held == 1
             link.hold_reads(loop.time() + 10.0)
             send(3)
