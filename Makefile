@@ -6,7 +6,8 @@
 # test-TIER` any one tier. The unit and lockstep tiers are CPU-bound and deterministic, so they
 # run over $(WORKERS) pytest-xdist workers (a test file stays on one worker, its module fixtures
 # once); the udp and external tiers are paced by the wall clock and run one test at a time.
-# PYTEST_ARGS is passed on (e.g. PYTEST_ARGS=-x).
+# PYTEST_ARGS is passed on (e.g. PYTEST_ARGS=-x); a tier target with no test selected (pytest's
+# exit code 5, e.g. PYTEST_ARGS=tests/test_plans.py for test-udp) is not a failure.
 PYTHON ?= python3
 VENV ?= .venv
 BIN := $(VENV)/bin
@@ -38,16 +39,16 @@ test: $(VENV)/.installed
 test-fast: test-unit
 
 test-unit: $(VENV)/.installed
-	$(PYTEST) -m unit $(PARALLEL)
+	$(PYTEST) -m unit $(PARALLEL) || [ $$? -eq 5 ]
 
 test-lockstep: $(VENV)/.installed
-	$(PYTEST) -m lockstep $(PARALLEL)
+	$(PYTEST) -m lockstep $(PARALLEL) || [ $$? -eq 5 ]
 
 test-udp: $(VENV)/.installed
-	$(PYTEST) -m udp
+	$(PYTEST) -m udp || [ $$? -eq 5 ]
 
 test-external: $(VENV)/.installed
-	$(PYTEST) -m external
+	$(PYTEST) -m external || [ $$? -eq 5 ]
 
 bench: $(VENV)/.installed
 	$(BIN)/python benchmarks/plant_speed.py

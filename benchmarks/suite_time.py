@@ -8,7 +8,7 @@ time) and prints its wall time, exit code and pytest's closing line. The last li
 minutes: X``, is the tiers' sum (``make test`` runs the same tests in two pytest runs, unit +
 lockstep and then udp + external, so it collects twice instead of four times and packs the first
 two tiers together: it is a little shorter), or with ``--make`` the time of ``make test`` itself.
-``--tiers unit,lockstep`` times some tiers only. Run it on a quiet machine: the udp tier is paced
+``--tiers unit,lockstep`` times some tiers only; ``--save DIR`` keeps each run's output. Run it on a quiet machine: the udp tier is paced
 by the wall clock and the others share its two cores.
 """
 
@@ -28,12 +28,16 @@ sys.path.insert(0, str(ROOT))
 TIERS = ("unit", "lockstep", "udp", "external")
 
 
-def run(target: str) -> tuple[float, int, str]:
-    """``make -s TARGET`` in the repository: (wall s, exit code, pytest's closing line)."""
+def run(target: str, save: Path | None = None) -> tuple[float, int, str]:
+    """``make -s TARGET`` in the repository: (wall s, exit code, pytest's closing line); its whole
+    output in ``save/TARGET.txt`` when given."""
     t0 = time.perf_counter()
     proc = subprocess.run(["make", "-s", "--no-print-directory", target], cwd=ROOT, capture_output=True, text=True,
                           env={**os.environ, "PYTHONDONTWRITEBYTECODE": "1"})
     wall = time.perf_counter() - t0
+    if save is not None:
+        save.mkdir(parents=True, exist_ok=True)
+        (save / f"{target}.txt").write_text(proc.stdout + proc.stderr)
     lines = [ln for ln in (proc.stdout + proc.stderr).splitlines()
              if re.search(r"\d+ (passed|failed|error|skipped|deselected)", ln)]
     if proc.returncode not in (0, 5):
@@ -55,6 +59,8 @@ def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--tiers", default=",".join(TIERS), help="comma-separated tiers to time (default: all)")
     ap.add_argument("--make", action="store_true", help="also time `make test` itself; the last line is its time")
+    ap.add_argument("--save", type=Path, help="keep each run's whole output in this folder (with PYTEST_ARGS="
+                                              "--durations=0: every test's time)")
     args = ap.parse_args()
     tiers = [t.strip() for t in args.tiers.split(",") if t.strip()]
     bad = [t for t in tiers if t not in TIERS]
@@ -63,13 +69,13 @@ def main() -> int:
     print(f"plant alone: {plant_speed():.1f}x real time", flush=True)
     total, failed = 0.0, False
     for tier in tiers:
-        wall, code, summary = run(f"test-{tier}")
+        wall, code, summary = run(f"test-{tier}", args.save)
         total += wall
         failed |= code not in (0, 5)
         print(f"{tier:9s} {wall / 60:6.2f} min  (exit {code}; {summary})", flush=True)
     print(f"tiers summed: {total / 60:.2f} min")
     if args.make:
-        wall, code, summary = run("test")
+        wall, code, summary = run("test", args.save)
         failed |= code != 0
         print(f"make test  {wall / 60:6.2f} min  (exit {code}; {summary})")
         total = wall
