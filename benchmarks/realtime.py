@@ -9,11 +9,13 @@ the MPC's in-flight compute p99 <= 1 ms, lockstep mission speed >= half the plan
    competing at the same priority. Prints the loop monitor's figures per stage (longest stall,
    tick lateness p99.9, CPU per tick and % of a core at 1x) and the controllers' compute.
 2. In the same run: the lockstep mission's speed against the plant's own (benchmarks/tick_cpu.py's
-   flights, one repeat each), unconfined.
+   flights, three pairs taking turns, each in CPU time), unconfined.
 
-The % of the emulated core is given by slow-cpu's share (its reference loop at the start) and by
-the median of three reference loops around the flight (this host's moves by up to 2x within
-minutes). ``--plan`` (default flightplans/id_then_damp.toml, about 9 minutes at 1x;
+This host's speed is its reference loop in CPU time (the least of three, before and after the
+flight): slow-cpu's own figure is wall time, which other work on the host stretches by up to 2x
+here, and a share taken from it gives the companion more than the emulated machine has. The
+share is taken from the CPU figure, and the % of the emulated core is the CPU per tick scaled by
+the two machines' reference loops. ``--plan`` (default flightplans/id_then_damp.toml, about 9 minutes at 1x;
 quick_id_then_damp.toml about 4). Last line: ``loop stall max ms: X`` (the whole mission, confined).
 """
 
@@ -24,6 +26,7 @@ import dataclasses
 import math
 import sys
 import tempfile
+import time
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -38,17 +41,43 @@ def fmt(x, digits: int = 1) -> str:
     return "  n/a" if x is None or not math.isfinite(x) else f"{x:.{digits}f}"
 
 
-def lockstep_ratio() -> tuple[float, float, float]:
-    """(lockstep mission real-time factor, plant's, their ratio), one flight each (tick_cpu)."""
+def lockstep_ratio(repeats: int = 3) -> tuple[float, float, float]:
+    """(lockstep mission real-time factor, plant's, their ratio): ``repeats`` pairs of flights
+    (tick_cpu's), the two kinds taking turns so that the host's speed moves both alike; each
+    factor is vehicle time over the process's CPU time (what it is on an idle machine: other
+    work on the host stretches the wall clock, not the CPU a run takes), the median of the
+    pairs' ratios."""
+    import statistics
+
     import tick_cpu
 
     plan = load_plan(ROOT / "flightplans" / "id_only.toml")
     ident = plan.identification
     plan = dataclasses.replace(plan, identification=dataclasses.replace(ident, steps=ident.steps[:tick_cpu.STEPS]))
     tick_cpu.lockstep_run(dataclasses.replace(plan, identification=dataclasses.replace(ident, steps=ident.steps[:1])))
-    lv, lw, _ = tick_cpu.lockstep_run(plan)
-    pv, pw, _ = tick_cpu.plant_run(lv)
-    return lv / lw, pv / pw, (lv / lw) / (pv / pw)
+    pairs = []
+    for _ in range(repeats):
+        lv, _, lc = tick_cpu.lockstep_run(plan)
+        pv, _, pc = tick_cpu.plant_run(lv)
+        pairs.append((lv / lc, pv / pc))
+    ratios = [a / b for a, b in pairs]
+    i = ratios.index(statistics.median_low(ratios))
+    return pairs[i][0], pairs[i][1], statistics.median(ratios)
+
+
+def reference_loop_cpu_s(repeats: int = 3) -> float:
+    """slow-cpu's reference loop in this process's CPU time (the least of ``repeats``): this
+    host's own speed, which the CPU per tick is measured in. slow-cpu's figure is wall time,
+    which other work on the host stretches (a busy host reads as a slow one, up to 2x here)."""
+    best = math.inf
+    for _ in range(repeats):
+        c = time.process_time()
+        exec(_REFERENCE_LOOP, {})  # noqa: S102 - the loop at module level, as slow-cpu runs it
+        best = min(best, time.process_time() - c)
+    return best
+
+
+_REFERENCE_LOOP = compile("s = 0\nfor i in range(10_000_000):\n    s += i\n", "<reference loop>", "exec")
 
 
 def main() -> None:
@@ -63,14 +92,18 @@ def main() -> None:
         raise SystemExit(f"realtime: {why}")
     ls, pl, ratio = lockstep_ratio()
     print(f"lockstep mission {ls:.1f}x real time, plant alone {pl:.1f}x: lockstep/plant ratio {ratio:.3f}", flush=True)
-    ref_before = reference_loop_s()
+    ref_wall = reference_loop_s()
+    ref_cpu = reference_loop_cpu_s()
+    print(f"this host's reference loop: {ref_cpu:.2f} s of CPU (slow-cpu's wall-clock figure now {ref_wall:.2f} s)",
+          flush=True)
     with tempfile.TemporaryDirectory() as out:
         print(f"flying {Path(args.plan).name} at {args.speed:g}x over UDP, the companion as slow as a machine whose "
               f"reference loop takes {args.like:g} s, {args.busy} busy loop(s) competing ...", flush=True)
-        r = fly_confined(Path(args.plan), Path(out), like_s=args.like, speed=args.speed, busy=args.busy)
-    refs = sorted([ref_before, r.share * args.like, reference_loop_s()])  # before, at the start, after
+        r = fly_confined(Path(args.plan), Path(out), like_s=args.like, speed=args.speed, busy=args.busy,
+                         reference_s=ref_cpu)
+    ref_after = reference_loop_cpu_s()
     print(f"companion confined to {r.share:.3f} of one core; exit code {r.returncode}; this host's reference loop "
-          f"{refs[0]:.2f}-{refs[-1]:.2f} s around the flight (median {refs[1]:.2f} s)")
+          f"{ref_after:.2f} s of CPU after the flight")
     s = r.summary
     if s is None:
         print(r.said()[-3000:] + r.stderr[-2000:])
@@ -99,9 +132,10 @@ def main() -> None:
         if "designed_for_s" in d:
             print(f"{name}: designed for {d['designed_for_s'] * 1e3:.0f} ms, tolerates {d['tolerates_s'] * 1e3:.0f} ms")
     damping = loop.get("damping", {})
-    print(f"damping CPU: {fmt(damping.get('cpu_pct_1x'))} % of one core of this machine at 1x, "
-          f"{fmt((damping.get('cpu_pct_1x') or math.nan) / r.share)} % of one core of the emulated machine; "
-          f"{fmt((damping.get('cpu_pct_1x') or math.nan) * args.like / refs[1])} % by the median reference loop")
+    pct = damping.get("cpu_pct_1x") or math.nan
+    print(f"damping CPU: {fmt(damping.get('cpu_us_per_tick'), 0)} us/tick, {fmt(pct)} % of one core of this machine "
+          f"at 1x: {fmt(pct * args.like / min(ref_cpu, ref_after))} % of one core of the emulated machine "
+          f"(CPU time scaled by the reference loop's, {args.like:g} s there and {min(ref_cpu, ref_after):.2f} s here)")
     print(f"lockstep/plant ratio: {ratio:.3f}")
     print(f"loop stall max ms: {fmt(o.get('stall_max_ms'))}")
 

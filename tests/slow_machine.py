@@ -61,11 +61,12 @@ class ConfinedFlight:
 
 
 def fly_confined(plan: Path, out: Path, like_s: float = 3.0, speed: float = 1.0, busy: int = 0,
-                 timeout_s: float = 1800.0, sim_args: tuple[str, ...] = ()) -> ConfinedFlight:
+                 timeout_s: float = 1800.0, sim_args: tuple[str, ...] = (),
+                 reference_s: float | None = None) -> ConfinedFlight:
     """Fly ``plan`` with the companion confined to the share of one core of a ``like_s`` machine
-    (measured here before anything else starts), the plant at ``speed``, and ``busy`` busy-loop
-    processes running meanwhile."""
-    share = min(1.0, reference_loop_s() / like_s)
+    (by this machine's reference loop ``reference_s``, measured here before anything else starts
+    when not given), the plant at ``speed``, and ``busy`` busy-loop processes running meanwhile."""
+    share = min(1.0, (reference_loop_s() if reference_s is None else reference_s) / like_s)
     busy_procs = [subprocess.Popen([sys.executable, "-c", "while True: pass"]) for _ in range(busy)]
     env = {**os.environ, "PYTHONPATH": str(ROOT) + os.pathsep + os.environ.get("PYTHONPATH", "")}
     try:
