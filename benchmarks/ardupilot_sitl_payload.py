@@ -24,6 +24,15 @@ periods, MPC 1.32/3.09 (the MPC's return step over the issue's 2 periods); last 
 ``ardupilot sitl swing periods LQR/MPC: 0.93/2.20``. The first try lost the link for 0.51 s when
 SITL armed for the damping flights (no LOCAL_POSITION_NED; SITL writes its log then): the
 companion's telemetry watchdog is 2 s here (``WATCHDOG_S``).
+
+``--grid`` the same day (about 4.5 min a payload; swing periods per step, step 1 out at 1 m/s,
+step 2 back to hover): 0.3 kg / 1 m failed in the MPC's flight (SITL silent for 2 s: "timed out
+waiting for the next control tick"), l 0.992 m (-0.8 %), LQR 1.29/4.68, MPC 1.68; 0.5 kg / 1 m ok,
+l 0.995 m (-0.5 %), LQR 1.36/4.97, MPC 2.67/3.53; 0.3 kg / 2 m ok, l 1.998 m (-0.1 %), LQR
+0.78/1.09, MPC 1.23/3.13; 0.5 kg / 2 m ok, l 1.993 m (-0.4 %), LQR 0.74/0.79, MPC 1.30/3.23; last
+line ``ardupilot sitl swing periods LQR/MPC: 1.96/2.31``. The line length is within 1 % everywhere;
+the 2-period target holds for the LQR on the 2 m line and for every first step but the 1 m MPC's,
+not for the return steps on the 1 m line nor for the MPC's return steps.
 """
 
 from __future__ import annotations
