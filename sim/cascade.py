@@ -268,10 +268,51 @@ class AttitudeControl:
                      for i in range(3))
 
 
+class LowPass2p:
+    """PX4's math::LowPassFilter2p: a second-order Butterworth low-pass (bilinear transform with
+    the cutoff pre-warped) at ``cutoff_hz`` for samples every ``dt_s``; started at its first
+    sample's steady state. ``cutoff_hz`` <= 0 passes the samples through."""
+
+    def __init__(self, cutoff_hz: float):
+        self.cutoff_hz = cutoff_hz
+        self._dt = None
+        self._d = None
+
+    def _design(self, dt_s: float) -> None:
+        self._dt = dt_s
+        ohm = math.tan(math.pi * self.cutoff_hz * dt_s)
+        c = 1.0 + 2.0 * math.cos(math.pi / 4.0) * ohm + ohm * ohm
+        self._b0 = ohm * ohm / c
+        self._a1 = 2.0 * (ohm * ohm - 1.0) / c
+        self._a2 = (1.0 - 2.0 * math.cos(math.pi / 4.0) * ohm + ohm * ohm) / c
+
+    def reset(self) -> None:
+        self._d = None
+
+    def apply(self, sample: float, dt_s: float) -> float:
+        if self.cutoff_hz <= 0.0 or self.cutoff_hz * dt_s >= 0.5:  # PX4: no filter at or past Nyquist
+            return sample
+        if dt_s != self._dt:
+            self._design(dt_s)
+        if self._d is None:
+            self._d = [sample / (4.0 * self._b0)] * 2  # b0 + b1 + b2 = 4 b0
+        d0 = sample - self._d[0] * self._a1 - self._d[1] * self._a2
+        out = self._b0 * (d0 + 2.0 * self._d[0] + self._d[1])
+        self._d = [d0, self._d[0]]
+        return out
+
+
+# PX4's IMU_GYRO_CUTOFF default in v1.12 (the release the shared ULog was flown with logs 30.0)
+GYRO_CUTOFF_HZ = 30.0
+
+
 class RateControl:
     """Body-rate PID per axis (PX4 RateControl): output normalised torque in [-1, 1].
 
-    Derivative on the measured rate, first-order low-pass at IMU_DGYRO_CUTOFF; the integrator is
+    The rate it controls is the gyro's after PX4's low-pass at IMU_GYRO_CUTOFF (sensors/
+    vehicle_angular_velocity: second-order Butterworth, :class:`LowPass2p`; the notch filters,
+    off by default, are not modelled). Derivative on the measured rate, unfiltered by that
+    low-pass as in PX4, then a first-order low-pass at IMU_DGYRO_CUTOFF; the integrator is
     clamped to the MC_*_INT_LIM limits and shrinks its gain for large errors as PX4 does.
     """
 
@@ -285,11 +326,15 @@ class RateControl:
         self.kd = (p["MC_ROLLRATE_D"], p["MC_PITCHRATE_D"], p["MC_YAWRATE_D"])
         self.int_lim = (p["MC_RR_INT_LIM"], p["MC_PR_INT_LIM"], p["MC_YR_INT_LIM"])
         self.cutoff_hz = p["IMU_DGYRO_CUTOFF"]
+        self.gyro_cutoff_hz = p.get("IMU_GYRO_CUTOFF", GYRO_CUTOFF_HZ)
+        self.gyro_lp = [LowPass2p(self.gyro_cutoff_hz) for _ in range(3)]
 
     def reset(self) -> None:
         self.integral = [0.0, 0.0, 0.0]
         self.rate_prev = None
         self.dgyro = [0.0, 0.0, 0.0]
+        for f in getattr(self, "gyro_lp", ()):
+            f.reset()
 
     def update(self, rate_sp, rate, dt: float, landed: bool):
         if self.rate_prev is None:
@@ -299,7 +344,7 @@ class RateControl:
         for i in range(3):
             raw = (rate[i] - self.rate_prev[i]) / dt
             self.dgyro[i] += alpha * (raw - self.dgyro[i])
-            err = rate_sp[i] - rate[i]
+            err = rate_sp[i] - self.gyro_lp[i].apply(rate[i], dt)
             u = self.kp[i] * err + self.integral[i] - self.kd[i] * self.dgyro[i]
             out[i] = min(max(u, -1.0), 1.0)
             if not landed:

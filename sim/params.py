@@ -180,6 +180,21 @@ class PilotEvent:
         return f"{self.kind.value}{what.get(self.kind, '')} {when}"
 
 
+# The Honeybee's PX4 flight-control settings as its shared no-load ULog records them
+# (log_120_no_load_velocity_steps.ulg; sim.ulog_params.plant_params of its parameters, the float32
+# noise rounded away; MPC_JERK_MAX 8 has no counterpart in the plant). A named profile, not the
+# default (issue 29, item 2: ``Scenario(px4=HONEYBEE_ULOG_PX4)``): with it the replay of the
+# l = 1 m flight still swings less than the real one (benchmarks/sim_to_real.py).
+HONEYBEE_ULOG_PX4: tuple[tuple[str, float], ...] = (
+    ("MPC_XY_VEL_P_ACC", 1.5925), ("MPC_XY_VEL_I_ACC", 0.79624), ("MPC_XY_VEL_D_ACC", 0.3185),
+    ("MC_ROLL_P", 10.0), ("MC_PITCH_P", 10.0), ("MC_YAW_P", 1.0),
+    ("MC_ROLLRATE_P", 0.06), ("MC_ROLLRATE_I", 0.2), ("MC_ROLLRATE_D", 0.0017),
+    ("MC_PITCHRATE_P", 0.06), ("MC_PITCHRATE_I", 0.2), ("MC_PITCHRATE_D", 0.0017),
+    ("MC_YAWRATE_P", 0.15), ("MC_YAWRATE_I", 0.2), ("MC_YAWRATE_D", 0.0),
+    ("MPC_THR_HOVER", 0.27), ("MPC_ACC_HOR", 3.0),
+)
+
+
 @dataclass(frozen=True)
 class Scenario:
     """Everything the plant needs to start. `px4` overrides PX4 parameter defaults by name.

@@ -70,3 +70,37 @@ def test_pure_acceleration_axis_passes_straight_through_and_tilt_is_limited():
     pc.update((0, 0, -2), (0, 0, 0), (0, 0, 0), (nan, nan, -2), (nan, nan, nan), (50.0, 0.0, nan), 0.02)
     thr = pc.thr_sp
     assert math.atan2(math.hypot(thr[0], thr[1]), -thr[2]) == pytest.approx(math.radians(45), abs=1e-6)
+
+
+def test_gyro_low_pass_is_px4s_second_order_butterworth():
+    """The rate loop's gyro filter (IMU_GYRO_CUTOFF): scipy's Butterworth by the bilinear
+    transform at the same cutoff, started at steady state; off at 0 Hz and at Nyquist."""
+    from scipy.signal import butter, lfilter, lfilter_zi
+
+    from sim.cascade import LowPass2p
+
+    dt, fc = 0.002, 30.0
+    x = np.random.default_rng(4).normal(size=2000) + 1.5
+    f = LowPass2p(fc)
+    ours = np.array([f.apply(v, dt) for v in x])
+    b, a = butter(2, fc, fs=1.0 / dt)
+    ref = lfilter(b, a, x, zi=lfilter_zi(b, a) * x[0])[0]
+    assert np.allclose(ours, ref, atol=1e-9)
+    assert np.std(ours[100:]) < 0.5 * np.std(x[100:])  # it does filter
+    assert LowPass2p(0.0).apply(3.0, dt) == 3.0 and LowPass2p(300.0).apply(3.0, dt) == 3.0
+
+
+def test_rate_loop_controls_the_filtered_gyro():
+    """A rate step seen through IMU_GYRO_CUTOFF: the P term's error decays over the filter's
+    few ms, not in one sample (the plant was more lenient than PX4 without it)."""
+    from sim.cascade import RateControl
+
+    p = {k: v.default for k, v in px4_params.PARAMS.items()}
+    p.update(MC_ROLLRATE_I=0.0, MC_ROLLRATE_D=0.0)
+    rc = RateControl(p)
+    rc.update((0.0, 0.0, 0.0), (0.0, 0.0, 0.0), 0.002, landed=False)
+    first = rc.update((0.0, 0.0, 0.0), (1.0, 0.0, 0.0), 0.002, landed=False)[0]
+    assert -p["MC_ROLLRATE_P"] * 0.2 < first < 0.0  # a fraction of the unfiltered -P * 1 rad/s
+    for _ in range(100):
+        last = rc.update((0.0, 0.0, 0.0), (1.0, 0.0, 0.0), 0.002, landed=False)[0]
+    assert last == pytest.approx(-p["MC_ROLLRATE_P"], rel=1e-3)

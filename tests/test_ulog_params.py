@@ -5,7 +5,7 @@ import pytest
 from tests.real_data import DATA, REASON
 from sim import px4_params
 from sim.plant import Plant
-from sim.params import Scenario
+from sim.params import HONEYBEE_ULOG_PX4, Scenario
 from sim.ulog_params import (FLIGHT_CONTROL_PARAMS, ULogParamsError, plant_params,
                              read_ulog_params)
 
@@ -36,6 +36,7 @@ def test_the_plant_takes_the_flight_control_gains_and_names_what_it_cannot():
     for name, value in HONEYBEE.items():
         if name in taken:
             assert taken[name] == pytest.approx(value, rel=1e-9), name  # float32 noise rounded away
+    assert HONEYBEE_ULOG_PX4 == tuple(taken.items())  # the named profile is the file's
     ap = Plant(Scenario(px4=tuple(taken.items()))).autopilot
     assert ap.rate_ctl.kp[:2] == (0.06, 0.06) and ap.att_ctl.kp[:2] == (10.0, 10.0)
     assert ap.pos_ctl.kp_vel[0] == 1.5925 and ap.pos_ctl.hover_thrust == 0.27
