@@ -717,10 +717,12 @@ class Px4Session:
         return bool(self._out)
 
     def awaiting_reply(self, now: float) -> bool:
-        """An answer of the autopilot is awaited: a command's ACK, an operation's (mode, parameter,
-        arming) or one of our TIMESYNCs sent in the last second (its round trip is only true if
-        it is read as it arrives)."""
-        return bool(self._ops or self.tracker.pending) or any(now - sent < 1.0 for sent in self._timesync_sent.values())
+        """An answer of the autopilot is awaited: a command's ACK or an operation's (mode,
+        parameter, arming). Not our TIMESYNCs: a link that holds its reads gives every message it
+        read late its arrival time (the kernel's), and the round trip is taken to that. (They
+        blocked the holds of about one tick in five: each such tick read its ten datagrams in as
+        many wake-ups.)"""
+        return bool(self._ops or self.tracker.pending)
 
     def output(self, now: float) -> list:
         """What is queued to send, after the setpoint keep-alive's check at ``now``: the cheap
