@@ -46,6 +46,13 @@ is amplitude between the large steps (real 8-15 deg, plant 3-9 deg) while the pl
 overshoots more on the large steps (peak 1.44-1.48 m/s, real 1.31-1.37). The plant's attitude
 loop with the file's gains is faster than the vehicle's (``--check-attitude``: tilt lag 35 + 50
 ms against the ULog's 40 + 85 ms).
+Then (same day) the plant's rate loop got PX4's gyro low-pass (IMU_GYRO_CUTOFF 30 Hz, sim/cascade.py):
+tilt lag 30 + 55 ms, 0.2 rad step 82 ms (+0.9 %); replay figures unchanged within a point (l = 2 m corr
+0.91, peak -1 %, f +1.6 %, v NMAE 0.017; l = 1 m 0.81, -11 %, +2.0 %, 0.017). The ULog's 85 ms is
+not its setpoint's noise: both signals low-passed alike at 10 / 5 / 2 Hz give 85 / 85 / 90 ms. A
+slower motor does not make the plant slower (motor time constant 15 / 30 / 50 ms: lag 55 / 50 / 40
+ms, the delay 30 / 35 / 40 ms), so the plant's vehicle was left as it is; the ULog's settings are
+the named profile sim.params.HONEYBEE_ULOG_PX4, not the plant's default (the l = 1 m replay misses).
 """
 
 from __future__ import annotations
