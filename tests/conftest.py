@@ -41,9 +41,10 @@ settings.load_profile("swingdamp")
 
 TIERS = ("unit", "lockstep", "udp", "external")
 
-# Per-test timeout (s) of each tier, for a slow 2-core machine with other work on it (the longest
-# test of each tier took about a fifth of this on the development machine under load).
-TIMEOUT_S = {"unit": 120, "lockstep": 600, "udp": 600, "external": 900}
+# Per-test timeout (s) of each tier, set-up (module fixtures) included, for a slow 2-core machine
+# with other work on it: under a load of 10 on this 2-core machine the longest unit test took 30 s,
+# the longest lockstep set-up 1010 s (test_payloads' eleven missions), udp and external 240 s.
+TIMEOUT_S = {"unit": 120, "lockstep": 1800, "udp": 600, "external": 900}
 
 # The tier of every test module's tests, before what their helpers say.
 MODULE_TIERS = {
