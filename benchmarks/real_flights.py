@@ -16,7 +16,10 @@ axis, the swing frequency of each (targets: within 3 % of each other, the worse 
 NMAE at most 1.5x the better's; why E is worse: companion/ident/pipeline.py beside
 BOTH_AXES_NMAE_RATIO). Item 5's gate: ``60/40 target 0.05 with the horizon <= 0.03 ...`` per
 single-pendulum flight (the gate column: pass when both hold).
-Last lines: ``thesis protocol ratio to the author's code: X`` (ours / his NMAE, the worse of the
+Then issue 29 item 4's wind rows (benchmarks/wind_flights.py: the plant's S3 identification flight
+calm and with 4 m/s RMS gusts, flown in lockstep and cached; per method today's fit and the
+disturbance-aware one, horizon NMAE on each flight's held-out 40 %; target: gusts within 1.5x of
+calm). Last lines: ``thesis protocol ratio to the author's code: X`` (ours / his NMAE, the worse of the
 two single-pendulum flights), then ``worst 60/40 nmae: X`` over the single-pendulum flights.
 """
 
@@ -33,6 +36,7 @@ from companion.ident.pipeline import fit_logs, fit_both_axes  # noqa: E402
 from companion.ident.thesis import author_figure  # noqa: E402
 from companion.logs import read_log  # noqa: E402
 from sim_to_real import DATA, figures, flights, replay, single_pendulum  # noqa: E402
+from wind_flights import print_wind_rows, wind_figures  # noqa: E402
 
 NMAE_TARGET, HORIZON_GATE = 0.05, 0.03  # issue 29, item 5: the 60/40 target with the horizon as its gate
 
@@ -97,6 +101,7 @@ def main() -> None:
           + "".join(f"; {name[:32]} nmae {split['nmae']:.4f}, horizon {split['horizon_nmae']:.4f}"
                     for name, split in gates))
     print(f"{len(paths)} flights in {time.perf_counter() - t0:.0f} s")
+    print_wind_rows(wind_figures())
     print(f"thesis protocol ratio to the author's code: {worst_ratio:.4f}")
     print(f"worst 60/40 nmae: {worst:.4f}")
 
