@@ -24,20 +24,21 @@ The line before the last: the largest over the points of the better of LQR and M
 target for them: 1.3); last line: ``worst ratio to the physical limit: X``, the largest over the
 points of MinTime's (target 1.15, with overshoot <= 10 %).
 
-Measured (December 17, this machine, with the noise-aware velocity figures of
-companion.report.metrics): with the sensor noise off, every settling time is the plain 2 % band's
-(re-read from the same 66 logs: equal), MinTime 1.04-1.08 on 9 of the 11 points, 1.79 on 0.3 kg
-on 2 m and 5.42 on S4 (last line 5.42), overshoot <= 7.1 %; best of LQR/MPC 1.49-2.35. With the
-noise on, MinTime 1.08-1.12 on 10 of the 11 points and 5.47 on S4 (last line 5.47), overshoot
-<= 2.7 % except S4's 7.6 %; best of LQR/MPC 1.56-2.53 (their velocity settles in 2.7-9.7 s, the
-LQR's integral creeping: LQR 4.5-9.7 s, MPC 2.7-5.9 s), while their swing settles within
-0.99-1.37 T*. Under the plain 2 % band the same noisy logs read MinTime's velocity settling at
-12.9-18.5 s on 10 of the 11 points (1.36-6.22 s now), LQR's at 13.5-19.5 s, MPC's at 3.4-19.5 s:
-the last noise excursion of the 0.3 s average (sigma 0.0067 m/s against a 0.02 m/s band).
+Measured (December 17, this machine, noise on, 854 s for the 11 missions, on 5dc54c3: the LQR
+with two degrees of freedom, S4's two-mode T*, the plant with PX4's gyro low-pass): MinTime
+1.10-1.13 on 9 of the 11 points, 1.19 on 0.1 kg on 2 m, 2.94 on S4 (last line 2.94; overshoot
+<= 4.4 %); the LQR 1.11-1.46 on the nine grid points (1.11-1.14 on 0.5 m, 1.28-1.35 on 1 m,
+1.36-1.46 on 2 m), 1.85 on S5 (its vehicle 0.25 kg lighter than the model: velocity 2.11 s,
+swing 1.21 s) and 2.18 on S4 (the plain law there); the MPC 1.56-2.53 (velocity 2.7-5.9 s);
+best of LQR/MPC 1.98 (S4, the MPC), 1.11-1.46 on the grid; their swing settling alone within
+0.86-1.17 T*. Before the LQR flew its own step response (the seed's law, its integral creeping
+over ~10 s) best of LQR/MPC was 1.56-2.53, MinTime 1.08-1.12 and S4 5.47 on a one-mode T*
+(S4's T* at MinTime's 11.8 deg is 1.11 s with one mode, 1.38 s with both).
 
     .venv/bin/python benchmarks/physical_limit.py                 # the whole grid (16-40 min on this shared host)
     .venv/bin/python benchmarks/physical_limit.py --points 2      # the first two points only
     .venv/bin/python benchmarks/physical_limit.py --points 0.3/2,S4   # these points only
+    .venv/bin/python benchmarks/physical_limit.py --points S4 --controllers LQR,MinTime --noise-free
     .venv/bin/python benchmarks/physical_limit.py --out DIR --figures DIR   # keep flights, draw
     .venv/bin/python benchmarks/physical_limit.py --noise-free              # sensor noise off
 """
