@@ -54,8 +54,15 @@ def test_the_swing_frequency_is_read_off_a_delay_model():
 
 def test_the_factory_designs_on_the_identified_swing():
     """The LQR built for a 0.5 m cable carries the rescaled weights (and the plan's as given with
-    reference_swing_hz = 0)."""
+    reference_swing_hz = 0); flying its own step response as the reference (two degrees of
+    freedom, defaults.LQR_RESPONSE_REFERENCE) its integral weight is then LQR_INTEGRAL_SCALE x."""
     import dataclasses
+
+    from companion.control import defaults
+
+    def as_flown(q):
+        q = tuple(q)
+        return (q[0] * defaults.LQR_INTEGRAL_SCALE, *q[1:]) if defaults.LQR_RESPONSE_REFERENCE else q
 
     plan = load_plan(ROOT / "flightplans" / "id_then_damp.toml")
     p = PendulumParams(0.796, 0.3, 0.5, 0.001, 0.01, 1.0, 0.1)
@@ -63,6 +70,7 @@ def test_the_factory_designs_on_the_identified_swing():
     assert math.isclose(swing_frequency_of(models), p.swing_frequency_hz)
     lqr = build_controller("LQR", models, plan).north
     r = p.swing_frequency_hz / plan.damping.reference_swing_hz
-    assert np.allclose(lqr.Q, swing_scaling.lqr_weights(plan.damping.lqr.Q, r))
+    assert np.allclose(lqr.Q, as_flown(swing_scaling.lqr_weights(plan.damping.lqr.Q, r)))
+    assert not np.allclose(lqr.Q, as_flown(plan.damping.lqr.Q))  # rescaled indeed
     fixed = dataclasses.replace(plan, damping=dataclasses.replace(plan.damping, reference_swing_hz=0.0))
-    assert build_controller("LQR", models, fixed).north.Q == tuple(plan.damping.lqr.Q)
+    assert build_controller("LQR", models, fixed).north.Q == as_flown(plan.damping.lqr.Q)
