@@ -302,7 +302,8 @@ class LowPass2p:
         return out
 
 
-# PX4's IMU_GYRO_CUTOFF default in v1.12 (the release the shared ULog was flown with logs 30.0)
+# PX4's IMU_GYRO_CUTOFF default in v1.12 (the release the shared ULog was flown with logs 30.0):
+# the cutoff for a parameter table without IMU_GYRO_CUTOFF (sim.px4_params has it, off by default)
 GYRO_CUTOFF_HZ = 30.0
 
 

@@ -191,7 +191,7 @@ HONEYBEE_ULOG_PX4: tuple[tuple[str, float], ...] = (
     ("MC_ROLLRATE_P", 0.06), ("MC_ROLLRATE_I", 0.2), ("MC_ROLLRATE_D", 0.0017),
     ("MC_PITCHRATE_P", 0.06), ("MC_PITCHRATE_I", 0.2), ("MC_PITCHRATE_D", 0.0017),
     ("MC_YAWRATE_P", 0.15), ("MC_YAWRATE_I", 0.2), ("MC_YAWRATE_D", 0.0),
-    ("MPC_THR_HOVER", 0.27), ("MPC_ACC_HOR", 3.0),
+    ("MPC_THR_HOVER", 0.27), ("MPC_ACC_HOR", 3.0), ("IMU_GYRO_CUTOFF", 30.0),
 )
 
 

@@ -71,6 +71,11 @@ PARAMS: dict[str, ParamSpec] = {
     "MC_YAWRATE_D": ParamSpec(0.0, _F, 0.0, 0.01, "-", "yaw rate D gain"),
     "MC_YR_INT_LIM": ParamSpec(0.3, _F, 0.0, 1.0, "-", "yaw rate integrator limit"),
     "IMU_DGYRO_CUTOFF": ParamSpec(30.0, _F, 0.0, 1000.0, "Hz", "rate-derivative low-pass cutoff"),
+    # PX4's default is 30 Hz (v1.12; 40 later). Off (0) here by default: the plant's default rate
+    # gains reproduce the seed's measured 1 rad/s rate step (3.6 % overshoot, tests/test_autopilot)
+    # without it, and with it at 30 Hz the step overshoots 52 %: a rate-gain retune is due first.
+    # The Honeybee's ULog profile (sim.params.HONEYBEE_ULOG_PX4) flies it at the ULog's 30 Hz.
+    "IMU_GYRO_CUTOFF": ParamSpec(0.0, _F, 0.0, 1000.0, "Hz", "gyro low-pass cutoff the rate loop controls (0: off)"),
     # Commander / navigator
     "COM_OF_LOSS_T": ParamSpec(1.0, _F, 0.0, 60.0, "s", "offboard loss timeout"),
     "COM_OBL_RC_ACT": ParamSpec(0, _I, 0, 7, "-", "offboard loss action (0 Position .. 5 Hold)"),

@@ -96,7 +96,7 @@ def test_rate_loop_controls_the_filtered_gyro():
     from sim.cascade import RateControl
 
     p = {k: v.default for k, v in px4_params.PARAMS.items()}
-    p.update(MC_ROLLRATE_I=0.0, MC_ROLLRATE_D=0.0)
+    p.update(MC_ROLLRATE_I=0.0, MC_ROLLRATE_D=0.0, IMU_GYRO_CUTOFF=30.0)  # PX4's (off by default here)
     rc = RateControl(p)
     rc.update((0.0, 0.0, 0.0), (0.0, 0.0, 0.0), 0.002, landed=False)
     first = rc.update((0.0, 0.0, 0.0), (1.0, 0.0, 0.0), 0.002, landed=False)[0]
