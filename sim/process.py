@@ -19,6 +19,20 @@ def free_udp_port() -> int:
         return s.getsockname()[1]
 
 
+def _die_with_parent() -> None:
+    """In the child, before exec (Linux): SIGTERM when the process that started it ends. A test
+    killed by its timeout (pytest-timeout's thread method ends the process at once) or a demo
+    killed outright would otherwise leave the plant streaming at 10x to nobody, a fifth of a
+    core for as long as the machine runs (seen: 80 minutes)."""
+    if sys.platform.startswith("linux"):
+        import ctypes
+
+        try:
+            ctypes.CDLL(None, use_errno=True).prctl(1, signal.SIGTERM)  # PR_SET_PDEATHSIG
+        except (OSError, AttributeError):
+            pass
+
+
 class PlantProcess:
     """``python -m sim --speed SPEED`` with ``args``, started at once; its first line (the
     banner) must contain ``ready``. Use as a context manager; :meth:`stop` ends it."""
@@ -27,7 +41,7 @@ class PlantProcess:
         self.command = [sys.executable, "-m", "sim", "--speed", str(speed), *args]
         env = {**os.environ, "PYTHONPATH": str(ROOT) + os.pathsep + os.environ.get("PYTHONPATH", "")}
         self.proc = subprocess.Popen(self.command, cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
-                                     text=True, env=env)
+                                     text=True, env=env, preexec_fn=_die_with_parent)
         self.banner = self.proc.stdout.readline().strip()
         if ready not in self.banner:
             err = self.proc.stderr.read()
