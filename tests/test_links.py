@@ -680,7 +680,9 @@ def test_identification_over_tcp_survives_a_dropped_connection(tmp_path):
 
 
 def test_identification_over_a_pty_at_921600_baud(tmp_path):
-    with LinkPlant("--no-udp", "--serial", "pty:921600", speed=5.0) as plant:
+    # at 2x: at 5x the streams (about 66 kB/s) pass the half of 921600 baud that PX4 sends at most,
+    # and the serial pacing's queue missed 1.8-3.0 % of the ticks in 3 of 8 runs (at 2x: 3 of 3 passed)
+    with LinkPlant("--no-udp", "--serial", "pty:921600", speed=2.0) as plant:
         f = asyncio.run(fly(f"serial://{plant.serial_path}:921600", short_plan(STEPS), tmp_path))
         rc, out = plant.stop()
     _check_flight(f, "921600")
