@@ -123,7 +123,8 @@ def main() -> None:
               f"({o['datagrams'] / o['reader_wakeups']:.2f} per wake-up), {o['held_reads']} read after a hold, "
               f"{o['early_positions']} tick positions arrived during a hold")
     for w in o.get("worst_stalls") or []:
-        print(f"  stall {w['ms']:.1f} ms in {w['stage'] or 'start'} at vehicle time {w['t_s']:.2f} s")
+        when = "before any telemetry" if w.get("t_s") is None else f"at vehicle time {w['t_s']:.2f} s"
+        print(f"  stall {w['ms']:.1f} ms in {w['stage'] or 'start'} {when}")
     for name, c in (s.get("controllers") or {}).items():
         if c.get("compute_p99_us") is not None:
             print(f"{name}: compute median {fmt(c.get('compute_median_us'), 0)} us, p99 {fmt(c['compute_p99_us'], 0)} us "
