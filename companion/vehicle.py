@@ -521,7 +521,7 @@ class LinkVehicle(SessionVehicle):
                     self._position_rx = getattr(msg, "rx_time", None)
                     self._position_held = held
                     position = True
-            if asyncio.get_running_loop().time() - self._housekept >= HOUSEKEEPING_S:
+            if now - self._housekept >= HOUSEKEEPING_S:  # _now() is the loop's clock (monotonic)
                 self._housekeep()  # the timers too, in this wake-up rather than one of their own
             else:
                 for msg in session.output(now):  # replies and the keep-alive
