@@ -8,6 +8,7 @@ import numpy as np
 
 from sim.autopilot import HEADING_STABLE_S, LandedState, NavState
 from sim.plant import Plant
+from sim.process import ROOT
 
 
 def rise_time(t: np.ndarray, y: np.ndarray, final: float) -> float:
@@ -49,3 +50,15 @@ def zero_crossing_period(t: np.ndarray, y: np.ndarray) -> float:
     idx = np.where((y[:-1] < 0) & (y[1:] >= 0))[0]
     tc = t[idx] - y[idx] * (t[idx + 1] - t[idx]) / (y[idx + 1] - y[idx])
     return float(np.mean(np.diff(tc)))
+
+
+def short_plan_file(tmp_path):
+    """flightplans/id_then_damp.toml with 12 of its 30 identification steps and two damping steps
+    (out and back): every stage of the mission, a third of its vehicle time."""
+    text = (ROOT / "flightplans" / "id_then_damp.toml").read_text()
+    text = text.replace("count = 30", "count = 12").replace(
+        "steps = [[1.0, 20.0], [0.0, 12.0], [-1.0, 20.0], [0.0, 12.0]]", "steps = [[1.0, 12.0], [-1.0, 12.0]]")
+    assert "count = 12" in text and "[-1.0, 12.0]]" in text
+    path = tmp_path / "short.toml"
+    path.write_text(text)
+    return path

@@ -15,18 +15,9 @@ from companion.campaign import CampaignError, parse_grid, run_campaign
 from companion.plans import load_plan
 from sim.params import Scenario
 from sim.process import ROOT
+from tests.plant_helpers import short_plan_file
 
 GRID = "payload_mass=0.2,0.3"
-
-
-def short_plan_file(tmp_path):
-    text = (ROOT / "flightplans" / "id_then_damp.toml").read_text()
-    text = text.replace("count = 30", "count = 12").replace(
-        "steps = [[1.0, 20.0], [0.0, 12.0], [-1.0, 20.0], [0.0, 12.0]]", "steps = [[1.0, 12.0], [-1.0, 12.0]]")
-    assert "count = 12" in text and "[-1.0, 12.0]]" in text
-    path = tmp_path / "short.toml"
-    path.write_text(text)
-    return path
 
 
 def figures_of(points):

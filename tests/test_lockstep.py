@@ -14,6 +14,7 @@ from companion.mission import MissionStatus, run_mission
 from companion.plans import load_plan
 from companion.vehicle import LinkVehicle
 from sim.process import ROOT, SimProcess, free_udp_port
+from tests.plant_helpers import short_plan_file
 from tests.sim_process import flight_speed
 
 LOGS = ("identification.csv", "damping-PID.csv", "damping-LQR.csv", "damping-MPC.csv")
@@ -22,18 +23,6 @@ MODELS = ("model-dmdc.json", "model-greybox.json")
 
 def sha256(path) -> str:
     return hashlib.sha256(path.read_bytes()).hexdigest()
-
-
-def short_plan_file(tmp_path):
-    """flightplans/id_then_damp.toml with 12 of its 30 identification steps and two damping steps
-    (out and back): every stage of the mission, a third of its vehicle time."""
-    text = (ROOT / "flightplans" / "id_then_damp.toml").read_text()
-    text = text.replace("count = 30", "count = 12").replace(
-        "steps = [[1.0, 20.0], [0.0, 12.0], [-1.0, 20.0], [0.0, 12.0]]", "steps = [[1.0, 12.0], [-1.0, 12.0]]")
-    assert "count = 12" in text and "[-1.0, 12.0]]" in text
-    path = tmp_path / "short.toml"
-    path.write_text(text)
-    return path
 
 
 def test_the_whole_mission_in_lockstep_is_deterministic(tmp_path):
