@@ -579,7 +579,7 @@ class LiveView:
 
     PUMP_S = 0.1
 
-    def __init__(self, settings: FoxgloveSettings, out_dir: str | Path | None, ts_s: float = 0.03,
+    def __init__(self, settings: FoxgloveSettings, out_dir: str | Path | None, ts_s: float,
                  mcap_path: str | Path | None = None):
         self.settings = settings
         self.out_dir = Path(out_dir) if out_dir is not None else None

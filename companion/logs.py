@@ -24,6 +24,8 @@ from typing import Any
 
 import numpy as np
 
+from companion.plans import DEFAULT_SAMPLE_TIME_S
+
 FORMAT = "swingdamp-flightlog"
 VERSION = 1
 
@@ -47,6 +49,12 @@ TEXT_COLUMNS = {"mode", "stage"}
 
 class LogFormatError(ValueError):
     """A file is not a flight log we can read; the message says why."""
+
+
+def median_interval(t: np.ndarray) -> float:
+    """The median spacing (s) of the times ``t``: the Ts of a log whose header does not say;
+    NaN with fewer than two times."""
+    return float(np.median(np.diff(t))) if len(t) > 1 else math.nan
 
 
 @dataclass
@@ -76,7 +84,8 @@ class FlightLog:
 
     @property
     def ts(self) -> float:
-        return float(self.meta.get("ts", np.median(np.diff(self.data["t"])) if len(self) > 1 else 0.03))
+        """Ts (s): the header's, else the median spacing of the ``t`` column."""
+        return float(self.meta["ts"]) if "ts" in self.meta else median_interval(self.data["t"])
 
     def select(self, mask: np.ndarray) -> "FlightLog":
         return FlightLog({k: v[mask] for k, v in self.data.items()}, dict(self.meta))
@@ -85,7 +94,7 @@ class FlightLog:
         """Write CSV + sidecar (overwrites)."""
         path = Path(path)
         extra = [c for c in self.data if c not in COLUMNS]
-        with FlightLogWriter(path, self.meta, extra_columns=extra) as w:
+        with FlightLogWriter(path, {**self.meta, "ts": self.ts}, extra_columns=extra) as w:
             for i in range(len(self)):
                 w.append({k: v[i] for k, v in self.data.items()})
         return path
@@ -171,19 +180,22 @@ def prediction_sink():
 
 
 class FlightLogWriter:
-    """Incremental CSV + JSON sidecar. Rows are dicts of column -> value; missing = NaN."""
+    """Incremental CSV + JSON sidecar. Rows are dicts of column -> value; missing = NaN.
+    ``meta`` must hold ``ts``, the plan's Ts (s): the header every reader takes Ts from."""
 
-    def __init__(self, path: str | Path, meta: dict[str, Any] | None = None, extra_columns=(),
+    def __init__(self, path: str | Path, meta: dict[str, Any], extra_columns=(),
                  flush_every_s: float = 1.0):
+        if "ts" not in meta:
+            raise ValueError(f"{path}: a flight log's header needs 'ts' (the plan's sample time, s)")
         self.path = Path(path)
         self.path.parent.mkdir(parents=True, exist_ok=True)
         self.columns = list(COLUMNS) + [c for c in extra_columns if c not in COLUMNS]
         self._defaults = [(c, "" if c in TEXT_COLUMNS else math.nan) for c in self.columns]  # a missing cell's value
-        self.meta = {"format": FORMAT, "version": VERSION, "ts": 0.03, "columns": self.columns,
+        self.meta = {"format": FORMAT, "version": VERSION, "columns": self.columns,
                      "units": COLUMNS, "start_time": _dt.datetime.now(_dt.timezone.utc).isoformat(),
                      "versions": versions(),
                      "status": "incomplete: recording (the log was not closed: the companion stopped mid-flight)"}
-        self.meta.update(meta or {})
+        self.meta.update(meta)
         self.meta["columns"] = self.columns
         self.rows = 0
         self._file = open(self.path, "w", newline="")
@@ -231,8 +243,9 @@ class FlightLogWriter:
 
 # ---------------------------------------------------------------------- readers
 
-def read_log(path: str | Path, ts: float = 0.03) -> FlightLog:
-    """Read any supported log: our CSV, the real-flight CSV, or a PX4 ULog (.ulg)."""
+def read_log(path: str | Path, ts: float | None = None) -> FlightLog:
+    """Read any supported log: our CSV, the real-flight CSV, or a PX4 ULog (.ulg). ``ts`` (s) is
+    the grid a ULog is resampled on (:func:`read_ulog`); a CSV's Ts is its own."""
     path = Path(path)
     if not path.exists():
         raise LogFormatError(f"{path}: no such file")
@@ -284,7 +297,8 @@ def read_swingdamp_csv(path: str | Path) -> FlightLog:
                 data[name] = np.array([float(v) if v != "" else math.nan for v in values])
             except ValueError as exc:
                 raise LogFormatError(f"{path}: column {name}: {exc}") from None
-    meta.setdefault("ts", float(np.median(np.diff(data["t"]))) if len(body) > 1 else 0.03)
+    if "ts" not in meta and len(body) > 1:  # a log without a header: its t column's spacing
+        meta["ts"] = median_interval(data["t"])
     meta["source"] = str(path)
     meta["truncated_rows"] = truncated
     return FlightLog(data, meta)
@@ -309,13 +323,15 @@ def read_real_flight_csv(path: str | Path) -> FlightLog:
     n = len(t)
     data["mode"] = np.full(n, "OFFBOARD", dtype=object)
     data["stage"] = np.full(n, "identification", dtype=object)
-    meta = {"format": FORMAT, "version": VERSION, "ts": float(np.median(np.diff(t))), "source": str(path),
+    meta = {"format": FORMAT, "version": VERSION, "ts": median_interval(t), "source": str(path),
             "source_format": "real-flight-csv", "time_offset_s": float(t[0])}
     return FlightLog(data, meta)
 
 
-def read_ulog(path: str | Path, ts: float = 0.03, payload_topic: str | None = None) -> FlightLog:
-    """A PX4 ULog resampled onto the ``ts`` grid of its vehicle_local_position.
+def read_ulog(path: str | Path, ts: float | None = None, payload_topic: str | None = None) -> FlightLog:
+    """A PX4 ULog resampled onto the ``ts`` grid (s) of its vehicle_local_position; a ULog has no
+    Ts of ours, so None is the plan's default Ts (:data:`companion.plans.DEFAULT_SAMPLE_TIME_S`),
+    the grid the companion's own logs are on unless a plan says otherwise.
 
     Uses vehicle_local_position (velocity, position), vehicle_local_position_setpoint
     (acceleration and velocity setpoints, thrust), vehicle_attitude (roll, pitch, yaw),
@@ -325,6 +341,7 @@ def read_ulog(path: str | Path, ts: float = 0.03, payload_topic: str | None = No
     """
     from pyulog import ULog
 
+    ts = DEFAULT_SAMPLE_TIME_S if ts is None else float(ts)
     try:
         ulog = ULog(str(path))
     except Exception as exc:  # pyulog raises assorted errors on bad files

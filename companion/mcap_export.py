@@ -14,7 +14,7 @@ import json
 from pathlib import Path
 
 from companion.live_view import MCAP_NAME, write_rows_mcap
-from companion.logs import sidecar_path
+from companion.logs import read_log, sidecar_path
 
 
 class ExportError(ValueError):
@@ -66,7 +66,7 @@ def export_run(run_dir: str | Path, out: str | Path | None = None, force: bool =
     path = Path(out) if out is not None else run_dir / MCAP_NAME
     if path.exists() and not force:
         raise ExportError(f"{path} exists (--force replaces it)")
-    feeds, ts = [], 0.03
+    feeds, ts = [], None
     for log in logs:
         with open(log, newline="", encoding="utf-8") as f:
             columns = next(csv.reader(f))
@@ -75,8 +75,10 @@ def export_run(run_dir: str | Path, out: str | Path | None = None, force: bool =
             meta = json.loads(side.read_text()) if side.exists() else {}
         except (OSError, json.JSONDecodeError):
             meta = {}
-        ts = float(meta.get("ts", ts))
+        ts = float(meta["ts"]) if "ts" in meta else ts
         feeds.append((log, columns, meta, _rows(log, len(columns))))
+    if ts is None:  # no header says: the first log's t column's spacing
+        ts = read_log(logs[0]).ts
     try:
         counts = write_rows_mcap(feeds, path, ts)
     except OSError as exc:

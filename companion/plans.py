@@ -58,10 +58,15 @@ class FoxgloveSection:
     queue_size: int = spec(4096, ge=16)  # messages held per WebSocket client; its oldest are dropped past that
 
 
+# Ts (s) of the control ticks and the logs when a plan does not say: the one default of Ts. Everything
+# else takes Ts from the plan or from a log's header (companion.logs.FlightLog.ts).
+DEFAULT_SAMPLE_TIME_S = 0.03
+
+
 @dataclass(frozen=True)
 class FlightSection:
     takeoff_altitude_m: float = spec(2.5, ge=0.5, le=100.0)  # above home
-    sample_time_s: float = spec(0.03, ge=0.005, le=0.1)  # Ts of the control ticks and logs
+    sample_time_s: float = spec(DEFAULT_SAMPLE_TIME_S, ge=0.005, le=0.1)  # Ts of the control ticks and logs
     payload_angles: str = "debug_vect:PAYLOAD"  # or "none", "estimated", "estimated+debug_vect:NAME", "position:SYSID"
     autopilot: str = "auto"  # "px4", "ardupilot", or "auto": the HEARTBEAT's autopilot field says (companion.dialect)
 

@@ -28,7 +28,7 @@ from companion.cli import fly, main
 from companion.live_view import (ESTIMATE_FIELDS, ROW_TOPICS, SETPOINT_FIELDS, STATE_FIELDS, SWING_FIELDS,
                                  FoxgloveSettings, LiveView, LiveViewError, RowEncoder, channel_specs,
                                  parse_listen, payload_offset_ned, quaternion_nwu)
-from companion.logs import COLUMNS
+from companion.logs import COLUMNS, read_log
 from companion.mcap_export import run_logs
 from companion.mission import MissionStatus, lockstep_vehicle
 from companion.plans import PlanError, plan_from_mapping
@@ -324,7 +324,7 @@ def test_a_killed_run_keeps_its_mcap_up_to_the_last_second(watched, tmp_path):
         reader = csv.reader(f)
         columns, rows = next(reader), list(reader)
     path = tmp_path / "run.mcap"
-    with LiveView(FoxgloveSettings(), None, mcap_path=path) as live:
+    with LiveView(FoxgloveSettings(), None, ts_s=read_log(log).ts, mcap_path=path) as live:
         key = live.opened(log, columns, {})
         for cells in rows[:400]:  # 12 s of flight
             live.row(key, cells)
@@ -634,7 +634,8 @@ def test_armed_comes_from_the_session_and_a_campaign_point_records_run_mcap(tmp_
     assert stages[0] == "connecting" and stages[-1] == "ok"
     assert any(m["message"] == "landed and disarmed" for _, m in by_topic["/events"])
     # the session's state as it is at each row (false too), and unknown without a session (an exported run)
-    with LiveView(FoxgloveSettings(), None, mcap_path=tmp_path / "armed.mcap") as live:
+    with LiveView(FoxgloveSettings(), None, ts_s=read_log(out / "identification.csv").ts,
+                  mcap_path=tmp_path / "armed.mcap") as live:
         key = live.opened(out / "identification.csv", list(rows[0][1]), {})
         for i, (_, r) in enumerate(rows[:4]):
             live.armed = None if i == 3 else (lambda i=i: i != 1)

@@ -90,6 +90,20 @@ def test_a_cut_last_row_is_dropped(tmp_path):
     assert len(log) == 4 and log.meta["truncated_rows"] == 1  # dropped, and said so
 
 
+def test_ts_is_the_headers_else_the_t_columns_spacing(tmp_path):
+    """Ts comes from the log's header; a log whose sidecar is gone falls back to the median
+    spacing of its t column (no literal Ts anywhere); a writer without Ts in its header refuses."""
+    w = FlightLogWriter(tmp_path / "f.csv", {"ts": 0.02})
+    for i in range(6):
+        w.append({"t": i * 0.05 + (0.001 if i == 3 else 0.0)})
+    w.close()
+    assert read_log(tmp_path / "f.csv").ts == 0.02
+    (tmp_path / "f.json").unlink()
+    assert read_log(tmp_path / "f.csv").ts == pytest.approx(0.05)
+    with pytest.raises(ValueError, match="needs 'ts'"):
+        FlightLogWriter(tmp_path / "g.csv", {"plan": {}})
+
+
 def test_unknown_files_are_refused(tmp_path):
     f = tmp_path / "x.csv"
     f.write_text("a,b,c\n1,2,3\n")

@@ -212,7 +212,7 @@ def prepare_thesis(logs: list[FlightLog], axis: str = "N", ts: float | None = No
     held-out split's."""
     from companion.ident.thesis import ThesisProtocol, prepare as prepare_author, segments_of
 
-    ts = ts or (logs[0].ts if logs else 0.03)
+    ts = ts or (logs[0].ts if logs else None)  # the first log's header (no logs: _segments says so)
     segs, filled = _segments(logs, axis, ts, min_samples)
     if len(segs) != 1:
         raise IdentificationError(f"the thesis protocol fits one log at a time (its author's pipeline reads one "
@@ -240,7 +240,7 @@ def prepare(logs: list[FlightLog], axis: str = "N", ts: float | None = None, min
             smoothing: int = 1, train_fraction: float = TRAIN_FRACTION) -> IdData:
     """Split each log (first ``train_fraction`` train, of which the last quarter validates; the
     rest test), remove the input and output trims of the training data, optionally smooth."""
-    ts = ts or (logs[0].ts if logs else 0.03)
+    ts = ts or (logs[0].ts if logs else None)  # the first log's header (no logs: _segments says so)
     segs, filled = _segments(logs, axis, ts, min_samples)
     if smoothing > 1:
         segs = [Segment(s.t, smooth(s.y, smoothing), s.u, s.thrust, s.tilt_cos, s.v_d, s.tilt_tan, s.source)

@@ -194,7 +194,7 @@ def compute_times(run, speed: float | None):
     fig, ax = plt.subplots(figsize=(8, 3.6))
     all_us = np.concatenate([c.compute_s[np.isfinite(c.compute_s)] * 1e6 for c in ctls])
     lo, hi = max(all_us.min() * 0.8, 0.5), all_us.max() * 1.2
-    ts_us = (run.plan or {}).get("sample_time_s", 0.03) * 1e6
+    ts_us = (run.plan or {}).get("sample_time_s", ctls[0].log.ts) * 1e6  # the plan's, else the log header's
     hi = max(hi, ts_us * 1.2)
     bins = np.logspace(math.log10(lo), math.log10(hi), 60)
     for i, c in enumerate(ctls):

@@ -14,6 +14,7 @@ import math
 import numpy as np
 
 from companion.frames import along
+from companion.logs import median_interval
 
 SWING_BAND_RAD = math.radians(1.0)
 VELOCITY_BAND = 0.02  # the settling band, a fraction of the step
@@ -102,8 +103,8 @@ def step_metrics(t: np.ndarray, v: np.ndarray, theta: np.ndarray, a: np.ndarray,
     i10 = np.argmax(y >= 0.1) if (y >= 0.1).any() else None
     i90 = np.argmax(y >= 0.9) if (y >= 0.9).any() else None
     out["rise_time_s"] = float(tt[i90] - tt[i10]) if i10 is not None and i90 is not None else math.inf
-    dt = float(np.median(np.diff(tt))) if len(tt) > 1 else 0.03
-    w = max(1, int(round(VELOCITY_AVERAGE_S / dt)))
+    dt = median_interval(tt)
+    w = max(1, int(round(VELOCITY_AVERAGE_S / dt))) if dt > 0 else 1  # a lone sample: no average
     ys = moving_average(y, w)
     valid = ys[: len(ys) - w // 2]  # the last w // 2 average over zeros past the end
     rest = (t >= t_step - NOISE_WINDOW_S) & (t < t_step)

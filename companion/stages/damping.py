@@ -85,8 +85,8 @@ async def fly_damping(vehicle: Vehicle, plan: FlightPlan, controllers: list[Cont
     session = getattr(vehicle, "session", None)
     overrides = session.dialect.damping_params() if session is not None else ()
     async with gain_overrides(vehicle, overrides, report):
-        await _fly_damping(vehicle, plan, controllers, out_dir, meta, runs, progress, report, abort, swing_period_s,
-                           pause, refit, payload_reference, estimator, offload)
+        await _fly_damping(vehicle, plan, controllers, out_dir, {"ts": plan.sample_time_s, **meta}, runs, progress,
+                           report, abort, swing_period_s, pause, refit, payload_reference, estimator, offload)
 
 
 async def _fly_damping(vehicle: Vehicle, plan: FlightPlan, controllers: list[Controller], out_dir: Path,
