@@ -206,7 +206,7 @@ def _print_summary(result, as_json: bool) -> None:
 
 def _load_plan_with_overrides(args):
     from companion.link import ConnectionStringError, parse_connection
-    from companion.plans import PlanError, load_plan, not_flyable, parse_payload_source
+    from companion.plans import PayloadAngles, PlanError, load_plan, not_flyable
 
     plan = load_plan(find_plan(args.plan))
     changes = {}
@@ -217,7 +217,7 @@ def _load_plan_with_overrides(args):
             raise PlanError(f"--connect: {exc}") from None
         changes["connection"] = args.connect
     if args.payload_angles:
-        changes["payload_angles"] = parse_payload_source(args.payload_angles, "--payload-angles")
+        changes["payload_angles"] = PayloadAngles.parse(args.payload_angles, "--payload-angles")
     if getattr(args, "plan_autopilot", None):
         changes["autopilot"] = args.plan_autopilot
     if getattr(args, "signing_key_file", None):
@@ -241,7 +241,7 @@ def _load_plan_with_overrides(args):
     if reason is not None:
         raise PlanError(f"{plan.source}: {reason}")
     if plan.damping is not None and plan.identification is None and not getattr(args, "model", None) \
-            and (any(c != "PID" for c in plan.damping.controllers) or plan.estimated_angles):
+            and (any(c != "PID" for c in plan.damping.controllers) or plan.payload_angles.estimated):
         raise PlanError(f"{plan.source}: a damping-only plan needs --model (fitted models to fly with)")
     return plan
 
@@ -281,9 +281,9 @@ def _link_vehicle(plan):
             link = await open_link(plan.connection)
         except (ConnectionError, OSError) as exc:
             raise BadInput(f"--connect / connection.url: {exc}") from None
-        return LinkVehicle(link, payload_vector=plan.payload_vector, sample_time_s=plan.sample_time_s,
+        return LinkVehicle(link, payload_vector=plan.payload_angles.vector, sample_time_s=plan.sample_time_s,
                            signing_key=key, provision_signing=plan.provision_signing,
-                           imu_swing=plan.estimated_angles)
+                           imu_swing=plan.payload_angles.estimated)
     return make
 
 
@@ -350,10 +350,11 @@ def _demo_scenario(args):
 def _demo_autopilot(plan, args):
     """The plan for a plant speaking ``--autopilot``: an ArduPilot plant has no DEBUG_VECT, so a
     plan reading one takes its payload's own position (system 2, as ArduPilot SITL's payload)."""
-    if args.autopilot == "ardupilot" and plan.payload_vector is not None and not args.payload_angles:
+    if args.autopilot == "ardupilot" and plan.payload_angles.vector is not None and not args.payload_angles:
         print("swingdamp demo: the ArduPilot plant has no DEBUG_VECT: the swing comes from its payload's own "
               "position (--payload-angles position:2)", flush=True)
-        plan = dataclasses.replace(plan, payload_angles="position:2")
+        from companion.plans import PayloadAngles
+        plan = dataclasses.replace(plan, payload_angles=PayloadAngles(sysid=2))
     return plan
 
 

@@ -127,7 +127,7 @@ def fit_for_damping(plan: FlightPlan, id_log_path: Path, out_dir: Path, say) -> 
     d = plan.damping
     models, fits = {}, {}
     wanted = [(ModelKind.DELAY, d.mpc.model, True)] if "MPC" in d.controllers else []
-    if {"LQR", "PID+ZV", "PID+ZVD"} & set(d.controllers) or plan.estimated_angles:
+    if {"LQR", "PID+ZV", "PID+ZVD"} & set(d.controllers) or plan.payload_angles.estimated:
         wanted.append((ModelKind.PHYSICAL, d.lqr.model, False))
     out_dir.mkdir(parents=True, exist_ok=True)
     axes = identified_axes(plan)
@@ -240,7 +240,7 @@ async def run_mission(vehicle, plan: FlightPlan, out_dir: Path, *, models: dict 
     realtime = getattr(vehicle, "realtime", False)
     offload = Offloader(process=realtime).start()
     session = vehicle.session
-    session.configure(plan.autopilot, plan.payload_sysid)  # the dialect (companion.dialect) and the payload's system
+    session.configure(plan.autopilot, plan.payload_angles.sysid)  # the dialect and the payload's system
     monitor = LoopMonitor(plan.sample_time_s, vehicle_time=lambda: session.state.t_s,
                           lateness=vehicle.latencies_s, sample_lag=realtime,
                           on_stall=lambda lag: session.note_stall(vehicle._now()))
@@ -267,7 +267,7 @@ async def run_mission(vehicle, plan: FlightPlan, out_dir: Path, *, models: dict 
                     say(f"warning: {w}")
                 result.warnings = list(vehicle.warnings)
                 needs_models = plan.damping is not None and (any(c != "PID" for c in plan.damping.controllers)
-                                                             or plan.estimated_angles)
+                                                             or plan.payload_angles.estimated)
                 if plan.identification is not None and not (needs_models and models):
                     path = out_dir / "identification.csv"
                     writer = FlightLogWriter(path, {**meta, "stage": "identification"})
@@ -442,8 +442,9 @@ def lockstep_vehicle(plan: FlightPlan, scenario, signing_key: bytes | None = Non
         autopilot = "ardupilot" if plan.autopilot == "ardupilot" else "px4"
     plant = Plant(scenario, autopilot=autopilot)
     plant.warm_up()
-    return LockstepVehicle(plant, payload_vector=plan.payload_vector, sample_time_s=plan.sample_time_s,
-                           signing_key=signing_key, plant_signing_key=signing_key, imu_swing=plan.estimated_angles)
+    return LockstepVehicle(plant, payload_vector=plan.payload_angles.vector, sample_time_s=plan.sample_time_s,
+                           signing_key=signing_key, plant_signing_key=signing_key,
+                           imu_swing=plan.payload_angles.estimated)
 
 
 def run_lockstep(plan: FlightPlan, scenario, out_dir: Path, autopilot: str | None = None, **kw) -> MissionResult:

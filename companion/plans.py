@@ -5,6 +5,11 @@ naming the dotted key and, when the plan came from a file, ``file:line``. The da
 are the schema (the shared loader :mod:`tomlschema`) and hold every default; the rules that
 tie keys together (steps against the safety limits, horizons) are checked here.
 ``flightplans/reference.toml`` documents every key.
+
+One home per plan fact: Ts's default is :data:`DEFAULT_SAMPLE_TIME_S` (everything else takes Ts
+from the plan or a log's header), the payload-angle source is parsed once into
+:class:`PayloadAngles`, the controllers' names are :data:`CONTROLLERS`, and ``[damping.mpc]`` is
+the controller's own :class:`companion.control.mpc_settings.MPCSettings`.
 """
 
 from __future__ import annotations
@@ -19,6 +24,7 @@ from typing import Any
 import numpy as np
 
 from companion.control import defaults
+from companion.control.mpc_settings import PLAN_DEFAULTS as PLAN_MPC_DEFAULTS, PLAN_KEYS as PLAN_MPC_KEYS, MPCSettings
 from companion.frames import heading_unit
 from tomlschema import SchemaError, build, check_number, convert, load_toml, spec
 
@@ -128,19 +134,9 @@ class LQRSettings:
     model: str = spec("greybox", choices=("greybox", "whitebox"))  # where the planar model comes from
 
 
-@dataclass(frozen=True)
-class MPCPlanSettings:
-    Np: int = spec(defaults.MPC_NP, ge=1, le=1000)
-    Nc: int = spec(defaults.MPC_NC, ge=1, le=1000)
-    w_y: tuple[float, float, float] = spec(defaults.MPC_W_Y, ge=0.0)
-    w_u: float = spec(defaults.MPC_W_U, ge=0.0)
-    w_du: float = spec(defaults.MPC_W_DU, gt=0.0)
-    b_ud: float = spec(defaults.MPC_B_UD, gt=0.0)
-    constrained: bool = True  # bound |a| by safety.max_acceleration_mps2 and the slew by slew_mps3
-    slew_mps3: float = spec(defaults.MPC_SLEW_MPS3, gt=0.0)
-    solver: str = spec(defaults.MPC_SOLVER, choices=("daqp", "osqp"))  # the constrained QP's solver
-    move_blocks: int = spec(defaults.MPC_MOVE_BLOCKS, ge=0, le=1000)  # the Nc moves in this many blocks; 0: all free
-    model: str = spec("dmdc", choices=("dmdc", "havok"))
+def _plan_mpc() -> MPCSettings:
+    """The [damping.mpc] a plan without one flies: the controller's settings with the plan's slew bound."""
+    return MPCSettings(**PLAN_MPC_DEFAULTS)
 
 
 @dataclass(frozen=True)
@@ -156,12 +152,55 @@ class DampingPlan:
     # to the identified swing (companion.control.swing_scaling); 0: the weights as given on any payload
     reference_swing_hz: float = spec(defaults.REFERENCE_SWING_HZ, ge=0.0, le=10.0)
     lqr: LQRSettings = field(default_factory=LQRSettings)
-    mpc: MPCPlanSettings = field(default_factory=MPCPlanSettings)
+    # [damping.mpc] (companion.control.mpc_settings: its keys are PLAN_MPC_KEYS; the |a| bound is
+    # safety.max_acceleration_mps2, set by the design with the link's input delay)
+    mpc: MPCSettings = field(default_factory=_plan_mpc)
 
     @property
     def unit(self) -> tuple[float, float]:
         """(N, E) unit vector of the steps' direction."""
         return heading_unit(self.direction_deg)
+
+
+@dataclass(frozen=True)
+class PayloadAngles:
+    """Where the payload's swing angles come from (``flight.payload_angles``), parsed once by
+    :meth:`parse`; ``str()`` gives the plan's text back. Nothing set: no angles ("none")."""
+
+    vector: str | None = None  # the DEBUG_VECT name carrying a payload sensor's angles
+    sysid: int | None = None  # the MAVLink system of a payload reporting its own position (companion.payload_position)
+    estimated: bool = False  # the controllers fly on the swing estimated from the IMU (a sensor, if named, is logged)
+
+    @classmethod
+    def parse(cls, value: str, key: str = "flight.payload_angles") -> "PayloadAngles":
+        """'none', 'debug_vect:NAME' (a sensor), 'estimated' (from the IMU),
+        'estimated+debug_vect:NAME' (from the IMU, the sensor logged beside the estimate) or
+        'position:SYSID' (from the GLOBAL_POSITION_INT of the payload's own MAVLink system, 1-255,
+        against the vehicle's); :class:`PlanError` naming ``key`` otherwise."""
+        if value == "none":
+            return cls()
+        if value == "estimated":
+            return cls(estimated=True)
+        p = re.fullmatch(r"position:([0-9]{1,3})", value)
+        if p and 1 <= int(p.group(1)) <= 255:
+            return cls(sysid=int(p.group(1)))
+        m = re.fullmatch(r"(estimated\+)?debug_vect:([A-Za-z0-9_]{1,10})", value)
+        if not m:
+            raise PlanError(f"{key}: expected 'none', 'debug_vect:NAME' (NAME up to 10 characters), 'estimated', "
+                            f"'estimated+debug_vect:NAME' or 'position:SYSID' (SYSID 1-255), got {value!r}")
+        return cls(vector=m.group(2), estimated=m.group(1) is not None)
+
+    def __str__(self) -> str:
+        if self.sysid is not None:
+            return f"position:{self.sysid}"
+        if self.vector is not None:
+            return f"{'estimated+' if self.estimated else ''}debug_vect:{self.vector}"
+        return "estimated" if self.estimated else "none"
+
+    @property
+    def any(self) -> bool:
+        """Some source of angles: a sensor, the payload's position or the IMU's estimate."""
+        return self.vector is not None or self.sysid is not None or self.estimated
 
 
 @dataclass(frozen=True)
@@ -173,7 +212,8 @@ class FlightPlan:
     provision_signing: bool = ConnectionSection.provision_signing
     takeoff_altitude_m: float = FlightSection.takeoff_altitude_m
     sample_time_s: float = FlightSection.sample_time_s
-    payload_angles: str = FlightSection.payload_angles
+    # the text of flight.payload_angles is parsed on construction (dataclasses.replace with a string too)
+    payload_angles: PayloadAngles = field(default_factory=lambda: PayloadAngles.parse(FlightSection.payload_angles))
     autopilot: str = FlightSection.autopilot
     safety: SafetyLimits = field(default_factory=SafetyLimits)
     identification: IdentificationPlan | None = None
@@ -182,26 +222,32 @@ class FlightPlan:
     foxglove: FoxgloveSection = field(default_factory=FoxgloveSection)
     source: str | None = None
 
+    def __post_init__(self) -> None:
+        if isinstance(self.payload_angles, str):
+            object.__setattr__(self, "payload_angles", PayloadAngles.parse(self.payload_angles))
+
     @property
     def payload_vector(self) -> str | None:
         """The DEBUG_VECT name carrying a payload sensor's swing angles, or None (no sensor)."""
-        _, _, vector = self.payload_angles.partition("debug_vect:")
-        return vector or None
+        return self.payload_angles.vector
 
     @property
     def payload_sysid(self) -> int | None:
         """The MAVLink system of a payload that reports its own position (``position:SYSID``), or None."""
-        _, _, sysid = self.payload_angles.partition("position:")
-        return int(sysid) if sysid else None
+        return self.payload_angles.sysid
 
     @property
     def estimated_angles(self) -> bool:
         """The controllers fly on the swing estimated from the IMU (a sensor, if named, is logged)."""
-        return self.payload_angles.startswith("estimated")
+        return self.payload_angles.estimated
 
     def as_dict(self) -> dict:
-        """The plan as plain data (for the logs' sidecars): a broker password is never in it."""
+        """The plan as plain data (for the logs' sidecars): a broker password is never in it;
+        ``payload_angles`` as the plan's text."""
         d = dataclasses.asdict(self)
+        d["payload_angles"] = str(self.payload_angles)
+        if self.damping is not None:  # the MPC's plan keys only (not the controller's constants)
+            d["damping"]["mpc"] = self.damping.mpc.plan_dict()
         if self.mqtt.url:
             from companion.mqtt import MqttUrlError, parse_mqtt_url
             try:
@@ -235,29 +281,12 @@ def not_flyable(plan: FlightPlan) -> str | None:
     if plan.identification is None and plan.damping is None:
         return "the plan has neither [identification] nor [damping]; nothing to fly"
     needs_angles = [c for c in (plan.damping.controllers if plan.damping else ()) if not c.startswith("PID")]
-    if needs_angles and plan.payload_vector is None and plan.payload_sysid is None and not plan.estimated_angles:
+    if needs_angles and not plan.payload_angles.any:
         return (f"{' and '.join(needs_angles)} damping needs the payload's swing angles, but "
                 f"flight.payload_angles is 'none' (no payload sensor): fly the PID only, give the angles' "
                 f"source (debug_vect:NAME, or position:SYSID for a payload reporting its own position), or "
                 f"estimate them from the IMU ('estimated')")
     return None
-
-
-def parse_payload_source(value: str, key: str = "flight.payload_angles") -> str:
-    """'none', 'debug_vect:NAME' (a sensor), 'estimated' (from the IMU),
-    'estimated+debug_vect:NAME' (from the IMU, the sensor logged beside the estimate) or
-    'position:SYSID' (from the GLOBAL_POSITION_INT of the payload's own MAVLink system, 1-255,
-    against the vehicle's: companion.payload_position)."""
-    if value in ("none", "estimated"):
-        return value
-    p = re.fullmatch(r"position:([0-9]{1,3})", value)
-    if p and 1 <= int(p.group(1)) <= 255:
-        return value
-    m = re.fullmatch(r"(estimated\+)?debug_vect:([A-Za-z0-9_]{1,10})", value)
-    if not m:
-        raise PlanError(f"{key}: expected 'none', 'debug_vect:NAME' (NAME up to 10 characters), 'estimated', "
-                        f"'estimated+debug_vect:NAME' or 'position:SYSID' (SYSID 1-255), got {value!r}")
-    return value
 
 
 # ---------------------------------------------------------------------- loading
@@ -302,7 +331,7 @@ def _build_plan(data, default_name, source) -> FlightPlan:
         raise SchemaError("connection.url", str(exc)) from None
     flight = build(FlightSection, data.get("flight", {}), "flight")
     try:
-        parse_payload_source(flight.payload_angles)
+        angles = PayloadAngles.parse(flight.payload_angles)
     except PlanError as exc:
         raise SchemaError("flight.payload_angles", str(exc).split(": ", 1)[1]) from None
     from companion.dialect import AUTOPILOTS
@@ -339,7 +368,7 @@ def _build_plan(data, default_name, source) -> FlightPlan:
     return FlightPlan(name=name, connection=conn.url, heartbeat_timeout_s=conn.heartbeat_timeout_s,
                       signing_key_file=key_file, provision_signing=conn.provision_signing,
                       takeoff_altitude_m=alt, sample_time_s=flight.sample_time_s,
-                      payload_angles=flight.payload_angles, autopilot=flight.autopilot, safety=safety,
+                      payload_angles=angles, autopilot=flight.autopilot, safety=safety,
                       identification=ident, damping=damping, mqtt=mqtt, foxglove=foxglove, source=source)
 
 
@@ -351,7 +380,8 @@ def _damping(d, safety: SafetyLimits) -> DampingPlan:
         raise SchemaError("damping.controllers", f"must be a list of distinct names from {', '.join(CONTROLLERS)}, "
                                                  f"got {ctl!r}")
     scalars = build(DampingPlan, {k: d[k] for k in ("axis", "settle_s", "reidentify", "shaper_frequency_scale",
-                                                     "reference_swing_hz", "lqr", "mpc") if k in d}, "damping")
+                                                     "reference_swing_hz", "lqr") if k in d}, "damping")
+    scalars = dataclasses.replace(scalars, mpc=_mpc(d.get("mpc", {})))
     if "direction_deg" in d:
         if "axis" in d:
             raise SchemaError("damping.direction_deg", "give either 'axis' or 'direction_deg', not both")
@@ -385,6 +415,17 @@ def _damping(d, safety: SafetyLimits) -> DampingPlan:
         raise SchemaError("damping.mpc.Nc", f"the control horizon ({scalars.mpc.Nc}) cannot exceed the prediction "
                                             f"horizon ({scalars.mpc.Np})")
     return dataclasses.replace(scalars, controllers=tuple(ctl), steps=tuple(steps), direction_deg=direction)
+
+
+def _mpc(table) -> MPCSettings:
+    """[damping.mpc] as the controller's settings: only the plan's keys, named as the plan names them."""
+    _only(_table(table, "damping.mpc"), PLAN_MPC_KEYS, "damping.mpc")
+    fields = {PLAN_MPC_KEYS[k]: v for k, v in table.items()}
+    try:
+        return build(MPCSettings, {**PLAN_MPC_DEFAULTS, **fields}, "damping.mpc")
+    except SchemaError as exc:  # the field's name back to the plan's key
+        key = next((f"damping.mpc.{k}" for k, f in PLAN_MPC_KEYS.items() if exc.key == f"damping.mpc.{f}"), exc.key)
+        raise SchemaError(key, exc.message) from None
 
 
 def _identification(d, safety: SafetyLimits) -> IdentificationPlan:

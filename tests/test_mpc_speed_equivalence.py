@@ -59,7 +59,7 @@ class ReferenceMPC:
         r = v_sp - m.y_trim[0]
         u_t = m.m_r * r + m.m_d * X[-2]
         s = m.settings
-        if not s.constrained:
+        if not s.bounded:
             u0 = m.gain_r * r + m.gain_x @ X + m.gain_t * u_t + m.gain_p * self.u_prev
             status = QPStatus.UNCONSTRAINED
         else:

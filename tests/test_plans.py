@@ -152,3 +152,46 @@ def test_an_ardupilot_plan_with_the_payloads_own_position():
     assert not_flyable(plan) is None  # LQR and MPC have their angles
     assert load_plan(ROOT / "flightplans" / "quick_id_then_damp.toml").autopilot == "auto"
     assert load_plan(ROOT / "flightplans" / "quick_id_then_damp.toml").payload_sysid is None
+
+
+@pytest.mark.parametrize("text, vector, sysid, estimated", [
+    ("none", None, None, False), ("estimated", None, None, True), ("debug_vect:PAYLOAD", "PAYLOAD", None, False),
+    ("estimated+debug_vect:SW_1", "SW_1", None, True), ("position:2", None, 2, False),
+])
+def test_the_payload_angle_source_is_parsed_once_into_a_typed_value(text, vector, sysid, estimated):
+    """flight.payload_angles becomes a PayloadAngles on loading (and on dataclasses.replace with the
+    text): its fields are what the rest reads, str() gives the text back, and the sidecar's plan holds it."""
+    import dataclasses
+
+    from companion.plans import PayloadAngles
+
+    plan = plan_from_mapping({"flight": {"payload_angles": text}, "identification": {"steps": [[1.0, 4.0]]}})
+    a = plan.payload_angles
+    assert isinstance(a, PayloadAngles) and (a.vector, a.sysid, a.estimated) == (vector, sysid, estimated)
+    assert str(a) == text and plan.as_dict()["payload_angles"] == text and a.any == (text != "none")
+    assert dataclasses.replace(plan_from_mapping({}), payload_angles=text).payload_angles == a
+    with pytest.raises(PlanError, match="--payload-angles: expected 'none'"):
+        PayloadAngles.parse("x" + text, "--payload-angles")
+
+
+def test_the_plans_mpc_section_is_the_controllers_settings():
+    """[damping.mpc] is built into companion.control.mpc.MPCSettings itself (one class): the plan's
+    keys only, named as the plan names them (errors too), the plan's slew bound kept for the
+    minimum-time transfer and the step limit when the MPC flies unconstrained."""
+    from companion.control import defaults
+    from companion.control.mpc import MPCSettings
+
+    damp = {"steps": [[1.0, 5.0]]}
+    mpc = plan_from_mapping({"damping": damp}).damping.mpc
+    assert type(mpc) is MPCSettings and mpc.slew_mps3 == defaults.MPC_SLEW_MPS3 and mpc.qp_solver == "daqp"
+    assert mpc.bounds == (float("inf"), defaults.MPC_SLEW_MPS3)  # the design adds the |a| bound
+    free = plan_from_mapping({"damping": {**damp, "mpc": {"constrained": False, "solver": "osqp"}}})
+    assert free.damping.mpc.qp_solver == "osqp" and free.damping.mpc.slew_mps3 == defaults.MPC_SLEW_MPS3
+    assert not free.damping.mpc.bounded and free.as_dict()["damping"]["mpc"]["solver"] == "osqp"
+    assert set(free.as_dict()["damping"]["mpc"]) == {"Np", "Nc", "w_y", "w_u", "w_du", "b_ud", "constrained",
+                                                      "slew_mps3", "solver", "move_blocks", "model"}
+    with pytest.raises(PlanError, match=r"damping\.mpc\.solver: must be 'daqp' or 'osqp'"):
+        plan_from_mapping({"damping": {**damp, "mpc": {"solver": "cvx"}}})
+    for key in ("qp_solver", "a_max_mps2", "process_noise"):  # the controller's own fields are no plan keys
+        with pytest.raises(PlanError, match=f"damping.mpc.{key}: unknown key"):
+            plan_from_mapping({"damping": {**damp, "mpc": {key: 1}}})

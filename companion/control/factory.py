@@ -14,7 +14,7 @@ from companion.control.min_time import AxisMinTime, ResponseProfiles, TransferPr
 from companion.control.physical_limit import model_modes, with_modes
 from companion.control.pid import AutopilotPID
 from companion.control.shaping import ShapedPID
-from companion.control.mpc import AxisMPC, MPCSettings
+from companion.control.mpc import AxisMPC
 from companion.ident.model import LinearModel, ModelKind
 from companion.ident.physical import PendulumParams, discrete_matrices, params_from_model
 from companion.plans import FlightPlan
@@ -155,12 +155,8 @@ def build_controller(name: str, models: dict[str, LinearModel], plan: FlightPlan
     if name == "MPC":
         if models.get(ModelKind.DELAY) is None:
             raise ModelMissing("the MPC needs a DMDc or HAVOK model (fit --method dmdc)")
-        s = d.mpc
-        settings = MPCSettings(Np=s.Np, Nc=s.Nc, w_y=s.w_y, w_u=s.w_u, w_du=s.w_du, b_ud=s.b_ud,
-                               a_max_mps2=amax if s.constrained else math.inf,
-                               slew_mps3=s.slew_mps3 if s.constrained else math.inf,
-                               input_delay_steps=input_delay_steps(ts, median_rtt_s), qp_solver=s.solver,
-                               move_blocks=s.move_blocks or None)
+        s = d.mpc  # the plan's MPCSettings; the design adds the |a| bound and the link's input delay
+        settings = dataclasses.replace(s, a_max_mps2=amax, input_delay_steps=input_delay_steps(ts, median_rtt_s))
 
         def axis_mpc(axis: str) -> AxisMPC:
             m, own = model_for(models, ModelKind.DELAY, axis)
@@ -237,7 +233,7 @@ def build_estimator(models: dict, plan: FlightPlan):
     a plan whose controllers fly on ``estimated`` angles; None otherwise."""
     from companion.control.swing_estimator import SwingEstimator
 
-    if not plan.estimated_angles:
+    if not plan.payload_angles.estimated:
         return None
     if models.get(ModelKind.PHYSICAL) is None:
         raise ModelMissing("estimated swing angles need a white- or grey-box model (the pendulum the "

@@ -25,47 +25,14 @@ from __future__ import annotations
 
 import enum
 import math
-from dataclasses import dataclass
 
 import numpy as np
 
 from companion.control import defaults
 from companion.control.qp import blocking_matrix, make_solver, move_blocks
 from companion.control.estimator import SteadyKalman
+from companion.control.mpc_settings import MPCSettings
 from companion.ident.model import LinearModel, ModelKind
-
-
-@dataclass(frozen=True)
-class MPCSettings:
-    """Defaults: the seed's Table 5.2 (:mod:`companion.control.defaults`)."""
-
-    Np: int = defaults.MPC_NP
-    Nc: int = defaults.MPC_NC
-    w_y: tuple[float, float, float] = defaults.MPC_W_Y  # on [v, theta, theta_dot]
-    w_u: float = defaults.MPC_W_U
-    w_du: float = defaults.MPC_W_DU
-    b_ud: float = defaults.MPC_B_UD
-    a_max_mps2: float = math.inf  # input bound (absolute setpoint); inf = unconstrained
-    slew_mps3: float = math.inf  # bound on the setpoint's rate of change
-    qp_solver: str = defaults.MPC_SOLVER  # the constrained QP's solver (companion.control.qp): "daqp" or "osqp"
-    move_blocks: int | None = defaults.MPC_MOVE_BLOCKS  # the Nc moves grouped into this many blocks (None: all free)
-    osqp_max_iter: int = 4000  # the QP's budget, in iterations (never in seconds: deterministic)
-    process_noise: float = 1e-6  # Kalman: one-step model error variance of the outputs
-    # the input disturbance's random walk (per tick): 1e-4 tracked part of a short cable's swing
-    # (0.8 Hz at 0.5 m) as disturbance and rang (residual swing 0.4-0.8 deg); 1e-5 does not, and
-    # still takes out a 2 m/s wind step within 6 s
-    disturbance_noise: float = 1e-5
-    bias_noise: float = 1e-8  # the swing-angle sensor's bias drifts very slowly
-    measurement_noise: tuple[float, float] = (0.02 ** 2, math.radians(0.2) ** 2)
-    # Ticks between computing a move and the autopilot acting on it. The identified model's
-    # input is the autopilot's own acceleration setpoint at the tick; a setpoint sent at tick k
-    # reaches the position loop (50 Hz) some 5-25 ms later, so over MAVLink the move is planned
-    # for the state one tick ahead (a Smith-predictor step).
-    input_delay_steps: int = 1
-
-    @property
-    def constrained(self) -> bool:
-        return math.isfinite(self.a_max_mps2) or math.isfinite(self.slew_mps3)
 
 
 def augment(model: LinearModel, b_ud: float) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
@@ -182,7 +149,7 @@ class AxisMPC:
         Aa, Ba, Cm, Cc, Bd = augment(model, s.b_ud)
         self.Aa, self.Ba, self.Cm, self.Cc = Aa, Ba, Cm, Cc
         Np, Nc = s.Np, s.Nc
-        self.blocks = move_blocks(Nc, s.move_blocks)
+        self.blocks = move_blocks(Nc, s.move_blocks or None)
         T = blocking_matrix(self.blocks)  # the Nc per-tick moves from the block values
         Phi, Gamma = condensed(Aa, Ba, Cc, Np, Nc)
         Gamma = Gamma @ T
@@ -230,7 +197,7 @@ class AxisMPC:
         self.qp_solves = 0
         self._qp = None
         self._fold_step()
-        if s.constrained:
+        if s.bounded:
             self._setup_qp()
         self.reset()
 
@@ -275,8 +242,8 @@ class AxisMPC:
         self._z[-1] = 1.0
         self._zc = np.zeros(nc)
         self._zc[-1] = 1.0
-        amax = s.a_max_mps2
-        du = s.slew_mps3 * self.ts
+        amax, slew = s.bounds
+        du = slew * self.ts
         self._check_lim = np.concatenate([np.full(nb, amax + 1e-9), np.full(nb, du + 1e-9)])
         self._nb = nb
         self._y_trim = (float(self.y_trim[0]), float(self.y_trim[1]))  # plain floats: cheaper per tick
@@ -287,8 +254,9 @@ class AxisMPC:
         self._qp = make_solver(s.qp_solver, self.H, s.osqp_max_iter)
         self._U_prev = None
         n = len(self.blocks)
-        amax = s.a_max_mps2 if math.isfinite(s.a_max_mps2) else 1e9
-        du = s.slew_mps3 * self.ts if math.isfinite(s.slew_mps3) else 1e9
+        amax, slew = s.bounds
+        amax = amax if math.isfinite(amax) else 1e9
+        du = slew * self.ts if math.isfinite(slew) else 1e9
         self._lo_du, self._hi_du = np.full(n, -du), np.full(n, du)  # [0] is set per solve: + u_prev
         self._du_bound = du
         self._lo_u, self._hi_u = -amax - self.u_trim, amax - self.u_trim
@@ -430,7 +398,8 @@ class AxisMPC:
             self.fallbacks += 1
             self.last_status = QPStatus.FALLBACK
             self.last_solver_status = status
-            amax, du = self.settings.a_max_mps2, self.settings.slew_mps3 * self.ts
+            amax, slew = self.settings.bounds
+            du = slew * self.ts
             lo = max(-amax - self.u_trim, self.u_prev - du)
             hi = min(amax - self.u_trim, self.u_prev + du)
             return float(min(max(u0, lo), hi))

@@ -15,6 +15,7 @@ from pathlib import Path
 
 import numpy as np
 
+from companion.plans import DEFAULT_CONTROLLERS
 from companion.report import figures
 from companion.report.html import _png, figure_html, page, table_html
 from companion.report.metrics import format_value
@@ -42,7 +43,7 @@ def grid_values(summary: dict) -> tuple[list[str], list[list[float]], dict[str, 
     axes = [list(grid[n]) for n in names]
     rows_ax, cols_ax = (axes + [[None], [None]])[:2]
     controllers = sorted({c for p in summary["points"] for c in (p.get("controllers") or {})},
-                         key=lambda c: (("PID", "LQR", "MPC").index(c) if c in ("PID", "LQR", "MPC") else 9, c))
+                         key=lambda c: (DEFAULT_CONTROLLERS.index(c) if c in DEFAULT_CONTROLLERS else 9, c))
     out = {}
     for c in controllers:
         cells = {}

@@ -17,13 +17,12 @@ import numpy as np
 
 from companion.frames import along, heading_label, heading_unit
 from companion.logs import FlightLog, LogFormatError, read_swingdamp_csv
-from companion.plans import Step
+from companion.plans import CONTROLLERS, Step
 from companion.report.metrics import schedule_metrics
 from companion.schedule import ScheduleClock, StepSchedule
 from companion.stages.damping import paused_stage
 
 SUMMARY = "summary.json"
-CONTROLLER_ORDER = ("PID", "PID+ZV", "PID+ZVD", "LQR", "MPC", "MinTime")
 
 
 class RunFolderError(ValueError):
@@ -103,7 +102,7 @@ def load_run(path: str | Path) -> RunRecord:
         run.model_files[key] = f.name
     run.swing_period_s = swing_period_of(run.models) if run.models else None
     logs = {p.stem[len("damping-"):]: p for p in path.glob("damping-*.csv") if not p.stem.endswith("-compute")}
-    order = sorted(logs, key=lambda n: (CONTROLLER_ORDER.index(n) if n in CONTROLLER_ORDER else 99, n))
+    order = sorted(logs, key=lambda n: (CONTROLLERS.index(n) if n in CONTROLLERS else 99, n))  # the plan's order
     for name in order:
         log = _read(logs[name])
         if not run.meta:
