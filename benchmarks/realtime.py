@@ -29,6 +29,8 @@ import tempfile
 import time
 from pathlib import Path
 
+import numpy as np
+
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 sys.path.insert(0, str(ROOT / "benchmarks"))
@@ -39,6 +41,20 @@ from tests.slow_machine import fly_confined, reference_loop_s, slow_cpu_unavaila
 
 def fmt(x, digits: int = 1) -> str:
     return "  n/a" if x is None or not math.isfinite(x) else f"{x:.{digits}f}"
+
+
+def compute_cpu_us(out: Path) -> dict[str, "np.ndarray"]:
+    """Each controller's CPU time per step (us, this host: ``time.thread_time``), from the
+    compute logs (third column) beside its flight log."""
+    got = {}
+    for path in sorted(out.rglob("damping-*-compute.csv")):
+        c = np.loadtxt(path, delimiter=",", skiprows=1, ndmin=2)
+        if c.shape[1] >= 3:
+            us = c[:, 2] * 1e6
+            us = us[np.isfinite(us) & (us > 0)]
+            if len(us):
+                got[path.stem[len("damping-"):-len("-compute")]] = us
+    return got
 
 
 def lockstep_ratio(repeats: int = 3) -> tuple[float, float, float]:
@@ -101,6 +117,7 @@ def main() -> None:
               f"reference loop takes {args.like:g} s, {args.busy} busy loop(s) competing ...", flush=True)
         r = fly_confined(Path(args.plan), Path(out), like_s=args.like, speed=args.speed, busy=args.busy,
                          reference_s=ref_cpu)
+        compute_cpu = compute_cpu_us(Path(out))
     ref_after = reference_loop_cpu_s()
     print(f"companion confined to {r.share:.3f} of one core; exit code {r.returncode}; this host's reference loop "
           f"{ref_after:.2f} s of CPU after the flight")
@@ -129,6 +146,11 @@ def main() -> None:
         if c.get("compute_p99_us") is not None:
             print(f"{name}: compute median {fmt(c.get('compute_median_us'), 0)} us, p99 {fmt(c['compute_p99_us'], 0)} us "
                   f"(wall, confined)")
+    scale = args.like / min(ref_cpu, ref_after)
+    for name, us in compute_cpu.items():
+        print(f"{name}: compute CPU median {fmt(float(np.median(us)), 0)} us, p99 {fmt(float(np.percentile(us, 99)), 0)} us "
+              f"here: p99 {fmt(float(np.percentile(us, 99)) * scale, 0)} us on the emulated machine (CPU time scaled; the "
+              f"wall figure above adds the quota's throttling, which a slower clock does not have)")
     for name, d in (s.get("designs") or {}).items():
         if "designed_for_s" in d:
             print(f"{name}: designed for {d['designed_for_s'] * 1e3:.0f} ms, tolerates {d['tolerates_s'] * 1e3:.0f} ms")

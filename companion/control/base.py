@@ -3,8 +3,9 @@
 ``reset()``; ``step(measurement, reference) -> (x_N, x_E)``, where ``kind`` says what the pair
 is: acceleration setpoints (m/s^2, NED) for the damping controllers, or velocity setpoints (m/s)
 for the autopilot's own PID (the baseline); ``last_compute_s`` is the wall time the last step
-took (``time.perf_counter``, logged, never decided on), and ``state()`` returns what is worth
-logging.
+took (``time.perf_counter``, logged, never decided on), ``last_compute_cpu_s`` its CPU time
+(``time.thread_time``: what a slower computer scales; 0 where a controller computes nothing),
+and ``state()`` returns what is worth logging.
 """
 
 from __future__ import annotations
@@ -63,6 +64,7 @@ class TwoAxis:
         self.north, self.east = north, east
         self.max_acc = max_acc_mps2
         self.last_compute_s = 0.0
+        self.last_compute_cpu_s = 0.0  # the same step's CPU time (this thread's), s
 
     def reset(self) -> None:
         self.north.reset()
@@ -77,13 +79,14 @@ class TwoAxis:
         if gc_on:
             gc.disable()
         try:
-            t0 = time.perf_counter()
+            t0, c0 = time.perf_counter(), time.thread_time()
             a_n = self.north.step(m.v_n, m.theta_n, reference[0])
             a_e = self.east.step(m.v_e, m.theta_e, reference[1])
             norm = math.hypot(a_n, a_e)
             if norm > self.max_acc:  # the plan's bound on the horizontal acceleration setpoint
                 a_n, a_e = a_n * self.max_acc / norm, a_e * self.max_acc / norm
             self.last_compute_s = time.perf_counter() - t0
+            self.last_compute_cpu_s = time.thread_time() - c0
         finally:
             if gc_on:
                 gc.enable()

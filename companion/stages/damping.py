@@ -214,7 +214,7 @@ async def _fly_one(vehicle, ctl: Controller, schedule: StepSchedule, unit: tuple
     report(f"{name}: settling for {schedule.lead_s:g} s, then {len(schedule)} steps")
     # the ticks of the steps' figures: components along the steps' direction ``unit`` (and the swing across it)
     rows = {k: [] for k in ("t", "v", "theta", "theta_cross", "a", "compute_s")}
-    ticks = {"t": [], "compute_s": []}  # every logged tick: the compute log, row for row with the flight log
+    ticks = {"t": [], "compute_s": [], "compute_cpu_s": []}  # every logged tick: the compute log, row for row with the flight log
     clock = ScheduleClock()
     paused_steps: set[int] = set()
     failure = None
@@ -236,7 +236,7 @@ async def _fly_one(vehicle, ctl: Controller, schedule: StepSchedule, unit: tuple
                 paused_steps.add(k)
                 ref = (0.0, 0.0)
             hold_integrators(k == 0)
-            compute, state, m = math.nan, {}, None
+            compute, compute_cpu, state, m = math.nan, math.nan, {}, None
             if s.filled:  # a missed tick: recorded from the autopilot's samples, the setpoint in force
                 a_ne = s.acc_sp_ned[:2] if sp.type_mask == hold.type_mask else sp.acc[:2]
                 run.filled += 1
@@ -260,7 +260,7 @@ async def _fly_one(vehicle, ctl: Controller, schedule: StepSchedule, unit: tuple
                     failure = _stale(ctl, s, safety.max_measurement_age_s)
                     m = _measurement(s)
                     out = ctl.step(m, ref) if failure is None else (math.nan, math.nan)
-                    compute, state = ctl.last_compute_s, ctl.state()
+                    compute, compute_cpu, state = ctl.last_compute_s, getattr(ctl, "last_compute_cpu_s", 0.0), ctl.state()
                     if failure is None and not all(math.isfinite(x) for x in out):
                         failure = ControllerFailure(f"{name} gave a non-finite setpoint {out} at t = {s.t_s:.2f} s")
                     if failure is not None:  # the autopilot's velocity hold takes over at once
@@ -290,6 +290,7 @@ async def _fly_one(vehicle, ctl: Controller, schedule: StepSchedule, unit: tuple
                                  Setpoint.velocity_ne(ref[0], ref[1], p_d, yaw), k, len(schedule)))
             ticks["t"].append(s.t_s)
             ticks["compute_s"].append(compute)
+            ticks["compute_cpu_s"].append(compute_cpu)
             if paused:  # the schedule stands still: these ticks belong to no step
                 continue
             rows["t"].append(el - schedule.lead_s)
@@ -337,7 +338,8 @@ def run_figures(r: RunTicks) -> tuple[list[dict], str]:
     arr = {k: np.asarray(v, dtype=float) for k, v in r.rows.items()}
     t_all = np.asarray(r.ticks["t"], dtype=float)
     compute_log = _write_compute_times(r.log_path, t_all - (t_all[0] if len(t_all) else 0.0),
-                                       np.asarray(r.ticks["compute_s"], dtype=float))
+                                       np.asarray(r.ticks["compute_s"], dtype=float),
+                                       np.asarray(r.ticks["compute_cpu_s"], dtype=float))
     steps = schedule_metrics(arr["t"], arr["v"], arr["theta"], arr["a"], r.windows, r.lead_s, r.unit,
                              r.swing_period_s, arr["compute_s"] if r.has_compute else None, skip=set(r.paused_steps),
                              theta_cross=arr["theta_cross"], t_star_s=r.limit.t_star_s if r.limit is not None else None)
@@ -364,12 +366,13 @@ def figures_angles(s, est: dict) -> tuple[float, float]:
     return sensor if est and all(math.isfinite(a) for a in sensor) else s.payload_angles
 
 
-def _write_compute_times(log_path: Path, t_s: np.ndarray, compute_s: np.ndarray) -> str:
-    """The controller's compute time per tick (wall seconds) beside the flight log, in a file of
-    its own: the flight log itself is the same, byte for byte, on every run of a lockstep seed."""
+def _write_compute_times(log_path: Path, t_s: np.ndarray, compute_s: np.ndarray, compute_cpu_s: np.ndarray) -> str:
+    """The controller's compute time per tick (wall seconds, and the same step's CPU seconds)
+    beside the flight log, in a file of its own: the flight log itself is the same, byte for
+    byte, on every run of a lockstep seed."""
     path = Path(log_path).with_name(Path(log_path).stem + "-compute.csv")
-    np.savetxt(path, np.column_stack([t_s, compute_s]), delimiter=",", header="t_from_start_s,compute_s",
-               comments="", fmt="%.9g")
+    np.savetxt(path, np.column_stack([t_s, compute_s, compute_cpu_s]), delimiter=",",
+               header="t_from_start_s,compute_s,compute_cpu_s", comments="", fmt="%.9g")
     return str(path)
 
 
