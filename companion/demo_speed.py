@@ -100,7 +100,7 @@ def measure_cost(seed: int | None = None) -> float:
     plant.warm_up()
     vehicle = LockstepVehicle(plant)
     p = PendulumParams(VehicleParams().mass_kg, PayloadParams().mass_kg, PayloadParams().cable_length_m, 0.001, 0.1)
-    lqr = TwoAxis("LQR", AxisLQR(p, 0.03), AxisLQR(p, 0.03))
+    lqr = TwoAxis("LQR", AxisLQR(p, vehicle.sample_time_s), AxisLQR(p, vehicle.sample_time_s))
 
     async def probe() -> tuple[float, float]:
         t0, v0 = time.perf_counter(), plant.time_s
