@@ -206,7 +206,7 @@ def _print_summary(result, as_json: bool) -> None:
 
 def _load_plan_with_overrides(args):
     from companion.link import ConnectionStringError, parse_connection
-    from companion.plans import PayloadAngles, PlanError, load_plan, not_flyable
+    from companion.plans import PayloadAngles, PlanError, load_plan, needs_models, not_flyable
 
     plan = load_plan(find_plan(args.plan))
     changes = {}
@@ -241,7 +241,7 @@ def _load_plan_with_overrides(args):
     if reason is not None:
         raise PlanError(f"{plan.source}: {reason}")
     if plan.damping is not None and plan.identification is None and not getattr(args, "model", None) \
-            and (any(c != "PID" for c in plan.damping.controllers) or plan.payload_angles.estimated):
+            and needs_models(plan):
         raise PlanError(f"{plan.source}: a damping-only plan needs --model (fitted models to fly with)")
     return plan
 

@@ -17,7 +17,8 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Callable
 
-from companion.plans import FlightPlan, not_flyable
+from companion.control.kinds import models_needed, refit_name, spec_of
+from companion.plans import FlightPlan, needs_models as plan_needs_models, not_flyable
 from companion.stages.common import ControllerFailure, Progress, SafetyAbort, UserAbort
 from companion.stages.damping import ControllerRun, fly_damping
 from companion.stages.identification import IdentificationResult, fly_identification
@@ -126,9 +127,9 @@ def fit_for_damping(plan: FlightPlan, id_log_path: Path, out_dir: Path, say) -> 
     log = read_log(id_log_path)
     d = plan.damping
     models, fits = {}, {}
-    wanted = [(ModelKind.DELAY, d.mpc.model, True)] if "MPC" in d.controllers else []
-    if {"LQR", "PID+ZV", "PID+ZVD"} & set(d.controllers) or plan.payload_angles.estimated:
-        wanted.append((ModelKind.PHYSICAL, d.lqr.model, False))
+    kinds = models_needed(d.controllers, plan.payload_angles.estimated)
+    wanted = [(kind, method, stabilise) for kind, method, stabilise in
+              ((ModelKind.DELAY, d.mpc.model, True), (ModelKind.PHYSICAL, d.lqr.model, False)) if kind in kinds]
     out_dir.mkdir(parents=True, exist_ok=True)
     axes = identified_axes(plan)
     for i, axis in enumerate(axes):
@@ -266,8 +267,7 @@ async def run_mission(vehicle, plan: FlightPlan, out_dir: Path, *, models: dict 
                 for w in vehicle.warnings:
                     say(f"warning: {w}")
                 result.warnings = list(vehicle.warnings)
-                needs_models = plan.damping is not None and (any(c != "PID" for c in plan.damping.controllers)
-                                                             or plan.payload_angles.estimated)
+                needs_models = plan_needs_models(plan)
                 if plan.identification is not None and not (needs_models and models):
                     path = out_dir / "identification.csv"
                     writer = FlightLogWriter(path, {**meta, "stage": "identification"})
@@ -316,9 +316,8 @@ async def run_mission(vehicle, plan: FlightPlan, out_dir: Path, *, models: dict 
                             raise ControllerFailure(f"re-identification {n} failed: {exc}") from None
                         for line in said + dsg.said:
                             say(line)
-                        suffix = "-refit" if n == 1 else f"-refit{n}"
                         for c in dsg.controllers:
-                            c.name = c.name.split("-refit")[0] + suffix
+                            c.name = refit_name(c.name, n)
                         result.reidentifications.append(reidentification_summary(change, n, log_path, fits))
                         write_summary(result)
                         stage("damping")
@@ -329,7 +328,7 @@ async def run_mission(vehicle, plan: FlightPlan, out_dir: Path, *, models: dict 
                                       refit=refit if plan.damping.reidentify and needs_models else None,
                                       payload_reference=reference, estimator=design.estimator,
                                       offload=offload.run)
-                    undamped = [r for r in result.damping if not r.name.startswith("PID") and not r.settled
+                    undamped = [r for r in result.damping if spec_of(r.name).needs_angles and not r.settled
                                 and not r.payload_change]
                     if undamped or design.refused:
                         result.status = MissionStatus.DEGRADED

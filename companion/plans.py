@@ -24,6 +24,7 @@ from typing import Any
 import numpy as np
 
 from companion.control import defaults
+from companion.control.kinds import SPECS as CONTROLLER_SPECS, models_needed, spec_of
 from companion.control.mpc_settings import PLAN_DEFAULTS as PLAN_MPC_DEFAULTS, PLAN_KEYS as PLAN_MPC_KEYS, MPCSettings
 from companion.frames import heading_unit
 from tomlschema import SchemaError, build, check_number, convert, load_toml, spec
@@ -122,8 +123,7 @@ class IdentificationPlan:
     generated: GeneratedSteps | None = None  # the generator settings the steps came from, if any
 
 
-# PID+ZV/ZVD: the PID on a shaped reference; MinTime: the time-optimal transfer with the LQR around it
-CONTROLLERS = ("PID", "PID+ZV", "PID+ZVD", "LQR", "MPC", "MinTime")
+CONTROLLERS = tuple(CONTROLLER_SPECS)  # the names a plan can give, in the plan's order (companion.control.kinds)
 DEFAULT_CONTROLLERS = ("PID", "LQR", "MPC")
 
 
@@ -280,13 +280,18 @@ def not_flyable(plan: FlightPlan) -> str | None:
     """Why ``plan`` cannot fly as it is configured (checked before anything flies), or None."""
     if plan.identification is None and plan.damping is None:
         return "the plan has neither [identification] nor [damping]; nothing to fly"
-    needs_angles = [c for c in (plan.damping.controllers if plan.damping else ()) if not c.startswith("PID")]
+    needs_angles = [c for c in (plan.damping.controllers if plan.damping else ()) if spec_of(c).needs_angles]
     if needs_angles and not plan.payload_angles.any:
         return (f"{' and '.join(needs_angles)} damping needs the payload's swing angles, but "
                 f"flight.payload_angles is 'none' (no payload sensor): fly the PID only, give the angles' "
                 f"source (debug_vect:NAME, or position:SYSID for a payload reporting its own position), or "
                 f"estimate them from the IMU ('estimated')")
     return None
+
+
+def needs_models(plan: FlightPlan) -> bool:
+    """The plan's damping flies on fitted models (a controller's design or the swing estimator needs them)."""
+    return plan.damping is not None and bool(models_needed(plan.damping.controllers, plan.payload_angles.estimated))
 
 
 # ---------------------------------------------------------------------- loading

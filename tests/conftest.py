@@ -96,6 +96,7 @@ MODULE_TIERS = {
     "test_thesis_protocol.py": "unit",
     "test_tiers.py": "unit",
     "test_two_axes.py": "lockstep",
+    "test_typed_results.py": "unit",
     "test_ulog_params.py": "unit",
 }
 

@@ -8,7 +8,8 @@ import math
 import numpy as np
 
 from companion.control import defaults, swing_scaling
-from companion.control.base import TwoAxis
+from companion.control.base import SetpointKind, TwoAxis
+from companion.control.kinds import SPECS, spec_of
 from companion.control.lqr import AxisLQR, lqr_gain
 from companion.control.min_time import AxisMinTime, ResponseProfiles, TransferProfiles, plan_changes
 from companion.control.physical_limit import model_modes, with_modes
@@ -40,8 +41,7 @@ def input_delay_steps(ts: float, median_rtt_s: float) -> int:
     return 2 + int(round(median_rtt_s / ts))
 
 
-MIN_TIME = "MinTime"  # the time-optimal reference flown with the LQR around it (companion.control.min_time)
-SHAPED = {"PID+ZV": "ZV", "PID+ZVD": "ZVD"}  # the input-shaping baselines and their shapers
+MIN_TIME = SPECS["MinTime"].name  # the time-optimal reference flown with the LQR around it (companion.control.min_time)
 
 
 def shaper_mode(m: LinearModel, frequency_scale: float = 1.0) -> tuple[float, float]:
@@ -88,14 +88,15 @@ def build_controller(name: str, models: dict[str, LinearModel], plan: FlightPlan
     d = plan.damping
     ts = plan.sample_time_s
     amax = plan.safety.max_acceleration_mps2
-    if name == "PID":
+    spec = spec_of(name)  # ValueError for an unknown name
+    if spec.setpoint is SetpointKind.VELOCITY and spec.shaper is None:
         return AutopilotPID()
-    if name in SHAPED:
+    if spec.shaper is not None:
         m = models.get(ModelKind.PHYSICAL)
         if m is None:
             raise ModelMissing(f"{name} needs a white- or grey-box model for the swing's frequency")
         f_d, zeta = shaper_mode(m, d.shaper_frequency_scale)
-        return ShapedPID(SHAPED[name], f_d, zeta)
+        return ShapedPID(spec.shaper, f_d, zeta)
     if name == "LQR":
         if models.get(ModelKind.PHYSICAL) is None:
             raise ModelMissing("the LQR needs a white- or grey-box model (fit --method greybox)")
