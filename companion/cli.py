@@ -246,24 +246,15 @@ def _load_plan_with_overrides(args):
     return plan
 
 
-def _load_models(paths) -> dict:
-    from companion.ident.model import LinearModel
+def _load_models(paths):
+    """``--model`` files as a :class:`companion.ident.model_set.ModelSet` (at most one per kind and axis)."""
+    from companion.ident.model_set import DuplicateModel, ModelSet
     from companion.plans import PlanError
 
-    from companion.control.factory import axis_key
-
-    models = {}
-    for p in paths or []:
-        m = LinearModel.load(p)
-        first = models.get(m.kind)
-        if first is None:
-            models[m.kind] = m
-        elif (first.axis or "N") != (m.axis or "N") and axis_key(m.kind, m.axis) not in models:
-            models[axis_key(m.kind, m.axis)] = m  # the same kind on the other axis
-        else:
-            raise PlanError(f"{p}: a second {m.kind.value} model for axis {m.axis or 'N'} "
-                            f"(give at most one per kind and axis)")
-    return models
+    try:
+        return ModelSet.load(paths or [])
+    except DuplicateModel as exc:
+        raise PlanError(str(exc)) from None
 
 
 class BadInput(Exception):

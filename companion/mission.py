@@ -18,6 +18,7 @@ from pathlib import Path
 from typing import Callable
 
 from companion.control.kinds import models_needed, refit_name, spec_of
+from companion.ident.model_set import ModelSet
 from companion.plans import FlightPlan, needs_models as plan_needs_models, not_flyable
 from companion.stages.common import ControllerFailure, Progress, SafetyAbort, UserAbort
 from companion.stages.damping import ControllerRun, fly_damping
@@ -115,18 +116,17 @@ def identified_axes(plan: FlightPlan) -> tuple[str, ...]:
 
 def fit_for_damping(plan: FlightPlan, id_log_path: Path, out_dir: Path, say) -> tuple[dict, dict]:
     """Fit the models the plan's controllers need from the identification log, on every axis it
-    excited; returns (models, fit summaries), both keyed by kind for the first axis and by
-    :func:`companion.control.factory.axis_key` for a second. A re-identification segment is
+    excited; returns (a :class:`companion.ident.model_set.ModelSet`, the fit summaries by
+    :meth:`ModelSet.label <companion.ident.model_set.ModelSet.label>`). A re-identification segment is
     fitted the same way: (q, p) searched again, on its own validation part (a minute of data
     wants a smaller rank than the first flight's three)."""
-    from companion.control.factory import axis_key
     from companion.ident.model import ModelKind
     from companion.ident.pipeline import fit_logs
     from companion.logs import read_log
 
     log = read_log(id_log_path)
     d = plan.damping
-    models, fits = {}, {}
+    models, fits = ModelSet(), {}
     kinds = models_needed(d.controllers, plan.payload_angles.estimated)
     wanted = [(kind, method, stabilise) for kind, method, stabilise in
               ((ModelKind.DELAY, d.mpc.model, True), (ModelKind.PHYSICAL, d.lqr.model, False)) if kind in kinds]
@@ -135,8 +135,8 @@ def fit_for_damping(plan: FlightPlan, id_log_path: Path, out_dir: Path, say) -> 
     for i, axis in enumerate(axes):
         for kind, method, stabilise in wanted:
             m, s = fit_logs([log], method, axis, stabilise=stabilise)
-            key = kind if i == 0 else axis_key(kind, axis)
-            models[key], fits[ModelKind(kind).value if i == 0 else key] = m, s
+            models.add(m, first=i == 0)
+            fits[models.label(kind, axis)] = s
             m.save(out_dir / (f"model-{method}.json" if i == 0 else f"model-{method}-{axis}.json"))
             on = f" ({axis})" if len(axes) > 1 else ""
             if "stabilised" in s:
@@ -201,7 +201,7 @@ def reidentification_summary(change, n: int, log_path: Path, fits: dict) -> dict
     return out
 
 
-async def run_mission(vehicle, plan: FlightPlan, out_dir: Path, *, models: dict | None = None,
+async def run_mission(vehicle, plan: FlightPlan, out_dir: Path, *, models: ModelSet | dict | None = None,
                       meta: dict | None = None, say: Callable[[str], None] = lambda m: None,
                       progress: Callable[[Progress], None] = lambda p: None,
                       abort: asyncio.Event | None = None, pause: asyncio.Event | None = None,
@@ -229,7 +229,7 @@ async def run_mission(vehicle, plan: FlightPlan, out_dir: Path, *, models: dict 
     out_dir.mkdir(parents=True, exist_ok=True)
     abort = abort or asyncio.Event()
     result = MissionResult(plan=plan.name, out_dir=str(out_dir))
-    models = dict(models or {})
+    models = ModelSet.of(models)
     meta = {"ts": plan.sample_time_s, "plan": plan.as_dict(), **(meta or {})}
     writer = None
     scen = meta.get("scenario")

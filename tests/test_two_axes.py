@@ -7,8 +7,9 @@ import math
 import numpy as np
 import pytest
 
-from companion.control.factory import axis_key, build_controller, model_for
+from companion.control.factory import build_controller
 from companion.ident.model import ModelKind
+from companion.ident.model_set import ModelSet
 from companion.logs import read_log
 from companion.mission import MissionStatus, run_lockstep
 from companion.plans import PlanError, load_plan, plan_from_mapping
@@ -62,9 +63,11 @@ def test_an_axis_without_a_model_of_its_own_flies_the_other_axis_model_at_zero_t
     north = {ModelKind.DELAY: LinearModel.load(out / "model-dmdc.json"),
              ModelKind.PHYSICAL: LinearModel.load(out / "model-greybox.json")}
     east = LinearModel.load(out / "model-dmdc-E.json")
-    assert model_for(north, ModelKind.DELAY, "E") == (north[ModelKind.DELAY], False)
-    both = {**north, axis_key(ModelKind.DELAY, "E"): east}
-    assert model_for(both, ModelKind.DELAY, "E") == (east, True)
+    assert ModelSet.of(north).for_axis(ModelKind.DELAY, "E") == (north[ModelKind.DELAY], False)
+    both = ModelSet.of(north)
+    both.add(east)
+    assert both.for_axis(ModelKind.DELAY, "E") == (east, True) and both.label(ModelKind.DELAY, "E") == "delay/E"
+    assert both.for_axis(ModelKind.DELAY, "N") == (north[ModelKind.DELAY], True)
     mpc = build_controller("MPC", both, plan)
     assert mpc.east.model is east and mpc.east.u_trim == pytest.approx(float(east.u_trim[0]))
     mpc = build_controller("MPC", north, plan)

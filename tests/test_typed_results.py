@@ -40,3 +40,40 @@ def test_flyability_from_the_specs():
     assert "MinTime damping needs the payload's swing angles" in not_flyable(plan(["PID", "MinTime"], "none"))
     assert not needs_models(plan(["PID"], "debug_vect:P")) and needs_models(plan(["PID"], "estimated"))
     assert needs_models(plan(["PID+ZV"], "none"))
+
+
+def _model(kind, axis, method):
+    from companion.ident.model import LinearModel
+    return LinearModel(A=[[0.9]], B=[[0.1]], C=[[1.0], [0.0]], ts=0.03, kind=kind, method=method, axis=axis)
+
+
+def test_model_set_keys_by_kind_and_axis_with_a_first_axis_per_kind():
+    from companion.ident.model_set import Axis, DuplicateModel, ModelSet
+    models = ModelSet()
+    east, north = _model(ModelKind.DELAY, "E", "dmdc"), _model(ModelKind.DELAY, "N", "dmdc")
+    models.add(east)  # the first of its kind: its first axis
+    models.add(north)
+    assert models.get(ModelKind.DELAY) is east and models.get(ModelKind.DELAY, Axis.N) is north
+    assert models.for_axis(ModelKind.PHYSICAL, "N") == (None, False) and ModelKind.PHYSICAL not in models
+    assert [lbl for lbl, _ in models.items()] == ["delay", "delay/N"]
+    with pytest.raises(DuplicateModel, match="a second delay model for axis N"):
+        models.add(_model(ModelKind.DELAY, "N", "havok"))
+    assert ModelSet.of({ModelKind.DELAY: north}).for_axis(ModelKind.DELAY, "E") == (north, False)
+
+
+def test_model_set_from_files_and_from_a_run_folder(tmp_path):
+    from companion.cli import _load_models
+    from companion.ident.model_set import ModelSet
+    from companion.plans import PlanError
+    _model(ModelKind.DELAY, "N", "dmdc").save(tmp_path / "model-dmdc.json")
+    _model(ModelKind.DELAY, "E", "dmdc").save(tmp_path / "model-dmdc-E.json")
+    _model(ModelKind.PHYSICAL, "N", "greybox").save(tmp_path / "model-greybox.json")
+    (tmp_path / "model-broken.json").write_text("{")
+    run = ModelSet.load_run_folder(tmp_path)  # -E: a second axis, whatever the files' order
+    assert [lbl for lbl, _ in run.items()] == ["delay", "physical", "delay/E"]
+    assert run.files() == {"delay": "model-dmdc.json", "delay/E": "model-dmdc-E.json",
+                           "physical": "model-greybox.json"}
+    given = _load_models([tmp_path / "model-dmdc-E.json", tmp_path / "model-dmdc.json"])  # --model: by order
+    assert given.get(ModelKind.DELAY).axis == "E" and given.label(ModelKind.DELAY, "N") == "delay/N"
+    with pytest.raises(PlanError, match="model-dmdc.json: a second delay model for axis N"):
+        _load_models([tmp_path / "model-dmdc.json", tmp_path / "model-dmdc.json"])

@@ -17,6 +17,7 @@ from companion.control.pid import AutopilotPID
 from companion.control.shaping import ShapedPID
 from companion.control.mpc import AxisMPC
 from companion.ident.model import LinearModel, ModelKind
+from companion.ident.model_set import ModelSet
 from companion.ident.physical import PendulumParams, discrete_matrices, params_from_model
 from companion.plans import FlightPlan
 
@@ -58,23 +59,7 @@ def shaper_mode(m: LinearModel, frequency_scale: float = 1.0) -> tuple[float, fl
     return f_d * frequency_scale, zeta
 
 
-def axis_key(kind: ModelKind | str, axis: str) -> str:
-    """The key under which a model of ``kind`` identified on ``axis`` is held beside the plain
-    ``kind`` key (the model of the first identified axis)."""
-    return f"{ModelKind(kind).value}/{axis}"
-
-
-def model_for(models: dict, kind: ModelKind, axis: str) -> tuple[LinearModel | None, bool]:
-    """(the model of ``kind`` for ``axis``, whether it was identified on that axis). Without a
-    model of its own an axis gets the first axis's (the vehicle is symmetric)."""
-    own = models.get(axis_key(kind, axis))
-    if own is not None:
-        return own, True
-    m = models.get(kind)
-    return m, m is not None and (m.axis or "N") == axis
-
-
-def build_controller(name: str, models: dict[str, LinearModel], plan: FlightPlan,
+def build_controller(name: str, models: ModelSet | dict, plan: FlightPlan,
                      median_rtt_s: float = 0.0):
     """PID -> the autopilot's own velocity PID (velocity setpoints); LQR, MPC and MinTime (the
     time-optimal transfer flown with the LQR around it, :mod:`companion.control.min_time`) ->
@@ -82,9 +67,10 @@ def build_controller(name: str, models: dict[str, LinearModel], plan: FlightPlan
     reference (:class:`companion.control.min_time.ResponseProfiles`, the integral on the error
     against it; ``defaults.LQR_RESPONSE_REFERENCE``), the plain law for a double pendulum.
 
-    ``models`` maps ModelKind.PHYSICAL and DELAY to fitted models, and :func:`axis_key` (kind,
-    axis) to a second axis's. An axis identified on its own flies its own model with its trims;
-    one that was not flies the other axis's model at zero trims."""
+    ``models``: a :class:`companion.ident.model_set.ModelSet` (or ``{ModelKind: model}``). An
+    axis identified on its own flies its own model with its trims; one that was not flies the
+    other axis's model at zero trims."""
+    models = ModelSet.of(models)
     d = plan.damping
     ts = plan.sample_time_s
     amax = plan.safety.max_acceleration_mps2
@@ -103,7 +89,7 @@ def build_controller(name: str, models: dict[str, LinearModel], plan: FlightPlan
         extra = input_delay_steps(ts, median_rtt_s) - 1  # beyond what a local link already has
 
         def axis_lqr(axis: str) -> AxisLQR:
-            m, own = model_for(models, ModelKind.PHYSICAL, axis)
+            m, own = models.for_axis(ModelKind.PHYSICAL, axis)
             p = params_from_model(m)
             if "lqr_design" in m.params:  # several swing modes: designed on the highest (ident.pipeline)
                 p = PendulumParams(**m.params["lqr_design"])
@@ -131,7 +117,7 @@ def build_controller(name: str, models: dict[str, LinearModel], plan: FlightPlan
         theta_max = math.radians(defaults.MIN_TIME_SWING_DEG) if defaults.MIN_TIME_SWING_DEG else None
 
         def axis_min_time(axis: str) -> AxisMinTime:
-            m, own = model_for(models, ModelKind.PHYSICAL, axis)
+            m, own = models.for_axis(ModelKind.PHYSICAL, axis)
             p = params_from_model(m)
             if "lqr_design" in m.params:
                 p = PendulumParams(**m.params["lqr_design"])
@@ -160,7 +146,7 @@ def build_controller(name: str, models: dict[str, LinearModel], plan: FlightPlan
         settings = dataclasses.replace(s, a_max_mps2=amax, input_delay_steps=input_delay_steps(ts, median_rtt_s))
 
         def axis_mpc(axis: str) -> AxisMPC:
-            m, own = model_for(models, ModelKind.DELAY, axis)
+            m, own = models.for_axis(ModelKind.DELAY, axis)
             rho = m.spectral_radius()
             if rho > 1.0 + 1e-9:
                 raise ModelMissing(f"the MPC refuses the {m.method} model: it is unstable (spectral radius "
@@ -176,7 +162,7 @@ def build_controller(name: str, models: dict[str, LinearModel], plan: FlightPlan
     raise ValueError(f"unknown controller {name!r}")
 
 
-def design_report(controllers: list, models: dict[str, LinearModel], plan: FlightPlan) -> dict[str, dict]:
+def design_report(controllers: list, models: ModelSet | dict, plan: FlightPlan) -> dict[str, dict]:
     """For each damping controller: its gain (the LQR's K; the MPC's first-move gain on the
     state), the loop delay it was designed for and the delay it tolerates on its own model
     (:mod:`companion.control.margins`). Takes a second or so: run it off the event loop."""
@@ -198,7 +184,7 @@ def design_report(controllers: list, models: dict[str, LinearModel], plan: Fligh
                              "designed_for_s": (1 + axis.delay_steps) * ts,
                              "tolerates_s": tolerated}
         elif isinstance(axis, AxisMPC):
-            m = models[ModelKind.DELAY]
+            m = ModelSet.of(models).get(ModelKind.DELAY)
             st = dataclasses.replace(axis.settings, a_max_mps2=math.inf, slew_mps3=math.inf)  # the linear law
             tolerated = mpc_delay_margin_s(lambda: AxisMPC(m, st), m)
             out[ctl.name] = {"gain_norm": float(np.linalg.norm(axis.gain_x)),
@@ -206,40 +192,41 @@ def design_report(controllers: list, models: dict[str, LinearModel], plan: Fligh
     return out
 
 
-def swing_frequency_of(models: dict[str, LinearModel], axis: str = "N") -> float | None:
+def swing_frequency_of(models: ModelSet | dict, axis: str = "N") -> float | None:
     """The first swing mode's frequency (Hz) on ``axis``: the physical model's if there is one,
     else the least damped swing-band pole pair of the delay model (None without either)."""
-    m, _ = model_for(models, ModelKind.PHYSICAL, axis)
+    m, _ = ModelSet.of(models).for_axis(ModelKind.PHYSICAL, axis)
     if m is not None:
         return params_from_model(m).swing_frequency_hz
-    m, _ = model_for(models, ModelKind.DELAY, axis)
+    m, _ = ModelSet.of(models).for_axis(ModelKind.DELAY, axis)
     return None if m is None else swing_scaling.delay_model_swing_hz(m.A, m.ts)
 
 
-def _swing_ratio(models: dict[str, LinearModel], axis: str, plan: FlightPlan) -> float:
+def _swing_ratio(models: ModelSet | dict, axis: str, plan: FlightPlan) -> float:
     """The identified swing frequency over the plan's reference: what the weights are carried by."""
     return swing_scaling.ratio(swing_frequency_of(models, axis), plan.damping.reference_swing_hz)
 
 
-def swing_period_of(models: dict[str, LinearModel]) -> float | None:
+def swing_period_of(models: ModelSet | dict) -> float | None:
     """Free swing period (s) of the first mode, from the physical model, if there is one."""
-    m = models.get(ModelKind.PHYSICAL)
+    m = ModelSet.of(models).get(ModelKind.PHYSICAL)
     if m is None:
         return None
     return 1.0 / params_from_model(m).swing_frequency_hz
 
 
-def build_estimator(models: dict, plan: FlightPlan):
+def build_estimator(models: ModelSet | dict, plan: FlightPlan):
     """The swing estimator (:mod:`companion.control.swing_estimator`) on the physical models, for
     a plan whose controllers fly on ``estimated`` angles; None otherwise."""
     from companion.control.swing_estimator import SwingEstimator
 
     if not plan.payload_angles.estimated:
         return None
+    models = ModelSet.of(models)
     if models.get(ModelKind.PHYSICAL) is None:
         raise ModelMissing("estimated swing angles need a white- or grey-box model (the pendulum the "
                            "estimator runs on): fit --method greybox")
-    physical = [model_for(models, ModelKind.PHYSICAL, axis)[0] for axis in ("N", "E")]
+    physical = [models.for_axis(ModelKind.PHYSICAL, axis)[0] for axis in ("N", "E")]
     north, east = (params_from_model(m) for m in physical)
     return SwingEstimator(north, east, plan.sample_time_s, physical[0].params.get("accelerometer"),
                           physical[0].params.get("hover_thrust"))
@@ -258,7 +245,7 @@ class DampingDesign:
     swing_period_s: float | None
 
 
-def design_damping(plan: FlightPlan, models: dict[str, LinearModel], median_rtt_s: float,
+def design_damping(plan: FlightPlan, models: ModelSet | dict, median_rtt_s: float,
                    names: list[str] | None = None) -> DampingDesign:
     """Build the plan's damping controllers (or ``names``) for a link whose median round trip
     (vehicle s) is ``median_rtt_s``, with their :func:`design_report`. A design that does not
@@ -266,6 +253,7 @@ def design_damping(plan: FlightPlan, models: dict[str, LinearModel], median_rtt_
     flown: it is designed again for a local link (one tick) and flown so if that settles, else
     refused, each with one line in ``said``. Seconds of numerics: run it off the event loop."""
     names = list(plan.damping.controllers if names is None else names)
+    models = ModelSet.of(models)
     controllers, designs, said, refused = [], {}, [], []
     for name in names:
         ctl = build_controller(name, models, plan, median_rtt_s)
@@ -292,7 +280,7 @@ def design_damping(plan: FlightPlan, models: dict[str, LinearModel], median_rtt_
     return DampingDesign(controllers, designs, said, refused, build_estimator(models, plan), swing_period_of(models))
 
 
-def step_limit(models: dict[str, LinearModel], plan: FlightPlan):
+def step_limit(models: ModelSet | dict, plan: FlightPlan):
     """The physical limit the damping steps are graded against
     (:class:`companion.control.physical_limit.StepLimit`): the grey box of the axis the steps
     run along (North when diagonal), |a| <= safety.max_acceleration_mps2 and slew <=
@@ -301,7 +289,7 @@ def step_limit(models: dict[str, LinearModel], plan: FlightPlan):
     from companion.control.physical_limit import StepLimit
 
     un, ue = plan.damping.unit
-    m, _ = model_for(models, ModelKind.PHYSICAL, "N" if abs(un) >= abs(ue) else "E")
+    m, _ = ModelSet.of(models).for_axis(ModelKind.PHYSICAL, "N" if abs(un) >= abs(ue) else "E")
     if m is None:
         return None
     return StepLimit.of(with_modes(m, model_modes(m)), plan.safety.max_acceleration_mps2, plan.damping.mpc.slew_mps3)

@@ -108,11 +108,9 @@ def identification_fit(run, run_s: float = 20.0):
         return None
     fig, axes = plt.subplots(2, 1, figsize=(11, 5.6), sharex=True)
     drawn = False
-    from companion.ident.model import ModelKind
-
-    primary = [(k, m) for k, m in run.models.items() if isinstance(k, ModelKind)]  # the first identified axis
-    id_axis = primary[0][1].axis or "N" if primary else "N"
-    for i, (kind, m) in enumerate(sorted(primary, key=lambda kv: str(kv[0]))):
+    primary = run.models.first_models()  # the first identified axis's, by kind
+    id_axis = primary[0].axis or "N" if primary else "N"
+    for i, m in enumerate(primary):
         try:
             data = prepare([run.identification], m.axis or "N")
         except IdentificationError:

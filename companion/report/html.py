@@ -115,9 +115,9 @@ def model_table(run: RunRecord) -> str:
 
     fits = run.summary.get("fits", {})
     rows = []
-    for key, m in sorted(run.models.items(), key=lambda kv: str(kv[0])):
+    for key, m in run.models.items():  # the first axes' by kind, then the second axes'
         kind = m.kind
-        s = fits.get(key.value if isinstance(key, ModelKind) else key, {})
+        s = fits.get(key, {})
         v = m.validation or {}
         q = s.get("q", m.n_delays if kind is ModelKind.DELAY else "-")
         p = s.get("p", m.params.get("svd_rank", m.n_states) if kind is ModelKind.DELAY else "-")

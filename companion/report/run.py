@@ -16,6 +16,7 @@ from pathlib import Path
 import numpy as np
 
 from companion.frames import along, heading_label, heading_unit
+from companion.ident.model_set import ModelSet
 from companion.logs import FlightLog, LogFormatError, read_swingdamp_csv
 from companion.plans import CONTROLLERS, Step
 from companion.report.metrics import schedule_metrics
@@ -55,8 +56,8 @@ class RunRecord:
     path: Path
     summary: dict = field(default_factory=dict)  # summary.json, {} when the run left none
     identification: FlightLog | None = None
-    models: dict = field(default_factory=dict)  # ModelKind (or factory.axis_key for a second axis) -> LinearModel
-    model_files: dict = field(default_factory=dict)  # the same keys -> file name
+    models: ModelSet = field(default_factory=ModelSet)  # the model-*.json in the folder
+    model_files: dict = field(default_factory=dict)  # ModelSet.label -> file name
     controllers: list[ControllerRecord] = field(default_factory=list)
     plan: dict | None = None  # FlightPlan.as_dict() from the logs' sidecars
     meta: dict = field(default_factory=dict)  # the first log's sidecar
@@ -77,8 +78,7 @@ class RunRecord:
 
 def load_run(path: str | Path) -> RunRecord:
     """Read a run folder (a demo, fly or campaign point's ``--out``); RunFolderError if it is none."""
-    from companion.control.factory import axis_key, swing_period_of
-    from companion.ident.model import LinearModel, ModelFileError
+    from companion.control.factory import swing_period_of
 
     path = Path(path)
     if not path.is_dir():
@@ -92,14 +92,8 @@ def load_run(path: str | Path) -> RunRecord:
     if (path / "identification.csv").is_file():
         run.identification = _read(path / "identification.csv")
         run.meta = run.identification.meta
-    for f in sorted(path.glob("model-*.json")):
-        try:
-            m = LinearModel.load(f)
-        except ModelFileError:
-            continue
-        key = axis_key(m.kind, m.axis) if f.stem.endswith(("-N", "-E")) else m.kind
-        run.models[key] = m
-        run.model_files[key] = f.name
+    run.models = ModelSet.load_run_folder(path)
+    run.model_files = run.models.files()
     run.swing_period_s = swing_period_of(run.models) if run.models else None
     logs = {p.stem[len("damping-"):]: p for p in path.glob("damping-*.csv") if not p.stem.endswith("-compute")}
     order = sorted(logs, key=lambda n: (CONTROLLERS.index(n) if n in CONTROLLERS else 99, n))  # the plan's order
@@ -174,7 +168,6 @@ def _controller(run: RunRecord, name: str, log: FlightLog) -> ControllerRecord:
 def step_limit_of(models: dict, plan: dict, unit: tuple[float, float]):
     """The steps' physical limit as :func:`companion.control.factory.step_limit` gives it, from a
     run's models and its plan as the logs carry it (FlightPlan.as_dict()); None without either."""
-    from companion.control.factory import model_for
     from companion.control.physical_limit import StepLimit
     from companion.ident.model import ModelKind
 
@@ -183,5 +176,5 @@ def step_limit_of(models: dict, plan: dict, unit: tuple[float, float]):
         slew = float(plan["damping"]["mpc"]["slew_mps3"])
     except (KeyError, TypeError, ValueError):
         return None
-    m, _ = model_for(models, ModelKind.PHYSICAL, "N" if abs(unit[0]) >= abs(unit[1]) else "E")
+    m, _ = ModelSet.of(models).for_axis(ModelKind.PHYSICAL, "N" if abs(unit[0]) >= abs(unit[1]) else "E")
     return None if m is None else StepLimit.of(m, a_max, slew)
