@@ -138,7 +138,7 @@ def main() -> None:
     if o.get("reader_wakeups"):
         print(f"link: {o['datagrams']} datagrams in {o['reader_wakeups']} wake-ups "
               f"({o['datagrams'] / o['reader_wakeups']:.2f} per wake-up), {o['held_reads']} read after a hold, "
-              f"{o['early_positions']} tick positions arrived during a hold")
+              f"{o['early_positions']} tick positions read with them (the rest woke the loop themselves)")
     for w in o.get("worst_stalls") or []:
         when = "before any telemetry" if w.get("t_s") is None else f"at vehicle time {w['t_s']:.2f} s"
         print(f"  stall {w['ms']:.1f} ms in {w['stage'] or 'start'} {when}")

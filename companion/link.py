@@ -30,6 +30,7 @@ import errno
 import math
 import os
 import re
+import select
 import socket
 import struct
 import sys
@@ -137,6 +138,14 @@ SESSION_MSG_IDS = frozenset(c.id for c in (
     mavlink.MAVLink_global_position_int_message))  # a payload's own position (payload_angles = "position:SYSID")
 
 
+# What the companion sends (companion.session, companion.dialect): their packers are made when a
+# codec is (mavsign.wire.warm), before the link opens, not at the first frame of each in flight.
+COMPANION_SENDS = (mavlink.MAVLink_heartbeat_message, mavlink.MAVLink_timesync_message,
+                   mavlink.MAVLink_command_long_message, mavlink.MAVLink_param_request_read_message,
+                   mavlink.MAVLink_param_request_list_message, mavlink.MAVLink_param_set_message,
+                   mavlink.MAVLink_set_position_target_local_ned_message, mavlink.MAVLink_setup_signing_message)
+
+
 class MavlinkCodec:
     """pymavlink encoder and robust parser for one side (sysid, compid) of a link; with a
     signing key it signs what it sends and drops frames whose signature is missing or wrong
@@ -157,6 +166,7 @@ class MavlinkCodec:
         self.parser.robust_parsing = True
         mavsign.harden(self.parser)
         self._packer = FramePacker(self.mav)
+        self._packer.warm(COMPANION_SENDS)
         self._rest = b""  # an incomplete frame at the end of the last datagram
         self.wanted: frozenset | None = None
         self.bad = 0
@@ -305,6 +315,17 @@ SO_TIMESTAMPNS = 35
 _TIMESPEC = struct.Struct("@ll")
 
 
+def _loop_epoll(loop):
+    """The epoll object under an asyncio selector loop (through a wrapper such as the loop
+    monitor's, which hands on what it does not define), or None (another loop or platform). A
+    hold masks the socket's events there and unmasks them after (two epoll_ctl calls, 2.4 us
+    here) instead of asyncio's remove_reader/add_reader (a handle, a KeyError and the selector's
+    bookkeeping: 20 us here, about 60 us inside a flight on a small computer). The key stays
+    registered, so closing the link removes it as usual."""
+    ep = getattr(getattr(loop, "_selector", None), "_selector", None)
+    return ep if hasattr(select, "epoll") and isinstance(ep, select.epoll) else None
+
+
 class UdpLink(Link):
     """MAVLink over UDP. udpin listens and replies to the last sender; udpout sends to a host.
 
@@ -333,6 +354,7 @@ class UdpLink(Link):
         self.description = f"{endpoint}"
         self._timestamps = False  # the kernel time-stamps arrivals (SO_TIMESTAMPNS): holds are possible
         self._hold: asyncio.TimerHandle | None = None
+        self._epoll = None  # the loop's epoll, when it has one: a hold masks the socket in it (_loop_epoll)
 
     @classmethod
     async def open(cls, connection: str | Endpoint, **ids) -> "UdpLink":
@@ -354,6 +376,7 @@ class UdpLink(Link):
                 pass
         link.sock, link._loop = sock, asyncio.get_running_loop()
         link._loop.add_reader(sock.fileno(), link._read_ready)
+        link._epoll = _loop_epoll(link._loop)
         return link
 
     def hold_reads(self, until: float) -> None:
@@ -361,6 +384,8 @@ class UdpLink(Link):
             return
         if self._hold is not None:
             self._hold.cancel()
+        elif self._epoll is not None:
+            self._epoll.modify(self.sock.fileno(), 0)  # registered still, but not reported
         else:
             self._loop.remove_reader(self.sock.fileno())
         self._hold = self._loop.call_at(until, self._end_hold)
@@ -374,7 +399,10 @@ class UdpLink(Link):
         self._hold = None
         if self.sock is None:
             return
-        self._loop.add_reader(self.sock.fileno(), self._read_ready)
+        if self._epoll is not None:
+            self._epoll.modify(self.sock.fileno(), select.EPOLLIN)
+        else:
+            self._loop.add_reader(self.sock.fileno(), self._read_ready)
         self._read_held()
 
     def _read_ready(self) -> None:

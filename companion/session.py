@@ -24,6 +24,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from companion.dialect import PX4, Dialect, DialectError, dialect_for, tilt_acceleration
+from companion.plans import DEFAULT_SAMPLE_TIME_S
 from companion.payload_position import GlobalFix, PendulumFill, acceleration_ned, interpolate, swing_fix
 from companion.takeover import ControlWatch, Takeover
 from companion.px4 import (NAN, PRESTREAM_MIN_HZ, PRESTREAM_S, M, Mode, Setpoint, custom_mode,
@@ -513,11 +514,15 @@ def stream_requests(sample_time_s: float, payload_vector: str | None, imu_swing:
     """SET_MESSAGE_INTERVAL requests for what the flights read, and off (-1) for PX4's default
     streams the session never reads (each costs the companion a frame to take apart).
 
-    LOCAL_POSITION_NED (it drives the tick), POSITION_TARGET_LOCAL_NED (the identification's
-    input) and the payload sensor's DEBUG_VECT come at twice the control rate, so a tick's
-    sample is at most Ts/2 old. The attitude, the thrust and the accelerometer come once per
-    tick, unless the swing is estimated from the IMU (``imu_swing``; default: when there is no
-    payload sensor), which needs the accelerometer and the attitude as fresh as the position.
+    Every stream comes once per tick: LOCAL_POSITION_NED (it drives the tick, on a grid placed
+    halfway between its arrivals: :func:`companion.vehicle.grid_phase`), POSITION_TARGET_LOCAL_NED
+    (the identification's input), the payload sensor's DEBUG_VECT, the attitude, the thrust and
+    the accelerometer. Each frame read costs the companion's tick about 50 us on a small computer
+    (a datagram, a wake-up, a decode), and twice the control rate for the position, the target and
+    the sensor cost it a fifth of its CPU (1961 -> 1549 us per tick here): a sample at most Ts old
+    instead of Ts/2 is the cheaper trade at a swing period of seconds. When the swing is
+    estimated from the IMU (``imu_swing``; default: when there is no payload sensor), the
+    accelerometer and the attitude come at twice the control rate.
     Without a sensor DEBUG_VECT is off. With a payload that reports its own position
     (``payload_sysid``) the vehicle's GLOBAL_POSITION_INT comes at twice the control rate (the
     swing is the payload's position against it), else it is off. HEARTBEAT is not requested
@@ -534,11 +539,11 @@ def stream_requests(sample_time_s: float, payload_vector: str | None, imu_swing:
                 StreamRequest(M.MAVLINK_MSG_ID_EXTENDED_SYS_STATE, 100_000, False),
                 StreamRequest(M.MAVLINK_MSG_ID_ATTITUDE_QUATERNION, -1, False),
                 StreamRequest(M.MAVLINK_MSG_ID_GLOBAL_POSITION_INT, fast, True)]
-    return [StreamRequest(M.MAVLINK_MSG_ID_LOCAL_POSITION_NED, fast, True),
-            StreamRequest(M.MAVLINK_MSG_ID_POSITION_TARGET_LOCAL_NED, fast, False),
+    return [StreamRequest(M.MAVLINK_MSG_ID_LOCAL_POSITION_NED, tick, True),
+            StreamRequest(M.MAVLINK_MSG_ID_POSITION_TARGET_LOCAL_NED, tick, False),
             StreamRequest(M.MAVLINK_MSG_ID_ATTITUDE, imu, False),
             StreamRequest(M.MAVLINK_MSG_ID_ATTITUDE_TARGET, tick, False),
-            StreamRequest(M.MAVLINK_MSG_ID_DEBUG_VECT, fast if payload_vector is not None else -1,
+            StreamRequest(M.MAVLINK_MSG_ID_DEBUG_VECT, tick if payload_vector is not None else -1,
                           payload_vector is not None),
             StreamRequest(M.MAVLINK_MSG_ID_HIGHRES_IMU, imu, False),  # the swing estimator's accelerometer
             StreamRequest(M.MAVLINK_MSG_ID_EXTENDED_SYS_STATE, 100_000, False),
@@ -562,7 +567,7 @@ class Px4Session:
     """
 
     def __init__(self, own: tuple[int, int] = COMPANION_IDS, payload_vector: str | None = "PAYLOAD",
-                 sample_time_s: float = 0.03, watchdog_s: float = 0.5, command_retry_s: float = 0.5,
+                 sample_time_s: float = DEFAULT_SAMPLE_TIME_S, watchdog_s: float = 0.5, command_retry_s: float = 0.5,
                  command_attempts: int = 8, heartbeat_period_s: float = 1.0, autopilot: str = "auto",
                  payload_sysid: int | None = None):
         self.own = own

@@ -28,11 +28,14 @@ from typing import AsyncIterator, Callable, Protocol
 from companion.link import SESSION_MSG_IDS, Link, MavlinkCodec
 from companion.link_budget import fit_streams
 from mavsign import timestamp_now
+from companion.plans import DEFAULT_SAMPLE_TIME_S
 from companion.px4 import M, Mode, Setpoint
 from companion.session import (COMPANION_IDS, CommandRefused, LinkLost, NoHeartbeat, Operation, Px4Session,
                                Sample, VehicleError, VehicleState, stream_requests)
 
-HOLD_GUARD_MIN_S = 0.0015  # a hold of the link's reads ends at least this long before the next tick's position
+HOLD_OVERRUN_MIN_S = 0.0003  # a hold of the link's reads ends at least this long after the next tick's position is due
+HOLD_OVERRUN_MAX_S = 0.002  # ... and at most this long after (what waiting for the batch may add to a tick's lateness)
+DELIVERY_WINDOW = 16  # the ticks whose position arrivals place the autopilot's schedule on our clock
 HOLD_MIN_S = 0.002  # a shorter hold is not worth its timer
 HOUSEKEEPING_S = 0.05  # the session's timers run after a batch read at least this long after their last run, s
 HOUSEKEEPING_IDLE_S = 0.07  # ... and by a timer of their own when no batch came for this long (a silent link), s
@@ -218,16 +221,36 @@ class _TelemetryPart:
         v, st = self._v, self.state
         ts = v.sample_time_s
         await v._wait_until(lambda: st.n_positions > 0, 5.0, "telemetry")
-        k = math.floor(st.t_s / ts + 1e-6)
+        phase = grid_phase([h.t_meas_s for h in st.history], ts)
+        k = math.floor((st.t_s - phase) / ts + 1e-6)
         while True:
             n_seen = st.n_positions
-            await v._wait_until(lambda: st.n_positions > n_seen and st.t_s >= (k + 1) * ts - 1e-6, 2.0,
+            await v._wait_until(lambda: st.n_positions > n_seen and st.t_s >= (k + 1) * ts + phase - 1e-6, 2.0,
                                 "the next control tick", on_position=True)
-            k_now = max(k + 1, math.floor(st.t_s / ts + 1e-6))
+            k_now = max(k + 1, math.floor((st.t_s - phase) / ts + 1e-6))
             for j in range(k + 1, k_now):
-                yield filled_tick(st.history, j * ts)
+                yield filled_tick(st.history, j * ts + phase)
             k = k_now
-            yield Sample.of(st, k * ts)
+            yield Sample.of(st, k * ts + phase)
+
+
+def grid_phase(times_s, ts: float) -> float:
+    """Where the tick grid starts within Ts (s, vehicle time): the grid's points ``k Ts + phase``
+    lie halfway between the autopilot's positions, so a position timed up to half its interval
+    early or late still falls in its own tick (PX4 schedules a stream at a fixed rate but sends
+    and stamps it up to a few ms either way). ``times_s``: recent LOCAL_POSITION_NED times (s),
+    oldest first; their interval (the median spacing, rounded to Ts or a whole fraction of it)
+    and their mean phase within it (circular) place the grid. With one position or none, the grid starts on a multiple of Ts."""
+    t = list(times_s)[-9:]
+    gaps = sorted(b - a for a, b in zip(t, t[1:]) if b > a)
+    if not gaps:
+        return 0.0
+    interval = ts / max(1, round(ts / gaps[len(gaps) // 2]))  # Ts or a whole fraction of it
+    w = 2.0 * math.pi / interval
+    c = sum(math.cos(w * x) for x in t)
+    s = sum(math.sin(w * x) for x in t)
+    mean = (math.atan2(s, c) / w) % interval  # the positions' phase within their interval
+    return (mean + 0.5 * interval) % ts
 
 
 def filled_tick(history, t_grid: float) -> Sample:
@@ -247,7 +270,7 @@ class SessionVehicle:
     link_bytes_per_s: float | None = None  # the link's byte budget (a serial line's baud / 10), None: not limited
     realtime = False  # True when the autopilot's clock runs whether or not the companion computes
 
-    def __init__(self, *, payload_vector: str | None = "PAYLOAD", sample_time_s: float = 0.03,
+    def __init__(self, *, payload_vector: str | None = "PAYLOAD", sample_time_s: float = DEFAULT_SAMPLE_TIME_S,
                  watchdog_s: float = 0.5, command_retry_s: float = 0.5, own: tuple[int, int] = COMPANION_IDS,
                  signing_key: bytes | None = None, provision_signing: bool = False, imu_swing: bool | None = None):
         self.sample_time_s = sample_time_s
@@ -418,8 +441,10 @@ class LinkVehicle(SessionVehicle):
         self._group: asyncio.TaskGroup | None = None
         self._tasks: list[asyncio.Task] = []
         self._position_held = 0.0  # how long the last LOCAL_POSITION_NED waited in a hold of the link, s
-        self.hold_guard_s = HOLD_GUARD_MIN_S  # how long before the next tick's position a hold ends, s
-        self.early_positions = 0  # ticks whose position arrived during a hold (the guard then grows)
+        self.hold_overrun_s = HOLD_OVERRUN_MIN_S  # how long after the next tick's position is due a hold ends, s
+        self.early_positions = 0  # ticks whose position arrived during a hold (read in one batch with the rest)
+        # the recent tick positions: (arrival perf_counter s, vehicle time s)
+        self._delivery: collections.deque[tuple[float, float]] = collections.deque(maxlen=DELIVERY_WINDOW)
         self._housekept = -math.inf  # loop time of the timers' last run
         self._housekeeping_timer: asyncio.TimerHandle | None = None
 
@@ -487,23 +512,33 @@ class LinkVehicle(SessionVehicle):
             self.link.send(msg)
 
     def _after_tick(self, position_rx: float) -> None:
-        """Hold the link's reads until ``hold_guard_s`` before the next tick's position is due
-        (this one's arrival + Ts at the autopilot's clock rate): until then nothing read changes
-        what a stage does, and one wake-up instead of about four reads what the streams sent
-        meanwhile, each message timed at its arrival. Not while an answer is awaited, nor once the
-        link is lost. A position that arrived during a hold (its tick was late by ``held_s``)
-        widens the guard; on time, it shrinks back towards HOLD_GUARD_MIN_S."""
-        session = self.session
-        interval = self.sample_time_s / session.state.time_rate
+        """Hold the link's reads until just after the next tick's position is due: until then
+        nothing read changes what a stage does, and one wake-up reads the tick's position with
+        everything the streams sent since this one (each message timed at its arrival) instead of
+        one wake-up for those and another for the position. Not while an answer is awaited, nor
+        once the link is lost.
+
+        When it is due: the autopilot sends it on a fixed schedule, and the quickest delivery of
+        the last DELIVERY_WINDOW ticks (each one's arrival plus the vehicle time to the next
+        position, at the autopilot's clock rate) places that schedule on our clock; the hold ends
+        after it by the 90th percentile of their delays behind it, within HOLD_OVERRUN_MIN_S..HOLD_OVERRUN_MAX_S (what a tick may wait for
+        its batch: the lateness this costs). A position later than that wakes the loop itself."""
+        session, st = self.session, self.session.state
+        rate = st.time_rate
         if self._position_held > 0.0:
             self.early_positions += 1
-            self.hold_guard_s = min(0.5 * interval, self.hold_guard_s + 2.0 * self._position_held + 0.001)
-        else:
-            self.hold_guard_s = max(HOLD_GUARD_MIN_S, 0.99 * self.hold_guard_s)
+        t_pos = st.history[-1].t_meas_s if st.history else st.t_s  # this tick's position, vehicle s
+        self._delivery.append((position_rx, t_pos))
+        t_next = t_pos + self.sample_time_s
+        # when each of the recent positions says the next one comes (relative times: an error in the
+        # clock rate costs its share of a second, not of the whole flight)
+        expect = sorted(rx + (t_next - t) / rate for rx, t in self._delivery)
+        due = expect[0]  # perf_counter s, at the quickest delivery
+        self.hold_overrun_s = min(HOLD_OVERRUN_MAX_S, max(HOLD_OVERRUN_MIN_S, expect[(9 * (len(expect) - 1)) // 10] - due))
         now = self._now()
         if session.lost is not None or session.awaiting_reply(now):
             return
-        until = now - (time.perf_counter() - position_rx) + interval - self.hold_guard_s
+        until = now + (due + self.hold_overrun_s - time.perf_counter())
         if until - now > HOLD_MIN_S:
             self.link.hold_reads(until)
 

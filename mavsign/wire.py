@@ -174,19 +174,40 @@ def verify_skipped(parser, mid: int, frame) -> bool:
     return parser.check_signature(frame, frame[5], frame[6])
 
 
+_PACK_SOURCE: dict = {}  # message class -> (source of its f and g, their default arguments)
+
+
+def _pack_source(cls) -> tuple[str, dict]:
+    """The source of ``cls``'s two packers and their defaults, made once per process: it reads
+    pymavlink's ``cls.pack`` with ``inspect.getsource``, which the first time reads and splits the
+    whole dialect module (megabytes): 10-20 ms here, several times that on a small computer,
+    enough to stall a flight's loop. :func:`warm` makes them before a link opens."""
+    src = _PACK_SOURCE.get(cls)
+    if src is None:
+        m = re.search(r"self\.unpacker\.pack\((.*)\), force_mavlink1", inspect.getsource(cls.pack))
+        fields = m.group(1)
+        params = list(inspect.signature(cls.__init__).parameters.values())[1:]
+        defaults = {f"_d{i}": p.default for i, p in enumerate(params) if p.default is not inspect.Parameter.empty}
+        sig = ", ".join(f"{p.name}=_d{i}" if f"_d{i}" in defaults else p.name for i, p in enumerate(params))
+        args = re.sub(r"self\.(?:_(\w+)_raw\b|(\w+))", lambda g: g.group(1) or g.group(2), fields)
+        src = _PACK_SOURCE[cls] = (f"def f({sig}):\n    return _frame(_id, _extra, _pack({args}))\n"
+                                   f"def g(self):\n    return _frame(_id, _extra, _pack({fields}))", defaults)
+    return src
+
+
+def warm(classes) -> None:
+    """Make the packers' source of these message classes now (see :func:`_pack_source`)."""
+    for cls in classes:
+        _pack_source(cls)
+
+
 def _packers(cls, frame):
     """(f(*constructor args), g(msg)) -> the frame of ``cls``: the payload struct-packed with
     the field expressions of pymavlink's own ``cls.pack`` (wire order, arrays expanded, some
     strings as ``_x_raw``), then ``frame(id, crc_extra, payload)``."""
-    m = re.search(r"self\.unpacker\.pack\((.*)\), force_mavlink1", inspect.getsource(cls.pack))
-    fields = m.group(1)
-    params = list(inspect.signature(cls.__init__).parameters.values())[1:]
-    defaults = {f"_d{i}": p.default for i, p in enumerate(params) if p.default is not inspect.Parameter.empty}
-    sig = ", ".join(f"{p.name}=_d{i}" if f"_d{i}" in defaults else p.name for i, p in enumerate(params))
-    args = re.sub(r"self\.(?:_(\w+)_raw\b|(\w+))", lambda g: g.group(1) or g.group(2), fields)
+    text, defaults = _pack_source(cls)
     env = {"_pack": cls.unpacker.pack, "_frame": frame, "_id": cls.id, "_extra": cls.crc_extra, **defaults}
-    exec(f"def f({sig}):\n    return _frame(_id, _extra, _pack({args}))\n"  # noqa: S102 - pymavlink's own code
-         f"def g(self):\n    return _frame(_id, _extra, _pack({fields}))", env)
+    exec(text, env)  # noqa: S102 - pymavlink's own code
     return env["f"], env["g"]
 
 
@@ -197,6 +218,11 @@ class FramePacker:
     def __init__(self, mav):
         self.mav = mav
         self._fns: dict = {}
+
+    def warm(self, classes) -> None:
+        """Make the packers of these message classes now, not at their first frame."""
+        for cls in classes:
+            self.packer(cls)
 
     def packer(self, cls):
         """f(*constructor args of ``cls``) -> its frame (cached)."""

@@ -217,7 +217,29 @@ def test_a_refused_stream_is_a_warning_unless_the_flights_need_it():
     warnings, requested = asyncio.run(_connect({M.MAVLINK_MSG_ID_ATTITUDE}))
     assert M.MAVLINK_MSG_ID_HEARTBEAT not in requested  # PX4 answers that one with FAILED
     assert len(warnings) == 1 and "stream ATTITUDE at 33.3333 Hz: MAV_RESULT_FAILED" in warnings[0]  # once per tick (a payload sensor)
-    with pytest.raises(CommandRefused, match="stream LOCAL_POSITION_NED at 66.6667 Hz: MAV_RESULT_FAILED"):
+    with pytest.raises(CommandRefused, match="stream LOCAL_POSITION_NED at 33.3333 Hz: MAV_RESULT_FAILED"):
         asyncio.run(_connect({M.MAVLINK_MSG_ID_LOCAL_POSITION_NED}))
     with pytest.raises(CommandRefused, match="stream DEBUG_VECT"):  # the payload sensor the plan needs
         asyncio.run(_connect({M.MAVLINK_MSG_ID_DEBUG_VECT}))
+
+
+@given(st.floats(0.0, 1.0), st.sampled_from([1, 2]), st.floats(10.0, 500.0),
+       st.lists(st.floats(-0.002, 0.002), min_size=9, max_size=9))
+def test_the_tick_grid_lies_halfway_between_positions(frac, per_tick, t0, jitter):
+    """Positions at 1/Ts or 2/Ts with any phase and PX4's few ms of jitter: every grid point
+    k Ts + phase is at least half their interval (less the jitter) from each of them, so none
+    falls on the wrong side of its tick's boundary."""
+    from companion.vehicle import grid_phase
+    ts = 0.03
+    interval = ts / per_tick
+    t = [t0 + frac * interval + n * interval + j for n, j in enumerate(jitter)]
+    phase = grid_phase(t, ts)
+    assert 0.0 <= phase < ts
+    for x in t:
+        d = (x - phase) % ts
+        assert min(d, ts - d) >= interval / 2 - 0.0045
+
+
+def test_the_tick_grid_without_two_positions_starts_on_a_multiple_of_ts():
+    from companion.vehicle import grid_phase
+    assert grid_phase([], 0.03) == grid_phase([12.345], 0.03) == 0.0

@@ -171,7 +171,7 @@ def test_budget_at_921600_fits_as_requested():
     reqs = stream_requests(TS, "PAYLOAD")
     b = lb.fit_streams(reqs, 921600 / 10, TS)
     assert b.fits and not b.changed and b.requests == tuple(reqs)
-    assert b.cost_bytes_per_s < 0.6 * b.budget_bytes_per_s  # 21 kB/s of 36.9
+    assert b.cost_bytes_per_s < 0.35 * b.budget_bytes_per_s  # 11.1 kB/s of 36.9
 
 
 def test_budget_at_57600():
@@ -194,8 +194,8 @@ def test_budget_at_57600():
     for mid in (M.MAVLINK_MSG_ID_POSITION_TARGET_LOCAL_NED, M.MAVLINK_MSG_ID_HIGHRES_IMU,
                 M.MAVLINK_MSG_ID_DEBUG_VECT, M.MAVLINK_MSG_ID_ATTITUDE_TARGET):
         assert rates[mid] == 0.0
-    assert "POSITION_TARGET_LOCAL_NED 66.7 Hz -> off (no autopilot velocity/acceleration setpoint" in b.explanation
-    assert "LOCAL_POSITION_NED 66.7 Hz -> 33.3 Hz" in b.explanation
+    assert "POSITION_TARGET_LOCAL_NED 33.3 Hz -> off (no autopilot velocity/acceleration setpoint" in b.explanation
+    assert "LOCAL_POSITION_NED" not in b.explanation.partition("flying with")[2]  # asked at 1/Ts: left as it is
     assert b.uplink_bytes_per_s < 0.8 * 5760  # the companion's own setpoints fit the other way
     # with PX4 told the whole line (MAV_1_RATE = 5760) the payload sensor fits too
     assert lb.fit_streams(stream_requests(TS, "PAYLOAD"), 5760.0, TS, autopilot_bytes_per_s=5760).fits

@@ -100,7 +100,7 @@ def test_ticks_missed_on_the_link_are_filled_from_the_autopilots_samples(tmp_pat
         deliver(frames)
     vehicle._deliver = lossy
     result = asyncio.run(run_mission(vehicle, plan, tmp_path))
-    assert result.status is MissionStatus.OK and len(lost) >= 6
+    assert result.status is MissionStatus.OK and len(lost) >= 3  # 0.1 s of positions at 1/Ts
     log = read_log(result.log)
     assert np.allclose(np.diff(log["t"]), 0.03) and 3 <= log["filled"].sum() <= 4
     assert result.identification.filled == log["filled"].sum()

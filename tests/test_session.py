@@ -243,15 +243,15 @@ def test_stream_rates_follow_the_swing_source():
     def hz(reqs):
         return {M.mavlink_map[r.msg_id].msgname: (1e6 / r.interval_us if r.interval_us > 0 else r.interval_us)
                 for r in reqs}
-    sensor = hz(stream_requests(0.03, "PAYLOAD"))  # a payload sensor: attitude, thrust, IMU once per tick
+    sensor = hz(stream_requests(0.03, "PAYLOAD"))  # a payload sensor: everything once per tick
     assert sensor["LOCAL_POSITION_NED"] == sensor["POSITION_TARGET_LOCAL_NED"] == sensor["DEBUG_VECT"] == \
-        pytest.approx(2 / 0.03)
-    assert sensor["ATTITUDE"] == sensor["ATTITUDE_TARGET"] == sensor["HIGHRES_IMU"] == pytest.approx(1 / 0.03)
+        sensor["ATTITUDE"] == sensor["ATTITUDE_TARGET"] == sensor["HIGHRES_IMU"] == pytest.approx(1 / 0.03)
     imu = hz(stream_requests(0.03, None))  # no sensor: the IMU is the swing's source, no DEBUG_VECT
     assert imu["ATTITUDE"] == imu["HIGHRES_IMU"] == pytest.approx(2 / 0.03) and imu["DEBUG_VECT"] == -1
-    assert imu["ATTITUDE_TARGET"] == pytest.approx(1 / 0.03)
+    assert imu["ATTITUDE_TARGET"] == imu["LOCAL_POSITION_NED"] == pytest.approx(1 / 0.03)
     both = hz(stream_requests(0.03, "PAYLOAD", imu_swing=True))  # estimated, the sensor logged beside
-    assert both["HIGHRES_IMU"] == both["ATTITUDE"] == both["DEBUG_VECT"] == pytest.approx(2 / 0.03)
+    assert both["HIGHRES_IMU"] == both["ATTITUDE"] == pytest.approx(2 / 0.03)
+    assert both["DEBUG_VECT"] == pytest.approx(1 / 0.03)
 
 
 def test_the_keep_alive_does_not_resend_just_before_the_stages_next_setpoint():

@@ -41,4 +41,5 @@ def test_a_short_mission_at_1x_on_a_slow_companion_computer(confined, tmp_path):
     if overall.get("held_reads"):  # Linux time-stamps datagrams: the reads rest between ticks
         flown = r.summary["rows"] + sum(run["rows"] for run in r.summary["damping"].values())
         assert overall["held_reads"] >= 0.5 * flown, (overall["held_reads"], flown)
-        assert overall["early_positions"] <= 0.1 * overall["held_reads"], overall["early_positions"]
+        # a hold ends just after the tick's position is due: it is read in the same wake-up
+        assert overall["early_positions"] >= 0.5 * overall["held_reads"], overall["early_positions"]
