@@ -298,11 +298,12 @@ async def run_mission(vehicle, plan: FlightPlan, out_dir: Path, *, models: Model
                     result.loop_latency_s = rtt / 2.0
                     stage("designing")
                     design, reference = await offload.run(design_with_reference, plan, models, rtt, result.log)
-                    controllers, result.designs = design.controllers, design.designs
+                    controllers, result.designs = design.controllers, design.summary()
                     for line in design.said:
                         say(line)
                     result.warnings += design.refused
-                    _say_designs(result.designs, say)
+                    for dsg in design.designs.values():
+                        say(dsg.describe())
                     stage("damping")
 
                     async def refit(log_path: Path, change, n: int, names: list[str]):
@@ -382,19 +383,6 @@ def _design_rtt(session, rtt_rest: float, say) -> float:
     say(f"measured link latency {rtt / 2 * 1e3:.1f} ms each way, round trip {rtt * 1e3:.1f} ms "
         f"(median, p90 {session.rtt_p90_s * 1e3:.1f} ms; TIMESYNC{dropped}); the controllers are designed for it")
     return rtt
-
-
-def _say_designs(designs: dict, say) -> None:
-    for name, dsg in designs.items():
-        if "shaper" in dsg:
-            say(f"{name}: {dsg['shaper']} shaper on the swing under PX4's velocity PID, f_d = "
-                f"{dsg['f_d_hz']:.3f} Hz, zeta = {dsg['zeta']:.3f}, impulses at "
-                f"{', '.join(f'{t:.2f}' for _, t in dsg['impulses'])} s")
-            continue
-        gain = (f"K = [{', '.join(f'{k:.3f}' for k in dsg['gain'])}]" if "gain" in dsg
-                else f"|K_x| = {dsg['gain_norm']:.3f}")
-        say(f"{name}: {gain}, designed for {dsg['designed_for_s'] * 1e3:.0f} ms of loop delay, "
-            f"tolerates {dsg['tolerates_s'] * 1e3:.0f} ms on its model")
 
 
 def _loop_figures(monitor, session, vehicle) -> dict:

@@ -37,12 +37,12 @@ def test_a_design_unstable_on_its_own_model_is_never_flown(models):
     assert [c.name for c in d.controllers] == ["PID", "LQR", "MPC"] and not d.refused
     for name in ("LQR", "MPC"):
         dsg = d.designs[name]
-        assert dsg["tolerates_s"] >= 0 and dsg["designed_for_s"] == pytest.approx(0.03), dsg
-        assert dsg["fallback_from_s"] == pytest.approx(0.57)
+        assert dsg.tolerates_s >= 0 and dsg.designed_for_s == pytest.approx(0.03), dsg
+        assert dsg.fallback_from_s == pytest.approx(0.57) and d.summary()[name]["fallback_from_s"] == dsg.fallback_from_s
         assert any(line.startswith(f"{name}: the design for 570 ms") for line in d.said)
     # a design that settles at its delay is flown as designed
     d = design_damping(PLAN, models, 0.05)
-    assert d.designs["MPC"]["designed_for_s"] == pytest.approx(0.12) and not d.said
+    assert d.designs["MPC"].designed_for_s == pytest.approx(0.12) and not d.said
 
 
 def test_controllers_designed_in_a_worker_process_fly_as_if_designed_here(models):

@@ -77,3 +77,19 @@ def test_model_set_from_files_and_from_a_run_folder(tmp_path):
     assert given.get(ModelKind.DELAY).axis == "E" and given.label(ModelKind.DELAY, "N") == "delay/N"
     with pytest.raises(PlanError, match="model-dmdc.json: a second delay model for axis N"):
         _load_models([tmp_path / "model-dmdc.json", tmp_path / "model-dmdc.json"])
+
+
+def test_a_controller_design_is_its_summary_entry_and_its_line():
+    from companion.control.design import ControllerDesign, Design
+    lqr = ControllerDesign("LQR", designed_for_s=0.06, tolerates_s=0.21, gain=(1.0, -2.5), Q=(1.0, 2.0))
+    zv = ControllerDesign("PID+ZV", shaper="ZV", f_d_hz=0.38, zeta=0.1, impulses=((0.6, 0.0), (0.4, 1.32)))
+    mpc = ControllerDesign("MPC", designed_for_s=0.12, tolerates_s=-0.01, gain_norm=3.25, fallback_from_s=0.3)
+    assert Design([], {"LQR": lqr, "PID+ZV": zv, "MPC": mpc}).summary() == {
+        "LQR": {"gain": [1.0, -2.5], "Q": [1.0, 2.0], "designed_for_s": 0.06, "tolerates_s": 0.21},
+        "PID+ZV": {"shaper": "ZV", "f_d_hz": 0.38, "zeta": 0.1, "impulses": [(0.6, 0.0), (0.4, 1.32)]},
+        "MPC": {"gain_norm": 3.25, "designed_for_s": 0.12, "tolerates_s": -0.01, "fallback_from_s": 0.3}}
+    assert lqr.settles and zv.settles and not mpc.settles
+    assert lqr.describe() == ("LQR: K = [1.000, -2.500], designed for 60 ms of loop delay, "
+                              "tolerates 210 ms on its model")
+    assert zv.describe().endswith("f_d = 0.380 Hz, zeta = 0.100, impulses at 0.00, 1.32 s")
+    assert mpc.describe().startswith("MPC: |K_x| = 3.250, designed for 120 ms")

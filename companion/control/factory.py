@@ -9,6 +9,7 @@ import numpy as np
 
 from companion.control import defaults, swing_scaling
 from companion.control.base import SetpointKind, TwoAxis
+from companion.control.design import ControllerDesign, Design
 from companion.control.kinds import SPECS, spec_of
 from companion.control.lqr import AxisLQR, lqr_gain
 from companion.control.min_time import AxisMinTime, ResponseProfiles, TransferProfiles, plan_changes
@@ -162,34 +163,35 @@ def build_controller(name: str, models: ModelSet | dict, plan: FlightPlan,
     raise ValueError(f"unknown controller {name!r}")
 
 
-def design_report(controllers: list, models: ModelSet | dict, plan: FlightPlan) -> dict[str, dict]:
-    """For each damping controller: its gain (the LQR's K; the MPC's first-move gain on the
-    state), the loop delay it was designed for and the delay it tolerates on its own model
-    (:mod:`companion.control.margins`). Takes a second or so: run it off the event loop."""
+def controller_design(ctl, models: ModelSet | dict, plan: FlightPlan) -> ControllerDesign | None:
+    """A damping controller's :class:`companion.control.design.ControllerDesign`: its gain (the
+    LQR's K; the MPC's first-move gain on the state) or shaper, the loop delay it was designed
+    for and the delay it tolerates on its own model (:mod:`companion.control.margins`); None for
+    the plain PID. Takes a second or so: run it off the event loop."""
     from companion.control.margins import lqr_delay_margin_s, mpc_delay_margin_s
 
     ts = plan.sample_time_s
-    out = {}
-    for ctl in controllers:
-        if isinstance(ctl, ShapedPID):
-            out[ctl.name] = {"shaper": ctl.shaper, "f_d_hz": ctl.f_d_hz, "zeta": ctl.zeta,
-                             "impulses": list(zip(ctl.amplitudes, ctl.times))}
-            continue
-        axis = getattr(ctl, "north", None)
-        if isinstance(axis, AxisLQR):
-            p = axis.params
-            lqr = plan.damping.lqr
-            tolerated = lqr_delay_margin_s(lambda: AxisLQR(p, ts, axis.Q, axis.R, delay_steps=axis.delay_steps), p, ts)
-            out[ctl.name] = {"gain": [float(k) for k in axis.K], "Q": list(axis.Q),
-                             "designed_for_s": (1 + axis.delay_steps) * ts,
-                             "tolerates_s": tolerated}
-        elif isinstance(axis, AxisMPC):
-            m = ModelSet.of(models).get(ModelKind.DELAY)
-            st = dataclasses.replace(axis.settings, a_max_mps2=math.inf, slew_mps3=math.inf)  # the linear law
-            tolerated = mpc_delay_margin_s(lambda: AxisMPC(m, st), m)
-            out[ctl.name] = {"gain_norm": float(np.linalg.norm(axis.gain_x)),
-                             "designed_for_s": st.input_delay_steps * ts, "tolerates_s": tolerated}
-    return out
+    if isinstance(ctl, ShapedPID):
+        return ControllerDesign(ctl.name, shaper=ctl.shaper, f_d_hz=ctl.f_d_hz, zeta=ctl.zeta,
+                                impulses=tuple(zip(ctl.amplitudes, ctl.times)))
+    axis = getattr(ctl, "north", None)
+    if isinstance(axis, AxisLQR):
+        p = axis.params
+        tolerated = lqr_delay_margin_s(lambda: AxisLQR(p, ts, axis.Q, axis.R, delay_steps=axis.delay_steps), p, ts)
+        return ControllerDesign(ctl.name, gain=tuple(float(k) for k in axis.K), Q=tuple(axis.Q),
+                                designed_for_s=(1 + axis.delay_steps) * ts, tolerates_s=tolerated)
+    if isinstance(axis, AxisMPC):
+        m = ModelSet.of(models).get(ModelKind.DELAY)
+        st = dataclasses.replace(axis.settings, a_max_mps2=math.inf, slew_mps3=math.inf)  # the linear law
+        tolerated = mpc_delay_margin_s(lambda: AxisMPC(m, st), m)
+        return ControllerDesign(ctl.name, gain_norm=float(np.linalg.norm(axis.gain_x)),
+                                designed_for_s=st.input_delay_steps * ts, tolerates_s=tolerated)
+    return None
+
+
+def design_report(controllers: list, models: ModelSet | dict, plan: FlightPlan) -> dict[str, dict]:
+    """:func:`controller_design` of each controller as summary.json holds it (name -> figures)."""
+    return {d.name: d.as_dict() for d in (controller_design(c, models, plan) for c in controllers) if d is not None}
 
 
 def swing_frequency_of(models: ModelSet | dict, axis: str = "N") -> float | None:
@@ -232,23 +234,10 @@ def build_estimator(models: ModelSet | dict, plan: FlightPlan):
                           physical[0].params.get("hover_thrust"))
 
 
-@dataclasses.dataclass
-class DampingDesign:
-    """The damping flight's controllers as designed (picklable: built in a worker process) with
-    their design figures, what the design said, the swing estimator and the swing period."""
-
-    controllers: list
-    designs: dict[str, dict]
-    said: list[str]
-    refused: list[str]
-    estimator: object | None
-    swing_period_s: float | None
-
-
 def design_damping(plan: FlightPlan, models: ModelSet | dict, median_rtt_s: float,
-                   names: list[str] | None = None) -> DampingDesign:
+                   names: list[str] | None = None) -> Design:
     """Build the plan's damping controllers (or ``names``) for a link whose median round trip
-    (vehicle s) is ``median_rtt_s``, with their :func:`design_report`. A design that does not
+    (vehicle s) is ``median_rtt_s``, with their :func:`controller_design`. A design that does not
     settle on its own model even at the delay it was designed for (a negative margin) is never
     flown: it is designed again for a local link (one tick) and flown so if that settles, else
     refused, each with one line in ``said``. Seconds of numerics: run it off the event loop."""
@@ -257,18 +246,18 @@ def design_damping(plan: FlightPlan, models: ModelSet | dict, median_rtt_s: floa
     controllers, designs, said, refused = [], {}, [], []
     for name in names:
         ctl = build_controller(name, models, plan, median_rtt_s)
-        dsg = design_report([ctl], models, plan).get(ctl.name)
-        if dsg is not None and dsg.get("tolerates_s", 0.0) < 0.0 and "designed_for_s" in dsg:
+        dsg = controller_design(ctl, models, plan)
+        if dsg is not None and not dsg.settles:
             local = build_controller(name, models, plan, 0.0)
-            local_dsg = design_report([local], models, plan)[local.name]
-            if local_dsg["tolerates_s"] >= 0.0 and local_dsg["designed_for_s"] < dsg["designed_for_s"]:
-                said.append(f"{name}: the design for {dsg['designed_for_s'] * 1e3:.0f} ms of loop delay does not "
+            local_dsg = controller_design(local, models, plan)
+            if local_dsg.settles and local_dsg.designed_for_s < dsg.designed_for_s:
+                said.append(f"{name}: the design for {dsg.designed_for_s * 1e3:.0f} ms of loop delay does not "
                             f"settle on its own model; flying the design for "
-                            f"{local_dsg['designed_for_s'] * 1e3:.0f} ms, which does")
-                ctl, dsg = local, {**local_dsg, "fallback_from_s": dsg["designed_for_s"]}
+                            f"{local_dsg.designed_for_s * 1e3:.0f} ms, which does")
+                ctl, dsg = local, dataclasses.replace(local_dsg, fallback_from_s=dsg.designed_for_s)
             else:
                 refused.append(f"{name} refused: its design does not settle on its own model even at "
-                               f"{local_dsg['designed_for_s'] * 1e3:.0f} ms of loop delay")
+                               f"{local_dsg.designed_for_s * 1e3:.0f} ms of loop delay")
                 said.append(refused[-1])
                 continue
         controllers.append(ctl)
@@ -277,7 +266,7 @@ def design_damping(plan: FlightPlan, models: ModelSet | dict, median_rtt_s: floa
     limit = step_limit(models, plan)
     for ctl in controllers:  # what its steps' transfer times are held against (the stage's figures)
         ctl.limit = limit
-    return DampingDesign(controllers, designs, said, refused, build_estimator(models, plan), swing_period_of(models))
+    return Design(controllers, designs, said, refused, build_estimator(models, plan), swing_period_of(models))
 
 
 def step_limit(models: ModelSet | dict, plan: FlightPlan):
