@@ -23,6 +23,7 @@ from companion.plans import FlightPlan, needs_models as plan_needs_models, not_f
 from companion.stages.common import ControllerFailure, Progress, SafetyAbort, UserAbort
 from companion.stages.damping import ControllerRun, fly_damping
 from companion.stages.identification import IdentificationResult, fly_identification
+from companion.stages.names import Stage
 from companion.report.run import SUMMARY
 from companion.session import LinkLost, TakenOver, VehicleError
 
@@ -259,7 +260,7 @@ async def run_mission(vehicle, plan: FlightPlan, out_dir: Path, *, models: Model
         await offload.ready()  # the worker's imports done before the link is listened to
         async with monitor, vehicle:
             try:
-                stage("connecting")
+                stage(Stage.CONNECTING)
                 say(f"waiting for the autopilot on {vehicle.description}")
                 await vehicle.connect(plan.heartbeat_timeout_s)
                 st = vehicle.telemetry.state
@@ -270,9 +271,9 @@ async def run_mission(vehicle, plan: FlightPlan, out_dir: Path, *, models: Model
                 needs_models = plan_needs_models(plan)
                 if plan.identification is not None and not (needs_models and models):
                     path = out_dir / "identification.csv"
-                    writer = FlightLogWriter(path, {**meta, "stage": "identification"})
+                    writer = FlightLogWriter(path, {**meta, "stage": Stage.IDENTIFICATION.value})
                     result.log = str(path)
-                    stage("identification")
+                    stage(Stage.IDENTIFICATION)
                     result.identification = await fly_identification(vehicle, plan, writer, progress=progress,
                                                                       report=say, abort=abort, pause=pause)
                     result.rows = writer.rows
@@ -285,7 +286,7 @@ async def run_mission(vehicle, plan: FlightPlan, out_dir: Path, *, models: Model
                         if result.log is None:
                             raise ModelMissing("the damping controllers need models: fly an identification first "
                                                "or give fitted models")
-                        stage("fitting")
+                        stage(Stage.FITTING)
                         say("fitting the models from the identification flight")
                         models, result.fits, said = await offload.run(fit_collecting, plan, Path(result.log),
                                                                       out_dir)
@@ -296,7 +297,7 @@ async def run_mission(vehicle, plan: FlightPlan, out_dir: Path, *, models: Model
                         write_summary(result)
                     rtt = _design_rtt(session, rtt_rest, say)
                     result.loop_latency_s = rtt / 2.0
-                    stage("designing")
+                    stage(Stage.DESIGNING)
                     design, reference = await offload.run(design_with_reference, plan, models, rtt, result.log)
                     controllers, result.designs = design.controllers, design.summary()
                     for line in design.said:
@@ -304,11 +305,11 @@ async def run_mission(vehicle, plan: FlightPlan, out_dir: Path, *, models: Model
                     result.warnings += design.refused
                     for dsg in design.designs.values():
                         say(dsg.describe())
-                    stage("damping")
+                    stage(Stage.DAMPING)
 
                     async def refit(log_path: Path, change, n: int, names: list[str]):
                         nonlocal models
-                        stage(f"re-fitting {n}")
+                        stage(Stage.refitting(n))
                         say(f"re-fitting the models from {log_path.name}")
                         try:
                             models, fits, said, dsg = await offload.run(refit_and_design, plan, log_path,
@@ -321,7 +322,7 @@ async def run_mission(vehicle, plan: FlightPlan, out_dir: Path, *, models: Model
                             c.name = refit_name(c.name, n)
                         result.reidentifications.append(reidentification_summary(change, n, log_path, fits))
                         write_summary(result)
-                        stage("damping")
+                        stage(Stage.DAMPING)
                         return dsg.controllers, dsg.swing_period_s, dsg.estimator
 
                     await fly_damping(vehicle, plan, controllers, out_dir, meta, result.damping, progress=progress,
@@ -359,7 +360,7 @@ async def run_mission(vehicle, plan: FlightPlan, out_dir: Path, *, models: Model
         write_summary(result)
     try:
         if report:
-            outer_stage("report")
+            outer_stage(Stage.REPORT)
             try:
                 result.report = await offload.run(report_in_worker, result.out_dir)
                 write_summary(result)

@@ -93,3 +93,14 @@ def test_a_controller_design_is_its_summary_entry_and_its_line():
                               "tolerates 210 ms on its model")
     assert zv.describe().endswith("f_d = 0.380 Hz, zeta = 0.100, impulses at 0.00, 1.32 s")
     assert mpc.describe().startswith("MPC: |K_x| = 3.250, designed for 120 ms")
+
+
+def test_log_stages_are_written_and_read_back_by_one_class():
+    from companion.stages.names import LogStage, Stage
+    assert str(LogStage(Stage.DAMPING, "PID+ZV-refit2", paused=True)) == "damping-PID+ZV-refit2-paused"
+    assert str(LogStage(Stage.IDENTIFICATION)) == "identification" and f"{Stage.DAMPING}" == "damping"
+    for text in ("damping-MPC", "damping-LQR-refit-paused", "return", "identification"):
+        assert str(LogStage.parse(text)) == text
+    assert LogStage.parse("damping-LQR-paused") == LogStage(Stage.DAMPING, "LQR", True)
+    assert LogStage.parse("takeoff") is None and LogStage.parse("") is None
+    assert Stage.refitting(2) == "re-fitting 2"

@@ -57,9 +57,10 @@ class ModelSet:
 
     @classmethod
     def load_run_folder(cls, folder: Path) -> "ModelSet":
-        """The ``model-*.json`` a mission left in ``folder`` (``model-METHOD.json``, ``model-METHOD-AXIS.json`` on a second axis): a file
-        ``*-N.json``/``*-E.json`` holds a kind's second axis, any other its first; a file that
-        cannot be read is left out, a later one of a kind and axis replaces an earlier one."""
+        """The ``model-*.json`` a mission left in ``folder`` (``model-METHOD.json``; on a
+        kind's second axis ``model-METHOD-AXIS.json``): a file ``*-N.json``/``*-E.json`` holds a
+        kind's second axis, any other its first; a file that cannot be read is left out, a later
+        one of a kind and axis replaces an earlier one."""
         out = cls()
         for p in sorted(Path(folder).glob("model-*.json")):
             try:

@@ -21,7 +21,7 @@ from companion.logs import FlightLog, LogFormatError, read_swingdamp_csv
 from companion.plans import CONTROLLERS, Step
 from companion.report.metrics import schedule_metrics
 from companion.schedule import ScheduleClock, StepSchedule
-from companion.stages.damping import paused_stage
+from companion.stages.names import LogStage, Stage
 
 SUMMARY = "summary.json"
 
@@ -126,7 +126,8 @@ def _controller(run: RunRecord, name: str, log: FlightLog) -> ControllerRecord:
     schedule = StepSchedule([Step(**s) for s in d.get("steps", [])], lead_s=float(d.get("settle_s", 0.0)))
     run.schedule = run.schedule or schedule
     t = log["t"]
-    paused = np.array([str(x) == paused_stage(name) for x in log["stage"]], dtype=bool)
+    paused_text = str(LogStage(Stage.DAMPING, name, paused=True))
+    paused = np.array([str(x) == paused_text for x in log["stage"]], dtype=bool)
     clock = ScheduleClock()  # the stage's own schedule time: it stood still while paused
     t_rel = np.array([clock.elapsed(x, p) for x, p in zip(t, paused)]) - schedule.lead_s
     sp_a = along(log["sp_a_n"], log["sp_a_e"], u)

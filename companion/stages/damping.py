@@ -32,6 +32,7 @@ from companion.stages.common import (ControllerFailure, Progress, SafetyMonitor,
                                      land_after, log_row, progress_of, stop_reason)
 from companion.stages.identification import (IdentificationResult, fly_steps, reidentification_schedule,
                                              return_to)
+from companion.stages.names import LogStage, Stage
 from companion.vehicle import Vehicle
 
 
@@ -55,11 +56,6 @@ class ControllerRun:
         """Every step it flew had its swing settle (and it was not handed back)."""
         return not self.handed_back and bool(self.steps) and all(
             math.isfinite(s.get("swing_settling_s", math.inf)) for s in self.steps)
-
-
-def paused_stage(name: str) -> str:
-    """The log's ``stage`` of a tick flown while the schedule was paused."""
-    return f"damping-{name}-paused"
 
 
 def damping_schedule(plan: FlightPlan) -> StepSchedule:
@@ -151,7 +147,7 @@ async def _fly_damping(vehicle: Vehicle, plan: FlightPlan, controllers: list[Con
                     report(f"{change.describe()}: returning to the start for re-identification {refits}")
                     log_path = Path(out_dir) / f"reidentification-{refits}.csv"
                     failure = await _reidentification(vehicle, plan, log_path,
-                                                      {**meta, "stage": "reidentification",
+                                                      {**meta, "stage": Stage.REIDENTIFICATION.value,
                                                        "payload_change": change.describe()},
                                                       refits, (n0, e0), p_d, yaw, monitor, abort, progress, report)
                     break
@@ -205,7 +201,8 @@ async def _fly_one(vehicle, ctl: Controller, schedule: StepSchedule, unit: tuple
     name = ctl.name
     extra = sorted(ctl.state()) + (sorted(ESTIMATE_COLUMNS) if estimator is not None else [])
     limit = getattr(ctl, "limit", None)  # the steps' physical limit, for the figures (and the report's)
-    writer = FlightLogWriter(Path(out_dir) / f"damping-{name}.csv", {**meta, "stage": "damping", "controller": name,
+    writer = FlightLogWriter(Path(out_dir) / f"damping-{name}.csv", {**meta, "stage": Stage.DAMPING.value,
+                                                                      "controller": name,
                                                                       "swing_period_s": swing_period_s,
                                                                       "step_limit": limit and limit.as_dict()},
                              extra_columns=extra)
@@ -216,6 +213,7 @@ async def _fly_one(vehicle, ctl: Controller, schedule: StepSchedule, unit: tuple
     rows = {k: [] for k in ("t", "v", "theta", "theta_cross", "a", "compute_s")}
     ticks = {"t": [], "compute_s": [], "compute_cpu_s": []}  # every logged tick: the compute log, row for row with the flight log
     clock = ScheduleClock()
+    stage_flying, stage_paused = (str(LogStage(Stage.DAMPING, name, p)) for p in (False, True))  # the log's stage
     paused_steps: set[int] = set()
     failure = None
     hold = Setpoint.velocity_ne(0.0, 0.0, p_d, yaw)  # the autopilot's own velocity hold
@@ -283,7 +281,7 @@ async def _fly_one(vehicle, ctl: Controller, schedule: StepSchedule, unit: tuple
                         sp = Setpoint.acceleration_ne(out[0], out[1], p_d, yaw)
                         a_ne = out
                 vehicle.offboard.send_setpoint(sp)
-            writer.append(log_row(s, sp, paused_stage(name) if paused else f"damping-{name}", k, **state, **est))
+            writer.append(log_row(s, sp, stage_paused if paused else stage_flying, k, **state, **est))
             if predictions is not None and m is not None:  # a tick the controller stepped
                 predictions(s.t_s, m, ref)
             progress(progress_of(f"damping {name}" + (" (paused)" if paused else ""), s,

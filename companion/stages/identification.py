@@ -17,9 +17,10 @@ from companion.px4 import Setpoint
 from companion.schedule import ScheduleClock, StepSchedule
 from companion.stages.common import (Progress, SafetyMonitor, gain_overrides, is_paused, land_after, log_row,
                                      progress_of, stop_reason)
+from companion.stages.names import Stage
 from companion.vehicle import Vehicle
 
-STAGE = "identification"
+STAGE = Stage.IDENTIFICATION.value
 
 
 @dataclass
@@ -126,7 +127,7 @@ def reidentification_schedule(plan: FlightPlan, n: int) -> StepSchedule:
 
 async def return_to(vehicle: Vehicle, writer: FlightLogWriter, origin_ne: tuple[float, float], p_d: float,
                     yaw: float, monitor: SafetyMonitor, abort: asyncio.Event, speed_mps: float = 1.0,
-                    timeout_s: float = 90.0, stage: str = "return") -> Exception | None:
+                    timeout_s: float = 90.0, stage: str = Stage.RETURN.value) -> Exception | None:
     """Fly back over ``origin_ne`` under the autopilot's velocity PID (velocity toward it, at most
     ``speed_mps``), until within 0.3 m and slower than 0.1 m/s, or ``timeout_s`` of vehicle
     time; every tick logged as ``stage``. Returns the reason it stopped early, or None."""
