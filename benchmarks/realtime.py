@@ -126,6 +126,7 @@ def main() -> None:
         print(r.said()[-3000:] + r.stderr[-2000:])
         raise SystemExit("realtime: the companion printed no summary")
     print(f"status: {s['status']}")
+    scale = args.like / min(ref_cpu, ref_after)  # this host's CPU seconds -> the emulated machine's
     print(f"{'stage':16s} {'stall max ms':>12s} {'late p99.9 ms':>13s} {'late max ms':>11s} {'CPU us/tick':>11s} "
           f"{'% core 1x':>9s} {'ticks':>6s}")
     loop = s.get("loop", {})
@@ -141,12 +142,13 @@ def main() -> None:
               f"{o['early_positions']} tick positions read with them (the rest woke the loop themselves)")
     for w in o.get("worst_stalls") or []:
         when = "before any telemetry" if w.get("t_s") is None else f"at vehicle time {w['t_s']:.2f} s"
-        print(f"  stall {w['ms']:.1f} ms in {w['stage'] or 'start'} {when}")
+        cpu = w.get("cpu_ms")
+        ran = "" if cpu is None else f": the loop's own CPU in it {cpu:.1f} ms ({cpu * scale:.0f} ms on the emulated machine)"
+        print(f"  stall {w['ms']:.1f} ms in {w['stage'] or 'start'} {when}{ran}")
     for name, c in (s.get("controllers") or {}).items():
         if c.get("compute_p99_us") is not None:
             print(f"{name}: compute median {fmt(c.get('compute_median_us'), 0)} us, p99 {fmt(c['compute_p99_us'], 0)} us "
                   f"(wall, confined)")
-    scale = args.like / min(ref_cpu, ref_after)
     for name, us in compute_cpu.items():
         print(f"{name}: compute CPU median {fmt(float(np.median(us)), 0)} us, p99 {fmt(float(np.percentile(us, 99)), 0)} us "
               f"here: p99 {fmt(float(np.percentile(us, 99)) * scale, 0)} us on the emulated machine (CPU time scaled; the "

@@ -73,8 +73,9 @@ class LoopMonitor:
         self._cpu0 = self._t0 = self._wall0 = 0.0
         self._late_seen = 0
         self.stalls = 0
-        self.worst: list[tuple[float, str, float]] = []  # the longest stalls: (lag s, stage, vehicle time s)
+        self.worst: list[tuple[float, str, float, float]] = []  # the longest stalls: (lag s, stage, vehicle time s, CPU s)
         self.last_beat = time.perf_counter()  # when the loop last polled (or the fallback timer ran)
+        self.last_cpu = time.thread_time()  # the loop thread's CPU time at its last poll's return, s
         self._wait_lag = 0.0  # how long what the loop's last poll returned may have waited for us, s
 
     def stalled(self) -> bool:
@@ -131,8 +132,10 @@ class LoopMonitor:
             self._selector = None
         self._close()
 
-    def _lag(self, lag: float) -> None:
-        """One measured unavailability of the loop, s."""
+    def _lag(self, lag: float, cpu: float = math.nan) -> None:
+        """One measured unavailability of the loop, s; ``cpu``: the loop thread's CPU in that pass
+        (its callbacks and its poll, s): about the stall's length when the loop computed, much
+        less when the machine did not run it (another process, a CPU quota)."""
         if lag <= LAG_FLOOR_S:
             return
         if self.stages:
@@ -140,7 +143,7 @@ class LoopMonitor:
         if lag > STALL_S:
             self.stalls += 1
             self.worst = sorted(self.worst + [(lag, self.stages[-1].name if self.stages else "",
-                                               self.vehicle_time())], reverse=True)[:5]
+                                               self.vehicle_time(), cpu)], reverse=True)[:5]
             self.on_stall(lag)
 
     def _beat(self) -> None:
@@ -175,7 +178,9 @@ class LoopMonitor:
         out = {name: m.as_dict(self.ts) for name, m in merged.items()}
         out["overall"] = total.as_dict(self.ts)
         out["overall"].update(lag_sampled=self.sample_lag, stalls=self.stalls,
-                              worst_stalls=[{"ms": lag * 1e3, "stage": st, "t_s": t} for lag, st, t in self.worst])
+                              worst_stalls=[{"ms": lag * 1e3, "stage": st, "t_s": t,
+                                             "cpu_ms": cpu * 1e3 if math.isfinite(cpu) else None}
+                                            for lag, st, t, cpu in self.worst])
         return out
 
 
@@ -219,8 +224,10 @@ class _TimedSelector:
         late = waited - timeout if timeout is not None and timeout > 0 else 0.0
         mon._wait_lag = max(late, ran if waited < LAG_FLOOR_S else 0.0)
         lag = ran if ran > late else late
+        cpu = time.thread_time()
         if lag > LAG_FLOOR_S:
-            mon._lag(lag)
+            mon._lag(lag, cpu - mon.last_cpu)
+        mon.last_cpu = cpu
         return events
 
     def __getattr__(self, name):

@@ -118,6 +118,25 @@ def test_the_monitor_sees_a_blocked_loop():
 
     out = asyncio.run(fly())
     assert out["busy"]["stall_max_ms"] >= 100 and out["overall"]["stalls"] == 1
+    assert out["overall"]["worst_stalls"][0]["cpu_ms"] < 50  # it slept: the loop was blocked, not computing
+
+
+def test_a_stall_says_how_much_of_it_the_loop_computed():
+    import time
+
+    async def fly():
+        mon = LoopMonitor(0.03)
+        async with mon:
+            mon.stage("busy")
+            await asyncio.sleep(0.02)
+            t = time.thread_time()
+            while time.thread_time() - t < 0.08:  # 80 ms of this thread's CPU on the loop
+                pass
+            await asyncio.sleep(0.02)
+        return mon.summary()
+
+    worst = asyncio.run(fly())["overall"]["worst_stalls"][0]
+    assert worst["ms"] >= 80 and worst["cpu_ms"] >= 80 and worst["stage"] == "busy"
 
 
 def test_after_a_hand_back_the_next_controller_starts_from_a_calm_payload(models, tmp_path):
