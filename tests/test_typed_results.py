@@ -104,3 +104,16 @@ def test_log_stages_are_written_and_read_back_by_one_class():
     assert LogStage.parse("damping-LQR-paused") == LogStage(Stage.DAMPING, "LQR", True)
     assert LogStage.parse("takeoff") is None and LogStage.parse("") is None
     assert Stage.refitting(2) == "re-fitting 2"
+
+
+def test_the_estimators_are_a_registry():
+    from companion.ident.pipeline import DISTURBANCE_FIT, ESTIMATORS, METHODS, fit_logs
+    from companion.ident.signals import IdentificationError
+    assert METHODS == ("dmdc", "havok", "whitebox", "greybox")
+    assert [e.kind for e in ESTIMATORS.values()] == [ModelKind.DELAY] * 2 + [ModelKind.PHYSICAL] * 2
+    assert ESTIMATORS["greybox"].refine and not ESTIMATORS["whitebox"].refine and ESTIMATORS["dmdc"].thesis
+    assert type(ESTIMATORS["havok"].make(4, 3, None)).__name__ == "HAVOK"
+    assert ESTIMATORS["dmdc"].make(4, 3, 100).offset_window == 100
+    assert DISTURBANCE_FIT["havok"] == "(q, p) by the MPC's horizon NMAE on the validation data"
+    with pytest.raises(IdentificationError, match="unknown method 'era'; choose one of dmdc, havok, whitebox, greybox"):
+        fit_logs([], "era")

@@ -6,7 +6,9 @@ import dataclasses
 import hashlib
 import math
 import time
+from dataclasses import dataclass
 from pathlib import Path
+from typing import Callable
 
 import numpy as np
 
@@ -22,7 +24,6 @@ from companion.ident.signals import PROTOCOLS, IdData, IdentificationError, prep
 from companion.ident.whitebox import fit_whitebox
 from companion.logs import FlightLog
 
-METHODS = ("dmdc", "havok", "whitebox", "greybox")
 PX4_DEFAULT_VELOCITY_GAINS = {"MPC_XY_VEL_P_ACC": 1.8, "MPC_XY_VEL_I_ACC": 0.4, "MPC_XY_VEL_D_ACC": 0.2}
 
 
@@ -37,13 +38,44 @@ LQR_MODE_NOTE = "the LQR is designed on the highest swing mode"
 # (benchmarks/wind_flights.py: S3, l = 2 m, with 4 m/s RMS gusts, against the same flight calm):
 # see benchmarks/real_flights.py's wind rows. The disturbance-aware fit (fit_logs(disturbance=True)):
 DISTURBANCE_WINDOW_S = 4.0  # one unknown input offset per 4 s of data (DMDc; grey box: per shooting window)
-DISTURBANCE_FIT = {
-    "dmdc": f"an input offset per {DISTURBANCE_WINDOW_S:g} s eliminated from the regression; (q, p) by the "
-            f"MPC's horizon NMAE on the validation data",
-    "havok": "(q, p) by the MPC's horizon NMAE on the validation data",
-    "whitebox": "none (the white box's estimates are the swing's frequency and the swing's pull)",
-    "greybox": f"an input offset per {DISTURBANCE_WINDOW_S:g} s shooting window, fitted with the parameters",
-}
+
+
+@dataclass(frozen=True)
+class Estimator:
+    """One identification method, registered in :data:`ESTIMATORS` by its name (``fit
+    --method``): what kind of model it gives and how :func:`fit_logs` fits it. A DELAY
+    estimator's ``make(q, p, offset_window)`` is the regression (:class:`companion.ident.dmdc.
+    DMDc`, :class:`companion.ident.havok.HAVOK`), searched over (q, p); a PHYSICAL one is the
+    white box (RLS mass, FFT length), ``refine``d by the grey box's shooting fit."""
+
+    method: str
+    kind: ModelKind
+    disturbance_fit: str  # what the disturbance-aware fit does for it (summary["disturbance_fit"])
+    make: Callable | None = None  # DELAY: (q, p, offset_window) -> an estimator with fit(segments).to_model(ts, ...)
+    offset_window: bool = False  # DELAY: the disturbance-aware fit eliminates an input offset per window
+    thesis: bool = False  # the thesis author's own protocol exists for it (companion.ident.thesis)
+    refine: bool = False  # PHYSICAL: the white box refined by the grey box's shooting fit
+
+    @property
+    def delay(self) -> bool:
+        return self.kind is ModelKind.DELAY
+
+
+ESTIMATORS: dict[str, Estimator] = {e.method: e for e in (
+    Estimator("dmdc", ModelKind.DELAY,
+              f"an input offset per {DISTURBANCE_WINDOW_S:g} s eliminated from the regression; (q, p) by the "
+              f"MPC's horizon NMAE on the validation data",
+              make=lambda q, p, window: DMDc(q, p, offset_window=window), offset_window=True, thesis=True),
+    Estimator("havok", ModelKind.DELAY, "(q, p) by the MPC's horizon NMAE on the validation data",
+              make=lambda q, p, window: HAVOK(q, p)),
+    Estimator("whitebox", ModelKind.PHYSICAL,
+              "none (the white box's estimates are the swing's frequency and the swing's pull)"),
+    Estimator("greybox", ModelKind.PHYSICAL,
+              f"an input offset per {DISTURBANCE_WINDOW_S:g} s shooting window, fitted with the parameters",
+              refine=True),
+)}
+METHODS = tuple(ESTIMATORS)
+DISTURBANCE_FIT = {name: e.disturbance_fit for name, e in ESTIMATORS.items()}
 
 
 def velocity_gains_of(log: FlightLog) -> tuple[float, float, float] | None:
@@ -147,11 +179,12 @@ def fit_logs(logs: list[FlightLog], method: str = "dmdc", axis: str = "N", q: in
     (DISTURBANCE_FIT): DMDc with an input offset per DISTURBANCE_WINDOW_S and (q, p) chosen by
     the MPC's horizon NMAE, HAVOK chosen by it, the grey box with an input offset per shooting
     window; ``summary["disturbance_fit"]`` says which."""
-    if method not in METHODS:
+    est_spec = ESTIMATORS.get(method)
+    if est_spec is None:
         raise IdentificationError(f"unknown method {method!r}; choose one of {', '.join(METHODS)}")
     if protocol not in PROTOCOLS:
         raise IdentificationError(f"unknown protocol {protocol!r}; choose one of {', '.join(PROTOCOLS)}")
-    logs, sensorless, calibrations = sensorless_logs(logs, axis, calibrate=method in ("whitebox", "greybox"))
+    logs, sensorless, calibrations = sensorless_logs(logs, axis, calibrate=not est_spec.delay)
     data = prepare(logs, axis) if protocol == "split" else prepare_thesis(logs, axis)
     modes = same_payload(data)
     summary: dict = {"method": method, "axis": axis, "protocol": protocol, "filled_samples": data.filled,
@@ -167,19 +200,19 @@ def fit_logs(logs: list[FlightLog], method: str = "dmdc", axis: str = "N", q: in
     if disturbance:
         if protocol != "split":
             raise IdentificationError("the disturbance-aware fit is for the held-out split protocol only")
-        window = int(round(DISTURBANCE_WINDOW_S / data.ts)) if method == "dmdc" else None
-        summary["disturbance_fit"] = DISTURBANCE_FIT[method]
-    if method in ("dmdc", "havok"):
-        if (q is None or p is None) and not (data.thesis is not None and method == "dmdc"):
+        window = int(round(DISTURBANCE_WINDOW_S / data.ts)) if est_spec.offset_window else None
+        summary["disturbance_fit"] = est_spec.disturbance_fit
+    if est_spec.delay:
+        if (q is None or p is None) and not (data.thesis is not None and est_spec.thesis):
             result = search(data, method, max_points=max_points, criterion="horizon" if disturbance else "nmae",
                             offset_window=window)
             q = q or result.q
             p = p or result.p
             summary["search"] = {"table": [list(r) for r in result.table], "complete": result.complete,
                                  "seconds": result.seconds, "validation_nmae": result.validation_nmae}
-        if data.thesis is not None and method == "dmdc":
+        if data.thesis is not None and est_spec.thesis:
             return _fit_thesis_dmdc(data, q, p, common, summary, stabilise)
-        est = (DMDc(q, p, offset_window=window) if method == "dmdc" else HAVOK(q, p)).fit(data.train_full)
+        est = est_spec.make(q, p, window).fit(data.train_full)
         model = est.to_model(data.ts, **common)
         model.params["svd_rank"] = int(p)  # p: a re-fit at the same (q, p) needs it (n_states is q x outputs)
         summary.update(q=q, p=p)
@@ -201,14 +234,14 @@ def fit_logs(logs: list[FlightLog], method: str = "dmdc", axis: str = "N", q: in
             summary["swing_modes_hz"] = est["swing_modes_hz"]
             summary["mode_warning"] = est["mode_warning"]
         shooting = dict(window_s=DISTURBANCE_WINDOW_S, window_offsets=True) if disturbance else {}
-        if method == "greybox":
+        if est_spec.refine:
             model, params, _ = fit_greybox(data, params, **shooting)
         if "swing_modes_hz" in est:
             # several modes (a double pendulum): the model is the first mode's, and the LQR is
             # designed on the highest mode's equivalent pendulum (LQR_MODE_NOTE)
             model.params["swing_modes_hz"] = est["swing_modes_hz"]
             _, top = fit_whitebox(data, airframe, payload_mass_kg, velocity_gains=gains, mode=-1, mass_ratio=ratio)
-            if method == "greybox":
+            if est_spec.refine:
                 _, top, _ = fit_greybox(data, top, **shooting)
             model.params["lqr_design"] = dataclasses.asdict(top)
             summary["lqr_design_cable_length"] = top.cable_length_m
@@ -223,10 +256,10 @@ def fit_logs(logs: list[FlightLog], method: str = "dmdc", axis: str = "N", q: in
             model.params["hover_thrust"] = float(np.mean(hover))
         summary.update(payload_mass=params.payload_mass_kg, cable_length=params.cable_length_m,
                        swing_frequency_hz=params.swing_frequency_hz)
-        if method == "whitebox":
+        if not est_spec.refine:  # the white box's own estimates
             summary["estimates"] = model.params.get("estimates", {})
     score, per = nmae(model, data.test, data.y_range)
-    if stabilise and method in ("dmdc", "havok") and model.spectral_radius() > 1.0:
+    if stabilise and est_spec.delay and model.spectral_radius() > 1.0:
         before = model.spectral_radius()
         model = model.contracted()
         unstable_score = score
