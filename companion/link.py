@@ -139,7 +139,7 @@ SESSION_MSG_IDS = frozenset(c.id for c in (
 
 
 # What the companion sends (companion.session, companion.dialect): their packers are made when a
-# codec is (mavsign.wire.warm), before the link opens, not at the first frame of each in flight.
+# codec is (FramePacker.warm), before the link opens, not at the first frame of each in flight.
 COMPANION_SENDS = (mavlink.MAVLink_heartbeat_message, mavlink.MAVLink_timesync_message,
                    mavlink.MAVLink_command_long_message, mavlink.MAVLink_param_request_read_message,
                    mavlink.MAVLink_param_request_list_message, mavlink.MAVLink_param_set_message,

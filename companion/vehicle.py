@@ -240,7 +240,8 @@ def grid_phase(times_s, ts: float) -> float:
     early or late still falls in its own tick (PX4 schedules a stream at a fixed rate but sends
     and stamps it up to a few ms either way). ``times_s``: recent LOCAL_POSITION_NED times (s),
     oldest first; their interval (the median spacing, rounded to Ts or a whole fraction of it)
-    and their mean phase within it (circular) place the grid. With one position or none, the grid starts on a multiple of Ts."""
+    and their mean phase within it (circular) place the grid. With one position or none, the
+    grid starts on a multiple of Ts."""
     t = list(times_s)[-9:]
     gaps = sorted(b - a for a, b in zip(t, t[1:]) if b > a)
     if not gaps:
@@ -441,7 +442,6 @@ class LinkVehicle(SessionVehicle):
         self._group: asyncio.TaskGroup | None = None
         self._tasks: list[asyncio.Task] = []
         self._position_held = 0.0  # how long the last LOCAL_POSITION_NED waited in a hold of the link, s
-        self.hold_overrun_s = HOLD_OVERRUN_MIN_S  # how long after the next tick's position is due a hold ends, s
         self.early_positions = 0  # ticks whose position arrived during a hold (read in one batch with the rest)
         # the recent tick positions: (arrival perf_counter s, vehicle time s)
         self._delivery: collections.deque[tuple[float, float]] = collections.deque(maxlen=DELIVERY_WINDOW)
@@ -521,24 +521,25 @@ class LinkVehicle(SessionVehicle):
         When it is due: the autopilot sends it on a fixed schedule, and the quickest delivery of
         the last DELIVERY_WINDOW ticks (each one's arrival plus the vehicle time to the next
         position, at the autopilot's clock rate) places that schedule on our clock; the hold ends
-        after it by the 90th percentile of their delays behind it, within HOLD_OVERRUN_MIN_S..HOLD_OVERRUN_MAX_S (what a tick may wait for
-        its batch: the lateness this costs). A position later than that wakes the loop itself."""
+        after it by the 90th percentile of their delays behind it, within HOLD_OVERRUN_MIN_S ..
+        HOLD_OVERRUN_MAX_S (what a tick may wait for its batch: the lateness this costs). A
+        position later than that wakes the loop itself."""
         session, st = self.session, self.session.state
         rate = st.time_rate
         if self._position_held > 0.0:
             self.early_positions += 1
         t_pos = st.history[-1].t_meas_s if st.history else st.t_s  # this tick's position, vehicle s
         self._delivery.append((position_rx, t_pos))
+        now = self._now()
+        if session.lost is not None or session.awaiting_reply(now):
+            return
         t_next = t_pos + self.sample_time_s
         # when each of the recent positions says the next one comes (relative times: an error in the
         # clock rate costs its share of a second, not of the whole flight)
         expect = sorted(rx + (t_next - t) / rate for rx, t in self._delivery)
         due = expect[0]  # perf_counter s, at the quickest delivery
-        self.hold_overrun_s = min(HOLD_OVERRUN_MAX_S, max(HOLD_OVERRUN_MIN_S, expect[(9 * (len(expect) - 1)) // 10] - due))
-        now = self._now()
-        if session.lost is not None or session.awaiting_reply(now):
-            return
-        until = now + (due + self.hold_overrun_s - time.perf_counter())
+        overrun = min(HOLD_OVERRUN_MAX_S, max(HOLD_OVERRUN_MIN_S, expect[(9 * (len(expect) - 1)) // 10] - due))
+        until = now + (due + overrun - time.perf_counter())
         if until - now > HOLD_MIN_S:
             self.link.hold_reads(until)
 

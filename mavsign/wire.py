@@ -181,7 +181,7 @@ def _pack_source(cls) -> tuple[str, dict]:
     """The source of ``cls``'s two packers and their defaults, made once per process: it reads
     pymavlink's ``cls.pack`` with ``inspect.getsource``, which the first time reads and splits the
     whole dialect module (megabytes): 10-20 ms here, several times that on a small computer,
-    enough to stall a flight's loop. :func:`warm` makes them before a link opens."""
+    enough to stall a flight's loop. :meth:`FramePacker.warm` makes them before a link opens."""
     src = _PACK_SOURCE.get(cls)
     if src is None:
         m = re.search(r"self\.unpacker\.pack\((.*)\), force_mavlink1", inspect.getsource(cls.pack))
@@ -193,12 +193,6 @@ def _pack_source(cls) -> tuple[str, dict]:
         src = _PACK_SOURCE[cls] = (f"def f({sig}):\n    return _frame(_id, _extra, _pack({args}))\n"
                                    f"def g(self):\n    return _frame(_id, _extra, _pack({fields}))", defaults)
     return src
-
-
-def warm(classes) -> None:
-    """Make the packers' source of these message classes now (see :func:`_pack_source`)."""
-    for cls in classes:
-        _pack_source(cls)
 
 
 def _packers(cls, frame):

@@ -102,21 +102,29 @@ def test_stage_figures_on_plain_values():
     assert line.startswith("loop stall max ms: 30.0") and "300 us/tick (1.0 % of a core at 1x)" in line
 
 
-def test_the_monitor_sees_a_blocked_loop():
-    import time
-
+def _monitored(block, check=lambda mon, after=False: None) -> dict:
+    """The monitor's summary of a stage "busy" whose loop runs ``block()`` between two sleeps
+    (``check(mon)`` right after it, and again after the second sleep with ``after=True``)."""
     async def fly():
         mon = LoopMonitor(0.03)
         async with mon:
             mon.stage("busy")
             await asyncio.sleep(0.05)
-            time.sleep(0.12)  # a computation on the loop
-            assert mon.stalled()
+            block()
+            check(mon)
             await asyncio.sleep(0.05)
-            assert not mon.stalled()
+            check(mon, after=True)
         return mon.summary()
+    return asyncio.run(fly())
 
-    out = asyncio.run(fly())
+
+def test_the_monitor_sees_a_blocked_loop():
+    import time
+
+    def stalled(mon, after=False):
+        assert mon.stalled() is not after
+
+    out = _monitored(lambda: time.sleep(0.12), stalled)  # the loop blocked
     assert out["busy"]["stall_max_ms"] >= 100 and out["overall"]["stalls"] == 1
     assert out["overall"]["worst_stalls"][0]["cpu_ms"] < 50  # it slept: the loop was blocked, not computing
 
@@ -124,18 +132,12 @@ def test_the_monitor_sees_a_blocked_loop():
 def test_a_stall_says_how_much_of_it_the_loop_computed():
     import time
 
-    async def fly():
-        mon = LoopMonitor(0.03)
-        async with mon:
-            mon.stage("busy")
-            await asyncio.sleep(0.02)
-            t = time.thread_time()
-            while time.thread_time() - t < 0.08:  # 80 ms of this thread's CPU on the loop
-                pass
-            await asyncio.sleep(0.02)
-        return mon.summary()
+    def compute():  # 80 ms of this thread's CPU on the loop
+        t = time.thread_time()
+        while time.thread_time() - t < 0.08:
+            pass
 
-    worst = asyncio.run(fly())["overall"]["worst_stalls"][0]
+    worst = _monitored(compute)["overall"]["worst_stalls"][0]
     assert worst["ms"] >= 80 and worst["cpu_ms"] >= 80 and worst["stage"] == "busy"
 
 
