@@ -26,7 +26,7 @@ class Scripted:
     kind = SetpointKind.ACCELERATION
 
     def __init__(self, fault, after=40):
-        self.fault, self.after, self.n, self.last_compute_s = fault, after, 0, 0.0
+        self.fault, self.after, self.n, self.last_compute_s, self.last_compute_cpu_s = fault, after, 0, 0.0, 0.0
 
     def reset(self):
         self.n = 0

@@ -45,6 +45,7 @@ class Controller(Protocol):
     name: str
     kind: SetpointKind
     last_compute_s: float
+    last_compute_cpu_s: float
 
     def reset(self) -> None: ...
     def step(self, m: Measurement, reference: tuple[float, float]) -> tuple[float, float]: ...

@@ -13,6 +13,7 @@ class AutopilotPID:
 
     def __init__(self) -> None:
         self.last_compute_s = 0.0
+        self.last_compute_cpu_s = 0.0
 
     def reset(self) -> None:
         pass

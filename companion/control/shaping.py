@@ -48,6 +48,7 @@ class ShapedPID:
         self.shaper, self.f_d_hz, self.zeta = shaper, f_d_hz, zeta
         self.amplitudes, self.times = shaper_impulses(shaper, f_d_hz, zeta)
         self.last_compute_s = 0.0
+        self.last_compute_cpu_s = 0.0
         self.reset()
 
     def reset(self) -> None:

@@ -258,7 +258,7 @@ async def _fly_one(vehicle, ctl: Controller, schedule: StepSchedule, unit: tuple
                     failure = _stale(ctl, s, safety.max_measurement_age_s)
                     m = _measurement(s)
                     out = ctl.step(m, ref) if failure is None else (math.nan, math.nan)
-                    compute, compute_cpu, state = ctl.last_compute_s, getattr(ctl, "last_compute_cpu_s", 0.0), ctl.state()
+                    compute, compute_cpu, state = ctl.last_compute_s, ctl.last_compute_cpu_s, ctl.state()
                     if failure is None and not all(math.isfinite(x) for x in out):
                         failure = ControllerFailure(f"{name} gave a non-finite setpoint {out} at t = {s.t_s:.2f} s")
                     if failure is not None:  # the autopilot's velocity hold takes over at once
