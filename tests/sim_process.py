@@ -35,12 +35,19 @@ def flight_speed(wanted: float) -> float:
     return min(wanted, sustained_speed())
 
 
+SO_RCVBUFFORCE = 33  # Linux (asm-generic/socket.h); Python's socket module does not name it
+
+
 class MavClient:
     """A synchronous MAVLink 2 client on a UDP socket (sysid 255, compid 190, like a GCS/companion)."""
 
     def __init__(self, port: int | None = None):
         self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         self.sock.bind(("127.0.0.1", port or 0))
+        try:  # room for seconds of a 10x plant's streams while this process waits for a core
+            self.sock.setsockopt(socket.SOL_SOCKET, SO_RCVBUFFORCE, 1 << 22)
+        except OSError:  # not root: as much as net.core.rmem_max allows
+            self.sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 1 << 22)
         self.port = self.sock.getsockname()[1]
         self.sock.settimeout(0.05)
         self.mav = mavlink.MAVLink(None, srcSystem=255, srcComponent=190)

@@ -3,6 +3,7 @@
 import math
 import random
 
+import numpy as np
 import pytest
 
 from tests.sim_process import M, NAN, MavClient
@@ -123,7 +124,17 @@ def measured_rate(c: MavClient, seconds: float) -> dict[str, float]:
         t = msg.get_type()
         if t in stamps:
             stamps[t].append(msg.time_usec * 1e-6 if t == "DEBUG_VECT" else msg.time_boot_ms * 1e-3)
-    return {k: (len(v) - 1) / (v[-1] - v[0]) for k, v in stamps.items()}
+    return {k: grid_rate(v) for k, v in stamps.items()}
+
+
+def grid_rate(stamps: list[float]) -> float:
+    """The rate (Hz of vehicle time) of the grid the stamps were sent on: the periods spanned,
+    counting a gap (a datagram the loaded machine dropped) as the periods it covers, over the
+    span. At least 80 % of the datagrams must have come."""
+    dt = np.diff(stamps)
+    periods = np.maximum(np.round(dt / np.median(dt)), 1.0)
+    assert len(dt) >= 0.8 * periods.sum(), f"{periods.sum() - len(dt):.0f} of {periods.sum():.0f} lost"
+    return periods.sum() / (stamps[-1] - stamps[0])
 
 
 @pytest.mark.parametrize("speed", [1.0, 10.0])

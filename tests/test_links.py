@@ -295,6 +295,19 @@ def test_a_held_udp_link_reads_at_the_hold_end_each_message_timed_at_its_arrival
                 t0 = time.perf_counter()
                 tx.sendto(frame, ("127.0.0.1", port))
                 return t0, time.perf_counter()
+            # Linux turns arrival stamping on from a work queue (net_enable_timestamp, deferred when
+            # no other socket has it on, as on a fresh machine): until that has run, a datagram is
+            # stamped when read. Wait for held probes to show their wait.
+            deadline = time.perf_counter() + 3.0
+            while True:
+                link.hold_reads(loop.time() + 0.03)
+                send(99)
+                await asyncio.sleep(0.05)
+                if batches and batches[-1][1][-1].held_s > 0.01:
+                    break
+                assert time.perf_counter() < deadline, "the kernel never stamped a datagram at its arrival"
+            batches.clear()
+            link.held = 0
             link.hold_reads(loop.time() + 0.15)
             sent = []
             for k in range(3):
