@@ -43,7 +43,7 @@ TIERS = ("unit", "lockstep", "udp", "external")
 
 # Per-test timeout (s) of each tier, set-up (module fixtures) included, for a slow 2-core machine
 # with other work on it: under a load of 10 on this 2-core machine the longest unit test took 30 s,
-# the longest lockstep set-up 1010 s (test_payloads' eleven missions), udp and external 240 s.
+# the longest lockstep set-up 1010 s (test_payloads' eleven missions, six since), udp and external 240 s.
 TIMEOUT_S = {"unit": 120, "lockstep": 1800, "udp": 600, "external": 900}
 
 # The tier of every test module's tests, before what their helpers say.

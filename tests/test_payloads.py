@@ -1,7 +1,12 @@
-"""Every payload (issue 13), in lockstep with sensor noise on: the 3 x 3 payload grid, the
-double pendulum (S4) and a vehicle lighter than configured (S5), each the whole mission
+"""The payloads (issue 13), in lockstep with sensor noise on: the four corners of the 3 x 3
+payload grid (lightest and heaviest payload on the shortest and longest cable), the double
+pendulum (S4) and a vehicle lighter than configured (S5), each the whole mission
 (identification, fits, PID / LQR / MPC damping), flown side by side on two worker processes.
-Swing settling is counted in periods of the first swing mode, on each controller's first step."""
+Swing settling is counted in periods of the first swing mode, on each controller's first step.
+
+The grid's other five points (0.2 kg or 1 m) sit between the corners in both mass and swing
+frequency; their figures are benchmarks/payload_grid.py's, which flies all nine on the whole
+id_then_damp (the same identification and first step)."""
 
 import concurrent.futures as cf
 import dataclasses
@@ -17,7 +22,7 @@ from sim.params import PayloadParams, Scenario
 from sim.process import ROOT
 from sim.scenario import load_scenario
 
-GRID = [(mp, l) for mp in (0.1, 0.2, 0.3) for l in (0.5, 1.0, 2.0)]
+GRID = [(mp, l) for mp in (0.1, 0.3) for l in (0.5, 2.0)]
 
 
 def plan():

@@ -25,8 +25,23 @@ def confined():
         pytest.skip(why)
 
 
+def short_plan(tmp_path):
+    """flightplans/quick_id_then_damp.toml cut to what the slow machine tests: 12 of its 16
+    identification steps, and the MPC alone (the heaviest design, the one whose build once lost
+    the link; the LQR's is a fraction of it) on one step out and its settling. At 1x that is
+    about two minutes of vehicle time instead of four; the whole quick plan, LQR and MPC, is the
+    benchmark's (benchmarks/realtime.py --plan flightplans/quick_id_then_damp.toml)."""
+    text = (ROOT / "flightplans" / "quick_id_then_damp.toml").read_text()
+    text = text.replace("count = 16", "count = 12").replace('controllers = ["LQR", "MPC"]', 'controllers = ["MPC"]')
+    text = text.replace("steps = [[1.0, 15.0], [0.0, 12.0]]", "steps = [[1.0, 15.0]]")
+    assert "count = 12" in text and 'controllers = ["MPC"]' in text and "steps = [[1.0, 15.0]]" in text
+    path = tmp_path / "slow_machine.toml"
+    path.write_text(text)
+    return path
+
+
 def test_a_short_mission_at_1x_on_a_slow_companion_computer(confined, tmp_path):
-    r = fly_confined(ROOT / "flightplans" / "quick_id_then_damp.toml", tmp_path, like_s=3.0, speed=1.0)
+    r = fly_confined(short_plan(tmp_path), tmp_path / "run", like_s=3.0, speed=1.0)
     assert r.returncode == 0 and r.summary is not None, r.said()[-3000:] + r.stderr[-2000:]
     assert r.summary["status"] == "ok", r.said()[-3000:]
     loop = r.summary["loop"]
