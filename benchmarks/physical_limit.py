@@ -57,7 +57,7 @@ ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 
 from companion.campaign import parse_grid, run_campaign  # noqa: E402
-from companion.control.physical_limit import minimum_transfer, model_modes, with_modes  # noqa: E402
+from companion.control.physical_limit import minimum_transfer, model_modes, transfer_model, with_modes  # noqa: E402
 from companion.ident.model import LinearModel  # noqa: E402
 from companion.plans import load_plan  # noqa: E402
 from companion.report.metrics import transfer_figures  # noqa: E402
@@ -132,7 +132,7 @@ def evaluate(plan, record: dict, folder: Path) -> dict:
     """{controller: figures of its first step, with t_star_s, transfer_time_s, transfer_ratio},
     and "_free" the T* with no swing bound, "_model" the grey box."""
     grey = LinearModel.load(folder / "model-greybox.json")
-    model = with_modes(grey, model_modes(grey))  # a double pendulum's further modes left still too
+    model = transfer_model(grey)  # a double pendulum's own fit, or its further modes appended
     a_max, slew = plan.safety.max_acceleration_mps2, plan.damping.mpc.slew_mps3
     out = {}
     try:
@@ -157,6 +157,14 @@ def evaluate(plan, record: dict, folder: Path) -> dict:
         s["swing_ratio"] = s["swing_settling_s"] / s["t_star_s"] if s["t_star_s"] > 0 else math.nan
         out[name] = s
     out["_model"] = model
+    if "double_pendulum" in grey.params:  # the yardstick before the double pendulum's own fit, for comparison
+        one = with_modes(grey, model_modes(grey))
+        peak = (out.get(NEW) or {}).get("peak_theta_deg")
+        try:
+            out["_one_mode"] = (minimum_transfer(one, 1.0, a_max, slew).t_star_s,
+                                minimum_transfer(one, 1.0, a_max, slew, math.radians(peak)).t_star_s if peak else math.nan)
+        except ValueError:
+            out["_one_mode"] = (math.nan, math.nan)
     return out
 
 
@@ -210,6 +218,7 @@ def main() -> None:
               f"T* at that swing (s) / ratio [swing settling alone / T*]")
         print(f"{'point':32} {'T* free':>8}  " + "  ".join(f"{n:>31}" for n in CONTROLLERS))
         worst = worst_swing = worst_new = worst_new_overshoot = 0.0
+        notes = []
         for name, rec, folder in rows:
             if not str(rec.get("status", "")).startswith("ok") or not (folder / "model-greybox.json").is_file():
                 print(f"{name:32} {rec.get('status')}")
@@ -226,6 +235,10 @@ def main() -> None:
                              f"[{cell(s['swing_ratio'], '{:.2f}')}]")
             print(f"{name:32} {cell(getattr(free, 't_star_s', math.nan), '{:.2f}'):>8}  "
                   + "  ".join(f"{c:>31}" for c in cells))
+            if "_one_mode" in ev:
+                notes.append(f"{name}: T* on the first mode's grey box with the further modes appended (not the double "
+                             f"pendulum's fit): {cell(ev['_one_mode'][0], '{:.2f}')} s free, "
+                             f"{cell(ev['_one_mode'][1], '{:.2f}')} s at {NEW}'s swing")
             ratios = [ev[n]["transfer_ratio"] for n in SCORED if n in ev and not math.isnan(ev[n]["transfer_ratio"])]
             worst = max(worst, min(ratios) if ratios else math.inf)
             new = ev.get(NEW)
@@ -236,6 +249,8 @@ def main() -> None:
             worst_swing = max(worst_swing, min(sw) if sw else math.inf)
             if args.figures:
                 draw(name, ev, plan, args.figures / (name.replace("=", "-").replace(",", "_") + ".png"))
+        for note in notes:
+            print(note)
         print(f"{len(rows)} missions in {wall:.0f} s; worst swing settling alone to T* (best of LQR/MPC per point): "
               f"{worst_swing:.2f}")
         print(f"{NEW}: worst overshoot {worst_new_overshoot:.1%}")

@@ -57,6 +57,7 @@ MODULE_TIERS = {
     "test_controller_failure.py": "lockstep",
     "test_damping_flight.py": "lockstep",
     "test_demo.py": "udp",
+    "test_double_pendulum.py": "unit",
     "test_dynamics.py": "unit",
     "test_endpoint_udp.py": "udp",
     "test_faults.py": "unit",

@@ -161,6 +161,29 @@ def test_the_factory_builds_it_solving_only_at_build_time(monkeypatch):
         ctl.step(Measurement(k * TS, 0.0, 0.0, 0.0, 0.0), (1.0 if k > 10 else 0.0, -0.5 if k > 50 else 0.0))
 
 
+def test_on_a_double_pendulum_fit_the_transfers_are_planned_on_it_with_a_gentler_feedback():
+    from companion.ident.double_pendulum import DoublePendulumParams, discrete_matrices as double_matrices
+
+    dp = DoublePendulumParams(0.796, 0.2, 0.5, 0.1, 0.6, 0.002, 0.002, 0.1, 1.0, 0.1)
+    grey = physical_model(P, TS, "test", params={"swing_modes_hz": dp.modes_hz(),
+                                                   "lqr_design": {**P.__dict__, "cable_length_m": 0.27}})
+    plan = mission_plan()
+    single = build_controller(MIN_TIME, {ModelKind.PHYSICAL: grey}, plan).north
+    grey.params["double_pendulum"] = dict(dp.__dict__)
+    double = build_controller(MIN_TIME, {ModelKind.PHYSICAL: grey}, plan).north
+    assert double.Q[0] == single.Q[0]  # the integral's weight kept, the state's scaled
+    np.testing.assert_allclose(np.array(double.Q[1:]) * min_time.STATE_WEIGHT_SCALE,
+                               np.array(single.Q[1:]) * min_time.DOUBLE_PENDULUM_STATE_WEIGHT_SCALE)
+    assert max(double.Q[1:]) > 0
+    rows = np.array(double.profiles.profiles[0][1])
+    assert rows.shape[1] == 7  # (u, v, th1, th1', a_f, th2, th2'): the fit's own state
+    A, B, _ = double_matrices(dp, TS)
+    expect = TransferProfiles(A, B, np.eye(2, 6), TS, [1.0], 4.0 * 0.9, 20.0,
+                              math.radians(min_time.DOUBLE_PENDULUM_SWING_DEG))
+    np.testing.assert_allclose(rows, np.array(expect.profiles[0][1]), atol=1e-9)
+    assert np.abs(rows[:, 2]).max() <= math.radians(min_time.DOUBLE_PENDULUM_SWING_DEG) + 1e-9
+
+
 @pytest.fixture(scope="module")
 def grey_box():
     from companion.ident.pipeline import fit_logs

@@ -12,8 +12,10 @@ from companion.control.base import SetpointKind, TwoAxis
 from companion.control.design import ControllerDesign, Design
 from companion.control.kinds import SPECS, spec_of
 from companion.control.lqr import AxisLQR, lqr_gain
-from companion.control.min_time import AxisMinTime, ResponseProfiles, TransferProfiles, plan_changes
-from companion.control.physical_limit import model_modes, with_modes
+from companion.control.min_time import (DOUBLE_PENDULUM_STATE_WEIGHT_SCALE, DOUBLE_PENDULUM_SWING_DEG,
+                                        STATE_WEIGHT_SCALE, AxisMinTime, ResponseProfiles, TransferProfiles,
+                                        plan_changes)
+from companion.control.physical_limit import transfer_model
 from companion.control.pid import AutopilotPID
 from companion.control.shaping import ShapedPID
 from companion.control.mpc import AxisMPC
@@ -124,18 +126,24 @@ def build_controller(name: str, models: ModelSet | dict, plan: FlightPlan,
                 p = PendulumParams(**m.params["lqr_design"])
             Q = swing_scaling.lqr_weights(d.lqr.Q, _swing_ratio(models, axis, plan))
             Q = (Q[0] * defaults.MIN_TIME_INTEGRAL_SCALE, *Q[1:])
-            # the transfers on the model of the measured swing (the first mode's pendulum; the LQR
-            # around them is designed on the highest mode's, as the LQR is), every further mode of a
-            # double pendulum appended so that the transfer leaves it still too
-            A, B, C, _ = with_modes((*discrete_matrices(params_from_model(m), ts), ts), model_modes(m))
+            # the feedback around the transfers gentler than the LQR's (min_time.STATE_WEIGHT_SCALE)
+            double = "double_pendulum" in m.params
+            scale = DOUBLE_PENDULUM_STATE_WEIGHT_SCALE if double else STATE_WEIGHT_SCALE
+            Q = (Q[0], *(q * scale for q in Q[1:]))
+            # the transfers on the model of the measured swing (physical_limit.transfer_model: a
+            # double pendulum's own fit when the identification made one, else the first mode's
+            # pendulum with the further modes appended; the LQR around them is designed on the
+            # highest mode's, as the LQR is)
+            A, B, C, _ = transfer_model(m, ts)
             # the time-optimal transfers (HiGHS LPs, 0.1-0.3 s each) are solved here, in the worker
             # that builds the design, never in a tick. Each axis's bounds are the plan's times its
             # share of the steps' direction: the two axes' profiles are then the along-direction
             # one's components (the model being linear), and their resultant keeps the plan's bound
             share = abs(d.unit[0] if axis == "N" else d.unit[1])
+            bound = math.radians(DOUBLE_PENDULUM_SWING_DEG) if double and theta_max else theta_max
             profiles = TransferProfiles(A, B, C, ts, plan_changes(d.steps, axis),
                                         amax * defaults.MIN_TIME_ACC_SHARE * share, d.mpc.slew_mps3 * share,
-                                        theta_max and theta_max * share)
+                                        bound and bound * share)
             return AxisMinTime(p, ts, profiles, Q, d.lqr.R, theta_trim=float(m.y_trim[1]) if own else 0.0,
                                delay_steps=delay)
 
@@ -281,4 +289,4 @@ def step_limit(models: ModelSet | dict, plan: FlightPlan):
     m, _ = ModelSet.of(models).for_axis(ModelKind.PHYSICAL, "N" if abs(un) >= abs(ue) else "E")
     if m is None:
         return None
-    return StepLimit.of(with_modes(m, model_modes(m)), plan.safety.max_acceleration_mps2, plan.damping.mpc.slew_mps3)
+    return StepLimit.of(transfer_model(m), plan.safety.max_acceleration_mps2, plan.damping.mpc.slew_mps3)

@@ -39,6 +39,29 @@ from companion.control.physical_limit import equilibrium, minimum_transfer
 from companion.ident.physical import PendulumParams
 
 REFERENCE_V_BAND = 0.002  # the reference lands within 0.2 % of the step (the figures' band is 2 %)
+# MinTime's LQR weights the state (all but the integral) at STATE_WEIGHT_SCALE x the plan's (|K|
+# about 0.6 x): with the reference doing the transfer, the feedback mostly answers the sensor
+# noise, and at the full gain its setpoint's noise walked the velocity out of the 2 % band for
+# seconds. Measured noise on, MinTime alone, seeds 0-3 (transfer / T*): 0.1 kg on 2 m 1.03, 1.04,
+# 2.06, 7.12 at x 1, 1.03-1.08 at x 0.3 (1.04 at seed 0 after all the others, 1.19 before);
+# seeds 0-1 at x 1 / x 0.3: 0.1 kg on 0.5 m 1.08-1.10 / 1.08-1.10, 0.3 kg on 0.5 m 1.11 / 1.11,
+# 0.2 kg on 1 m 1.07-1.09 / 1.07-1.09, 0.3 kg on 2 m 1.08-1.09 / 1.09.
+STATE_WEIGHT_SCALE = 0.3
+# A double pendulum's own fit (companion.ident.double_pendulum) replays the flight closely (S4's first
+# step, the flown setpoints through the fit: swing error 0.45 deg RMS, against 1.9 deg for the single
+# grey box), and the LQR around its transfers, designed on the highest mode's pendulum, then mostly
+# answers the fit's residual (the velocity runs 3-8 % ahead of the reference) and the sensor noise:
+# its weights on the state other than the integral are scaled by DOUBLE_PENDULUM_STATE_WEIGHT_SCALE
+# (|K| about 0.4 x, the integral's weight kept), and the transfers keep the swing within
+# DOUBLE_PENDULUM_SWING_DEG (the plan's MIN_TIME_SWING_DEG is 8). Measured on S4, noise on, seeds
+# 1-3, MinTime alone (transfer / T* at its own swing): the plan's weights, 8 deg: 2.24-2.91; every
+# weight / 4 (R x 4), 8 deg: 1.03-1.36; / 10, 8 deg: 1.03-1.56 (velocity late); / 2, 5 deg:
+# 1.04-1.33; / 4, 5 deg: 1.04-1.22; / 10, 5 deg: 1.04-1.06; the state's / 10, the integral's kept,
+# 5 deg: 1.06 on each seed after the LQR (1.04 at the benchmark's seed 4 after all the others,
+# overshoot 2.6 %); / 10 with 4 deg: 1.37-1.39. On the fit the loop stays stable (slowest
+# closed-loop pole 1.8 s with the plan's weights, 3.7 s with every weight / 10).
+DOUBLE_PENDULUM_STATE_WEIGHT_SCALE = 0.1
+DOUBLE_PENDULUM_SWING_DEG = 5.0
 
 
 class TransferProfiles:

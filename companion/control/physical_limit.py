@@ -148,6 +148,23 @@ def with_modes(model, modes, lag_index: int = 3):
     return Aa, Ba.reshape(-1, 1), Ca, ts
 
 
+def transfer_model(model, ts: float | None = None):
+    """(A, B, C, ts): the model a grey box's transfers are planned on, on ``ts`` (s; the model's
+    own by default): its double pendulum when the identification fitted one
+    (``params["double_pendulum"]``, :mod:`companion.ident.double_pendulum`: both modes, and the
+    lag, from the flight), else its own pendulum with every further swing mode appended
+    (:func:`with_modes`). The first four states are [v, theta, theta_dot, a_f] either way."""
+    from companion.ident.physical import discrete_matrices, params_from_model
+
+    ts = float(model.ts if ts is None else ts)
+    double = (getattr(model, "params", None) or {}).get("double_pendulum")
+    if double:
+        from companion.ident.double_pendulum import matrices_of
+
+        return matrices_of(double, ts)
+    return with_modes((*discrete_matrices(params_from_model(model), ts), ts), model_modes(model))
+
+
 def equilibrium(A: np.ndarray, b: np.ndarray, c_v: np.ndarray, v: float) -> tuple[np.ndarray, float]:
     """(x, u) with x = A x + b u and c_v x = v: the model at rest at velocity v (m/s)."""
     n = A.shape[0]

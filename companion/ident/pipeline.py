@@ -13,6 +13,7 @@ from typing import Callable
 import numpy as np
 
 from companion.ident.dmdc import DMDc
+from companion.ident.double_pendulum import double_pendulum_fit
 from companion.ident.greybox import fit_greybox
 from companion.ident.havok import HAVOK
 from companion.ident.metrics import freerun_mae, horizon_nmae, nmae
@@ -245,6 +246,8 @@ def fit_logs(logs: list[FlightLog], method: str = "dmdc", axis: str = "N", q: in
                 _, top, _ = fit_greybox(data, top, **shooting)
             model.params["lqr_design"] = dataclasses.asdict(top)
             summary["lqr_design_cable_length"] = top.cable_length_m
+            if est_spec.refine:  # both modes in one grey box: MinTime's transfers (ident.double_pendulum)
+                model.params.update(double_pendulum_fit(data, params, est["swing_modes_hz"]))
         model.axis, model.u_trim, model.y_trim = axis, data.u_trim, data.y_trim
         model.output_names, model.input_names = common["output_names"], common["input_names"]
         model.provenance = common["provenance"]
