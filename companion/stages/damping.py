@@ -19,20 +19,19 @@ from typing import Awaitable, Callable
 
 import numpy as np
 
-from companion.control.base import Controller, Measurement, SetpointKind
-from companion.frames import along
+from companion.control.base import Controller, SetpointKind
 from companion.ident.online import PayloadChange, PayloadMonitor, hover_thrust_of
 from companion.logs import FlightLogWriter, prediction_sink, read_log
 from companion.plans import FlightPlan
 from companion.px4 import Setpoint
 from companion.report.metrics import schedule_metrics
-from companion.schedule import ScheduleClock, StepSchedule
+from companion.schedule import StepSchedule
 from companion.session import VehicleError
-from companion.stages.common import (ControllerFailure, Progress, SafetyMonitor, gain_overrides, is_paused,
-                                     land_after, log_row, progress_of, stop_reason)
+from companion.stages.common import ControllerFailure, Progress, SafetyMonitor, gain_overrides, land_after
+from companion.stages.damping_loop import ESTIMATE_COLUMNS, DampingLoop, Stop, swing_deg
 from companion.stages.identification import (IdentificationResult, fly_steps, reidentification_schedule,
                                              return_to)
-from companion.stages.names import LogStage, Stage
+from companion.stages.names import Stage
 from companion.vehicle import Vehicle
 
 
@@ -196,7 +195,8 @@ async def _reidentification(vehicle, plan: FlightPlan, log_path: Path, meta: dic
 async def _fly_one(vehicle, ctl: Controller, schedule: StepSchedule, unit: tuple[float, float], p_d: float, yaw: float,
                    monitor: SafetyMonitor, safety, abort, out_dir, meta, runs, progress, report, swing_period_s,
                    pause=None, watch: PayloadMonitor | None = None, estimator=None):
-    """One controller's flight; returns the reason it stopped early, a PayloadChange that ``watch``
+    """One controller's flight (the I/O around :class:`~companion.stages.damping_loop.DampingLoop`,
+    which decides every tick); returns the reason it stopped early, a PayloadChange that ``watch``
     saw (the autopilot's velocity hold has the vehicle), or None when it flew to the end."""
     name = ctl.name
     extra = sorted(ctl.state()) + (sorted(ESTIMATE_COLUMNS) if estimator is not None else [])
@@ -209,106 +209,43 @@ async def _fly_one(vehicle, ctl: Controller, schedule: StepSchedule, unit: tuple
     run = ControllerRun(name, str(writer.path))
     runs.append(run)
     report(f"{name}: settling for {schedule.lead_s:g} s, then {len(schedule)} steps")
-    # the ticks of the steps' figures: components along the steps' direction ``unit`` (and the swing across it)
-    rows = {k: [] for k in ("t", "v", "theta", "theta_cross", "a", "compute_s")}
-    ticks = {"t": [], "compute_s": [], "compute_cpu_s": []}  # every logged tick: the compute log, row for row with the flight log
-    clock = ScheduleClock()
-    stage_flying, stage_paused = (str(LogStage(Stage.DAMPING, name, p)) for p in (False, True))  # the log's stage
-    paused_steps: set[int] = set()
-    failure = None
-    hold = Setpoint.velocity_ne(0.0, 0.0, p_d, yaw)  # the autopilot's own velocity hold
-    sp = hold
-    ctl.reset()
-    hold_integrators = getattr(ctl, "hold_integrators", lambda hold: None)
+    loop = DampingLoop(ctl, schedule, unit, p_d, yaw, monitor, safety, abort, pause, watch, estimator)
+    flown = loop.flown
     sink = prediction_sink()  # the live view: the controller's predictions (10 Hz), computed only for it
     predictions = sink.controller(name, ctl) if sink is not None else None
+    send = vehicle.offboard.send_setpoint
+    failure = None
     try:
         async for s in vehicle.telemetry.ticks():
-            est = {}
-            if estimator is not None:  # the controllers fly on the estimate; the sensor, if any, is logged
-                s, est = estimator.apply(s)
-            paused = is_paused(pause)
-            el = clock.elapsed(s.t_s, paused)
-            k, ref = schedule.at(el)
-            if paused:
-                paused_steps.add(k)
-                ref = (0.0, 0.0)
-            hold_integrators(k == 0)
-            compute, compute_cpu, state, m = math.nan, math.nan, {}, None
-            if s.filled:  # a missed tick: recorded from the autopilot's samples, the setpoint in force
-                a_ne = s.acc_sp_ned[:2] if sp.type_mask == hold.type_mask else sp.acc[:2]
-                run.filled += 1
-                if (k or ctl.kind is SetpointKind.ACCELERATION) and all(math.isfinite(a) for a in s.payload_angles):
-                    ctl.observe(_measurement(s), ref)  # its estimator keeps time
-            else:
-                failure = stop_reason(abort, monitor, s, f" ({name})")
-                if failure is not None:
-                    break
-                change = watch.update(s.t_s, s.thrust, *s.attitude_rpy[:2]) if watch is not None else None
-                if change is not None:
-                    vehicle.offboard.send_setpoint(hold)
-                    run.payload_change = change.describe()
-                    report(f"{name}: {run.payload_change}; the autopilot's velocity hold has the vehicle")
-                    failure = change
-                    break
-                if k == 0 and ctl.kind is SetpointKind.VELOCITY:  # settling: the autopilot's PID holds the hover
-                    sp = hold
-                    a_ne = s.acc_sp_ned[:2]
-                else:
-                    failure = _stale(ctl, s, safety.max_measurement_age_s)
-                    m = _measurement(s)
-                    out = ctl.step(m, ref) if failure is None else (math.nan, math.nan)
-                    compute, compute_cpu, state = ctl.last_compute_s, ctl.last_compute_cpu_s, ctl.state()
-                    if failure is None and not all(math.isfinite(x) for x in out):
-                        failure = ControllerFailure(f"{name} gave a non-finite setpoint {out} at t = {s.t_s:.2f} s")
-                    if failure is not None:  # the autopilot's velocity hold takes over at once
-                        vehicle.offboard.send_setpoint(hold)
-                        report(f"{failure}; the autopilot's velocity hold has the vehicle")
-                        break
-                    swing = _swing_deg(s)
-                    if ctl.kind is SetpointKind.ACCELERATION and swing > safety.handback_swing_deg:
-                        run.handed_back = (f"{name} handed back to the autopilot's velocity hold at t = "
-                                           f"{s.t_s:.2f} s: swing {swing:.1f} deg above safety.handback_swing_deg "
-                                           f"= {safety.handback_swing_deg:g}")
-                        vehicle.offboard.send_setpoint(hold)
-                        report(run.handed_back)
-                        await _hold_until_calm(vehicle, hold, safety.handback_swing_deg, report, swing_period_s)
-                        break
-                    if ctl.kind is SetpointKind.VELOCITY:
-                        sp = Setpoint.velocity_ne(out[0], out[1], p_d, yaw)
-                        a_ne = s.acc_sp_ned[:2]
-                    else:
-                        sp = Setpoint.acceleration_ne(out[0], out[1], p_d, yaw)
-                        a_ne = out
-                vehicle.offboard.send_setpoint(sp)
-            writer.append(log_row(s, sp, stage_paused if paused else stage_flying, k, **state, **est))
-            if predictions is not None and m is not None:  # a tick the controller stepped
-                predictions(s.t_s, m, ref)
-            progress(progress_of(f"damping {name}" + (" (paused)" if paused else ""), s,
-                                 Setpoint.velocity_ne(ref[0], ref[1], p_d, yaw), k, len(schedule)))
-            ticks["t"].append(s.t_s)
-            ticks["compute_s"].append(compute)
-            ticks["compute_cpu_s"].append(compute_cpu)
-            if paused:  # the schedule stands still: these ticks belong to no step
-                continue
-            rows["t"].append(el - schedule.lead_s)
-            rows["v"].append(along(*s.velocity_ned[:2], unit))
-            angles = figures_angles(s, est)
-            rows["theta"].append(along(*angles, unit))
-            rows["theta_cross"].append(along(*angles, (-unit[1], unit[0])))
-            rows["a"].append(along(*a_ne, unit))
-            rows["compute_s"].append(compute)
-            if el >= schedule.total_s:
-                run.completed = True
+            out = loop.on_sample(s)
+            if isinstance(out, Stop):
+                failure = out.why
+                if out.setpoint is not None:
+                    send(out.setpoint)
+                if out.message:
+                    report(out.message)
+                if out.calm:
+                    await _hold_until_calm(vehicle, out.setpoint, safety.handback_swing_deg, report, swing_period_s)
+                break
+            if out.setpoint is not None:
+                send(out.setpoint)
+            writer.append(out.row)
+            if predictions is not None and out.measurement is not None:  # a tick the controller stepped
+                predictions(s.t_s, out.measurement, out.ref)
+            progress(out.progress)
+            if out.done:
                 break
     finally:
+        run.filled, run.completed = flown.filled, flown.completed
+        run.handed_back, run.payload_change = flown.handed_back, flown.payload_change
         writer.close(status="ok" if run.completed else f"interrupted: {failure.describe()}"
                      if isinstance(failure, PayloadChange) else f"failed: {failure}" if failure else "incomplete")
         run.rows = writer.rows
         # the figures are computed once the vehicle is down (run_figures): tens of ms of numerics
         # here would stall the ticks of the next controller
-        run.pending = RunTicks(writer.path, rows, ticks, schedule.windows, schedule.lead_s, unit, swing_period_s,
-                               ctl.kind is SetpointKind.ACCELERATION, frozenset(paused_steps), limit)
+        run.pending = RunTicks(writer.path, flown.rows, flown.ticks, schedule.windows, schedule.lead_s, unit,
+                               swing_period_s, ctl.kind is SetpointKind.ACCELERATION, frozenset(flown.paused_steps),
+                               limit)
     return failure
 
 
@@ -353,17 +290,6 @@ async def _finish_figures(runs: list[ControllerRun], offload) -> None:
                                           else run_figures(pending))
 
 
-ESTIMATE_COLUMNS = ("sensor_theta_n", "sensor_theta_e", "est_sd_n", "est_sd_e", "pseudo_theta_n", "pseudo_theta_e",
-                    "payload_probability")
-
-
-def figures_angles(s, est: dict) -> tuple[float, float]:
-    """The swing the step figures are taken on: a sensor's when there is one (also under an
-    estimator: the figures must not grade the estimate by itself), else what the controllers had."""
-    sensor = (est.get("sensor_theta_n", math.nan), est.get("sensor_theta_e", math.nan))
-    return sensor if est and all(math.isfinite(a) for a in sensor) else s.payload_angles
-
-
 def _write_compute_times(log_path: Path, t_s: np.ndarray, compute_s: np.ndarray, compute_cpu_s: np.ndarray) -> str:
     """The controller's compute time per tick (wall seconds, and the same step's CPU seconds)
     beside the flight log, in a file of its own: the flight log itself is the same, byte for
@@ -372,10 +298,6 @@ def _write_compute_times(log_path: Path, t_s: np.ndarray, compute_s: np.ndarray,
     np.savetxt(path, np.column_stack([t_s, compute_s, compute_cpu_s]), delimiter=",",
                header="t_from_start_s,compute_s,compute_cpu_s", comments="", fmt="%.9g")
     return str(path)
-
-
-def _swing_deg(s) -> float:
-    return max((abs(math.degrees(a)) for a in s.payload_angles if a == a), default=0.0)
 
 
 async def _hold_until_calm(vehicle, hold: Setpoint, limit_deg: float, report, swing_period_s: float | None = None,
@@ -389,25 +311,9 @@ async def _hold_until_calm(vehicle, hold: Setpoint, limit_deg: float, report, sw
     async for s in vehicle.telemetry.ticks():
         t0 = s.t_s if t0 is None else t0
         vehicle.offboard.send_setpoint(hold)
-        if _swing_deg(s) >= 0.5 * limit_deg:
+        if swing_deg(s) >= 0.5 * limit_deg:
             calm_since = None
         elif calm_since is None:
             calm_since = s.t_s
         if (calm_since is not None and s.t_s - calm_since >= calm_for_s) or s.t_s - t0 > timeout_s:
             return
-
-
-def _stale(ctl: Controller, s, max_age_s: float) -> ControllerFailure | None:
-    """A controller failure when the measurement it needs is missing or older than ``max_age_s``
-    (vehicle time): the payload angles, for the acceleration controllers."""
-    if ctl.kind is SetpointKind.VELOCITY:
-        return None
-    age = s.t_s - s.payload_t_s
-    if not all(math.isfinite(a) for a in s.payload_angles) or not age <= max_age_s:
-        return ControllerFailure(f"{ctl.name}: no payload angles for {age:.2f} s at t = {s.t_s:.2f} s "
-                                 f"(safety.max_measurement_age_s = {max_age_s:g})")
-    return None
-
-
-def _measurement(s) -> Measurement:
-    return Measurement(s.t_s, s.velocity_ned[0], s.velocity_ned[1], *s.payload_angles)
