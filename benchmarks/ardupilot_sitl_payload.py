@@ -48,6 +48,7 @@ import sys
 import tempfile
 import time
 from pathlib import Path
+from types import SimpleNamespace
 
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
@@ -147,7 +148,7 @@ async def fly_one(plan, out: Path, say):
         # SITL on this shared 2-core host stalls for tenths of a second at times (its dataflash log at
         # arming): a 2 s telemetry watchdog instead of the 0.5 s one
         vehicle = LinkVehicle(link, payload_vector=None, sample_time_s=plan.sample_time_s, watchdog_s=WATCHDOG_S)
-        return await run_mission(vehicle, plan, out, say=say, report=False)
+        return await run_mission(vehicle, plan, out, events=SimpleNamespace(say=say), report=False)
     finally:
         server.close()
 

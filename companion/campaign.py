@@ -157,7 +157,7 @@ def _fly_recorded(plan, scenario, out: Path, report: bool):
         token = ROW_SINK.set(live)
         try:
             return asyncio.run(run_mission(vehicle, plan, out, meta={"plant": "lockstep", "scenario": scenario},
-                                           say=live.say, progress=live.progress, stage=live.stage, report=report))
+                                           events=live, report=report))
         finally:
             ROW_SINK.reset(token)
 

@@ -7,12 +7,13 @@ import argparse
 import asyncio
 import dataclasses
 import json
-import math
 import os
 import signal
 import sys
 import time
 from pathlib import Path
+
+from companion.events import Console, Observers
 
 REPO = Path(__file__).resolve().parent.parent
 EXIT_OK, EXIT_FAILED, EXIT_BAD_INPUT = 0, 1, 2
@@ -27,29 +28,6 @@ def find_plan(name: str) -> Path:
         if (base / name).exists():
             return base / name
     return p
-
-
-class ProgressPrinter:
-    """Prints a line when the step changes and every ``every_s`` of vehicle time."""
-
-    def __init__(self, out=sys.stdout, every_s: float = 5.0):
-        self.out = out
-        self.every = every_s
-        self.last_step = None
-        self.last_t = -math.inf
-
-    def __call__(self, p) -> None:
-        if p.step == self.last_step and p.t_s - self.last_t < self.every:
-            return
-        self.last_step, self.last_t = p.step, p.t_s
-        step = f"step {p.step:>2}/{p.steps}" if p.step else "settling  "
-        print(f"[{p.stage}] t={p.t_s:6.1f} s  {step}  v_sp N {p.v_sp[0]:+5.2f} E {p.v_sp[1]:+5.2f} m/s  "
-              f"v N {p.velocity[0]:+5.2f} E {p.velocity[1]:+5.2f}  swing N {p.swing_deg[0]:+5.1f} "
-              f"E {p.swing_deg[1]:+5.1f} deg", file=self.out, flush=True)
-
-
-def _sayer(quiet: bool):
-    return (lambda m: None) if quiet else (lambda m: print(f"swingdamp: {m}", flush=True))
 
 
 async def fly(vehicle_factory, plan, out_dir: Path, meta: dict | None = None, quiet: bool = False,
@@ -88,11 +66,7 @@ async def _fly(vehicle_factory, plan, out_dir: Path, meta, quiet, models, live, 
     from companion.mqtt import MqttBridge
     from companion.stages.common import AbortRequest
 
-    say = _sayer(quiet)
-    progress = (lambda p: None) if quiet else ProgressPrinter()
-    stage = lambda name: None  # noqa: E731
-    if live is not None:
-        say, progress, stage = _tee(say, live.say), _tee(progress, live.progress), live.stage
+    console = Console(quiet)
     abort, pause = AbortRequest(), asyncio.Event()
     loop = asyncio.get_running_loop()
     main_task = asyncio.current_task()
@@ -112,21 +86,18 @@ async def _fly(vehicle_factory, plan, out_dir: Path, meta, quiet, models, live, 
     try:
         if settings is None:
             vehicle = await vehicle_factory()
-            vehicle.on_link_lost = _link_lost_printer(None, live)
             _clock_to(live, vehicle)
-            return await run_mission(vehicle, plan, out_dir, models=models, meta=meta, say=say, progress=progress,
-                                     stage=stage, abort=abort, pause=pause, report=report)
-        say(f"publishing to MQTT {settings.redacted_url()} under {settings.prefix}/ (commands on "
-            f"{settings.prefix}/cmd)")
+            return await run_mission(vehicle, plan, out_dir, models=models, meta=meta, events=Observers(console, live),
+                                     abort=abort, pause=pause, report=report)
+        Observers(console, live).say(f"publishing to MQTT {settings.redacted_url()} under {settings.prefix}/ "
+                                     f"(commands on {settings.prefix}/cmd)")
         async with MqttBridge(settings, abort=abort, pause=pause, warn=lambda m: print(f"swingdamp: {m}",
                                                                                        file=sys.stderr,
                                                                                        flush=True)) as bridge:
             vehicle = await vehicle_factory()
-            vehicle.on_link_lost = _link_lost_printer(bridge, live)
             _clock_to(live, vehicle)
             result = await run_mission(vehicle, plan, out_dir, models=models, meta=meta,
-                                       say=_tee(say, bridge.say), progress=_tee(progress, bridge.progress),
-                                       stage=_tee(stage, bridge.stage), abort=abort, pause=pause,
+                                       events=Observers(console, live, bridge), abort=abort, pause=pause,
                                        report=report)
             bridge.result(json_clean({**result.summary(), "mqtt": {"published": bridge.published,
                                                                      "dropped": bridge.dropped,
@@ -144,24 +115,6 @@ def _clock_to(live, vehicle) -> None:
     if live is not None:
         live.clock = lambda: vehicle.telemetry.state.t_s
         live.armed = lambda: vehicle.telemetry.state.armed
-
-
-def _tee(first, second):
-    """One callback calling two."""
-    def both(x):
-        first(x)
-        second(x)
-    return both
-
-
-def _link_lost_printer(bridge, live=None):
-    def lost(reason):
-        print(f"swingdamp: LINK LOST: {reason}; stopped commanding, asked for Hold", file=sys.stderr, flush=True)
-        if bridge is not None:
-            bridge.event("failure", f"link lost: {reason}; stopped commanding, asked for Hold")
-        if live is not None:
-            live.say(f"link lost: {reason}; stopped commanding, asked for Hold", level=4)
-    return lost
 
 
 def _print_summary(result, as_json: bool) -> None:

@@ -865,6 +865,9 @@ class LiveView:
                                          "level": event_level(text) if level is None else level,
                                          "message": text, "name": "swingdamp", "file": "", "line": 0}), t)
 
+    def link_lost(self, reason: str) -> None:
+        self.say(f"link lost: {reason}; stopped commanding, asked for Hold", level=4)
+
     def summary(self) -> dict:
         """Messages published per topic, live drops, the server's URL and the MCAP file."""
         return {"published": self.published, "dropped": self.dropped, "url": self.url,

@@ -15,12 +15,12 @@ import math
 import traceback
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Callable
 
 from companion.control.kinds import models_needed, refit_name, spec_of
+from companion.events import MissionObserver, Observers
 from companion.ident.model_set import ModelSet
 from companion.plans import FlightPlan, needs_models as plan_needs_models, not_flyable
-from companion.stages.common import ControllerFailure, Progress, SafetyAbort, UserAbort
+from companion.stages.common import ControllerFailure, SafetyAbort, UserAbort
 from companion.stages.damping import ControllerRun, fly_damping
 from companion.stages.identification import IdentificationResult, fly_identification
 from companion.stages.names import Stage
@@ -203,16 +203,16 @@ def reidentification_summary(change, n: int, log_path: Path, fits: dict) -> dict
 
 
 async def run_mission(vehicle, plan: FlightPlan, out_dir: Path, *, models: ModelSet | dict | None = None,
-                      meta: dict | None = None, say: Callable[[str], None] = lambda m: None,
-                      progress: Callable[[Progress], None] = lambda p: None,
+                      meta: dict | None = None, events: MissionObserver | None = None,
                       abort: asyncio.Event | None = None, pause: asyncio.Event | None = None,
-                      stage: Callable[[str], None] = lambda name: None, report: bool = True) -> MissionResult:
+                      report: bool = True) -> MissionResult:
     """Fly ``plan`` with ``vehicle`` (entered here with ``async with``). Never raises for a
     flight that went wrong: the result's status and reason say what happened. ``summary.json``
     is kept up to date in ``out_dir`` as the stages end, and with ``report`` the run's
     ``report.html`` is written at the end. ``pause`` (set/cleared by a ground station) holds the
-    step schedules; ``stage`` is told each stage as it starts ("connecting", "identification",
-    "fitting", "damping", "report") and the final status.
+    step schedules. ``events`` (:mod:`companion.events`: any of say, progress, stage, link_lost)
+    hears the mission: its lines, every tick's progress, each stage as it starts ("connecting",
+    "identification", "fitting", "damping", "report") and the final status, a lost link.
 
     Nothing heavy runs on the event loop: over a real link (``vehicle.realtime``) the fits, the
     designs and the report run in a worker process (:mod:`companion.offload`), started before the
@@ -226,6 +226,9 @@ async def run_mission(vehicle, plan: FlightPlan, out_dir: Path, *, models: Model
     from companion.loop_monitor import LoopMonitor
     from companion.offload import Offloader
 
+    events = Observers(events)
+    say, progress = events.say, events.progress
+    vehicle.on_link_lost = events.link_lost
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
     abort = abort or asyncio.Event()
@@ -247,11 +250,9 @@ async def run_mission(vehicle, plan: FlightPlan, out_dir: Path, *, models: Model
                           lateness=vehicle.latencies_s, sample_lag=realtime,
                           on_stall=lambda lag: session.note_stall(vehicle._now()))
     vehicle.loop_monitor = monitor
-    outer_stage = stage
-
     def stage(name: str) -> None:
         monitor.stage(name)
-        outer_stage(name)
+        events.stage(name)
 
     versions()  # the package metadata scan, once, before any flight (every log's sidecar names them)
     gc.collect()
@@ -360,7 +361,7 @@ async def run_mission(vehicle, plan: FlightPlan, out_dir: Path, *, models: Model
         write_summary(result)
     try:
         if report:
-            outer_stage(Stage.REPORT)
+            events.stage(Stage.REPORT)
             try:
                 result.report = await offload.run(report_in_worker, result.out_dir)
                 write_summary(result)
@@ -369,7 +370,7 @@ async def run_mission(vehicle, plan: FlightPlan, out_dir: Path, *, models: Model
                 say(result.warnings[-1])
     finally:
         offload.close()
-    outer_stage(result.status_text)
+    events.stage(result.status_text)
     return result
 
 

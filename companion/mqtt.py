@@ -186,6 +186,9 @@ class MqttBridge:
     def say(self, text: str) -> None:
         self.event(event_kind(text), text)
 
+    def link_lost(self, reason: str) -> None:
+        self.event("failure", f"link lost: {reason}; stopped commanding, asked for Hold")
+
     def result(self, summary: dict) -> None:
         self._put("result", json.dumps(summary, default=str), retain=True, qos=1)
 

@@ -10,6 +10,7 @@ import subprocess
 import sys
 import tomllib
 from pathlib import Path
+from types import SimpleNamespace
 
 import pytest
 
@@ -92,7 +93,7 @@ def test_an_aborted_run_keeps_the_finished_controllers_figures(mission, tmp_path
         from companion.cli import _load_models
         models = _load_models([tmp_path / "model-dmdc.json", tmp_path / "model-greybox.json"])
         return await run_mission(lockstep_vehicle(plan, Scenario(seed=3)), plan, out, models=models,
-                                 progress=progress, abort=holder["abort"])
+                                 events=SimpleNamespace(progress=progress), abort=holder["abort"])
     result = asyncio.run(fly())
     assert result.status is MissionStatus.INTERRUPTED
     summary = json.loads((out / "summary.json").read_text())
@@ -169,7 +170,7 @@ def test_a_paused_step_is_left_out_and_the_report_replays_the_pause(mission, tmp
     async def fly():
         plan = short_plan(controllers=["PID", "LQR"])
         return await run_mission(lockstep_vehicle(plan, Scenario(seed=3)), plan, out, models=models,
-                                 progress=progress, pause=pause)
+                                 events=SimpleNamespace(progress=progress), pause=pause)
     result = asyncio.run(fly())
     assert result.status is MissionStatus.OK, result.status_text
     lqr = next(r for r in result.damping if r.name == "LQR")
