@@ -54,8 +54,8 @@ class Observers:
 class ProgressPrinter:
     """Prints a line when the step changes and every ``every_s`` of vehicle time."""
 
-    def __init__(self, out=sys.stdout, every_s: float = 5.0):
-        self.out = out
+    def __init__(self, out=None, every_s: float = 5.0):
+        self.out = out  # None: sys.stdout as it is at each line
         self.every = every_s
         self.last_step = None
         self.last_t = -math.inf
@@ -67,7 +67,7 @@ class ProgressPrinter:
         step = f"step {p.step:>2}/{p.steps}" if p.step else "settling  "
         print(f"[{p.stage}] t={p.t_s:6.1f} s  {step}  v_sp N {p.v_sp[0]:+5.2f} E {p.v_sp[1]:+5.2f} m/s  "
               f"v N {p.velocity[0]:+5.2f} E {p.velocity[1]:+5.2f}  swing N {p.swing_deg[0]:+5.1f} "
-              f"E {p.swing_deg[1]:+5.1f} deg", file=self.out, flush=True)
+              f"E {p.swing_deg[1]:+5.1f} deg", file=self.out or sys.stdout, flush=True)
 
 
 class Console:

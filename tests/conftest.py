@@ -57,6 +57,7 @@ MODULE_TIERS = {
     "test_controller_failure.py": "lockstep",
     "test_damping_flight.py": "lockstep",
     "test_damping_loop.py": "unit",
+    "test_events.py": "unit",
     "test_demo.py": "udp",
     "test_double_pendulum.py": "unit",
     "test_dynamics.py": "unit",
