@@ -48,7 +48,7 @@ from companion.ident.model import ModelKind  # noqa: E402
 from companion.ident.physical import params_from_model  # noqa: E402
 from companion.ident.pipeline import fit_logs  # noqa: E402
 from companion.logs import read_log  # noqa: E402
-from companion.mission import run_lockstep  # noqa: E402
+from sim.lockstep import run_lockstep  # noqa: E402
 from companion.plans import plan_from_mapping  # noqa: E402
 from companion.session import Sample  # noqa: E402
 from sim.params import PayloadParams, Scenario  # noqa: E402

@@ -26,7 +26,7 @@ from companion.ident.model import ModelKind  # noqa: E402
 from companion.ident.pipeline import fit_logs  # noqa: E402
 from companion.mission import run_mission  # noqa: E402
 from companion.plans import plan_from_mapping  # noqa: E402
-from companion.vehicle import LockstepVehicle  # noqa: E402
+from sim.lockstep import LockstepVehicle  # noqa: E402
 from sim.faults import LinkFaults  # noqa: E402
 from sim.params import Scenario  # noqa: E402
 from sim.plant import Plant  # noqa: E402

@@ -23,7 +23,7 @@ ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 
 from companion.ident.model import LinearModel  # noqa: E402
-from companion.mission import run_lockstep  # noqa: E402
+from sim.lockstep import run_lockstep  # noqa: E402
 from companion.plans import load_plan  # noqa: E402
 from sim.scenario import load_scenario  # noqa: E402
 

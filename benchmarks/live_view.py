@@ -38,7 +38,7 @@ sys.path.insert(0, str(ROOT / "benchmarks"))
 from companion.cli import fly  # noqa: E402
 from companion import live_view  # noqa: E402
 from companion.live_view import channel_specs  # noqa: E402
-from companion.mission import lockstep_vehicle  # noqa: E402
+from sim.lockstep import lockstep_vehicle  # noqa: E402
 from companion.plans import load_plan  # noqa: E402
 from sim.params import Scenario  # noqa: E402
 from tick_cpu import STEPS, plant_run  # noqa: E402

@@ -26,7 +26,7 @@ sys.path.insert(0, str(ROOT))
 from companion.ident.model import ModelKind  # noqa: E402
 from companion.ident.pipeline import fit_logs  # noqa: E402
 from companion.logs import read_log  # noqa: E402
-from companion.mission import run_lockstep  # noqa: E402
+from sim.lockstep import run_lockstep  # noqa: E402
 from companion.plans import plan_from_mapping  # noqa: E402
 from companion.logs import FlightLog  # noqa: E402
 from sim.params import PayloadKind, PayloadParams, Scenario, VehicleParams  # noqa: E402

@@ -61,7 +61,7 @@ def flight(gust_rms_mps: float, count: int = COUNT, seed: int = SEED) -> FlightL
     out = cache_dir() / f"s3-g{gust_rms_mps:g}-n{count}-s{seed}-{key}"
     done = out / "log-path"  # written last: a flight cut short flies again
     if not done.is_file():
-        from companion.mission import run_lockstep
+        from sim.lockstep import run_lockstep
 
         result = run_lockstep(plan, scenario, out / "run")
         if result.status.value != "ok":

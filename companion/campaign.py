@@ -1,7 +1,7 @@
 """Campaigns: the whole mission, in lockstep with the plant, for every point of a grid of
 scenario settings (and seeds), on a local process pool or a Dask cluster.
 
-A point is one mission (:func:`companion.mission.run_lockstep`) in its own folder under the
+A point is one mission (:func:`sim.lockstep.run_lockstep`) in its own folder under the
 campaign's; ``point.json`` there says it finished (status, figures, and the hash of the plan and
 scenario it was flown with). A campaign run again on the same folder keeps every finished point
 whose hash matches and flies only the rest; a point whose worker died is flown again (at most
@@ -137,7 +137,7 @@ def run_point(plan, scenario, out_dir: str, point_id: str, params: dict, digest:
 
 
 def _fly_recorded(plan, scenario, out: Path, report: bool):
-    """The point's mission in lockstep (as :func:`companion.mission.run_lockstep` flies it) with
+    """The point's mission in lockstep (as :func:`sim.lockstep.run_lockstep` flies it) with
     its ``run.mcap`` recorded as ``swingdamp fly`` records it (the plan's ``[foxglove] mcap``; no
     server in a campaign): the live view as the flight logs' row sink, told the stages, the events
     and the references, its events on the vehicle's clock and /vehicle/state's ``armed`` from the
@@ -146,7 +146,8 @@ def _fly_recorded(plan, scenario, out: Path, report: bool):
 
     from companion.live_view import FoxgloveSettings, LiveView
     from companion.logs import ROW_SINK
-    from companion.mission import lockstep_vehicle, run_lockstep, run_mission
+    from companion.mission import run_mission
+    from sim.lockstep import lockstep_vehicle, run_lockstep
 
     if not plan.foxglove_settings().mcap:
         return run_lockstep(plan, scenario, out, report=report)

@@ -324,7 +324,7 @@ def _cmd_demo(args: argparse.Namespace) -> int:
     if args.plant == "inprocess":
         print(f"swingdamp demo: flying {plan.source} against the built-in plant in this process, in lockstep; "
               f"logs go to {out}/", flush=True)
-        from companion.mission import lockstep_vehicle
+        from sim.lockstep import lockstep_vehicle
 
         async def make():
             return lockstep_vehicle(plan, scenario, signing_key=key, autopilot=args.autopilot)

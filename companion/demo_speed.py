@@ -91,7 +91,7 @@ def measure_cost(seed: int | None = None) -> float:
     from companion.control.base import Measurement, TwoAxis
     from companion.control.lqr import AxisLQR
     from companion.ident.physical import PendulumParams
-    from companion.vehicle import LockstepVehicle
+    from sim.lockstep import LockstepVehicle
     from sim.params import PayloadParams, Scenario, VehicleParams
     from sim.plant import Plant
 

@@ -420,31 +420,6 @@ async def _after_link_loss(vehicle, wait_s: float = 5.0) -> str:
             + (" (its offboard-loss failsafe)" if st.mode_name in ("RTL", "HOLD", "LAND") else ""))
 
 
-def lockstep_vehicle(plan: FlightPlan, scenario, signing_key: bytes | None = None, autopilot: str | None = None):
-    """The plant of ``scenario`` (a :class:`sim.params.Scenario`) in this process, in lockstep;
-    with ``signing_key`` both sides hold it and sign. ``autopilot``: what the plant speaks as
-    ("px4", "ardupilot"; default: the plan's, PX4 for "auto")."""
-    from companion.vehicle import LockstepVehicle
-    from sim.plant import Plant
-
-    if autopilot is None:
-        autopilot = "ardupilot" if plan.autopilot == "ardupilot" else "px4"
-    plant = Plant(scenario, autopilot=autopilot)
-    plant.warm_up()
-    return LockstepVehicle(plant, payload_vector=plan.payload_angles.vector, sample_time_s=plan.sample_time_s,
-                           signing_key=signing_key, plant_signing_key=signing_key,
-                           imu_swing=plan.payload_angles.estimated)
-
-
-def run_lockstep(plan: FlightPlan, scenario, out_dir: Path, autopilot: str | None = None, **kw) -> MissionResult:
-    """The whole mission against the plant in this process, in lockstep: deterministic for a
-    scenario and seed (tests, benchmarks, campaigns); ``autopilot`` as for
-    :func:`lockstep_vehicle`, ``kw`` as for :func:`run_mission`."""
-    meta = {"plant": "lockstep", "scenario": scenario, **kw.pop("meta", {})}
-    return asyncio.run(run_mission(lockstep_vehicle(plan, scenario, autopilot=autopilot), plan, out_dir, meta=meta,
-                                   **kw))
-
-
 def json_clean(o):
     """Strict JSON: non-finite floats become null (for swing settling, null means "never")."""
     if isinstance(o, float):

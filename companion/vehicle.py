@@ -3,9 +3,10 @@ param), and its two adapters around the sans-I/O :class:`companion.session.Px4Se
 
 * :class:`LinkVehicle`: over a :class:`companion.link.Link` (UDP to PX4 or ``swingdamp sim``);
   the session's clock is the wall clock, background tasks run in one TaskGroup.
-* :class:`LockstepVehicle`: the plant's own PX4 protocol (:mod:`sim.px4_protocol`) in the same
-  process, real MAVLink bytes both ways, and vehicle time advanced only while the companion
-  waits: no sockets, no wall-clock pacing, deterministic for a seed.
+* :class:`sim.lockstep.LockstepVehicle` (on the plant's side: the product never imports the
+  plant): the plant's own PX4 protocol in the same process, real MAVLink bytes both ways, and
+  vehicle time advanced only while the companion waits: no sockets, no wall-clock pacing,
+  deterministic for a seed.
 
 Everything a stage does (commands, mode changes, parameters, the offboard session, ticks) is
 written once in :class:`SessionVehicle` against two primitives of an adapter: ``_now()`` (the
@@ -20,7 +21,6 @@ from __future__ import annotations
 import asyncio
 import collections
 import contextlib
-import dataclasses
 import math
 import time
 from typing import AsyncIterator, Callable, Protocol
@@ -40,7 +40,7 @@ HOLD_MIN_S = 0.002  # a shorter hold is not worth its timer
 HOUSEKEEPING_S = 0.05  # the session's timers run after a batch read at least this long after their last run, s
 HOUSEKEEPING_IDLE_S = 0.07  # ... and by a timer of their own when no batch came for this long (a silent link), s
 
-__all__ = ["Action", "CommandRefused", "LinkLost", "LinkVehicle", "LockstepVehicle", "NoHeartbeat", "Offboard",
+__all__ = ["Action", "CommandRefused", "LinkLost", "LinkVehicle", "NoHeartbeat", "Offboard",
            "Param", "Sample", "SessionVehicle", "Telemetry", "Vehicle", "VehicleError"]
 
 
@@ -628,123 +628,3 @@ class LinkVehicle(SessionVehicle):
 def _resolve(fut: asyncio.Future) -> None:
     if not fut.done():
         fut.set_result(None)
-
-
-# ---------------------------------------------------------------------- in lockstep with the plant
-
-class LockstepVehicle(SessionVehicle):
-    """The plant's PX4 protocol in this process, in lockstep: vehicle time advances (one 2 ms
-    plant tick at a time) only while the companion waits, and every message crosses as MAVLink
-    bytes. The session's clock is vehicle time, so timeouts and retries are deterministic.
-
-    ``plant`` is a :class:`sim.plant.Plant`. Nothing here paces against the wall clock.
-    """
-
-    description = "lockstep plant"
-    YIELD_EVERY_S = 0.1  # vehicle time between yields to the event loop (signals, other tasks)
-    POLL_TICKS = 5  # plant ticks (2 ms) between polls of the session's timers: 10 ms
-
-    def __init__(self, plant, *, plant_signing_key: bytes | None = None, faults=None, **kw):
-        from sim.faults import DelayLine
-        from sim.protocols import protocol_for
-
-        super().__init__(**kw)
-        self.plant = plant
-        self.protocol = protocol_for(plant, signing_key=plant_signing_key)  # PX4's, or ArduPilot's
-        # a faulty link between the two (sim.faults.LinkFaults, or a (down, up) pair), in vehicle time
-        if faults is not None and not isinstance(faults, tuple):
-            faults = (faults, dataclasses.replace(faults, seed=faults.seed + 1))
-        self.link_faults = faults
-        self._down = DelayLine(faults[0], 0) if faults else None  # plant -> companion
-        self._up = DelayLine(faults[1], 1) if faults else None  # companion -> plant
-        self._codec = MavlinkCodec(*self.session.own, wanted=SESSION_MSG_IDS)  # ours out, the plant's in
-        self._next_yield = 0.0
-        self._held: list[bytes] | None = None  # frames waiting for us during stall()
-
-    async def __aenter__(self) -> "LockstepVehicle":
-        return self
-
-    async def __aexit__(self, *exc) -> None:
-        return None
-
-    def _now(self) -> float:
-        return self.plant.time_s
-
-    @property
-    def codec(self) -> MavlinkCodec:
-        return self._codec
-
-    def _deliver(self, frames: list[bytes]) -> None:
-        if self._held is not None:  # a stall of ours (stall()): the frames wait
-            self._held.extend(frames)
-            return
-        session, now, decode = self.session, self.plant.time_s, self._codec.decode
-        for frame in frames:
-            for msg in decode(frame):
-                session.on_message(msg, now)
-
-    def _flush(self) -> None:
-        encode, now = self._codec.encode, self.plant.time_s
-        msgs = self.session.poll(now)
-        while msgs:
-            for msg in msgs:
-                self._to_plant(encode(msg))
-            msgs = self.session.poll(now) if self.session.has_output() else []
-
-    def _to_plant(self, frame: bytes) -> None:
-        if self._up is None:
-            self._deliver(self.protocol.receive_datagram(frame))
-        else:
-            self._up.push(frame, self.plant.time_s)
-
-    def _to_companion(self, frames: list[bytes]) -> None:
-        if self._down is None:
-            self._deliver(frames)
-        else:
-            for f in frames:
-                self._down.push(f, self.plant.time_s)
-
-    def _step(self) -> None:
-        plant, proto = self.plant, self.protocol
-        plant.step()
-        if self._up is not None:  # what the faulty link delivers now, each way
-            now = plant.time_s
-            for frame in self._up.due(now):
-                self._to_companion(proto.receive_datagram(frame))
-            self._deliver(self._down.due(now))
-        if proto.pending():
-            self._to_companion(proto.poll())
-        # what the messages just delivered asked for (a reply) goes at once; the session's timers
-        # (keep-alive, heartbeat, retries, watchdog) are polled every POLL_TICKS
-        if self._held is None and (self.session.has_output() or plant.tick % self.POLL_TICKS == 0):
-            self._flush()
-
-    def stall(self, seconds: float) -> None:
-        """The companion's loop stops for ``seconds`` of vehicle time (tests of what a stall of
-        ours costs): the plant flies on, its frames wait as they would in a socket buffer, then
-        the session hears of the stall (as a loop monitor would tell it) and reads them."""
-        self._held = []
-        end = self.plant.time_s + seconds
-        try:
-            while self.plant.time_s < end:
-                self._step()
-        finally:
-            held, self._held = self._held, None
-        self.session.note_stall(self.plant.time_s)
-        self._deliver(held)
-
-    async def _wait_until(self, predicate, timeout_s: float, what: str, allow_lost: bool = False,
-                          on_position: bool = False):
-        """Advance the plant until ``predicate()`` holds or ``timeout_s`` of vehicle time passed."""
-        deadline = self.plant.time_s + timeout_s
-        while True:
-            self._check(allow_lost)
-            value = predicate()
-            if value:
-                return value
-            if self.plant.time_s >= deadline:
-                raise VehicleError(f"timed out after {timeout_s:g} s (vehicle time) waiting for {what}")
-            self._step()
-            if self.plant.time_s >= self._next_yield:
-                self._next_yield = self.plant.time_s + self.YIELD_EVERY_S
-                await asyncio.sleep(0)

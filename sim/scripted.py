@@ -1,6 +1,6 @@
 """Plant-level primitives for the plant's own tests and benchmarks: take off and enter OFFBOARD
 by calling the autopilot directly (no MAVLink, no companion). Flights of the companion go
-through its stages and a Vehicle (``companion.vehicle.LockstepVehicle`` in process)."""
+through its stages and a Vehicle (``sim.lockstep.LockstepVehicle`` in process)."""
 
 from __future__ import annotations
 

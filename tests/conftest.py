@@ -107,9 +107,9 @@ MODULE_TIERS = {
 # module level or inside a function), or its defining module's; a class counts for its subclasses.
 HELPER_TIERS = {
     # the plant in this process, flown
-    "companion.mission.run_lockstep": "lockstep",
-    "companion.mission.lockstep_vehicle": "lockstep",
-    "companion.vehicle.LockstepVehicle": "lockstep",
+    "sim.lockstep.run_lockstep": "lockstep",
+    "sim.lockstep.lockstep_vehicle": "lockstep",
+    "sim.lockstep.LockstepVehicle": "lockstep",
     "companion.campaign.run_point": "lockstep",
     "companion.campaign.run_campaign": "lockstep",
     "sim.plant.Plant": "lockstep",

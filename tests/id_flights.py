@@ -14,7 +14,7 @@ import tomllib
 from pathlib import Path
 
 from companion.logs import FlightLog, read_log
-from companion.mission import run_lockstep
+from sim.lockstep import run_lockstep
 from companion.plans import plan_from_mapping
 from sim.params import PayloadParams, Scenario
 

@@ -255,7 +255,8 @@ def test_the_quick_mission_on_the_ardupilot_speaking_plant_matches_the_px4_speak
     of the PX4-speaking figure, controller by controller."""
     import dataclasses
 
-    from companion.mission import MissionStatus, run_lockstep
+    from companion.mission import MissionStatus
+    from sim.lockstep import run_lockstep
     from companion.plans import load_plan
     from tests.conftest import ROOT
 

@@ -195,7 +195,8 @@ def test_decoding_only_what_the_session_reads_logs_the_same_flight(tmp_path):
     companion decodes every frame or only SESSION_MSG_IDS, and the other streams were skipped."""
     import asyncio
 
-    from companion.mission import lockstep_vehicle, run_mission
+    from companion.mission import run_mission
+    from sim.lockstep import lockstep_vehicle
     from companion.plans import plan_from_mapping
 
     plan = plan_from_mapping({"name": "short", "identification": {"settle_s": 1.0, "steps": [[1.0, 3.0], [0.0, 3.0]]}})

@@ -8,7 +8,7 @@ import math
 import pytest
 
 from companion.control.base import Measurement, SetpointKind
-from companion.mission import lockstep_vehicle
+from sim.lockstep import lockstep_vehicle
 from companion.plans import not_flyable, plan_from_mapping
 from companion.stages.common import ControllerFailure
 from companion.stages.damping import fly_damping

@@ -10,7 +10,7 @@ import pytest
 from companion.ident.model import ModelKind
 from companion.ident.pipeline import fit_logs
 from companion.logs import read_log
-from companion.mission import run_lockstep
+from sim.lockstep import run_lockstep
 from companion.plans import plan_from_mapping
 from sim.params import PayloadParams, Scenario, WindParams, WindStep
 from tests.id_flights import id_flight

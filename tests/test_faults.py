@@ -13,7 +13,7 @@ from companion.ident.pipeline import fit_logs
 from companion.logs import read_log
 from companion.mission import MissionStatus, run_mission
 from companion.plans import load_plan, plan_from_mapping
-from companion.vehicle import LockstepVehicle
+from sim.lockstep import LockstepVehicle
 from sim.autopilot import NavState
 from sim.faults import DelayLine, LinkFaults
 from sim.params import PayloadParams, Scenario

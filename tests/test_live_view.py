@@ -30,7 +30,8 @@ from companion.live_view import (ESTIMATE_FIELDS, ROW_TOPICS, SETPOINT_FIELDS, S
                                  parse_listen, payload_offset_ned, quaternion_nwu)
 from companion.logs import COLUMNS, read_log
 from companion.mcap_export import run_logs
-from companion.mission import MissionStatus, lockstep_vehicle
+from companion.mission import MissionStatus
+from sim.lockstep import lockstep_vehicle
 from companion.plans import PlanError, plan_from_mapping
 from sim.params import Scenario
 from sim.process import ROOT, SimProcess, free_udp_port

@@ -82,7 +82,7 @@ def test_ticks_missed_on_the_link_are_filled_from_the_autopilots_samples(tmp_pat
     import numpy as np
 
     from companion.logs import read_log
-    from companion.mission import lockstep_vehicle
+    from sim.lockstep import lockstep_vehicle
     from companion.plans import plan_from_mapping
     from sim.params import Scenario
 

@@ -197,7 +197,7 @@ def fly(grey_box, out, controllers, direction_deg):
     """The damping flight in lockstep with the sensor noise off (the 2 % velocity band on a
     velocity measured with 0.02 m/s of noise is left by the noise alone in about 40 % of 20 s
     windows: benchmarks/physical_limit.py --noise-free is the same comparison)."""
-    from companion.mission import run_lockstep
+    from sim.lockstep import run_lockstep
     from sim.params import NoiseParams, Scenario
 
     plan = mission_plan(controllers=controllers, direction_deg=direction_deg)

@@ -15,7 +15,8 @@ import pytest
 from hypothesis import given, strategies as st
 
 from companion.cli import _link_vehicle, fly
-from companion.mission import MissionStatus, lockstep_vehicle
+from companion.mission import MissionStatus
+from sim.lockstep import lockstep_vehicle
 from companion.mqtt import COMMANDS, MqttBridge, MqttUrlError, parse_command, parse_mqtt_url, telemetry_payload
 from companion.plans import PlanError, plan_from_mapping
 from companion.stages.common import AbortRequest, Progress

@@ -14,7 +14,7 @@ from companion.ident.pipeline import fit_logs
 from companion.loop_monitor import LoopMonitor, StageFigures, format_loop_line
 from companion.offload import Offloader
 from companion.plans import plan_from_mapping
-from companion.vehicle import LockstepVehicle
+from sim.lockstep import LockstepVehicle
 from sim.faults import LinkFaults
 from sim.params import Scenario
 from sim.plant import Plant
@@ -146,7 +146,8 @@ def test_after_a_hand_back_the_next_controller_starts_from_a_calm_payload(models
     hold until the swing has stayed under half the limit for a whole period: a swinging payload
     passes through zero twice a period, and the next controller must not start on a zero crossing."""
     from companion.logs import read_log
-    from companion.mission import lockstep_vehicle, run_mission
+    from companion.mission import run_mission
+    from sim.lockstep import lockstep_vehicle
 
     plan = plan_from_mapping({"name": "handback", "safety": {"handback_swing_deg": 3.0},
                               "damping": {"controllers": ["LQR", "MPC"], "settle_s": 2.0,

@@ -10,7 +10,8 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from companion.ident.online import HOLD_S, THRESHOLD, PayloadMonitor
-from companion.mission import MissionStatus, run_lockstep
+from companion.mission import MissionStatus
+from sim.lockstep import run_lockstep
 from companion.plans import load_plan
 from sim.process import ROOT
 from sim.scenario import load_scenario

@@ -14,7 +14,8 @@ from types import SimpleNamespace
 
 import pytest
 
-from companion.mission import MissionStatus, run_lockstep
+from companion.mission import MissionStatus
+from sim.lockstep import run_lockstep
 from companion.plans import plan_from_mapping
 from companion.report.html import write_report
 from companion.report.metrics import FIELDS
@@ -85,7 +86,8 @@ def test_an_aborted_run_keeps_the_finished_controllers_figures(mission, tmp_path
             holder["abort"].set()
 
     async def fly():
-        from companion.mission import lockstep_vehicle, run_mission
+        from companion.mission import run_mission
+        from sim.lockstep import lockstep_vehicle
         holder["abort"] = asyncio.Event()
         plan = short_plan()
         for name in ("model-dmdc.json", "model-greybox.json"):
@@ -152,7 +154,8 @@ def test_a_paused_step_is_left_out_and_the_report_replays_the_pause(mission, tmp
     import asyncio
 
     from companion.cli import _load_models
-    from companion.mission import lockstep_vehicle, run_mission
+    from companion.mission import run_mission
+    from sim.lockstep import lockstep_vehicle
 
     _, done = mission
     out = tmp_path / "paused"

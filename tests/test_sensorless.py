@@ -14,7 +14,8 @@ from companion.ident.pipeline import fit_logs
 from companion.ident.signals import thrust_tilt_tangents
 from companion.ident.sensorless import NoPayload
 from companion.logs import FlightLog, read_log
-from companion.mission import MissionStatus, run_lockstep
+from companion.mission import MissionStatus
+from sim.lockstep import run_lockstep
 from companion.plans import PlanError, plan_from_mapping
 from sim.dynamics import unit_from_angles
 from sim.params import GRAVITY_MPS2, MassStep, NoiseParams, PayloadKind, PayloadParams, Scenario

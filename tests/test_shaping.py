@@ -54,7 +54,8 @@ def test_the_shaped_reference_is_the_step_split_into_its_impulses():
 def test_pid_with_a_zv_shaper_flies_in_the_damping_flight_and_cuts_the_pid_swing(tmp_path):
     from companion.ident.model import ModelKind
     from companion.ident.pipeline import fit_logs
-    from companion.mission import MissionStatus, run_lockstep
+    from companion.mission import MissionStatus
+    from sim.lockstep import run_lockstep
     from companion.plans import plan_from_mapping
     from sim.params import PayloadParams, Scenario
     from tests.id_flights import id_flight

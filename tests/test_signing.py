@@ -15,10 +15,11 @@ import pytest
 
 from companion.link import MavlinkCodec
 from mavsign import read_key_file
-from companion.mission import MissionStatus, lockstep_vehicle, run_mission
+from companion.mission import MissionStatus, run_mission
+from sim.lockstep import lockstep_vehicle
 from companion.plans import plan_from_mapping
 from companion.session import NoHeartbeat
-from companion.vehicle import LockstepVehicle
+from sim.lockstep import LockstepVehicle
 from sim.autopilot import HEADING_STABLE_S
 from sim.params import Scenario
 from sim.plant import Plant

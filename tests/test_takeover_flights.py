@@ -14,7 +14,7 @@ from companion.ident.pipeline import fit_logs
 from companion.logs import read_log
 from companion.mission import TAKEN_OVER_EXIT_CODE, MissionStatus, run_mission
 from companion.plans import plan_from_mapping
-from companion.vehicle import LockstepVehicle
+from sim.lockstep import LockstepVehicle
 from sim.plant import Plant
 from sim.scenario import scenario_from_mapping
 from tests.id_flights import id_flight

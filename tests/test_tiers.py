@@ -31,7 +31,7 @@ def helper():
 
 @pytest.fixture
 def flight():
-    from companion.mission import run_lockstep
+    from sim.lockstep import run_lockstep
     return run_lockstep
 
 

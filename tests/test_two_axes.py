@@ -11,7 +11,8 @@ from companion.control.factory import build_controller
 from companion.ident.model import ModelKind
 from companion.ident.model_set import ModelSet
 from companion.logs import read_log
-from companion.mission import MissionStatus, run_lockstep
+from companion.mission import MissionStatus
+from sim.lockstep import run_lockstep
 from companion.plans import PlanError, load_plan, plan_from_mapping
 from companion.report.metrics import step_metrics
 from companion.schedule import StepSchedule
