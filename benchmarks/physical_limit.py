@@ -14,28 +14,30 @@ the plain 2 % band), its overshoot (on the same average), its peak swing, and T*
 grey-box model
 (model-greybox.json, with its attitude-loop lag) for that step, |a| <= safety.max_acceleration_mps2,
 slew <= damping.mpc.slew_mps3, and the controller's own peak swing as the swing bound
-(companion.control.physical_limit); the ratio transfer / T*. S4's T* is that of the single
-pendulum the grey box fits to the double one with the double pendulum's second mode (1.12 Hz,
-from the identification) appended and left still too (physical_limit.with_modes): no transfer
-that leaves the payload hanging still is shorter. On today's S4 grey box, noise-free: T* 1.08 ->
-1.38 s with no swing bound, 1.20 -> 1.38 at 9.7 deg, 1.86 -> 2.07 at 4.1 deg.
+(companion.control.physical_limit); the ratio transfer / T*. S4's T* is that of the double
+pendulum the identification fits to it (companion.ident.double_pendulum, both modes and the
+attitude loop's lag from the flight: physical_limit.transfer_model), both links left still; the
+table is followed by S4's T* on the yardstick before that fit (the single pendulum fitted to the
+first mode with the second, 1.12 Hz, appended: physical_limit.with_modes) for comparison. On
+December 18's S4 fit: T* 1.53 s with no swing bound (1.38 on the one-mode yardstick), 1.65 s at
+MinTime's 5.6 deg (1.83).
 
 The line before the last: the largest over the points of the better of LQR and MPC (the issue's
 target for them: 1.3); last line: ``worst ratio to the physical limit: X``, the largest over the
 points of MinTime's (target 1.15, with overshoot <= 10 %).
 
-Measured (December 17, this machine, noise on, 854 s for the 11 missions, on 5dc54c3: the LQR
-with two degrees of freedom, S4's two-mode T*, the plant with PX4's gyro low-pass): MinTime
-1.10-1.13 on 9 of the 11 points, 1.19 on 0.1 kg on 2 m, 2.94 on S4 (last line 2.94; overshoot
-<= 4.4 %); the LQR 1.11-1.46 on the nine grid points (1.11-1.14 on 0.5 m, 1.28-1.35 on 1 m,
-1.36-1.46 on 2 m), 1.85 on S5 (its vehicle 0.25 kg lighter than the model: velocity 2.11 s,
-swing 1.21 s) and 2.18 on S4 (the plain law there); the MPC 1.56-2.53 (velocity 2.7-5.9 s);
-best of LQR/MPC 1.98 (S4, the MPC), 1.11-1.46 on the grid; their swing settling alone within
-0.86-1.17 T*. Before the LQR flew its own step response (the seed's law, its integral creeping
-over ~10 s) best of LQR/MPC was 1.56-2.53, MinTime 1.08-1.12 and S4 5.47 on a one-mode T*
-(S4's T* at MinTime's 11.8 deg is 1.11 s with one mode, 1.38 s with both).
+Measured (December 18, this machine, noise on, 287 s for the 11 missions, on b400404: MinTime on
+S4's double-pendulum fit with a gentler feedback): MinTime 1.04-1.12 on all 11 points (last line
+1.12, 0.3 kg on 1 m; S4 1.04, 0.1 kg on 2 m 1.04; overshoot <= 2.6 %); the LQR 1.13-1.46 on the
+grid, 2.04 on S5, 2.46 on S4; the MPC 1.56-2.51 (velocity slow: 2.6-5.8 s); best of LQR/MPC
+2.26 (S4, the MPC), 1.13-1.46 on the grid. December 17 (5dc54c3, the one-mode S4 yardstick and
+MinTime at the LQR's full gain): MinTime 1.10-1.13 on 9 points, 1.19 on 0.1 kg on 2 m, 2.94 on
+S4. MPC weights tried (not the plan's; MPC and MinTime flown, seed 0, 0.3 kg on 0.5 m / 0.2 kg on
+1 m / 0.2 kg on 2 m): the plan's 2.09 / 2.34 / 2.35; w_du 3: 2.12 / 2.33 / 2.53; w_du 1: 2.12 /
+2.27 / 2.50; w_y (6, 0, 10): 2.61 / 2.16 / 2.42 (overshoot 9-14 %); (4, 0, 5) and heavier
+velocity weights: 2.25-6.39 (the swing rings).
 
-    .venv/bin/python benchmarks/physical_limit.py                 # the whole grid (16-40 min on this shared host)
+    .venv/bin/python benchmarks/physical_limit.py                 # the whole grid (5-15 min on this shared host)
     .venv/bin/python benchmarks/physical_limit.py --points 2      # the first two points only
     .venv/bin/python benchmarks/physical_limit.py --points 0.3/2,S4   # these points only
     .venv/bin/python benchmarks/physical_limit.py --points S4 --controllers LQR,MinTime --noise-free
