@@ -23,7 +23,7 @@ from companion.plans import FlightPlan, needs_models as plan_needs_models, not_f
 from companion.stages.common import ControllerFailure, SafetyAbort, UserAbort
 from companion.stages.damping import ControllerRun, fly_damping
 from companion.stages.identification import IdentificationResult, fly_identification
-from companion.stages.names import Stage
+from companion.stage_names import Stage
 from companion.report.run import SUMMARY
 from companion.session import LinkLost, TakenOver, VehicleError
 

@@ -13,7 +13,8 @@ import pytest
 from companion.control.base import Measurement, TwoAxis
 from companion.control.lqr import AxisLQR
 from companion.control.mpc import AxisMPC, MPCSettings, QPStatus
-from companion.control.swing_estimator import SwingEstimator, body_to_ned, cable_angles
+from companion.control.swing_estimator import SwingEstimator
+from companion.ident.accelerometer import body_to_ned, cable_angles
 from companion.ident.physical import PendulumParams
 from companion.ident.pipeline import fit_logs
 from tests.id_flights import id_flight

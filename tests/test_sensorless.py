@@ -8,7 +8,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from companion.control.swing_estimator import body_to_ned, cable_angles
+from companion.ident.accelerometer import body_to_ned, cable_angles
 from companion.ident.model import ModelKind
 from companion.ident.pipeline import fit_logs
 from companion.ident.signals import thrust_tilt_tangents

@@ -96,7 +96,7 @@ def test_a_controller_design_is_its_summary_entry_and_its_line():
 
 
 def test_log_stages_are_written_and_read_back_by_one_class():
-    from companion.stages.names import LogStage, Stage
+    from companion.stage_names import LogStage, Stage
     assert str(LogStage(Stage.DAMPING, "PID+ZV-refit2", paused=True)) == "damping-PID+ZV-refit2-paused"
     assert str(LogStage(Stage.IDENTIFICATION)) == "identification" and f"{Stage.DAMPING}" == "damping"
     for text in ("damping-MPC", "damping-LQR-refit-paused", "return", "identification"):

@@ -22,7 +22,7 @@ windows' constants projected out window by window, searched as in
 :mod:`companion.ident.swing_mode`. The last solve is corrected for the velocity noise that
 survives the projections (:func:`_noise_corrected`). Out come l = g / omega^2 and r (on our
 plant's payload grid: l within 1 %, r within 4 %, always low: the tension's dynamic part is not
-modelled); the swing angles follow from the static inversion (``swing_estimator.cable_angles``
+modelled); the swing angles follow from the static inversion (``ident.accelerometer.cable_angles``
 with the fitted r, drags and b), smoothed by loess over 20 samples (the accelerometer's
 vibration is broadband; the swing is below 1.5 Hz).
 
@@ -40,7 +40,7 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.optimize import minimize
 
-from companion.control.swing_estimator import body_to_ned, cable_angles
+from companion.ident.accelerometer import body_to_ned, cable_angles
 from companion.ident.physical import G
 from companion.ident.signals import IdentificationError
 from companion.ident.smoothing import loess

@@ -21,7 +21,7 @@ from companion.logs import FlightLog, LogFormatError, read_swingdamp_csv
 from companion.plans import CONTROLLERS, Step
 from companion.report.metrics import schedule_metrics
 from companion.schedule import ScheduleClock, StepSchedule
-from companion.stages.names import LogStage, Stage
+from companion.stage_names import LogStage, Stage
 
 SUMMARY = "summary.json"
 

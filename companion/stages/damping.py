@@ -31,7 +31,7 @@ from companion.stages.common import ControllerFailure, Progress, SafetyMonitor, 
 from companion.stages.damping_loop import ESTIMATE_COLUMNS, DampingLoop, Stop, swing_deg
 from companion.stages.identification import (IdentificationResult, fly_steps, reidentification_schedule,
                                              return_to)
-from companion.stages.names import Stage
+from companion.stage_names import Stage
 from companion.vehicle import Vehicle
 
 

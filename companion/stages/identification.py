@@ -17,7 +17,7 @@ from companion.px4 import Setpoint
 from companion.schedule import ScheduleClock, StepSchedule
 from companion.stages.common import (Progress, SafetyMonitor, gain_overrides, is_paused, land_after, log_row,
                                      progress_of, stop_reason)
-from companion.stages.names import Stage
+from companion.stage_names import Stage
 from companion.vehicle import Vehicle
 
 STAGE = Stage.IDENTIFICATION.value
