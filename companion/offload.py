@@ -14,14 +14,17 @@ from __future__ import annotations
 
 import asyncio
 import concurrent.futures as cf
+import ctypes
 import multiprocessing
 import os
 import signal
+import sys
 import threading
 import time
 
 WORKER_NICE = 10  # below the loop's priority (and SCHED_IDLE where there is one): the worker takes what the loop leaves
-PARENT_CHECK_S = 1.0  # how often the worker looks for its parent
+PARENT_CHECK_S = 1.0  # how often the worker looks for its parent (where the kernel cannot be asked to tell it)
+PR_SET_PDEATHSIG = 1  # linux/prctl.h
 WARM_IMPORTS = ("companion.ident.pipeline", "companion.control.factory", "companion.control.margins",
                 "companion.report.html", "companion.report.run")
 
@@ -33,8 +36,11 @@ def _worker_init() -> None:
     of its own call pipe and never sees it close), the heavy imports done."""
     signal.signal(signal.SIGINT, signal.SIG_IGN)
     parent = os.getppid()
+    _die_with_parent()
+    if os.getppid() != parent:  # it died before that took hold
+        os._exit(0)
 
-    def orphaned() -> None:
+    def orphaned() -> None:  # where the kernel cannot be asked (not Linux)
         while os.getppid() == parent:
             time.sleep(PARENT_CHECK_S)
         os._exit(0)
@@ -52,6 +58,21 @@ def _worker_init() -> None:
 
     for name in WARM_IMPORTS:
         importlib.import_module(name)
+
+
+def _die_with_parent() -> None:
+    """Linux: the kernel kills this process (SIGKILL) when its parent dies (prctl
+    PR_SET_PDEATHSIG). The worker runs SCHED_IDLE: on a machine whose cores are busy it may not
+    get the CPU for seconds, and its own watch (``orphaned``) would linger that long or longer;
+    the kernel's signal needs nothing of it. The parent is the thread that started the pool: the
+    event loop's, which lives as long as the companion."""
+    if not sys.platform.startswith("linux"):
+        return
+    try:
+        libc = ctypes.CDLL(None, use_errno=True)
+        libc.prctl(PR_SET_PDEATHSIG, signal.SIGKILL, 0, 0, 0)
+    except (OSError, AttributeError):
+        pass
 
 
 def _ready() -> int:

@@ -176,7 +176,9 @@ def test_the_demo_picks_the_speed_this_machine_sustains():
 
 
 def test_the_worker_process_does_not_outlive_a_killed_companion(tmp_path):
-    """A companion killed outright (SIGKILL, the OOM killer) leaves no worker behind."""
+    """A companion killed outright (SIGKILL, the OOM killer) leaves no worker behind: the kernel
+    kills it with its parent (PR_SET_PDEATHSIG; its own watch of its parent runs SCHED_IDLE and
+    may wait seconds for a core on a busy machine)."""
     import os
     import signal
     import subprocess
@@ -193,13 +195,16 @@ def test_the_worker_process_does_not_outlive_a_killed_companion(tmp_path):
     os.kill(worker, 0)  # it is there
     child.send_signal(signal.SIGKILL)
     child.wait()
+    def exited() -> bool:  # gone, or a zombie (it has exited; whoever inherited it reaps it when it can)
+        try:
+            return open(f"/proc/{worker}/stat").read().rsplit(")", 1)[1].split()[0] in ("Z", "X")
+        except FileNotFoundError:
+            return True
     deadline = time.monotonic() + 10.0
     while time.monotonic() < deadline:
-        try:
-            os.kill(worker, 0)
-        except ProcessLookupError:
+        if exited():
             break
-        time.sleep(0.2)
+        time.sleep(0.05)
     else:
         os.kill(worker, signal.SIGKILL)
         raise AssertionError(f"the worker {worker} outlived its companion")
