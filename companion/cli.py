@@ -410,7 +410,8 @@ def _cmd_fit(args: argparse.Namespace) -> int:
         print(f"swingdamp fit: {args.method} on {len(logs)} log(s), axis {args.axis}, "
               f"{sum(len(x) for x in logs)} rows, protocol {args.protocol}", flush=True)
         kw = dict(q=args.q, p=args.p, payload_mass_kg=args.payload_mass, airframe=Airframe(mass_kg=args.vehicle_mass),
-                  max_points=args.search_points, stabilise=args.stabilise, protocol=args.protocol)
+                  max_points=args.search_points, stabilise=args.stabilise, protocol=args.protocol,
+                  disturbance=args.disturbance)
         if args.axis == "both":
             return _fit_both(args, logs, kw)
         model, summary = fit_logs(logs, args.method, args.axis, **kw)
@@ -505,6 +506,8 @@ def _print_fit(s: dict) -> None:
               f"train {o['training']}; test {o['test']}; input offset {o['input_offset']}; output offset "
               f"{o['output_offset']}; normaliser {o['normaliser']}; {o['regressor']}; error {o['error']}; "
               f"{o['selection']}")
+    if "disturbance_fit" in s:
+        print(f"disturbance  : {s['disturbance_fit']}")
     print(f"test NMAE    : {s['nmae']:.4f} (per output: {per}; {where})")
     if "horizon_nmae" in s:
         per = ", ".join(f"{v:.4f}" for v in s["horizon_nmae_outputs"])
@@ -664,6 +667,9 @@ def build_parser() -> argparse.ArgumentParser:
                           "thesis: the thesis author's in-sample protocol as his code runs it, on one log (angle "
                           "in degrees, the whole record smoothed, train the first 120 s, test the first 50 s, "
                           "his error and (q, p) sweep q 50-120, p 2..q), to compare with his figures")
+    fit.add_argument("--disturbance", action="store_true",
+                     help="the fit for flights in wind: an unknown input offset per few-second window (DMDc, the grey "
+                          "box) and (q, p) chosen by the MPC's horizon NMAE (DMDc, HAVOK); split protocol only")
     fit.add_argument("--payload-mass", type=float, help="known payload mass (kg), for logs without thrust")
     fit.add_argument("--vehicle-mass", type=float, default=0.796, help="the configured m_Q (kg): used when the log "
                      "has no attitude; otherwise both masses come from the flight and a disagreement is reported")

@@ -277,3 +277,23 @@ def test_logs_of_different_payloads_are_refused_with_their_swing_frequencies():
 def test_the_two_real_single_pendulum_flights_are_not_fitted_as_one():
     with pytest.raises(IdentificationError, match="different payloads"):
         fit_logs([read_log(REAL_L1), read_log(REAL_L2)], "dmdc")
+
+
+def test_fit_disturbance_on_the_command_line_says_what_it_did_and_refuses_the_thesis_protocol(tmp_path):
+    """``swingdamp fit --disturbance``: the wind-aware fit (ident.pipeline DISTURBANCE_FIT) named in
+    the summary; with the thesis protocol, one line and exit code 2."""
+    import json
+    import subprocess
+    import sys
+    from companion.ident.pipeline import DISTURBANCE_FIT
+    path = tmp_path / "id.csv"
+    id_flight(0.2, 1.0).to_csv(path)
+    r = subprocess.run([sys.executable, "-m", "companion.cli", "fit", str(path), "--method", "greybox", "--disturbance",
+                        "--json"], capture_output=True, text=True, timeout=300)
+    assert r.returncode == 0, r.stderr
+    assert f"disturbance  : {DISTURBANCE_FIT['greybox']}" in r.stdout
+    assert json.loads(r.stdout.strip().splitlines()[-1])["disturbance_fit"] == DISTURBANCE_FIT["greybox"]
+    r = subprocess.run([sys.executable, "-m", "companion.cli", "fit", str(path), "--disturbance", "--protocol", "thesis"],
+                       capture_output=True, text=True, timeout=300)
+    assert r.returncode == 2 and r.stderr.strip().splitlines()[-1].startswith("swingdamp fit: ")
+    assert "Traceback" not in r.stderr
