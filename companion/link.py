@@ -285,6 +285,24 @@ class Link:
     def _send_bytes(self, data: bytes) -> None:
         raise NotImplementedError
 
+    def discard_queued(self) -> int:
+        """Drop what was queued while nobody read the link (e.g. the seconds between its opening
+        and the vehicle's start): stale telemetry, to be heard again. Returns how many; a close
+        already queued stays."""
+        n, closed = 0, False
+        while True:
+            try:
+                msg = self._queue.get_nowait()
+            except asyncio.QueueEmpty:
+                break
+            if msg is None:
+                closed = True
+            else:
+                n += 1
+        if closed:
+            self._queue.put_nowait(None)
+        return n
+
     async def recv(self):
         if self._closed and self._queue.empty():
             raise LinkClosed(f"{self.description} is closed")

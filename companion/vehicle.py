@@ -286,6 +286,7 @@ class SessionVehicle:
         self.offboard = _OffboardPart(self)
         self.telemetry = _TelemetryPart(self)
         self.warnings: list[str] = []
+        self.stale_dropped = 0  # messages the link queued before the vehicle listened, dropped at its start
         self.on_link_lost: Callable[[str], None] | None = None
         self._lost_reported = False
         self._failure: BaseException | None = None  # a background task's crash, raised as itself
@@ -449,6 +450,10 @@ class LinkVehicle(SessionVehicle):
         self._housekeeping_timer: asyncio.TimerHandle | None = None
 
     async def __aenter__(self) -> "LinkVehicle":
+        # what the link queued before (from its opening to now: seconds of streams, thousands of
+        # messages on a slow start) is stale, and in one batch it would stall the loop (measured:
+        # 4238 messages, 30-87 ms of the loop on a small computer); the session hears it again
+        self.stale_dropped = self.link.discard_queued()
         self.link.on_messages = self._on_messages  # handled as they are decoded, not through a queue
         self._group = asyncio.TaskGroup()
         await self._group.__aenter__()

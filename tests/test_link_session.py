@@ -243,3 +243,26 @@ def test_the_tick_grid_lies_halfway_between_positions(frac, per_tick, t0, jitter
 def test_the_tick_grid_without_two_positions_starts_on_a_multiple_of_ts():
     from companion.vehicle import grid_phase
     assert grid_phase([], 0.03) == grid_phase([12.345], 0.03) == 0.0
+
+
+def test_what_the_link_queued_before_the_vehicle_listened_is_dropped_as_stale():
+    """A link opened seconds before the vehicle starts (the CLI opens it while the worker starts)
+    queues every message of those seconds; the vehicle drops them at its start (one batch of
+    thousands stalled the loop) and hears the autopilot afresh. A close already queued stays."""
+    async def go():
+        link, _ = MemoryLink.pair()
+        px4 = ScriptedPx4(False)
+        link.other, px4.peer = px4, link
+        for _ in range(500):  # stale: a heartbeat in AUTO.LOITER and a position, 500 times
+            px4.heartbeat()
+        assert link._queue.qsize() == 1000
+        async with LinkVehicle(link) as v:
+            assert v.stale_dropped == 1000 and link._queue.empty()
+            await asyncio.sleep(0.05)
+            assert v.state.sysid != 1  # nothing of the stale batch reached the session
+            px4.heartbeat()
+            await v._wait_until(lambda: v.state.sysid == 1, 2.0, "heartbeat")
+        closed, _ = MemoryLink.pair()
+        closed.close()
+        assert closed.discard_queued() == 0 and closed._queue.get_nowait() is None
+    asyncio.run(go())

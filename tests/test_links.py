@@ -720,5 +720,7 @@ def test_identification_over_a_pty_at_57600_baud_flies_what_fits_or_refuses(tmp_
     _check_flight(f, "57600")
     assert f.missed_pct < 5.0  # positions at exactly 1/Ts: a frame late on the UART is a filled tick
     # what the budget dropped: POSITION_TARGET_LOCAL_NED, so the log's acceleration setpoint never
-    # moves (it holds what came before the streams were set); over UDP its spread is > 0.2 m/s^2
-    assert np.nanstd(f.log["a_n_sp"]) == 0.0
+    # moves: never heard (what the link queued before the vehicle started is dropped as stale), or
+    # held at what came before the streams were set; over UDP its spread is > 0.2 m/s^2
+    a = f.log["a_n_sp"][np.isfinite(f.log["a_n_sp"])]
+    assert a.size == 0 or np.ptp(a) == 0.0
