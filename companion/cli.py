@@ -67,6 +67,7 @@ async def _fly(vehicle_factory, plan, out_dir: Path, meta, quiet, models, live, 
     from companion.stages.common import AbortRequest
 
     console = Console(quiet)
+    local = Observers(console, live)  # the terminal and the live view; the MQTT bridge joins them below
     abort, pause = AbortRequest(), asyncio.Event()
     loop = asyncio.get_running_loop()
     main_task = asyncio.current_task()
@@ -87,17 +88,17 @@ async def _fly(vehicle_factory, plan, out_dir: Path, meta, quiet, models, live, 
         if settings is None:
             vehicle = await vehicle_factory()
             _clock_to(live, vehicle)
-            return await run_mission(vehicle, plan, out_dir, models=models, meta=meta, events=Observers(console, live),
+            return await run_mission(vehicle, plan, out_dir, models=models, meta=meta, events=local,
                                      abort=abort, pause=pause, report=report)
-        Observers(console, live).say(f"publishing to MQTT {settings.redacted_url()} under {settings.prefix}/ "
-                                     f"(commands on {settings.prefix}/cmd)")
+        local.say(f"publishing to MQTT {settings.redacted_url()} under {settings.prefix}/ (commands on "
+                  f"{settings.prefix}/cmd)")
         async with MqttBridge(settings, abort=abort, pause=pause, warn=lambda m: print(f"swingdamp: {m}",
                                                                                        file=sys.stderr,
                                                                                        flush=True)) as bridge:
             vehicle = await vehicle_factory()
             _clock_to(live, vehicle)
             result = await run_mission(vehicle, plan, out_dir, models=models, meta=meta,
-                                       events=Observers(console, live, bridge), abort=abort, pause=pause,
+                                       events=Observers(local, bridge), abort=abort, pause=pause,
                                        report=report)
             bridge.result(json_clean({**result.summary(), "mqtt": {"published": bridge.published,
                                                                      "dropped": bridge.dropped,

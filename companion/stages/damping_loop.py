@@ -29,7 +29,7 @@ ESTIMATE_COLUMNS = ("sensor_theta_n", "sensor_theta_e", "est_sd_n", "est_sd_e", 
                     "payload_probability")
 
 
-@dataclass(frozen=True)
+@dataclass(slots=True)
 class Tick:
     """Fly on: send ``setpoint`` (None on a filled tick: the one in force stands), log ``row``,
     report ``progress``; ``measurement``/``ref`` are what the controller stepped on (None when it
