@@ -54,4 +54,4 @@ bench: $(VENV)/.installed
 	$(BIN)/python benchmarks/plant_speed.py
 
 clean:
-	rm -rf $(VENV) build *.egg-info
+	rm -rf $(VENV) build *.egg-info src/*.egg-info

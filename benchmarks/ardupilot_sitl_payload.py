@@ -51,7 +51,7 @@ from pathlib import Path
 from types import SimpleNamespace
 
 ROOT = Path(__file__).resolve().parent.parent
-sys.path.insert(0, str(ROOT))
+sys.path[:0] = [str(ROOT / "src"), str(ROOT)]  # the checkout's swingdamp first, and tests/ as a package
 
 BINARY = Path(os.environ.get("ARDUPILOT_SITL", "/work/ardupilot/build/sitl/bin/arducopter"))
 TREE = BINARY.parents[3] if len(BINARY.parents) > 3 else BINARY.parent  # build/sitl/bin/arducopter in the tree
@@ -138,9 +138,9 @@ def start_sitl(workdir: Path, length_m: float, mass_kg: float, speedup: int) -> 
 
 
 async def fly_one(plan, out: Path, say):
-    from companion.link import open_link
-    from companion.mission import run_mission
-    from companion.vehicle import LinkVehicle
+    from swingdamp.link.transports import open_link
+    from swingdamp.mission import run_mission
+    from swingdamp.link.vehicle import LinkVehicle
 
     server = await relay(say)
     try:
@@ -199,7 +199,7 @@ def main(argv=None) -> int:
         if rc == 126 or rc == 1 and os.geteuid() != 0:
             return skip("cannot make a network namespace (unshare -n needs root or user namespaces)")
         return rc
-    from companion.plans import load_plan
+    from swingdamp.plan.flight_plan import load_plan
 
     plan = dataclasses.replace(load_plan(args.plan), autopilot="ardupilot", payload_angles="position:2",
                                connection=f"tcpout://127.0.0.1:{RELAY_PORT}", heartbeat_timeout_s=60.0)

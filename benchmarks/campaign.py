@@ -1,7 +1,7 @@
 """Campaign throughput: missions per minute on 1 and 2 local workers (issue 12 target: speed-up
 >= 1.7 on this 2-core machine).
 
-Each run is ``swingdamp campaign`` in process (:func:`companion.campaign.run_campaign`) over the
+Each run is ``swingdamp campaign`` in process (:func:`swingdamp.sim.campaign.run_campaign`) over the
 grid payload_mass = 0.2, 0.3 x cable_length = 1, 2 (4 whole id_then_damp missions in lockstep,
 each with its fits and its own report, then the campaign's table and heat-map report), in a
 fresh folder. The 1- and 2-worker runs alternate, three times each; the wall time includes starting
@@ -18,11 +18,11 @@ import time
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parent.parent
-sys.path.insert(0, str(ROOT))
+sys.path[:0] = [str(ROOT / "src"), str(ROOT)]  # the checkout's swingdamp first, and tests/ as a package
 
-from companion.campaign import parse_grid, run_campaign  # noqa: E402
-from companion.plans import load_plan  # noqa: E402
-from sim.params import Scenario  # noqa: E402
+from swingdamp.sim.campaign import parse_grid, run_campaign  # noqa: E402
+from swingdamp.plan.flight_plan import load_plan  # noqa: E402
+from swingdamp.sim.params import Scenario  # noqa: E402
 
 GRID = [parse_grid("payload_mass=0.2,0.3"), parse_grid("cable_length=1,2")]
 

@@ -38,21 +38,21 @@ from pathlib import Path
 
 import numpy as np
 
-sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
+sys.path.insert(0, str(Path(__file__).resolve().parent.parent / "src"))
 
-from companion.control.base import Measurement, TwoAxis  # noqa: E402
-from companion.control.lqr import AxisLQR  # noqa: E402
-from companion.control.swing_estimator import SwingEstimator  # noqa: E402
-from companion.control.mpc import AxisMPC, MPCSettings  # noqa: E402
-from companion.ident.model import ModelKind  # noqa: E402
-from companion.ident.physical import params_from_model  # noqa: E402
-from companion.ident.pipeline import fit_logs  # noqa: E402
-from companion.logs import read_log  # noqa: E402
-from sim.lockstep import run_lockstep  # noqa: E402
-from companion.plans import plan_from_mapping  # noqa: E402
-from companion.session import Sample  # noqa: E402
-from sim.params import PayloadParams, Scenario  # noqa: E402
-from sim.scenario import load_scenario  # noqa: E402
+from swingdamp.control.base import Measurement, TwoAxis  # noqa: E402
+from swingdamp.control.lqr import AxisLQR  # noqa: E402
+from swingdamp.control.swing_estimator import SwingEstimator  # noqa: E402
+from swingdamp.control.mpc import AxisMPC, MPCSettings  # noqa: E402
+from swingdamp.fit.model import ModelKind  # noqa: E402
+from swingdamp.fit.physical import params_from_model  # noqa: E402
+from swingdamp.fit.pipeline import fit_logs  # noqa: E402
+from swingdamp.logs import read_log  # noqa: E402
+from swingdamp.sim.lockstep import run_lockstep  # noqa: E402
+from swingdamp.plan.flight_plan import plan_from_mapping  # noqa: E402
+from swingdamp.link.session import Sample  # noqa: E402
+from swingdamp.sim.params import PayloadParams, Scenario  # noqa: E402
+from swingdamp.sim.scenario import load_scenario  # noqa: E402
 from tests.id_flights import id_flight, id_plan  # noqa: E402
 
 STEPS = [[1.0, 12.0], [0.0, 12.0], [-1.0, 12.0], [0.0, 12.0], [1.5, 12.0], [0.0, 12.0]]
@@ -306,7 +306,7 @@ def main() -> None:
     for name, us in sat.items():
         summary(f"saturating, both loops: {name}", us)
     peer = do_mpc_times(dmdc, tight, sat_loop["v"], sat_loop["theta"], sat_loop["v_sp"], n=60)
-    chosen = sat["DAQP, 20 move blocks"]  # the MPC's default (companion.control.defaults)
+    chosen = sat["DAQP, 20 move blocks"]  # the MPC's default (swingdamp.control.defaults)
     if peer is not None:
         summary("do-mpc (IPOPT), same problem", peer)
         print(f"the default (DAQP, 20 blocks) vs do-mpc on the saturating loop: median {np.median(peer) / np.median(chosen):.0f}x faster; "

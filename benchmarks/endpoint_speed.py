@@ -1,7 +1,7 @@
 """Highest speed factor at which the plant's MAVLink endpoint keeps every requested stream at
 its rate (in vehicle time) and keeps pace with the wall clock (issue 3 target: >= 10).
 
-For each speed factor it starts ``python -m sim --speed N`` on loopback and flies it with a
+For each speed factor it starts ``python -m swingdamp.sim --speed N`` on loopback and flies it with a
 scripted pymavlink client for 120 s of vehicle time: raise LOCAL_POSITION_NED,
 POSITION_TARGET_LOCAL_NED and DEBUG_VECT to 50 Hz (and turn off the 50-100 Hz streams the client
 does not read: ATTITUDE, ATTITUDE_QUATERNION, HIGHRES_IMU, GLOBAL_POSITION_INT, as a companion
@@ -93,7 +93,7 @@ class Client:
 def run(speed: float) -> tuple[bool, str]:
     c = Client()
     port = free_port()
-    proc = subprocess.Popen([sys.executable, "-m", "sim", "--speed", str(speed), "--bind", f"127.0.0.1:{port}",
+    proc = subprocess.Popen([sys.executable, "-m", "swingdamp.sim", "--speed", str(speed), "--bind", f"127.0.0.1:{port}",
                              "--target", f"127.0.0.1:{c.sock.getsockname()[1]}"], cwd=ROOT,
                             stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True,
                             env={**os.environ, "PYTHONPATH": str(ROOT)})

@@ -2,7 +2,7 @@
 25 ms / 20 % loss).
 
 Lockstep missions (the companion's stages against the plant's PX4 protocol in this process,
-through :class:`sim.faults.DelayLine` each way, sensor noise on), default payload (0.2 kg on 1 m),
+through :class:`swingdamp.sim.faults.DelayLine` each way, sensor noise on), default payload (0.2 kg on 1 m),
 models fitted once on a clean identification flight. Grid: one-way latency 0, 10, 25, 50 ms with
 jitter of half of it, x loss 0, 10, 20, 30 % each way; PID, LQR and MPC fly +-1 m/s steps. Prints,
 per point and controller, the swing settling in swing periods (worst step) and the overshoot, the
@@ -20,16 +20,16 @@ import time
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parent.parent
-sys.path.insert(0, str(ROOT))
+sys.path[:0] = [str(ROOT / "src"), str(ROOT)]  # the checkout's swingdamp first, and tests/ as a package
 
-from companion.ident.model import ModelKind  # noqa: E402
-from companion.ident.pipeline import fit_logs  # noqa: E402
-from companion.mission import run_mission  # noqa: E402
-from companion.plans import plan_from_mapping  # noqa: E402
-from sim.lockstep import LockstepVehicle  # noqa: E402
-from sim.faults import LinkFaults  # noqa: E402
-from sim.params import Scenario  # noqa: E402
-from sim.plant import Plant  # noqa: E402
+from swingdamp.fit.model import ModelKind  # noqa: E402
+from swingdamp.fit.pipeline import fit_logs  # noqa: E402
+from swingdamp.mission import run_mission  # noqa: E402
+from swingdamp.plan.flight_plan import plan_from_mapping  # noqa: E402
+from swingdamp.sim.lockstep import LockstepVehicle  # noqa: E402
+from swingdamp.sim.faults import LinkFaults  # noqa: E402
+from swingdamp.sim.params import Scenario  # noqa: E402
+from swingdamp.sim.plant import Plant  # noqa: E402
 from tests.id_flights import id_flight  # noqa: E402
 
 PLAN = plan_from_mapping({"name": "fault_tolerance", "safety": {"max_horizontal_speed_mps": 2.5,

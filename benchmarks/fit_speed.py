@@ -9,14 +9,14 @@ import sys
 import time
 from pathlib import Path
 
-sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
+sys.path.insert(0, str(Path(__file__).resolve().parent.parent / "src"))
 
-from companion.ident.dmdc import DMDc  # noqa: E402
-from companion.ident.greybox import fit_greybox  # noqa: E402
-from companion.ident.havok import HAVOK  # noqa: E402
-from companion.ident.search import search  # noqa: E402
-from companion.ident.signals import prepare  # noqa: E402
-from companion.ident.whitebox import fit_whitebox  # noqa: E402
+from swingdamp.fit.dmdc import DMDc  # noqa: E402
+from swingdamp.fit.greybox import fit_greybox  # noqa: E402
+from swingdamp.fit.havok import HAVOK  # noqa: E402
+from swingdamp.fit.search import search  # noqa: E402
+from swingdamp.fit.signals import prepare  # noqa: E402
+from swingdamp.fit.whitebox import fit_whitebox  # noqa: E402
 from tests.id_flights import id_flight  # noqa: E402
 
 

@@ -20,12 +20,12 @@ import tempfile
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parent.parent
-sys.path.insert(0, str(ROOT))
+sys.path[:0] = [str(ROOT / "src"), str(ROOT)]  # the checkout's swingdamp first, and tests/ as a package
 
-from companion.ident.model import LinearModel  # noqa: E402
-from sim.lockstep import run_lockstep  # noqa: E402
-from companion.plans import load_plan  # noqa: E402
-from sim.scenario import load_scenario  # noqa: E402
+from swingdamp.fit.model import LinearModel  # noqa: E402
+from swingdamp.sim.lockstep import run_lockstep  # noqa: E402
+from swingdamp.plan.flight_plan import load_plan  # noqa: E402
+from swingdamp.sim.scenario import load_scenario  # noqa: E402
 
 ALL = ("PID", "PID+ZV", "PID+ZVD", "LQR", "MPC")
 SHAPERS = ("PID+ZV", "PID+ZVD")

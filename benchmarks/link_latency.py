@@ -1,7 +1,7 @@
 """The companion's latency from receiving a LOCAL_POSITION_NED to having sent the next setpoint,
 over UDP loopback against the plant (issue 4 targets: median <= 1 ms, p99 <= 5 ms).
 
-Starts ``python -m sim --speed 5`` and flies, in this process, the damping stage with the PID
+Starts ``python -m swingdamp.sim --speed 5`` and flies, in this process, the damping stage with the PID
 baseline: takeoff and 80 s of vehicle time of +-1 m/s velocity steps in OFFBOARD at Ts = 0.03 s
 (about 2,700 ticks). The latency is measured inside the companion (``LinkVehicle.latencies_s``:
 from the datagram's arrival in the transport to the setpoint's hand-off to the socket). Last
@@ -18,13 +18,13 @@ from pathlib import Path
 import numpy as np
 
 ROOT = Path(__file__).resolve().parent.parent
-sys.path.insert(0, str(ROOT))
+sys.path[:0] = [str(ROOT / "src"), str(ROOT)]  # the checkout's swingdamp first, and tests/ as a package
 
-from companion.link import open_link  # noqa: E402
-from companion.mission import run_mission  # noqa: E402
-from companion.plans import plan_from_mapping  # noqa: E402
-from companion.vehicle import LinkVehicle  # noqa: E402
-from sim.process import SimProcess, free_udp_port  # noqa: E402
+from swingdamp.link.transports import open_link  # noqa: E402
+from swingdamp.mission import run_mission  # noqa: E402
+from swingdamp.plan.flight_plan import plan_from_mapping  # noqa: E402
+from swingdamp.link.vehicle import LinkVehicle  # noqa: E402
+from swingdamp.sim.process import SimProcess, free_udp_port  # noqa: E402
 
 PLAN = plan_from_mapping({"name": "link_latency", "damping": {
     "controllers": ["PID"], "settle_s": 0.5, "steps": [[1.0, 10.0], [0.0, 10.0], [-1.0, 10.0], [0.0, 10.0]] * 2}})

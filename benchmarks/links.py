@@ -1,11 +1,11 @@
 """The identification flight over each link the companion can use (issue 25, item 4): UDP, TCP,
-a pseudo-terminal at 921600 baud and one at 57600 baud, against ``python -m sim`` at SPEED x.
+a pseudo-terminal at 921600 baud and one at 57600 baud, against ``python -m swingdamp.sim`` at SPEED x.
 
 The flight is flightplans/id_only.toml cut to STEPS steps (as benchmarks/tick_cpu.py cuts it),
 flown in this process (:func:`tests.link_plant.fly`). Over a serial link the plant keeps to the
 baud rate's byte budget (baud/10 bytes per vehicle second, a 3000-byte TX buffer) and scales its
 streams to PX4's data rate (baud/20) as PX4 does; the companion asks only for what
-:mod:`companion.link_budget` says fits. At 57600 baud the plan's payload sensor does not fit
+:mod:`swingdamp.link.budget` says fits. At 57600 baud the plan's payload sensor does not fit
 (the run is refused before takeoff: its line is printed) and the flight is flown again without
 it (``payload_angles = "none"``).
 
@@ -23,12 +23,12 @@ import tempfile
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parent.parent
-sys.path.insert(0, str(ROOT))
+sys.path[:0] = [str(ROOT / "src"), str(ROOT)]  # the checkout's swingdamp first, and tests/ as a package
 
-from companion.link import open_link  # noqa: E402
-from companion.link_budget import fit_streams  # noqa: E402
-from companion.session import stream_requests  # noqa: E402
-from sim.process import free_udp_port  # noqa: E402
+from swingdamp.link.transports import open_link  # noqa: E402
+from swingdamp.link.budget import fit_streams  # noqa: E402
+from swingdamp.link.session import stream_requests  # noqa: E402
+from swingdamp.sim.process import free_udp_port  # noqa: E402
 from tests.link_plant import LinkPlant, fly, short_plan  # noqa: E402
 
 SPEED = 2.0
@@ -53,7 +53,7 @@ def run(plant_args: list[str], connection_of, plan, out: Path):
 
 
 def main() -> None:
-    import companion.vehicle as vehicle_mod
+    import swingdamp.link.vehicle as vehicle_mod
 
     original = vehicle_mod.stream_requests
     plan = short_plan(STEPS)

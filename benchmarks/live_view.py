@@ -32,15 +32,15 @@ import time
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parent.parent
-sys.path.insert(0, str(ROOT))
+sys.path[:0] = [str(ROOT / "src"), str(ROOT)]  # the checkout's swingdamp first, and tests/ as a package
 sys.path.insert(0, str(ROOT / "benchmarks"))
 
-from companion.cli import fly  # noqa: E402
-from companion import live_view  # noqa: E402
-from companion.live_view import channel_specs  # noqa: E402
-from sim.lockstep import lockstep_vehicle  # noqa: E402
-from companion.plans import load_plan  # noqa: E402
-from sim.params import Scenario  # noqa: E402
+from swingdamp.cli import fly  # noqa: E402
+from swingdamp.telemetry import live_view  # noqa: E402
+from swingdamp.telemetry.live_view import channel_specs  # noqa: E402
+from swingdamp.sim.lockstep import lockstep_vehicle  # noqa: E402
+from swingdamp.plan.flight_plan import load_plan  # noqa: E402
+from swingdamp.sim.params import Scenario  # noqa: E402
 from tick_cpu import STEPS, plant_run  # noqa: E402
 
 REPEATS = 3

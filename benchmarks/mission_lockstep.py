@@ -2,7 +2,7 @@
 
 The companion's stages fly ``flightplans/id_then_damp.toml`` (identification, fits, PID / LQR /
 MPC damping) against the default plant (0.2 kg on 1 m, sensor noise on) in this process through
-:class:`sim.lockstep.LockstepVehicle`: real MAVLink bytes both ways, no sockets, no pacing.
+:class:`swingdamp.sim.lockstep.LockstepVehicle`: real MAVLink bytes both ways, no sockets, no pacing.
 The fits (in a worker thread, vehicle time frozen) count in the wall time, the report at the end
 does not (benchmarks/campaign.py counts it). Three runs; prints
 each, and as the last line ``lockstep real-time factor: X`` (the median).
@@ -18,12 +18,12 @@ import time
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parent.parent
-sys.path.insert(0, str(ROOT))
+sys.path[:0] = [str(ROOT / "src"), str(ROOT)]  # the checkout's swingdamp first, and tests/ as a package
 
-from companion.mission import run_mission  # noqa: E402
-from sim.lockstep import lockstep_vehicle  # noqa: E402
-from companion.plans import load_plan  # noqa: E402
-from sim.params import Scenario  # noqa: E402
+from swingdamp.mission import run_mission  # noqa: E402
+from swingdamp.sim.lockstep import lockstep_vehicle  # noqa: E402
+from swingdamp.plan.flight_plan import load_plan  # noqa: E402
+from swingdamp.sim.params import Scenario  # noqa: E402
 
 
 def one_run(plan, seed: int) -> tuple[float, float, float]:

@@ -19,13 +19,13 @@ import time
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parent.parent
-sys.path.insert(0, str(ROOT))
+sys.path[:0] = [str(ROOT / "src"), str(ROOT)]  # the checkout's swingdamp first, and tests/ as a package
 
-from companion.campaign import parse_grid, run_campaign  # noqa: E402
-from companion.plans import load_plan  # noqa: E402
-from companion.report.campaign import settling_periods  # noqa: E402
-from sim.params import Scenario  # noqa: E402
-from sim.scenario import load_scenario  # noqa: E402
+from swingdamp.sim.campaign import parse_grid, run_campaign  # noqa: E402
+from swingdamp.plan.flight_plan import load_plan  # noqa: E402
+from swingdamp.report.campaign import settling_periods  # noqa: E402
+from swingdamp.sim.params import Scenario  # noqa: E402
+from swingdamp.sim.scenario import load_scenario  # noqa: E402
 
 
 def first(steps, key="swing_periods"):

@@ -3,19 +3,19 @@ against the minimum transfer time T* that the identified model allows under the 
 
 The whole id_then_damp mission in lockstep on every point (as benchmarks/payload_grid.py: m_p in
 {0.1, 0.2, 0.3} kg x l in {0.5, 1, 2} m, plus S4 and S5), flown with PID, PID+ZV, PID+ZVD, LQR,
-MPC and MinTime (companion.control.min_time: the time-optimal transfer flown with the LQR around
+MPC and MinTime (swingdamp.control.min_time: the time-optimal transfer flown with the LQR around
 it), through the campaign runner on 2 workers; ``--noise-free`` flies every mission (the
 identification too) with the plant's sensor noise off. On each controller's first step (0 -> 1 m/s):
 its transfer time (the later of 2 % velocity settling and 1-degree swing settling, the step
-figures of companion.report.metrics: the velocity read on its 0.3 s average, an excursion from the
+figures of swingdamp.report.metrics: the velocity read on its 0.3 s average, an excursion from the
 2 % band counting only past 3 sigma of that average's noise, sigma estimated from the log at rest
 before the step, so that the figure measures the controller and not the sensor; noise-free it is
 the plain 2 % band), its overshoot (on the same average), its peak swing, and T* of the point's
 grey-box model
 (model-greybox.json, with its attitude-loop lag) for that step, |a| <= safety.max_acceleration_mps2,
 slew <= damping.mpc.slew_mps3, and the controller's own peak swing as the swing bound
-(companion.control.physical_limit); the ratio transfer / T*. S4's T* is that of the double
-pendulum the identification fits to it (companion.ident.double_pendulum, both modes and the
+(swingdamp.control.physical_limit); the ratio transfer / T*. S4's T* is that of the double
+pendulum the identification fits to it (swingdamp.fit.double_pendulum, both modes and the
 attitude loop's lag from the flight: physical_limit.transfer_model), both links left still; the
 table is followed by S4's T* on the yardstick before that fit (the single pendulum fitted to the
 first mode with the second, 1.12 Hz, appended: physical_limit.with_modes) for comparison. On
@@ -56,15 +56,15 @@ import time
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parent.parent
-sys.path.insert(0, str(ROOT))
+sys.path[:0] = [str(ROOT / "src"), str(ROOT)]  # the checkout's swingdamp first, and tests/ as a package
 
-from companion.campaign import parse_grid, run_campaign  # noqa: E402
-from companion.control.physical_limit import minimum_transfer, model_modes, transfer_model, with_modes  # noqa: E402
-from companion.ident.model import LinearModel  # noqa: E402
-from companion.plans import load_plan  # noqa: E402
-from companion.report.metrics import transfer_figures  # noqa: E402
-from sim.params import Scenario  # noqa: E402
-from sim.scenario import load_scenario  # noqa: E402
+from swingdamp.sim.campaign import parse_grid, run_campaign  # noqa: E402
+from swingdamp.control.physical_limit import minimum_transfer, model_modes, transfer_model, with_modes  # noqa: E402
+from swingdamp.fit.model import LinearModel  # noqa: E402
+from swingdamp.plan.flight_plan import load_plan  # noqa: E402
+from swingdamp.report.metrics import transfer_figures  # noqa: E402
+from swingdamp.sim.params import Scenario  # noqa: E402
+from swingdamp.sim.scenario import load_scenario  # noqa: E402
 
 CONTROLLERS = ("PID", "PID+ZV", "PID+ZVD", "LQR", "MPC", "MinTime")
 SCORED = ("LQR", "MPC")  # the line before the last: the better of these per point
@@ -171,8 +171,8 @@ def evaluate(plan, record: dict, folder: Path) -> dict:
 
 
 def draw(name: str, ev: dict, plan, path: Path) -> None:
-    from companion.control.physical_limit import limit_curve
-    from companion.report.figures import transfer_limit
+    from swingdamp.control.physical_limit import limit_curve
+    from swingdamp.report.figures import transfer_limit
 
     bounds = [math.radians(d) for d in (1.5, 2, 2.5, 3, 4, 5, 6, 8, 10, 12, 15, 20)] + [None]
     curve = limit_curve(ev["_model"], 1.0, plan.safety.max_acceleration_mps2, plan.damping.mpc.slew_mps3, bounds)

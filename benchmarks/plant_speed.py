@@ -13,12 +13,12 @@ import sys
 import time
 from pathlib import Path
 
-sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
+sys.path.insert(0, str(Path(__file__).resolve().parent.parent / "src"))
 
-from sim.params import Scenario  # noqa: E402
-from sim.plant import Plant  # noqa: E402
-from sim.autopilot import PositionTarget  # noqa: E402
-from sim.scripted import SETPOINT_PERIOD_S, enter_offboard, take_off  # noqa: E402
+from swingdamp.sim.params import Scenario  # noqa: E402
+from swingdamp.sim.plant import Plant  # noqa: E402
+from swingdamp.sim.autopilot import PositionTarget  # noqa: E402
+from swingdamp.sim.scripted import SETPOINT_PERIOD_S, enter_offboard, take_off  # noqa: E402
 
 VEHICLE_TIME_S = 200.0
 

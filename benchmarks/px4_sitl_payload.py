@@ -1,5 +1,5 @@
 """Real PX4 firmware flies our payload physics (issue 17): the whole id_then_damp mission against
-PX4 SITL (airframe none_iris) whose simulator is our plant (``python -m sim --px4-sitl``), in
+PX4 SITL (airframe none_iris) whose simulator is our plant (``python -m swingdamp.sim --px4-sitl``), in
 lockstep at 5x real time, on scenarios/px4_iris.toml (an Iris-sized vehicle, S1's 0.3 kg on 2 m,
 sensor noise on); then the same plan on our own autopilot in lockstep, for comparison.
 
@@ -22,7 +22,7 @@ import time
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parent.parent
-sys.path.insert(0, str(ROOT))
+sys.path[:0] = [str(ROOT / "src"), str(ROOT)]  # the checkout's swingdamp first, and tests/ as a package
 
 SPEED = 5.0
 SCENARIO = ROOT / "scenarios" / "px4_iris.toml"
@@ -76,13 +76,13 @@ def main() -> int:
 def _run(py: str, px4: str, confine: list[str]) -> int:
     with tempfile.TemporaryDirectory() as tmp:
         tmp = Path(tmp)
-        sim = subprocess.Popen([py, "-m", "sim", "--px4-sitl", "--px4-dir", px4, "--scenario", str(SCENARIO),
+        sim = subprocess.Popen([py, "-m", "swingdamp.sim", "--px4-sitl", "--px4-dir", px4, "--scenario", str(SCENARIO),
                                 "--speed", str(SPEED)], cwd=ROOT, stdout=open(tmp / "sim.log", "w"),
                                stderr=subprocess.STDOUT, start_new_session=True)
         t0 = time.monotonic()
         try:
             time.sleep(5.0)
-            fly = subprocess.run([*confine, py, "-m", "companion.cli", "fly", "--plan", str(PLAN), "--connect",
+            fly = subprocess.run([*confine, py, "-m", "swingdamp.cli", "fly", "--plan", str(PLAN), "--connect",
                                   "udpin://0.0.0.0:14540", "--out", str(tmp / "px4"), "--json"], cwd=ROOT,
                                  capture_output=True, text=True, timeout=1800)
         finally:
@@ -108,7 +108,7 @@ def _run(py: str, px4: str, confine: list[str]) -> int:
                 print(f"  loop {stage:15s} stall max {f['stall_max_ms'] or float('nan'):7.1f} ms, tick lateness p99.9 "
                       f"{f['lateness_p999_ms'] or float('nan'):6.2f} ms, CPU {f['cpu_us_per_tick'] or float('nan'):6.0f} "
                       f"us/tick")
-        own = subprocess.run([py, "-m", "companion.cli", "demo", "--plant", "inprocess", "--scenario", str(SCENARIO),
+        own = subprocess.run([py, "-m", "swingdamp.cli", "demo", "--plant", "inprocess", "--scenario", str(SCENARIO),
                               "--out", str(tmp / "own"), "--json"], cwd=ROOT, capture_output=True, text=True,
                              timeout=1800)
         own_lines = [ln for ln in own.stdout.splitlines() if ln.startswith("{")]

@@ -7,13 +7,13 @@ For each payload flight in ``$SWINGDAMP_REAL_FLIGHTS`` (or ``shared/data/real-fl
 - horizon: the error the MPC sees, its own Kalman estimate predicted over its 166-tick horizon on
   the held-out 40 % (target <= 0.03);
 - thesis: DMDc under the thesis author's protocol as his code executes it (``fit --protocol
-  thesis``, companion.ident.thesis: his full sweep q = 50:10:120, p = 2..q) beside his code's
+  thesis``, swingdamp.fit.thesis: his full sweep q = 50:10:120, p = 2..q) beside his code's
   figure (issue 29: its Octave run), per output too; target within 2 %;
 - sim-to-real (benchmarks/sim_to_real.py, identification gains): swing correlation (>= 0.9),
   peak swing error (within 10 %), swing frequency error (within 3 %), damping ratio sim / real.
 Then the two-axis flight (``*manual_xy*``, issue 29 item 3): ``fit --axis both``'s figures per
 axis, the swing frequency of each (targets: within 3 % of each other, the worse axis's 60/40
-NMAE at most 1.5x the better's; why E is worse: companion/ident/pipeline.py beside
+NMAE at most 1.5x the better's; why E is worse: src/swingdamp/fit/pipeline.py beside
 BOTH_AXES_NMAE_RATIO). Item 5's gate: ``60/40 target 0.05 with the horizon <= 0.03 ...`` per
 single-pendulum flight (the gate column: pass when both hold).
 Then issue 29 item 4's wind rows (benchmarks/wind_flights.py: the plant's S3 identification flight
@@ -29,12 +29,12 @@ import sys
 import time
 from pathlib import Path
 
-sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
+sys.path.insert(0, str(Path(__file__).resolve().parent.parent / "src"))
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
-from companion.ident.pipeline import fit_logs, fit_both_axes  # noqa: E402
-from companion.ident.thesis import author_figure  # noqa: E402
-from companion.logs import read_log  # noqa: E402
+from swingdamp.fit.pipeline import fit_logs, fit_both_axes  # noqa: E402
+from swingdamp.fit.thesis import author_figure  # noqa: E402
+from swingdamp.logs import read_log  # noqa: E402
 from sim_to_real import DATA, figures, flights, replay, single_pendulum  # noqa: E402
 from wind_flights import print_wind_rows, wind_figures  # noqa: E402
 

@@ -2,7 +2,7 @@
 mission <= 50 ms, tick lateness p99.9 <= 10 ms, companion CPU during damping <= 15 % of one core,
 the MPC's in-flight compute p99 <= 1 ms, lockstep mission speed >= half the plant's own).
 
-1. The mission at 1x over real UDP: the built-in plant (``python -m sim --speed 1``, not
+1. The mission at 1x over real UDP: the built-in plant (``python -m swingdamp.sim --speed 1``, not
    confined) and ``swingdamp fly`` confined by ``../shared/tools/slow-cpu`` to the share of one
    core that makes it as slow as a machine whose reference loop takes ``--like`` s (default 3.0,
    the companion-class computer of the issue), with ``--busy`` busy-loop processes (default 1)
@@ -32,10 +32,10 @@ from pathlib import Path
 import numpy as np
 
 ROOT = Path(__file__).resolve().parent.parent
-sys.path.insert(0, str(ROOT))
+sys.path[:0] = [str(ROOT / "src"), str(ROOT)]  # the checkout's swingdamp first, and tests/ as a package
 sys.path.insert(0, str(ROOT / "benchmarks"))
 
-from companion.plans import load_plan  # noqa: E402
+from swingdamp.plan.flight_plan import load_plan  # noqa: E402
 from tests.slow_machine import fly_confined, reference_loop_s, slow_cpu_unavailable  # noqa: E402
 
 

@@ -21,15 +21,15 @@ from pathlib import Path
 import numpy as np
 
 ROOT = Path(__file__).resolve().parent.parent
-sys.path.insert(0, str(ROOT))
+sys.path[:0] = [str(ROOT / "src"), str(ROOT)]  # the checkout's swingdamp first, and tests/ as a package
 
-from companion.ident.model import ModelKind  # noqa: E402
-from companion.ident.pipeline import fit_logs  # noqa: E402
-from companion.logs import read_log  # noqa: E402
-from sim.lockstep import run_lockstep  # noqa: E402
-from companion.plans import plan_from_mapping  # noqa: E402
-from companion.logs import FlightLog  # noqa: E402
-from sim.params import PayloadKind, PayloadParams, Scenario, VehicleParams  # noqa: E402
+from swingdamp.fit.model import ModelKind  # noqa: E402
+from swingdamp.fit.pipeline import fit_logs  # noqa: E402
+from swingdamp.logs import read_log  # noqa: E402
+from swingdamp.sim.lockstep import run_lockstep  # noqa: E402
+from swingdamp.plan.flight_plan import plan_from_mapping  # noqa: E402
+from swingdamp.logs import FlightLog  # noqa: E402
+from swingdamp.sim.params import PayloadKind, PayloadParams, Scenario, VehicleParams  # noqa: E402
 from tests.id_flights import id_flight  # noqa: E402
 
 GRID = [(mp, l) for mp in (0.1, 0.2, 0.3) for l in (0.5, 1.0, 2.0)]

@@ -18,13 +18,13 @@ Figures per flight and gains:
 - theta corr: correlation of the swing angles;
 - peak: the largest |theta| (deg), plant / real;
 - f, zeta: the swing mode's frequency and damping ratio, plant / real, measured the same way on
-  both (:func:`companion.ident.swing_mode.fit_swing_mode`, the swing driven by the measured
+  both (:func:`swingdamp.fit.swing_mode.fit_swing_mode`, the swing driven by the measured
   acceleration);
 - from 10 s: corr and peak error past the record's first step (the real payload enters it with a
   swing from before the record, which no replay knows: on l = 1 m that step holds the flight's
   largest real swing, 23.5 degrees, against 21.5-22.7 on the later steps alike).
 ``--params-from FILE.ulg`` (issue 29, item 2): the vehicle's own PX4 settings read from a ULog
-(:mod:`sim.ulog_params`: velocity PID, attitude P, rate PID, hover thrust, MPC_ACC_HOR,
+(:mod:`swingdamp.sim.ulog_params`: velocity PID, attitude P, rate PID, hover thrust, MPC_ACC_HOR,
 MPC_JERK_MAX); the replays are flown with the identification gains (without), the file's three
 velocity gains alone, and all of the file's flight-control parameters the plant has, and the output
 says which the plant has no counterpart for. ``--check-attitude`` adds the plant's attitude step
@@ -46,13 +46,13 @@ is amplitude between the large steps (real 8-15 deg, plant 3-9 deg) while the pl
 overshoots more on the large steps (peak 1.44-1.48 m/s, real 1.31-1.37). The plant's attitude
 loop with the file's gains is faster than the vehicle's (``--check-attitude``: tilt lag 35 + 50
 ms against the ULog's 40 + 85 ms).
-Then (same day) the plant's rate loop got PX4's gyro low-pass (IMU_GYRO_CUTOFF 30 Hz, sim/cascade.py):
+Then (same day) the plant's rate loop got PX4's gyro low-pass (IMU_GYRO_CUTOFF 30 Hz, src/swingdamp/sim/cascade.py):
 tilt lag 30 + 55 ms, 0.2 rad step 82 ms (+0.9 %); replay figures unchanged within a point (l = 2 m corr
 0.91, peak -1 %, f +1.6 %, v NMAE 0.017; l = 1 m 0.81, -11 %, +2.0 %, 0.017). The ULog's 85 ms is
 not its setpoint's noise: both signals low-passed alike at 10 / 5 / 2 Hz give 85 / 85 / 90 ms. A
 slower motor does not make the plant slower (motor time constant 15 / 30 / 50 ms: lag 55 / 50 / 40
 ms, the delay 30 / 35 / 40 ms), so the plant's vehicle was left as it is; the ULog's settings are
-the named profile sim.params.HONEYBEE_ULOG_PX4, not the plant's default (the l = 1 m replay misses).
+the named profile swingdamp.sim.params.HONEYBEE_ULOG_PX4, not the plant's default (the l = 1 m replay misses).
 """
 
 from __future__ import annotations
@@ -67,15 +67,15 @@ from pathlib import Path
 
 import numpy as np
 
-sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
+sys.path.insert(0, str(Path(__file__).resolve().parent.parent / "src"))
 
-from companion.ident.swing_mode import fit_swing_mode  # noqa: E402
-from companion.logs import read_log  # noqa: E402
-from sim.autopilot import PositionTarget  # noqa: E402
-from sim.params import PayloadKind, PayloadParams, Scenario  # noqa: E402
-from sim.plant import Plant  # noqa: E402
-from sim.scripted import enter_offboard, take_off  # noqa: E402
-from sim.ulog_params import VELOCITY_GAINS, plant_params, read_ulog_params  # noqa: E402
+from swingdamp.fit.swing_mode import fit_swing_mode  # noqa: E402
+from swingdamp.logs import read_log  # noqa: E402
+from swingdamp.sim.autopilot import PositionTarget  # noqa: E402
+from swingdamp.sim.params import PayloadKind, PayloadParams, Scenario  # noqa: E402
+from swingdamp.sim.plant import Plant  # noqa: E402
+from swingdamp.sim.scripted import enter_offboard, take_off  # noqa: E402
+from swingdamp.sim.ulog_params import VELOCITY_GAINS, plant_params, read_ulog_params  # noqa: E402
 
 DATA = Path(os.environ.get("SWINGDAMP_REAL_FLIGHTS",
                            Path(__file__).resolve().parents[2] / "shared" / "data" / "real-flights"))
@@ -309,8 +309,8 @@ def fit_tilt_lag(sp: np.ndarray, tilt: np.ndarray, dt: float) -> tuple[float, fl
 def _attitude_step(gains: tuple, step_rad: float = 0.2, dt_s: float = 0.0025) -> tuple[float, float]:
     """``(rise_s, overshoot)``: 10-90 % rise time and overshoot of the plant's true pitch on an
     offboard attitude step of ``step_rad`` from hover (no payload), sampled every ``dt_s``."""
-    from sim.autopilot import AttitudeTarget
-    from sim.cascade import quat_from_euler, quat_to_euler
+    from swingdamp.sim.autopilot import AttitudeTarget
+    from swingdamp.sim.cascade import quat_from_euler, quat_to_euler
 
     plant = Plant(Scenario(payload=PayloadParams(kind=PayloadKind.NONE), px4=tuple(gains)))
     ap = plant.autopilot

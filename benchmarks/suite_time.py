@@ -23,7 +23,7 @@ import time
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parent.parent
-sys.path.insert(0, str(ROOT))
+sys.path[:0] = [str(ROOT / "src"), str(ROOT)]  # the checkout's swingdamp first, and tests/ as a package
 
 TIERS = ("unit", "lockstep", "udp", "external")
 
@@ -48,8 +48,8 @@ def run(target: str, save: Path | None = None) -> tuple[float, int, str]:
 def plant_speed() -> float:
     """The plant's real-time factor in-process, one 200 s run (benchmarks/plant_speed.py)."""
     from benchmarks.plant_speed import one_run
-    from sim.params import Scenario
-    from sim.plant import Plant
+    from swingdamp.sim.params import Scenario
+    from swingdamp.sim.plant import Plant
 
     Plant(Scenario()).advance(1.0)  # JIT warm-up
     return one_run()

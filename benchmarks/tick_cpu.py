@@ -2,7 +2,7 @@
 
 Per repeat, in the same process and one after the other: a short identification flight
 (``flightplans/id_only.toml`` cut to STEPS steps) in lockstep through
-:class:`sim.lockstep.LockstepVehicle` (companion + MAVLink bytes both ways + plant), then
+:class:`swingdamp.sim.lockstep.LockstepVehicle` (companion + MAVLink bytes both ways + plant), then
 the plant alone flying velocity steps for the same vehicle time (as benchmarks/plant_speed.py).
 Prints, as medians over REPEATS, the wall and CPU time per 30 ms tick (ms) of each, and the
 ratio of the two real-time factors (target >= 0.5): the share of the lockstep run's time that is
@@ -22,15 +22,15 @@ import time
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parent.parent
-sys.path.insert(0, str(ROOT))
+sys.path[:0] = [str(ROOT / "src"), str(ROOT)]  # the checkout's swingdamp first, and tests/ as a package
 
-from companion.mission import run_mission  # noqa: E402
-from sim.lockstep import lockstep_vehicle  # noqa: E402
-from companion.plans import load_plan  # noqa: E402
-from sim.autopilot import PositionTarget  # noqa: E402
-from sim.params import Scenario  # noqa: E402
-from sim.plant import Plant  # noqa: E402
-from sim.scripted import SETPOINT_PERIOD_S, enter_offboard, take_off  # noqa: E402
+from swingdamp.mission import run_mission  # noqa: E402
+from swingdamp.sim.lockstep import lockstep_vehicle  # noqa: E402
+from swingdamp.plan.flight_plan import load_plan  # noqa: E402
+from swingdamp.sim.autopilot import PositionTarget  # noqa: E402
+from swingdamp.sim.params import Scenario  # noqa: E402
+from swingdamp.sim.plant import Plant  # noqa: E402
+from swingdamp.sim.scripted import SETPOINT_PERIOD_S, enter_offboard, take_off  # noqa: E402
 
 REPEATS = 5
 STEPS = 8  # identification steps flown (about 60 s of vehicle time with takeoff and landing)

@@ -2,7 +2,7 @@
 bed), flown in lockstep and cached on disk.
 
 S3 is DESIGN.md's wind scenario (l = 2 m, m_p = 0.3 kg, seed 3, a 2 m/s North wind step at
-t = 19 s); "S3 with G m/s gusts" adds the plant's Gauss-Markov turbulence (sim/wind.py) with an RMS
+t = 19 s); "S3 with G m/s gusts" adds the plant's Gauss-Markov turbulence (src/swingdamp/sim/wind.py) with an RMS
 of G m/s on each axis (correlation length 50 m: a time constant of 50 s before the step, 25 s
 after it). The calm flight is the same scenario and seed without any wind. Each flight is the
 identification stage of tests/id_flights.py's plan (its softer velocity gains, generated steps of
@@ -20,10 +20,10 @@ import sys
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parent.parent
-sys.path.insert(0, str(ROOT))
+sys.path[:0] = [str(ROOT / "src"), str(ROOT)]  # the checkout's swingdamp first, and tests/ as a package
 
-from companion.logs import FlightLog, read_log  # noqa: E402
-from sim.params import PayloadParams, Scenario, WindParams, WindStep  # noqa: E402
+from swingdamp.logs import FlightLog, read_log  # noqa: E402
+from swingdamp.sim.params import PayloadParams, Scenario, WindParams, WindStep  # noqa: E402
 
 GUST_RMS_MPS = 4.0  # issue 29, item 4: S3 with 4 m/s gusts
 COUNT = 24  # identification steps per flight (the tests' flights have 30)
@@ -61,7 +61,7 @@ def flight(gust_rms_mps: float, count: int = COUNT, seed: int = SEED) -> FlightL
     out = cache_dir() / f"s3-g{gust_rms_mps:g}-n{count}-s{seed}-{key}"
     done = out / "log-path"  # written last: a flight cut short flies again
     if not done.is_file():
-        from sim.lockstep import run_lockstep
+        from swingdamp.sim.lockstep import run_lockstep
 
         result = run_lockstep(plan, scenario, out / "run")
         if result.status.value != "ok":
@@ -76,13 +76,13 @@ METHODS = ("dmdc", "havok", "greybox")
 
 def wind_figures(gust_rms_mps: float = GUST_RMS_MPS, methods=METHODS) -> list[dict]:
     """Per method and fit (today's, disturbance-aware): the held-out horizon NMAE (the MPC's own
-    Kalman estimate predicted over its horizon, :func:`companion.ident.metrics.horizon_nmae`) of
+    Kalman estimate predicted over its horizon, :func:`swingdamp.fit.metrics.horizon_nmae`) of
     the fit to the calm flight and of the fit to the gusty one, each on its own flight's last
     40 %, and the gusty fit's on the calm flight's last 40 % (the model alone, without the gusts
     no model predicts)."""
-    from companion.ident.metrics import horizon_nmae
-    from companion.ident.pipeline import fit_logs
-    from companion.ident.signals import prepare
+    from swingdamp.fit.metrics import horizon_nmae
+    from swingdamp.fit.pipeline import fit_logs
+    from swingdamp.fit.signals import prepare
 
     logs = {"calm": flight(0.0), "gust": flight(gust_rms_mps)}
     data = {k: prepare([log], "N") for k, log in logs.items()}

@@ -4,7 +4,7 @@ Every test gets exactly one tier, as a marker, at collection:
 
 - ``unit``: pure numerics, parsing and protocol logic; no flight of the plant.
 - ``lockstep``: the plant flown in this process (or a child) in lockstep: deterministic, CPU-bound.
-- ``udp``: real sockets paced by the wall clock (``python -m sim`` at a speed factor, TCP/serial
+- ``udp``: real sockets paced by the wall clock (``python -m swingdamp.sim`` at a speed factor, TCP/serial
   links, a WebSocket client): load-sensitive, run one at a time.
 - ``external``: a program we did not write: PX4 SITL, a Dask cluster, the mosquitto broker,
   headless Chromium, MAVSDK's server, ArduPilot, the slow-machine confinement.
@@ -29,8 +29,9 @@ from pathlib import Path
 import pytest
 
 ROOT = Path(__file__).resolve().parent.parent
-if str(ROOT) not in sys.path:
-    sys.path.insert(0, str(ROOT))
+for _path in (ROOT, ROOT / "src"):  # tests/ as a package, and this checkout's swingdamp before any other
+    if str(_path) not in sys.path:
+        sys.path.insert(0, str(_path))
 
 from hypothesis import settings  # noqa: E402
 
@@ -98,6 +99,7 @@ MODULE_TIERS = {
     "test_takeover_flights.py": "lockstep",
     "test_thesis_protocol.py": "unit",
     "test_tiers.py": "unit",
+    "test_layout.py": "unit",
     "test_two_axes.py": "lockstep",
     "test_typed_results.py": "unit",
     "test_ulog_params.py": "unit",
@@ -107,21 +109,21 @@ MODULE_TIERS = {
 # module level or inside a function), or its defining module's; a class counts for its subclasses.
 HELPER_TIERS = {
     # the plant in this process, flown
-    "sim.lockstep.run_lockstep": "lockstep",
-    "sim.lockstep.lockstep_vehicle": "lockstep",
-    "sim.lockstep.LockstepVehicle": "lockstep",
-    "companion.campaign.run_point": "lockstep",
-    "companion.campaign.run_campaign": "lockstep",
-    "sim.plant.Plant": "lockstep",
+    "swingdamp.sim.lockstep.run_lockstep": "lockstep",
+    "swingdamp.sim.lockstep.lockstep_vehicle": "lockstep",
+    "swingdamp.sim.lockstep.LockstepVehicle": "lockstep",
+    "swingdamp.sim.campaign.run_point": "lockstep",
+    "swingdamp.sim.campaign.run_campaign": "lockstep",
+    "swingdamp.sim.plant.Plant": "lockstep",
     "tests.id_flights.id_flight": "lockstep",
     "tests.plant_helpers.hover": "lockstep",
     # real sockets against the wall clock
-    "sim.process.PlantProcess": "udp",
-    "sim.endpoint.SimEndpoint": "udp",
-    "sim.px4_sitl.serve_px4": "udp",
-    "companion.link.open_link": "udp",
-    "companion.link.UdpLink": "udp",
-    "companion.link.StreamLink": "udp",
+    "swingdamp.sim.process.PlantProcess": "udp",
+    "swingdamp.sim.endpoint.SimEndpoint": "udp",
+    "swingdamp.sim.px4_sitl.serve_px4": "udp",
+    "swingdamp.link.transports.open_link": "udp",
+    "swingdamp.link.transports.UdpLink": "udp",
+    "swingdamp.link.transports.StreamLink": "udp",
     "tests.sim_process.MavClient": "udp",
     "tests.link_plant.TcpProxy": "udp",
     "tests.foxglove_client.FoxgloveClient": "udp",
@@ -131,12 +133,12 @@ HELPER_TIERS = {
     "mavsdk.asyncio.Mavsdk": "external",
     "distributed.LocalCluster": "external",
     "playwright.sync_api.sync_playwright": "external",
-    "sim.px4_sitl.start_px4": "external",
+    "swingdamp.sim.px4_sitl.start_px4": "external",
 }
 
 # Tests whose tier their module and helpers do not tell: "module::test name" -> tier (final).
 TEST_TIERS = {
-    "test_links.py::test_sim_cli_links_and_their_errors": "udp",  # `python -m sim` for a fraction of a second
+    "test_links.py::test_sim_cli_links_and_their_errors": "udp",  # `python -m swingdamp.sim` for a fraction of a second
     "test_sim_cli.py::test_swingdamp_sim_is_the_same_command": "udp",
     "test_px4_sitl.py::test_real_px4_a_ground_stations_hold_is_a_takeover": "external",  # starts PX4 itself
 }

@@ -13,10 +13,10 @@ import tempfile
 import tomllib
 from pathlib import Path
 
-from companion.logs import FlightLog, read_log
-from sim.lockstep import run_lockstep
-from companion.plans import plan_from_mapping
-from sim.params import PayloadParams, Scenario
+from swingdamp.logs import FlightLog, read_log
+from swingdamp.sim.lockstep import run_lockstep
+from swingdamp.plan.flight_plan import plan_from_mapping
+from swingdamp.sim.params import PayloadParams, Scenario
 
 ID_GAINS = {"MPC_XY_VEL_P_ACC": 1.5, "MPC_XY_VEL_I_ACC": 0.3, "MPC_XY_VEL_D_ACC": 0.2}
 _RUNS = Path(os.environ.get("SWINGDAMP_ID_FLIGHTS") or tempfile.mkdtemp(prefix="swingdamp-id-flights-"))

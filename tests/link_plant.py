@@ -13,13 +13,13 @@ from pathlib import Path
 
 import numpy as np
 
-from sim.process import ROOT, PlantProcess
+from swingdamp.sim.process import ROOT, PlantProcess
 
 PLAN = ROOT / "flightplans" / "id_only.toml"
 
 
 class LinkPlant(PlantProcess):
-    """``python -m sim --no-gcs`` with ``args`` (e.g. ``--tcp 127.0.0.1:0``, ``--serial
+    """``python -m swingdamp.sim --no-gcs`` with ``args`` (e.g. ``--tcp 127.0.0.1:0``, ``--serial
     pty:921600``, ``--no-udp``); ``tcp_port``, ``serial_path`` and ``udp_port`` from its banner."""
 
     def __init__(self, *args: str, speed: float = 5.0):
@@ -81,7 +81,7 @@ class TcpProxy:
 
 def short_plan(steps: int = 3, payload_angles: str | None = None):
     """flightplans/id_only.toml cut to its first ``steps`` steps (as benchmarks/tick_cpu.py)."""
-    from companion.plans import load_plan
+    from swingdamp.plan.flight_plan import load_plan
 
     plan = load_plan(PLAN)
     ident = plan.identification
@@ -107,10 +107,10 @@ class FlightFigures:
 async def fly(connection: str, plan, out: Path, during=None) -> FlightFigures:
     """The plan's mission over ``connection``, in this process; ``during(vehicle, link)`` runs
     beside it (a coroutine, e.g. dropping the link mid-flight)."""
-    from companion.link import open_link
-    from companion.logs import read_log
-    from companion.mission import run_mission
-    from companion.vehicle import LinkVehicle
+    from swingdamp.link.transports import open_link
+    from swingdamp.logs import read_log
+    from swingdamp.mission import run_mission
+    from swingdamp.link.vehicle import LinkVehicle
 
     link = await open_link(connection)
     vehicle = LinkVehicle(link, payload_vector=plan.payload_vector, sample_time_s=plan.sample_time_s)

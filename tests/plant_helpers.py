@@ -6,9 +6,9 @@ import math
 
 import numpy as np
 
-from sim.autopilot import HEADING_STABLE_S, LandedState, NavState
-from sim.plant import Plant
-from sim.process import ROOT
+from swingdamp.sim.autopilot import HEADING_STABLE_S, LandedState, NavState
+from swingdamp.sim.plant import Plant
+from swingdamp.sim.process import ROOT
 
 
 def rise_time(t: np.ndarray, y: np.ndarray, final: float) -> float:

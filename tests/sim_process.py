@@ -1,6 +1,6 @@
 """A small pymavlink client for the plant (pymavlink's codec on a plain UDP socket), and the
 speed factor the udp tier flies the plant at; the plant process itself is
-:class:`sim.process.SimProcess`."""
+:class:`swingdamp.sim.process.SimProcess`."""
 
 from __future__ import annotations
 
@@ -20,9 +20,9 @@ M = mavlink
 @functools.lru_cache(maxsize=None)
 def sustained_speed() -> float:
     """The speed factor this machine sustains now for a flight over UDP (the demo's own choice:
-    :mod:`companion.demo_speed`'s CPU and scheduler probes, at least 1x), measured once per
+    :mod:`swingdamp.sim.demo_speed`'s CPU and scheduler probes, at least 1x), measured once per
     process."""
-    from companion.demo_speed import measure_cost, measure_lateness, pick_speed
+    from swingdamp.sim.demo_speed import measure_cost, measure_lateness, pick_speed
 
     choice = pick_speed(measure_cost(), measure_lateness())
     return choice.speed if choice.feasible else 1.0

@@ -14,7 +14,7 @@ import sys
 from dataclasses import dataclass
 from pathlib import Path
 
-from sim.process import ROOT, SimProcess, free_udp_port
+from swingdamp.sim.process import ROOT, SimProcess, free_udp_port
 
 SLOW_CPU = ROOT.parent / "shared" / "tools" / "slow-cpu"
 
@@ -68,11 +68,11 @@ def fly_confined(plan: Path, out: Path, like_s: float = 3.0, speed: float = 1.0,
     when not given), the plant at ``speed``, and ``busy`` busy-loop processes running meanwhile."""
     share = min(1.0, (reference_loop_s() if reference_s is None else reference_s) / like_s)
     busy_procs = [subprocess.Popen([sys.executable, "-c", "while True: pass"]) for _ in range(busy)]
-    env = {**os.environ, "PYTHONPATH": str(ROOT) + os.pathsep + os.environ.get("PYTHONPATH", "")}
+    env = {**os.environ, "PYTHONPATH": str(ROOT / "src") + os.pathsep + os.environ.get("PYTHONPATH", "")}
     try:
         client_port = free_udp_port()
         with SimProcess(client_port, *sim_args, speed=speed):
-            cmd = [*confine_prefix(share), sys.executable, "-m", "companion.cli", "fly", "--plan", str(plan),
+            cmd = [*confine_prefix(share), sys.executable, "-m", "swingdamp.cli", "fly", "--plan", str(plan),
                    "--connect", f"udpin://127.0.0.1:{client_port}", "--out", str(out), "--json"]
             r = subprocess.run(cmd, cwd=ROOT, capture_output=True, text=True, timeout=timeout_s, env=env)
     finally:

@@ -5,10 +5,10 @@ import math
 import numpy as np
 import pytest
 
-from sim.autopilot import HEADING_STABLE_S, AttitudeTarget, LandedState, NavState, PositionTarget, Result
-from sim.cascade import quat_from_euler, quat_to_euler
-from sim.params import GRAVITY_MPS2 as G, NoiseParams, PayloadKind, PayloadParams, Scenario
-from sim.plant import Plant
+from swingdamp.sim.autopilot import HEADING_STABLE_S, AttitudeTarget, LandedState, NavState, PositionTarget, Result
+from swingdamp.sim.cascade import quat_from_euler, quat_to_euler
+from swingdamp.sim.params import GRAVITY_MPS2 as G, NoiseParams, PayloadKind, PayloadParams, Scenario
+from swingdamp.sim.plant import Plant
 from tests.plant_helpers import hover, overshoot, rise_time, settling_time
 
 NAN = math.nan
@@ -222,7 +222,7 @@ def test_invalid_offboard_mixes_are_ignored():
 
 
 def test_same_scenario_and_seed_give_identical_trajectories():
-    from sim.scripted import enter_offboard, take_off
+    from swingdamp.sim.scripted import enter_offboard, take_off
     runs = []
     for seed in (7, 7, 8):
         plant = Plant(Scenario(seed=seed))
@@ -255,9 +255,9 @@ def test_the_quick_mission_on_the_ardupilot_speaking_plant_matches_the_px4_speak
     of the PX4-speaking figure, controller by controller."""
     import dataclasses
 
-    from companion.mission import MissionStatus
-    from sim.lockstep import run_lockstep
-    from companion.plans import load_plan
+    from swingdamp.mission import MissionStatus
+    from swingdamp.sim.lockstep import run_lockstep
+    from swingdamp.plan.flight_plan import load_plan
     from tests.conftest import ROOT
 
     plan = load_plan(ROOT / "flightplans" / "quick_id_then_damp.toml")

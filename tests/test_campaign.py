@@ -11,10 +11,10 @@ import time
 
 import pytest
 
-from companion.campaign import CampaignError, parse_grid, run_campaign
-from companion.plans import load_plan
-from sim.params import Scenario
-from sim.process import ROOT
+from swingdamp.sim.campaign import CampaignError, parse_grid, run_campaign
+from swingdamp.plan.flight_plan import load_plan
+from swingdamp.sim.params import Scenario
+from swingdamp.sim.process import ROOT
 from tests.plant_helpers import short_plan_file
 
 GRID = "payload_mass=0.2,0.3"
@@ -31,9 +31,9 @@ def local_campaign(tmp_path_factory):
     tmp = tmp_path_factory.mktemp("campaign")
     plan = short_plan_file(tmp)
     out = tmp / "out"
-    cmd = [sys.executable, "-m", "companion.cli", "campaign", "--grid", GRID, "--plan", str(plan), "--workers", "2",
+    cmd = [sys.executable, "-m", "swingdamp.cli", "campaign", "--grid", GRID, "--plan", str(plan), "--workers", "2",
            "--out", str(out), "--json", "--no-point-reports"]
-    env = {**os.environ, "PYTHONPATH": str(ROOT)}
+    env = {**os.environ, "PYTHONPATH": str(ROOT / "src")}
     proc = subprocess.run(cmd, cwd=ROOT, capture_output=True, text=True, env=env, timeout=600)
     assert proc.returncode in (0, 3), proc.stdout[-3000:] + proc.stderr[-3000:]
     return plan, out, cmd, env, proc, json.loads(proc.stdout.strip().splitlines()[-1])
@@ -110,7 +110,7 @@ def test_bad_grids_are_one_line(tmp_path):
     for bad in ("payload_mass", "payload_mass=", "payload_mass=a,b", "payload_mass=0.1,0.1"):
         with pytest.raises(CampaignError):
             parse_grid(bad)
-    proc = subprocess.run([sys.executable, "-m", "companion.cli", "campaign", "--grid", "payload.nope=1,2",
+    proc = subprocess.run([sys.executable, "-m", "swingdamp.cli", "campaign", "--grid", "payload.nope=1,2",
                            "--out", str(tmp_path / "bad")], cwd=ROOT, capture_output=True, text=True,
-                          env={**os.environ, "PYTHONPATH": str(ROOT)})
+                          env={**os.environ, "PYTHONPATH": str(ROOT / "src")})
     assert proc.returncode == 2 and proc.stderr.count("\n") == 1 and "payload.nope" in proc.stderr, proc.stderr

@@ -6,9 +6,9 @@ import numpy as np
 import pytest
 from hypothesis import given, settings, strategies as st
 
-from sim.cascade import (Mixer, PositionControl, body_z_to_attitude, quat_from_euler, quat_mul, quat_to_euler)
-from sim.dynamics import quat_to_dcm
-from sim import px4_params
+from swingdamp.sim.cascade import (Mixer, PositionControl, body_z_to_attitude, quat_from_euler, quat_mul, quat_to_euler)
+from swingdamp.sim.dynamics import quat_to_dcm
+from swingdamp.sim import px4_params
 
 angles = st.floats(min_value=-1.4, max_value=1.4)
 yaws = st.floats(min_value=-3.1, max_value=3.1)
@@ -77,7 +77,7 @@ def test_gyro_low_pass_is_px4s_second_order_butterworth():
     transform at the same cutoff, started at steady state; off at 0 Hz and at Nyquist."""
     from scipy.signal import butter, lfilter, lfilter_zi
 
-    from sim.cascade import LowPass2p
+    from swingdamp.sim.cascade import LowPass2p
 
     dt, fc = 0.002, 30.0
     x = np.random.default_rng(4).normal(size=2000) + 1.5
@@ -93,7 +93,7 @@ def test_gyro_low_pass_is_px4s_second_order_butterworth():
 def test_rate_loop_controls_the_filtered_gyro():
     """A rate step seen through IMU_GYRO_CUTOFF: the P term's error decays over the filter's
     few ms, not in one sample (the plant was more lenient than PX4 without it)."""
-    from sim.cascade import RateControl
+    from swingdamp.sim.cascade import RateControl
 
     p = {k: v.default for k, v in px4_params.PARAMS.items()}
     p.update(MC_ROLLRATE_I=0.0, MC_ROLLRATE_D=0.0, IMU_GYRO_CUTOFF=30.0)  # PX4's (off by default here)

@@ -6,8 +6,8 @@ import socket
 
 import pytest
 
-from companion.cli import main
-from sim.process import ROOT
+from swingdamp.cli import main
+from swingdamp.sim.process import ROOT
 
 PLAN = str(ROOT / "flightplans" / "id_only.toml")
 

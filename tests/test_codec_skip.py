@@ -1,4 +1,4 @@
-"""The fast MAVLink paths (mavsign.wire) against pymavlink: packing byte-identical for every
+"""The fast MAVLink paths (swingdamp._mavsign.wire) against pymavlink: packing byte-identical for every
 message of the dialect (signed too), framing and decoding identical to pymavlink's robust
 parser on clean, mixed, garbled and split input, and skipping by id that never hands on an
 unread, unsigned or forged frame."""
@@ -7,12 +7,12 @@ import random
 
 import pytest
 
-import mavsign
-import mavsign.wire as wire
-from companion.link import SESSION_MSG_IDS, MavlinkCodec
-from sim.params import Scenario
-from sim.plant import Plant
-from sim.px4_protocol import HANDLED_MSG_IDS, M, Px4Protocol
+from swingdamp import _mavsign as mavsign
+import swingdamp._mavsign.wire as wire
+from swingdamp.link.transports import SESSION_MSG_IDS, MavlinkCodec
+from swingdamp.sim.params import Scenario
+from swingdamp.sim.plant import Plant
+from swingdamp.sim.px4_protocol import HANDLED_MSG_IDS, M, Px4Protocol
 
 KEY = bytes(range(32))
 _INT = {"int8_t": (-128, 127), "uint8_t": (0, 255), "int16_t": (-32768, 32767), "uint16_t": (0, 65535),
@@ -195,9 +195,9 @@ def test_decoding_only_what_the_session_reads_logs_the_same_flight(tmp_path):
     companion decodes every frame or only SESSION_MSG_IDS, and the other streams were skipped."""
     import asyncio
 
-    from companion.mission import run_mission
-    from sim.lockstep import lockstep_vehicle
-    from companion.plans import plan_from_mapping
+    from swingdamp.mission import run_mission
+    from swingdamp.sim.lockstep import lockstep_vehicle
+    from swingdamp.plan.flight_plan import plan_from_mapping
 
     plan = plan_from_mapping({"name": "short", "identification": {"settle_s": 1.0, "steps": [[1.0, 3.0], [0.0, 3.0]]}})
     logs, bad = [], []

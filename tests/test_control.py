@@ -7,10 +7,10 @@ import control
 import numpy as np
 import pytest
 
-from companion.control.lqr import augmented_model, lagged_model, lqr, lqr_gain
-from companion.control.mpc import AxisMPC, MPCSettings
-from companion.ident.physical import PendulumParams
-from companion.ident.pipeline import fit_logs
+from swingdamp.control.lqr import augmented_model, lagged_model, lqr, lqr_gain
+from swingdamp.control.mpc import AxisMPC, MPCSettings
+from swingdamp.fit.physical import PendulumParams
+from swingdamp.fit.pipeline import fit_logs
 from tests.id_flights import id_flight
 
 CORRECTED = PendulumParams(0.796, 0.3, 2.0, c_theta=0.001, c_air=0.12)

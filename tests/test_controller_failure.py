@@ -7,13 +7,13 @@ import math
 
 import pytest
 
-from companion.control.base import Measurement, SetpointKind
-from sim.lockstep import lockstep_vehicle
-from companion.plans import not_flyable, plan_from_mapping
-from companion.stages.common import ControllerFailure
-from companion.stages.damping import fly_damping
-from sim.params import Scenario
-from sim.px4_protocol import M
+from swingdamp.control.base import Measurement, SetpointKind
+from swingdamp.sim.lockstep import lockstep_vehicle
+from swingdamp.plan.flight_plan import not_flyable, plan_from_mapping
+from swingdamp.flights.common import ControllerFailure
+from swingdamp.flights.damping import fly_damping
+from swingdamp.sim.params import Scenario
+from swingdamp.sim.px4_protocol import M
 
 PLAN = plan_from_mapping({"name": "failing", "damping": {"controllers": ["MPC"], "settle_s": 1.0,
                                                           "steps": [[1.0, 6.0], [0.0, 6.0]]}})

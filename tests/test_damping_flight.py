@@ -7,12 +7,12 @@ import math
 import numpy as np
 import pytest
 
-from companion.ident.model import ModelKind
-from companion.ident.pipeline import fit_logs
-from companion.logs import read_log
-from sim.lockstep import run_lockstep
-from companion.plans import plan_from_mapping
-from sim.params import PayloadParams, Scenario, WindParams, WindStep
+from swingdamp.fit.model import ModelKind
+from swingdamp.fit.pipeline import fit_logs
+from swingdamp.logs import read_log
+from swingdamp.sim.lockstep import run_lockstep
+from swingdamp.plan.flight_plan import plan_from_mapping
+from swingdamp.sim.params import PayloadParams, Scenario, WindParams, WindStep
 from tests.id_flights import id_flight
 
 MQ, MP, L = 0.796, 0.3, 2.0
@@ -44,7 +44,7 @@ def fly(tmp_path, models, controllers, dwell, scenario=None):
 
 def test_s1_lqr_and_mpc_stop_the_swing_the_pid_does_not(tmp_path, models):
     result = fly(tmp_path, models, ["PID", "LQR", "MPC"], 22.0)
-    from companion.report.metrics import format_table
+    from swingdamp.report.metrics import format_table
     print(format_table(result.controllers))
     c = result.controllers
     for name in ("LQR", "MPC"):

@@ -1,4 +1,4 @@
-"""The damping flight's decisions sans I/O (companion/stages/damping_loop.py): samples in,
+"""The damping flight's decisions sans I/O (src/swingdamp/flights/damping_loop.py): samples in,
 setpoints, log rows and stops out, with no vehicle, socket or event loop. The same loop flies
 every lockstep and UDP damping flight (tests/test_damping_flight.py, test_controller_failure.py,
 test_takeover_flights.py), whose logs are byte for byte what they were before it was split off."""
@@ -8,13 +8,13 @@ import math
 
 import pytest
 
-from companion.control.base import Measurement, SetpointKind
-from companion.plans import Step, plan_from_mapping
-from companion.px4 import MASK_ACC_NE_POS_D as ACCELERATION_MASK, MASK_VEL_NE_POS_D as VELOCITY_MASK
-from companion.schedule import StepSchedule
-from companion.session import Sample
-from companion.stages.common import ControllerFailure, SafetyMonitor, UserAbort
-from companion.stages.damping_loop import DampingLoop, Stop, Tick
+from swingdamp.control.base import Measurement, SetpointKind
+from swingdamp.plan.flight_plan import Step, plan_from_mapping
+from swingdamp.link.px4 import MASK_ACC_NE_POS_D as ACCELERATION_MASK, MASK_VEL_NE_POS_D as VELOCITY_MASK
+from swingdamp.plan.schedule import StepSchedule
+from swingdamp.link.session import Sample
+from swingdamp.flights.common import ControllerFailure, SafetyMonitor, UserAbort
+from swingdamp.flights.damping_loop import DampingLoop, Stop, Tick
 
 TS = 0.03
 PLAN = plan_from_mapping({"name": "loop"})

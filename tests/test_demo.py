@@ -7,13 +7,13 @@ import os
 import subprocess
 import sys
 
-from sim.process import ROOT
+from swingdamp.sim.process import ROOT
 
 
 def test_demo_runs_the_whole_job(tmp_path):
-    r = subprocess.run([sys.executable, "-m", "companion.cli", "demo", "--out", str(tmp_path), "--json",
+    r = subprocess.run([sys.executable, "-m", "swingdamp.cli", "demo", "--out", str(tmp_path), "--json",
                         "--payload-mass", "0.3", "--cable-length", "2.0"], cwd=ROOT, capture_output=True,
-                       text=True, timeout=600, env={**os.environ, "PYTHONPATH": str(ROOT)})
+                       text=True, timeout=600, env={**os.environ, "PYTHONPATH": str(ROOT / "src")})
     said = "\n".join(line for line in r.stdout.splitlines() if not line.startswith(("[", "{")))
     assert r.returncode == 0, said[-4000:] + r.stderr[-2000:]
     summary = json.loads(r.stdout.strip().splitlines()[-1])

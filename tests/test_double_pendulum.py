@@ -1,4 +1,4 @@
-"""The double-pendulum grey box (companion.ident.double_pendulum): its model against closed forms,
+"""The double-pendulum grey box (swingdamp.fit.double_pendulum): its model against closed forms,
 its fit against data it made, and the transfers planned on it (issue 26)."""
 
 from __future__ import annotations
@@ -8,13 +8,13 @@ import math
 import numpy as np
 import pytest
 
-from companion.control.min_time import TransferProfiles
-from companion.control.physical_limit import transfer_model
-from companion.ident.double_pendulum import (DoublePendulumParams, discrete_matrices, double_pendulum_fit,
+from swingdamp.control.min_time import TransferProfiles
+from swingdamp.control.physical_limit import transfer_model
+from swingdamp.fit.double_pendulum import (DoublePendulumParams, discrete_matrices, double_pendulum_fit,
                                              fit_double_pendulum)
-from companion.ident.model import LinearModel, ModelKind
-from companion.ident.physical import G, PendulumParams, physical_model
-from companion.ident.signals import IdData, Segment
+from swingdamp.fit.model import LinearModel, ModelKind
+from swingdamp.fit.physical import G, PendulumParams, physical_model
+from swingdamp.fit.signals import IdData, Segment
 
 TS = 0.03
 S4 = DoublePendulumParams(0.796, 0.2, 0.5, 0.1, 0.6, 0.002, 0.002, 0.1, 1.0, 0.1)

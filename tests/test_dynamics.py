@@ -7,8 +7,8 @@ import math
 import numpy as np
 import pytest
 
-from sim import dynamics as dyn
-from sim.params import (GRAVITY_MPS2 as G, InitialState, NoiseParams, PayloadKind, PayloadParams,
+from swingdamp.sim import dynamics as dyn
+from swingdamp.sim.params import (GRAVITY_MPS2 as G, InitialState, NoiseParams, PayloadKind, PayloadParams,
                         Scenario, VehicleParams)
 
 

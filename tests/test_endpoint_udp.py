@@ -1,4 +1,4 @@
-"""The plant over real UDP on loopback (``python -m sim`` as a process), flown by pymavlink."""
+"""The plant over real UDP on loopback (``python -m swingdamp.sim`` as a process), flown by pymavlink."""
 
 import math
 import random
@@ -7,8 +7,8 @@ import numpy as np
 import pytest
 
 from tests.sim_process import M, NAN, MavClient
-from sim.autopilot import HEADING_STABLE_S
-from sim.process import SimProcess
+from swingdamp.sim.autopilot import HEADING_STABLE_S
+from swingdamp.sim.process import SimProcess
 
 ARMABLE_S = HEADING_STABLE_S + 0.1  # vehicle time from which the plant (as PX4) arms
 

@@ -1,10 +1,10 @@
-"""The mission's observer (companion/events.py): every event reaches each observer that has a
+"""The mission's observer (src/swingdamp/events.py): every event reaches each observer that has a
 method for it, in the order given; the console prints what the pilot needs."""
 
 from types import SimpleNamespace
 
-from companion.events import Console, Observers
-from companion.stages.common import Progress
+from swingdamp.events import Console, Observers
+from swingdamp.flights.common import Progress
 
 
 def test_each_event_reaches_every_observer_that_listens_for_it_in_order():

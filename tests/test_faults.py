@@ -8,17 +8,17 @@ import numpy as np
 import pytest
 from hypothesis import given, strategies as st
 
-from companion.ident.model import ModelKind
-from companion.ident.pipeline import fit_logs
-from companion.logs import read_log
-from companion.mission import MissionStatus, run_mission
-from companion.plans import load_plan, plan_from_mapping
-from sim.lockstep import LockstepVehicle
-from sim.autopilot import NavState
-from sim.faults import DelayLine, LinkFaults
-from sim.params import PayloadParams, Scenario
-from sim.plant import Plant
-from sim.process import ROOT
+from swingdamp.fit.model import ModelKind
+from swingdamp.fit.pipeline import fit_logs
+from swingdamp.logs import read_log
+from swingdamp.mission import MissionStatus, run_mission
+from swingdamp.plan.flight_plan import load_plan, plan_from_mapping
+from swingdamp.sim.lockstep import LockstepVehicle
+from swingdamp.sim.autopilot import NavState
+from swingdamp.sim.faults import DelayLine, LinkFaults
+from swingdamp.sim.params import PayloadParams, Scenario
+from swingdamp.sim.plant import Plant
+from swingdamp.sim.process import ROOT
 from tests.id_flights import id_flight
 
 MQ, G = 0.796, 9.80665
@@ -146,7 +146,7 @@ def test_a_2_s_blackout_mid_damping_the_companion_and_the_autopilot_agree(tmp_pa
 
 
 def test_the_udp_fault_proxy_carries_a_real_flight_and_its_latency(tmp_path):
-    """`python -m sim.faults` between `python -m sim --speed 5` (or what the machine sustains)
+    """`python -m swingdamp.sim.faults` between `python -m swingdamp.sim --speed 5` (or what the machine sustains)
     and `swingdamp fly`: 20 ms each way in vehicle time (4 ms of wall time at 5x) and 10 % loss; the flight completes and the
     companion measures at least the latency injected (loopback adds its own, and on a busy
     machine a scheduling hiccup of the three processes counts five times in vehicle time: the
@@ -156,12 +156,12 @@ def test_the_udp_fault_proxy_carries_a_real_flight_and_its_latency(tmp_path):
     import subprocess
     import sys
 
-    from sim.process import SimProcess, free_udp_port
+    from swingdamp.sim.process import SimProcess, free_udp_port
     from tests.sim_process import flight_speed
-    env = {**os.environ, "PYTHONPATH": str(ROOT)}
+    env = {**os.environ, "PYTHONPATH": str(ROOT / "src")}
     speed = flight_speed(5.0)
     proxy_port, client_port = free_udp_port(), free_udp_port()
-    proxy = subprocess.Popen([sys.executable, "-m", "sim.faults", "--autopilot-port", f"127.0.0.1:{proxy_port}",
+    proxy = subprocess.Popen([sys.executable, "-m", "swingdamp.sim.faults", "--autopilot-port", f"127.0.0.1:{proxy_port}",
                               "--client", f"127.0.0.1:{client_port}", "--speed", str(speed), "--latency-ms", "20",
                               "--loss", "0.1", "--seed", "3"], cwd=ROOT, stdout=subprocess.PIPE, text=True, env=env)
     try:
@@ -170,7 +170,7 @@ def test_the_udp_fault_proxy_carries_a_real_flight_and_its_latency(tmp_path):
         plan.write_text('name = "pid"\n[damping]\ncontrollers = ["PID"]\nsettle_s = 1.0\n'
                         'steps = [[1.0, 4.0], [0.0, 4.0]]\n')
         with SimProcess(proxy_port, speed=speed):
-            r = subprocess.run([sys.executable, "-m", "companion.cli", "fly", "--plan", str(plan), "--connect",
+            r = subprocess.run([sys.executable, "-m", "swingdamp.cli", "fly", "--plan", str(plan), "--connect",
                                 f"udpin://127.0.0.1:{client_port}", "--out", str(tmp_path / "out"), "--json"],
                                cwd=ROOT, capture_output=True, text=True, timeout=180, env=env)
         assert r.returncode == 0, r.stdout[-2000:] + r.stderr[-2000:]

@@ -10,12 +10,12 @@ import pytest
 from hypothesis import given, strategies as st
 from pydmd import DMDc as PyDMDc
 
-from companion.ident.dmdc import DMDc, delay_regressors, dmdc_regression
-from companion.ident.havok import HAVOK, stabilise
-from companion.ident.model import LinearModel, ModelFileError
-from companion.ident.pipeline import fit_logs
-from companion.ident.signals import IdentificationError, Segment, prepare
-from companion.logs import read_log
+from swingdamp.fit.dmdc import DMDc, delay_regressors, dmdc_regression
+from swingdamp.fit.havok import HAVOK, stabilise
+from swingdamp.fit.model import LinearModel, ModelFileError
+from swingdamp.fit.pipeline import fit_logs
+from swingdamp.fit.signals import IdentificationError, Segment, prepare
+from swingdamp.logs import read_log
 from tests.id_flights import id_flight
 from tests.real_data import DATA, needs_real_data
 
@@ -69,7 +69,7 @@ def test_dmdc_with_window_offsets_recovers_a_system_under_a_piecewise_constant_d
 
 
 def test_search_refuses_an_unknown_criterion():
-    from companion.ident.search import search
+    from swingdamp.fit.search import search
 
     with pytest.raises(IdentificationError, match="unknown selection criterion 'free'"):
         search(None, "dmdc", criterion="free")
@@ -190,7 +190,7 @@ def test_the_mpc_horizon_metric_is_small_where_the_open_loop_one_compounds():
 
 
 def test_gaps_of_up_to_three_ticks_are_filled_and_longer_ones_refused_naming_where(tmp_path):
-    from companion.ident.signals import IdentificationError
+    from swingdamp.fit.signals import IdentificationError
     log = id_flight(0.2, 1.0)
     rows = np.arange(len(log))
     mid = len(log) // 2
@@ -211,7 +211,7 @@ def test_two_fits_of_the_same_log_give_the_same_model_file(tmp_path):
     files = []
     for i in range(2):
         out = tmp_path / f"m{i}.json"
-        r = subprocess.run([sys.executable, "-m", "companion.cli", "fit", str(path), "--out", str(out)],
+        r = subprocess.run([sys.executable, "-m", "swingdamp.cli", "fit", str(path), "--out", str(out)],
                            capture_output=True, text=True, timeout=300)
         assert r.returncode == 0, r.stderr
         assert "spectral rad." in r.stdout
@@ -221,7 +221,7 @@ def test_two_fits_of_the_same_log_give_the_same_model_file(tmp_path):
 
 @given(st.lists(st.integers(0, 3), min_size=5, max_size=60))
 def test_fill_gaps_puts_samples_back_on_the_grid(missing):
-    from companion.ident.signals import Segment, fill_gaps
+    from swingdamp.fit.signals import Segment, fill_gaps
     ts = 0.03
     k = np.cumsum([0] + [m + 1 for m in missing])
     t = 10.0 + k * ts
@@ -233,8 +233,8 @@ def test_fill_gaps_puts_samples_back_on_the_grid(missing):
 
 
 def test_unstable_models_are_stabilised_on_request_and_refused_by_the_mpc_otherwise():
-    from companion.control.factory import ModelMissing, build_controller
-    from companion.plans import plan_from_mapping
+    from swingdamp.design.factory import ModelMissing, build_controller
+    from swingdamp.plan.flight_plan import plan_from_mapping
     log = id_flight(0.2, 1.0)
     model, _ = fit_logs([log], "dmdc", q=10, p=15)
     lam = np.linalg.eigvals(model.A)
@@ -285,15 +285,15 @@ def test_fit_disturbance_on_the_command_line_says_what_it_did_and_refuses_the_th
     import json
     import subprocess
     import sys
-    from companion.ident.pipeline import DISTURBANCE_FIT
+    from swingdamp.fit.pipeline import DISTURBANCE_FIT
     path = tmp_path / "id.csv"
     id_flight(0.2, 1.0).to_csv(path)
-    r = subprocess.run([sys.executable, "-m", "companion.cli", "fit", str(path), "--method", "greybox", "--disturbance",
+    r = subprocess.run([sys.executable, "-m", "swingdamp.cli", "fit", str(path), "--method", "greybox", "--disturbance",
                         "--json"], capture_output=True, text=True, timeout=300)
     assert r.returncode == 0, r.stderr
     assert f"disturbance  : {DISTURBANCE_FIT['greybox']}" in r.stdout
     assert json.loads(r.stdout.strip().splitlines()[-1])["disturbance_fit"] == DISTURBANCE_FIT["greybox"]
-    r = subprocess.run([sys.executable, "-m", "companion.cli", "fit", str(path), "--disturbance", "--protocol", "thesis"],
+    r = subprocess.run([sys.executable, "-m", "swingdamp.cli", "fit", str(path), "--disturbance", "--protocol", "thesis"],
                        capture_output=True, text=True, timeout=300)
     assert r.returncode == 2 and r.stderr.strip().splitlines()[-1].startswith("swingdamp fit: ")
     assert "Traceback" not in r.stderr

@@ -1,4 +1,4 @@
-"""The identification flight end to end: `swingdamp fly` against `python -m sim --speed 10` (or
+"""The identification flight end to end: `swingdamp fly` against `python -m swingdamp.sim --speed 10` (or
 the speed the machine sustains, tests.sim_process.flight_speed) over real UDP, and the companion
 surviving the plant being killed mid-flight."""
 
@@ -13,17 +13,17 @@ import time
 import numpy as np
 import pytest
 
-from companion.logs import read_log
-from companion.plans import load_plan
+from swingdamp.logs import read_log
+from swingdamp.plan.flight_plan import load_plan
 from tests.sim_process import M, MavClient, flight_speed
-from sim.process import ROOT, SimProcess, free_udp_port
+from swingdamp.sim.process import ROOT, SimProcess, free_udp_port
 
 PLAN = ROOT / "flightplans" / "id_only.toml"
 
 
 def swingdamp(*args, **kw):
-    return subprocess.Popen([sys.executable, "-m", "companion.cli", *args], cwd=ROOT, stdout=subprocess.PIPE,
-                            stderr=subprocess.PIPE, text=True, env={**os.environ, "PYTHONPATH": str(ROOT)}, **kw)
+    return subprocess.Popen([sys.executable, "-m", "swingdamp.cli", *args], cwd=ROOT, stdout=subprocess.PIPE,
+                            stderr=subprocess.PIPE, text=True, env={**os.environ, "PYTHONPATH": str(ROOT / "src")}, **kw)
 
 
 def test_identification_flight_over_udp(tmp_path):

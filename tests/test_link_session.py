@@ -7,10 +7,10 @@ import math
 import pytest
 from hypothesis import given, strategies as st
 
-from companion.link import ConnectionStringError, MemoryLink, parse_connection
-from companion.px4 import (M, Mode, Setpoint, custom_mode, decode_custom_mode, param_from_wire, param_to_wire)
-from companion.session import CommandTracker, VehicleState, prestream_ok
-from companion.vehicle import CommandRefused, LinkVehicle, NoHeartbeat
+from swingdamp.link.transports import ConnectionStringError, MemoryLink, parse_connection
+from swingdamp.link.px4 import (M, Mode, Setpoint, custom_mode, decode_custom_mode, param_from_wire, param_to_wire)
+from swingdamp.link.session import CommandTracker, VehicleState, prestream_ok
+from swingdamp.link.vehicle import CommandRefused, LinkVehicle, NoHeartbeat
 
 
 @pytest.mark.parametrize("text,mode,host,port", [
@@ -229,7 +229,7 @@ def test_the_tick_grid_lies_halfway_between_positions(frac, per_tick, t0, jitter
     """Positions at 1/Ts or 2/Ts with any phase and PX4's few ms of jitter: every grid point
     k Ts + phase is at least half their interval (less the jitter) from each of them, so none
     falls on the wrong side of its tick's boundary."""
-    from companion.vehicle import grid_phase
+    from swingdamp.link.vehicle import grid_phase
     ts = 0.03
     interval = ts / per_tick
     t = [t0 + frac * interval + n * interval + j for n, j in enumerate(jitter)]
@@ -241,7 +241,7 @@ def test_the_tick_grid_lies_halfway_between_positions(frac, per_tick, t0, jitter
 
 
 def test_the_tick_grid_without_two_positions_starts_on_a_multiple_of_ts():
-    from companion.vehicle import grid_phase
+    from swingdamp.link.vehicle import grid_phase
     assert grid_phase([], 0.03) == grid_phase([12.345], 0.03) == 0.0
 
 

@@ -20,15 +20,15 @@ import numpy as np
 import pytest
 from hypothesis import given, strategies as st
 
-from companion import link_budget as lb
-from companion.link import (ACCEPTED, ConnectionStringError, Endpoint, SerialLink, TcpLink, _serial_error, open_link,
+from swingdamp.link import budget as lb
+from swingdamp.link.transports import (ACCEPTED, ConnectionStringError, Endpoint, SerialLink, TcpLink, _serial_error, open_link,
                             parse_connection)
-from companion.session import StreamRequest, stream_requests
-from sim.endpoint import SimEndpoint
-from sim.params import Scenario
-from sim.process import free_udp_port
-from sim.plant import Plant
-from sim.stream_endpoint import Framer, Px4RateLimit, Uart
+from swingdamp.link.session import StreamRequest, stream_requests
+from swingdamp.sim.endpoint import SimEndpoint
+from swingdamp.sim.params import Scenario
+from swingdamp.sim.process import free_udp_port
+from swingdamp.sim.plant import Plant
+from swingdamp.sim.stream_endpoint import Framer, Px4RateLimit, Uart
 from tests.link_plant import LinkPlant, TcpProxy, fly, short_plan
 from tests.sim_process import M, NAN, MavClient
 
@@ -222,7 +222,7 @@ def test_uart_never_exceeds_the_line(frames, baud):
 
 def test_rate_limit_is_px4s_rate_multiplier():
     plant = Plant(Scenario(seed=1))
-    from sim.px4_protocol import Px4Protocol
+    from swingdamp.sim.px4_protocol import Px4Protocol
     proto = Px4Protocol(plant)
     rl = Px4RateLimit(proto, 2880.0)  # 57600 baud, MAV_1_RATE 0
     # the onboard defaults need far more than 2880 B/s: every stream but HEARTBEAT scaled alike
@@ -279,7 +279,7 @@ def test_a_held_udp_link_reads_at_the_hold_end_each_message_timed_at_its_arrival
     the hold's end, each with its kernel arrival time as rx_time (what tick latencies are
     measured from), not the read's; resume_reads ends a hold at once."""
     async def go():
-        from companion.link import MavlinkCodec, UdpLink
+        from swingdamp.link.transports import MavlinkCodec, UdpLink
         link = await UdpLink.open(f"udpin://127.0.0.1:{free_udp_port()}")
         if not link._timestamps:
             link.close()
@@ -616,11 +616,11 @@ def test_ground_station_link_commands_the_same_vehicle():
         gcs.close()
 
 
-# ---------------------------------------------------------------------- python -m sim
+# ---------------------------------------------------------------------- python -m swingdamp.sim
 
 def _sim(*args, timeout=60):
-    return subprocess.run([sys.executable, "-m", "sim", *args], cwd=ROOT, capture_output=True, text=True,
-                          env={**os.environ, "PYTHONPATH": str(ROOT)}, timeout=timeout)
+    return subprocess.run([sys.executable, "-m", "swingdamp.sim", *args], cwd=ROOT, capture_output=True, text=True,
+                          env={**os.environ, "PYTHONPATH": str(ROOT / "src")}, timeout=timeout)
 
 
 def test_sim_cli_links_and_their_errors():
@@ -629,7 +629,7 @@ def test_sim_cli_links_and_their_errors():
         port = busy.getsockname()[1]
         r = _sim("--bind", "127.0.0.1:0", "--gcs-port", str(port), "--duration", "0.1")
         assert r.returncode == 1 and "Traceback" not in r.stderr
-        assert r.stderr.strip() == (f"python -m sim: cannot listen on the ground-station port udp 0.0.0.0:{port}: "
+        assert r.stderr.strip() == (f"python -m swingdamp.sim: cannot listen on the ground-station port udp 0.0.0.0:{port}: "
                                     f"Address already in use")
     held = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
     try:
@@ -643,7 +643,7 @@ def test_sim_cli_links_and_their_errors():
     finally:
         held.close()
     r = _sim("--no-udp", "--no-gcs", "--serial", "/dev/ttyUSB97:921600", "--duration", "0.1")
-    assert r.returncode == 1 and r.stderr.strip() == "python -m sim: serial device /dev/ttyUSB97: no such device"
+    assert r.returncode == 1 and r.stderr.strip() == "python -m swingdamp.sim: serial device /dev/ttyUSB97: no such device"
     r = _sim("--no-udp", "--no-gcs")
     assert r.returncode == 2 and "--no-udp: give --tcp or --serial" in r.stderr
     r = _sim("--no-udp", "--no-gcs", "--tcp", "127.0.0.1:0", "--serial", "pty:57600", "--speed", "20",

@@ -24,17 +24,17 @@ from mcap.reader import make_reader
 from mcap.stream_reader import StreamReader
 from mcap.records import Channel as McapChannel, Message as McapMessage
 
-from companion.cli import fly, main
-from companion.live_view import (ESTIMATE_FIELDS, ROW_TOPICS, SETPOINT_FIELDS, STATE_FIELDS, SWING_FIELDS,
+from swingdamp.cli import fly, main
+from swingdamp.telemetry.live_view import (ESTIMATE_FIELDS, ROW_TOPICS, SETPOINT_FIELDS, STATE_FIELDS, SWING_FIELDS,
                                  FoxgloveSettings, LiveView, LiveViewError, RowEncoder, channel_specs,
                                  parse_listen, payload_offset_ned, quaternion_nwu)
-from companion.logs import COLUMNS, read_log
-from companion.mcap_export import run_logs
-from companion.mission import MissionStatus
-from sim.lockstep import lockstep_vehicle
-from companion.plans import PlanError, plan_from_mapping
-from sim.params import Scenario
-from sim.process import ROOT, SimProcess, free_udp_port
+from swingdamp.logs import COLUMNS, read_log
+from swingdamp.telemetry.mcap_export import run_logs
+from swingdamp.mission import MissionStatus
+from swingdamp.sim.lockstep import lockstep_vehicle
+from swingdamp.plan.flight_plan import PlanError, plan_from_mapping
+from swingdamp.sim.params import Scenario
+from swingdamp.sim.process import ROOT, SimProcess, free_udp_port
 from tests.sim_process import flight_speed
 from tests.foxglove_client import FoxgloveClient
 from tests.id_flights import short_id_plan
@@ -340,7 +340,7 @@ def test_a_killed_run_keeps_its_mcap_up_to_the_last_second(watched, tmp_path):
 def test_a_udp_flight_live_equals_its_csv(tmp_path):
     udp, port = free_udp_port(), free_tcp_port()
     plan = short_plan(count=2, listen=f"127.0.0.1:{port}", connection=f"udpin://127.0.0.1:{udp}")
-    from companion.cli import _link_vehicle
+    from swingdamp.cli import _link_vehicle
     client = FoxgloveClient(f"ws://127.0.0.1:{port}", TOPICS)
     make_link = _link_vehicle(plan)
 
@@ -357,7 +357,7 @@ def test_a_udp_flight_live_equals_its_csv(tmp_path):
 
 
 def test_the_shipped_layout_is_the_generated_one_and_names_our_channels():
-    from companion.live_view import foxglove_layout
+    from swingdamp.telemetry.live_view import foxglove_layout
 
     text = (ROOT / "docs" / "foxglove-layout.json").read_text()
     assert text == foxglove_layout()
@@ -451,9 +451,9 @@ def replayed_mpc(out, plan):
     and the step references (the /reference channel of run.mcap), tick by tick; yields (row,
     the controller, the reference) after each tick, with the setpoint it computed checked against
     the log's (the same controller, bit for bit)."""
-    from companion.control.base import Measurement
-    from companion.control.factory import build_controller
-    from companion.ident.model import LinearModel, ModelKind
+    from swingdamp.control.base import Measurement
+    from swingdamp.design.factory import build_controller
+    from swingdamp.fit.model import LinearModel, ModelKind
 
     ctl = build_controller("MPC", {ModelKind.DELAY: LinearModel.load(out / "model-dmdc.json")}, plan, 0.0)
     refs = [(ts, (m["v_ref_n_mps"], m["v_ref_e_mps"])) for tp, ts, m in mcap_messages(out / "run.mcap")
@@ -548,8 +548,8 @@ def test_the_lqrs_one_step_is_its_planar_model_from_the_measured_state():
     one sent ``delay_steps`` ticks ago), written out with numpy; stepping is unchanged by it."""
     import numpy as np
 
-    from companion.control.lqr import AxisLQR
-    from companion.ident.physical import PendulumParams
+    from swingdamp.control.lqr import AxisLQR
+    from swingdamp.fit.physical import PendulumParams
 
     params = PendulumParams(1.2, 0.2, 1.0, c_theta=0.01, c_air=0.3, lag_s=0.08)
     for delay in (0, 2):
@@ -578,9 +578,9 @@ def test_the_prediction_is_the_augmented_models_rollout_and_changes_nothing(damp
 
     import numpy as np
 
-    from companion.control.mpc import AxisMPC
-    from companion.control.qp import blocking_matrix
-    from companion.ident.model import LinearModel
+    from swingdamp.control.mpc import AxisMPC
+    from swingdamp.control.qp import blocking_matrix
+    from swingdamp.fit.model import LinearModel
 
     out = damped[0]
     model = LinearModel.load(out / "model-dmdc.json")
@@ -619,7 +619,7 @@ def test_the_prediction_is_the_augmented_models_rollout_and_changes_nothing(damp
 
 
 def test_armed_comes_from_the_session_and_a_campaign_point_records_run_mcap(tmp_path):
-    from companion.campaign import run_point
+    from swingdamp.sim.campaign import run_point
 
     plan = short_plan(count=2)
     record = run_point(plan, Scenario(seed=SEED), str(tmp_path / "p"), "p", {}, "x", report=False)

@@ -9,11 +9,11 @@ import os
 import subprocess
 import sys
 
-from companion.link import open_link
-from companion.mission import MissionStatus, run_mission
-from companion.plans import load_plan
-from companion.vehicle import LinkVehicle
-from sim.process import ROOT, SimProcess, free_udp_port
+from swingdamp.link.transports import open_link
+from swingdamp.mission import MissionStatus, run_mission
+from swingdamp.plan.flight_plan import load_plan
+from swingdamp.link.vehicle import LinkVehicle
+from swingdamp.sim.process import ROOT, SimProcess, free_udp_port
 from tests.plant_helpers import short_plan_file
 from tests.sim_process import flight_speed
 
@@ -33,9 +33,9 @@ def test_the_whole_mission_in_lockstep_is_deterministic(tmp_path):
     test_demo.py."""
     outs = [tmp_path / "a", tmp_path / "b"]
     plan = short_plan_file(tmp_path)
-    procs = [subprocess.Popen([sys.executable, "-m", "companion.cli", "demo", "--plant", "inprocess", "--seed", "11",
+    procs = [subprocess.Popen([sys.executable, "-m", "swingdamp.cli", "demo", "--plant", "inprocess", "--seed", "11",
                                "--plan", str(plan), "--out", str(out), "--json"], cwd=ROOT, stdout=subprocess.PIPE,
-                              stderr=subprocess.PIPE, text=True, env={**os.environ, "PYTHONPATH": str(ROOT)})
+                              stderr=subprocess.PIPE, text=True, env={**os.environ, "PYTHONPATH": str(ROOT / "src")})
              for out in outs]  # side by side: the machine's load must not matter
     for p in procs:
         out, err = p.communicate(timeout=600)
@@ -81,10 +81,10 @@ def test_ticks_missed_on_the_link_are_filled_from_the_autopilots_samples(tmp_pat
     ticks are interpolated from the samples around them and flagged, and the fit takes the log."""
     import numpy as np
 
-    from companion.logs import read_log
-    from sim.lockstep import lockstep_vehicle
-    from companion.plans import plan_from_mapping
-    from sim.params import Scenario
+    from swingdamp.logs import read_log
+    from swingdamp.sim.lockstep import lockstep_vehicle
+    from swingdamp.plan.flight_plan import plan_from_mapping
+    from swingdamp.sim.params import Scenario
 
     plan = plan_from_mapping({"name": "lossy", "identification": {
         "settle_s": 1.0, "steps": [[1.0, 4.0], [0.0, 4.0], [-1.0, 4.0], [0.0, 4.0]]}})

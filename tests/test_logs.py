@@ -5,7 +5,7 @@ documented sign conventions."""
 import numpy as np
 import pytest
 
-from companion.logs import COLUMNS, FlightLog, FlightLogWriter, LogFormatError, read_log
+from swingdamp.logs import COLUMNS, FlightLog, FlightLogWriter, LogFormatError, read_log
 from tests.real_data import DATA, needs_real_data
 
 CSVS = sorted(DATA.glob("*.csv"))

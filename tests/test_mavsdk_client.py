@@ -10,7 +10,7 @@ from mavsdk.asyncio.plugins.telemetry.telemetry import TelemetryAsync
 from mavsdk.plugins.offboard import VelocityNedYaw
 from mavsdk.plugins.telemetry import FlightMode
 
-from sim.process import SimProcess, free_udp_port
+from swingdamp.sim.process import SimProcess, free_udp_port
 
 
 async def first(gen, predicate=lambda v: True, timeout=20.0):

@@ -1,4 +1,4 @@
-"""The minimum-time controller (companion.control.min_time, issue 26 item 3): its reference
+"""The minimum-time controller (swingdamp.control.min_time, issue 26 item 3): its reference
 generation against the physical limit it is solved from, its closed loop on its own model (where
 the feedback has nothing to correct, it flies the time-optimal transfer exactly), its integral
 action, its design through the factory, and lockstep flights on both axes."""
@@ -11,13 +11,13 @@ from collections import deque
 import numpy as np
 import pytest
 
-from companion.control import min_time, physical_limit
-from companion.control.factory import MIN_TIME, build_controller, design_report, input_delay_steps
-from companion.control.min_time import AxisMinTime, TransferProfiles, plan_changes
-from companion.control.physical_limit import SWING_BAND_RAD, minimum_transfer
-from companion.ident.model import ModelKind
-from companion.ident.physical import PendulumParams, discrete_matrices, physical_model
-from companion.plans import Step, plan_from_mapping
+from swingdamp.control import min_time, physical_limit
+from swingdamp.design.factory import MIN_TIME, build_controller, design_report, input_delay_steps
+from swingdamp.control.min_time import AxisMinTime, TransferProfiles, plan_changes
+from swingdamp.control.physical_limit import SWING_BAND_RAD, minimum_transfer
+from swingdamp.fit.model import ModelKind
+from swingdamp.fit.physical import PendulumParams, discrete_matrices, physical_model
+from swingdamp.plan.flight_plan import Step, plan_from_mapping
 
 TS = 0.03
 P = PendulumParams(0.796, 0.2, 1.0, 0.004, 0.06, 0.98, 0.095)  # the default payload's grey box, nearly
@@ -111,7 +111,7 @@ def test_changes_that_overlap_add_up(profiles):
 def test_its_integral_removes_an_input_bias(profiles):
     """A 0.1 m/s^2 bias on the model's input (a drag or gain error): the velocity still reaches
     the reference, within 1 % after 10 s, with the MinTime integral weight."""
-    from companion.control import defaults
+    from swingdamp.control import defaults
 
     Q = (defaults.LQR_Q[0] * defaults.MIN_TIME_INTEGRAL_SCALE, *defaults.LQR_Q[1:])
     ctl = AxisMinTime(P, TS, profiles, Q=Q)
@@ -154,7 +154,7 @@ def test_the_factory_builds_it_solving_only_at_build_time(monkeypatch):
 
     monkeypatch.setattr(physical_limit, "minimum_transfer", no_solve)
     monkeypatch.setattr(min_time, "minimum_transfer", no_solve)
-    from companion.control.base import Measurement
+    from swingdamp.control.base import Measurement
 
     ctl.reset()
     for k in range(100):
@@ -162,7 +162,7 @@ def test_the_factory_builds_it_solving_only_at_build_time(monkeypatch):
 
 
 def test_on_a_double_pendulum_fit_the_transfers_are_planned_on_it_with_a_gentler_feedback():
-    from companion.ident.double_pendulum import DoublePendulumParams, discrete_matrices as double_matrices
+    from swingdamp.fit.double_pendulum import DoublePendulumParams, discrete_matrices as double_matrices
 
     dp = DoublePendulumParams(0.796, 0.2, 0.5, 0.1, 0.6, 0.002, 0.002, 0.1, 1.0, 0.1)
     grey = physical_model(P, TS, "test", params={"swing_modes_hz": dp.modes_hz(),
@@ -186,7 +186,7 @@ def test_on_a_double_pendulum_fit_the_transfers_are_planned_on_it_with_a_gentler
 
 @pytest.fixture(scope="module")
 def grey_box():
-    from companion.ident.pipeline import fit_logs
+    from swingdamp.fit.pipeline import fit_logs
     from tests.id_flights import id_flight
 
     gm, _ = fit_logs([id_flight(0.2, 1.0)], "greybox")  # the default payload's identification flight
@@ -197,8 +197,8 @@ def fly(grey_box, out, controllers, direction_deg):
     """The damping flight in lockstep with the sensor noise off (the 2 % velocity band on a
     velocity measured with 0.02 m/s of noise is left by the noise alone in about 40 % of 20 s
     windows: benchmarks/physical_limit.py --noise-free is the same comparison)."""
-    from sim.lockstep import run_lockstep
-    from sim.params import NoiseParams, Scenario
+    from swingdamp.sim.lockstep import run_lockstep
+    from swingdamp.sim.params import NoiseParams, Scenario
 
     plan = mission_plan(controllers=controllers, direction_deg=direction_deg)
     result = run_lockstep(plan, Scenario(noise=NoiseParams(enabled=False)), out, models={ModelKind.PHYSICAL: grey_box})
@@ -217,9 +217,9 @@ def test_on_the_plant_along_north_it_comes_within_1_3_of_the_limit(grey_box, tmp
 
 def test_on_the_plant_both_axes_on_the_diagonal(grey_box, tmp_path):
     """1 m/s north-east: each axis flies its share of the along-direction transfer."""
-    from companion.logs import read_log
-    from companion.report.metrics import step_metrics
-    from companion.schedule import StepSchedule
+    from swingdamp.logs import read_log
+    from swingdamp.report.metrics import step_metrics
+    from swingdamp.plan.schedule import StepSchedule
 
     plan, result, out = fly(grey_box, tmp_path, ["LQR", MIN_TIME], 45.0)
     new, lqr = result.controllers[MIN_TIME], result.controllers["LQR"]
@@ -243,9 +243,9 @@ def test_the_lqr_tracks_its_own_step_response_with_the_integral_on_the_model_err
     AxisMinTime reproduces it exactly (setpoints and velocity), settles at the step and holds
     it; with an input bias its integral (against the response, not the step) removes the error;
     the factory builds the plan's LQR so for a single-mode grey box, the plain law otherwise."""
-    from companion.control import defaults
-    from companion.control.lqr import AxisLQR, lqr_gain
-    from companion.control.min_time import ResponseProfiles
+    from swingdamp.control import defaults
+    from swingdamp.control.lqr import AxisLQR, lqr_gain
+    from swingdamp.control.min_time import ResponseProfiles
 
     A, B, C = discrete_matrices(P, TS)
     Q = (defaults.LQR_Q[0] * defaults.LQR_INTEGRAL_SCALE, *defaults.LQR_Q[1:])

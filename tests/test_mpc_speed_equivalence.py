@@ -10,13 +10,13 @@ from types import SimpleNamespace
 import numpy as np
 import pytest
 
-from companion.control.base import Measurement, TwoAxis
-from companion.control.lqr import AxisLQR
-from companion.control.mpc import AxisMPC, MPCSettings, QPStatus
-from companion.control.swing_estimator import SwingEstimator
-from companion.ident.accelerometer import body_to_ned, cable_angles
-from companion.ident.physical import PendulumParams
-from companion.ident.pipeline import fit_logs
+from swingdamp.control.base import Measurement, TwoAxis
+from swingdamp.control.lqr import AxisLQR
+from swingdamp.control.mpc import AxisMPC, MPCSettings, QPStatus
+from swingdamp.control.swing_estimator import SwingEstimator
+from swingdamp.fit.accelerometer import body_to_ned, cable_angles
+from swingdamp.fit.physical import PendulumParams
+from swingdamp.fit.pipeline import fit_logs
 from tests.id_flights import id_flight
 
 TOL = 1e-12

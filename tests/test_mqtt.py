@@ -14,14 +14,14 @@ import aiomqtt
 import pytest
 from hypothesis import given, strategies as st
 
-from companion.cli import _link_vehicle, fly
-from companion.mission import MissionStatus
-from sim.lockstep import lockstep_vehicle
-from companion.mqtt import COMMANDS, MqttBridge, MqttUrlError, parse_command, parse_mqtt_url, telemetry_payload
-from companion.plans import PlanError, plan_from_mapping
-from companion.stages.common import AbortRequest, Progress
-from sim.params import Scenario
-from sim.process import ROOT, SimProcess, free_udp_port
+from swingdamp.cli import _link_vehicle, fly
+from swingdamp.mission import MissionStatus
+from swingdamp.sim.lockstep import lockstep_vehicle
+from swingdamp.telemetry.mqtt import COMMANDS, MqttBridge, MqttUrlError, parse_command, parse_mqtt_url, telemetry_payload
+from swingdamp.plan.flight_plan import PlanError, plan_from_mapping
+from swingdamp.flights.common import AbortRequest, Progress
+from swingdamp.sim.params import Scenario
+from swingdamp.sim.process import ROOT, SimProcess, free_udp_port
 from tests.sim_process import flight_speed
 from tests.id_flights import short_id_plan
 from tests.mqtt_broker import OPENSSL, Broker, free_tcp_port, needs_mosquitto

@@ -16,11 +16,11 @@ import os
 
 import pytest
 
-from companion.campaign import SINGLE_THREAD_ENV, run_point
-from companion.plans import load_plan
-from sim.params import PayloadParams, Scenario
-from sim.process import ROOT
-from sim.scenario import load_scenario
+from swingdamp.sim.campaign import SINGLE_THREAD_ENV, run_point
+from swingdamp.plan.flight_plan import load_plan
+from swingdamp.sim.params import PayloadParams, Scenario
+from swingdamp.sim.process import ROOT
+from swingdamp.sim.scenario import load_scenario
 
 GRID = [(mp, l) for mp in (0.1, 0.3) for l in (0.5, 2.0)]
 

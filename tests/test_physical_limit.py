@@ -1,5 +1,5 @@
-"""The physical limit T* (companion.control.physical_limit, issue 26) against closed forms, and
-the transfer-time figures of companion.report.metrics.
+"""The physical limit T* (swingdamp.control.physical_limit, issue 26) against closed forms, and
+the transfer-time figures of swingdamp.report.metrics.
 
 The closed forms are for the trolley pendulum: a point of suspension whose acceleration a(t) is
 the input (no lag, no drag), v' = a, theta'' = -w^2 theta - a/l, w^2 = g/l. From rest, the
@@ -40,9 +40,9 @@ import pytest
 from scipy.linalg import expm
 from scipy.optimize import brentq
 
-from companion.control.physical_limit import SWING_BAND_RAD, limit_curve, minimum_transfer
-from companion.ident.physical import G, PendulumParams, physical_model
-from companion.report.metrics import FIELDS, step_metrics, transfer_figures
+from swingdamp.control.physical_limit import SWING_BAND_RAD, limit_curve, minimum_transfer
+from swingdamp.fit.physical import G, PendulumParams, physical_model
+from swingdamp.report.metrics import FIELDS, step_metrics, transfer_figures
 
 TS = 0.02
 L = 1.0
@@ -165,7 +165,7 @@ def test_velocity_figures_measure_the_response_not_the_sensor_noise():
     2.53 s (noise-free) reads 1.90-2.83 s on 40 seeds (the plain band on the same average:
     2.29-19.27 s, set by the last noise excursion), and the overshoot of the average stays under
     3 % (at most 2.5 %) where the raw samples' read 4.9-8.1 %."""
-    from companion.report.metrics import VELOCITY_BAND, white_noise_sigma
+    from swingdamp.report.metrics import VELOCITY_BAND, white_noise_sigma
 
     ts = 0.03
     t = np.arange(-5.0, 20.0, ts)
@@ -197,10 +197,10 @@ def test_optimal_profile_flown_open_loop_on_the_plant_settles_within_ten_percent
     this open-loop profile on v1 (0.995; the grey-box fits give 0.983-0.987 with their c_air of
     0.073 from the 1.5 m/s identification range). Open loop, a 1 % gain error is half the 2 %
     velocity band: with gain 0.98 the plant overshoots to 1.023 m/s and settles after 2.6 s."""
-    from sim.autopilot import PositionTarget
-    from sim.params import NoiseParams, Scenario
-    from sim.plant import Plant
-    from sim.scripted import enter_offboard, take_off
+    from swingdamp.sim.autopilot import PositionTarget
+    from swingdamp.sim.params import NoiseParams, Scenario
+    from swingdamp.sim.plant import Plant
+    from swingdamp.sim.scripted import enter_offboard, take_off
     from tests.plant_helpers import settling_time
 
     nan = math.nan
@@ -237,7 +237,7 @@ def test_optimal_profile_flown_open_loop_on_the_plant_settles_within_ten_percent
 
 
 def test_a_lower_bound_on_t_star_changes_nothing_but_the_search():
-    from companion.control.physical_limit import StepLimit
+    from swingdamp.control.physical_limit import StepLimit
 
     m = greybox()
     free = minimum_transfer(m, 1.0, 4.0, 20.0)
@@ -260,7 +260,7 @@ def test_a_further_swing_mode_is_left_still_whatever_its_share_of_the_swing():
     T*; no further mode changes nothing. model_modes reads the modes a grey box carries."""
     from scipy.integrate import solve_ivp
 
-    from companion.control.physical_limit import model_modes, with_modes
+    from swingdamp.control.physical_limit import model_modes, with_modes
 
     m = greybox()
     A, B, C, ts = with_modes(m, [])

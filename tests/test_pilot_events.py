@@ -6,12 +6,12 @@ import math
 
 import pytest
 
-from sim.autopilot import NavState, PositionTarget
-from sim.params import PX4_MODE_NAMES, EventKind, Scenario
-from sim.plant import Plant
-from sim.px4_protocol import M, Px4Protocol
-from sim.scenario import ScenarioError, load_scenario, scenario_from_mapping
-from sim.scripted import SETPOINT_PERIOD_S, enter_offboard, take_off
+from swingdamp.sim.autopilot import NavState, PositionTarget
+from swingdamp.sim.params import PX4_MODE_NAMES, EventKind, Scenario
+from swingdamp.sim.plant import Plant
+from swingdamp.sim.px4_protocol import M, Px4Protocol
+from swingdamp.sim.scenario import ScenarioError, load_scenario, scenario_from_mapping
+from swingdamp.sim.scripted import SETPOINT_PERIOD_S, enter_offboard, take_off
 from tests.test_px4_protocol import decode
 from tests.test_scenario import ROOT
 
@@ -391,8 +391,8 @@ def test_the_pilot_takeover_scenario():
 def test_without_rc_position_cannot_be_armed_in_nor_switched_to_in_flight():
     """PX4 (mode_requirements.cpp, modeCheck.cpp, UserModeIntention.cpp): Position needs manual
     control. Disarmed the switch is accepted, but arming in it is denied; armed it is refused."""
-    from sim.autopilot import Autopilot, Result
-    from sim.params import VehicleParams
+    from swingdamp.sim.autopilot import Autopilot, Result
+    from swingdamp.sim.params import VehicleParams
 
     ap = Autopilot(VehicleParams())
     ap.t_s = 5.0

@@ -4,7 +4,7 @@ from pathlib import Path
 
 import pytest
 
-from companion.plans import PlanError, generate_steps, load_plan, max_excursion, plan_from_mapping
+from swingdamp.plan.flight_plan import PlanError, generate_steps, load_plan, max_excursion, plan_from_mapping
 
 ROOT = Path(__file__).resolve().parent.parent
 
@@ -114,19 +114,19 @@ def test_cli_refuses_a_plan_without_identification(tmp_path):
     import sys
     f = tmp_path / "empty.toml"
     f.write_text('name = "empty"\n')
-    r = subprocess.run([sys.executable, "-m", "companion.cli", "fly", "--plan", str(f), "--out", str(tmp_path)],
+    r = subprocess.run([sys.executable, "-m", "swingdamp.cli", "fly", "--plan", str(f), "--out", str(tmp_path)],
                        capture_output=True, text=True, cwd=ROOT, timeout=60)
     assert r.returncode == 2 and "nothing to fly" in r.stderr
     f.write_text('name = "d"\n[damping]\nsteps = [[1.0, 5.0], [-1.0, 5.0]]\n')
-    r = subprocess.run([sys.executable, "-m", "companion.cli", "fly", "--plan", str(f), "--out", str(tmp_path)],
+    r = subprocess.run([sys.executable, "-m", "swingdamp.cli", "fly", "--plan", str(f), "--out", str(tmp_path)],
                        capture_output=True, text=True, cwd=ROOT, timeout=60)
     assert r.returncode == 2 and "needs --model" in r.stderr
 
 
 def test_safety_monitor_aborts_on_swing_geofence_altitude_and_speed():
-    from companion.plans import SafetyLimits
-    from companion.stages.common import SafetyMonitor
-    from companion.vehicle import Sample
+    from swingdamp.plan.flight_plan import SafetyLimits
+    from swingdamp.flights.common import SafetyMonitor
+    from swingdamp.link.vehicle import Sample
     import math as m
 
     mon = SafetyMonitor(SafetyLimits(max_horizontal_speed_mps=2.0, geofence_radius_m=10.0, altitude_min_m=1.0,
@@ -145,7 +145,7 @@ def test_safety_monitor_aborts_on_swing_geofence_altitude_and_speed():
 
 
 def test_an_ardupilot_plan_with_the_payloads_own_position():
-    from companion.plans import not_flyable
+    from swingdamp.plan.flight_plan import not_flyable
 
     plan = load_plan(ROOT / "flightplans" / "ardupilot_quick.toml")
     assert plan.autopilot == "ardupilot" and plan.payload_sysid == 2 and plan.payload_vector is None
@@ -163,7 +163,7 @@ def test_the_payload_angle_source_is_parsed_once_into_a_typed_value(text, vector
     text): its fields are what the rest reads, str() gives the text back, and the sidecar's plan holds it."""
     import dataclasses
 
-    from companion.plans import PayloadAngles
+    from swingdamp.plan.flight_plan import PayloadAngles
 
     plan = plan_from_mapping({"flight": {"payload_angles": text}, "identification": {"steps": [[1.0, 4.0]]}})
     a = plan.payload_angles
@@ -175,11 +175,11 @@ def test_the_payload_angle_source_is_parsed_once_into_a_typed_value(text, vector
 
 
 def test_the_plans_mpc_section_is_the_controllers_settings():
-    """[damping.mpc] is built into companion.control.mpc.MPCSettings itself (one class): the plan's
+    """[damping.mpc] is built into swingdamp.control.mpc.MPCSettings itself (one class): the plan's
     keys only, named as the plan names them (errors too), the plan's slew bound kept for the
     minimum-time transfer and the step limit when the MPC flies unconstrained."""
-    from companion.control import defaults
-    from companion.control.mpc import MPCSettings
+    from swingdamp.control import defaults
+    from swingdamp.control.mpc import MPCSettings
 
     damp = {"steps": [[1.0, 5.0]]}
     mpc = plan_from_mapping({"damping": damp}).damping.mpc

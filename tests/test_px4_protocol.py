@@ -8,10 +8,10 @@ import numpy as np
 import pytest
 from hypothesis import given, settings, strategies as st
 
-from sim.autopilot import HEADING_STABLE_S
-from sim.params import Scenario
-from sim.plant import Plant
-from sim.px4_protocol import DEFAULT_RATES_HZ, M, Px4Protocol
+from swingdamp.sim.autopilot import HEADING_STABLE_S
+from swingdamp.sim.params import Scenario
+from swingdamp.sim.plant import Plant
+from swingdamp.sim.px4_protocol import DEFAULT_RATES_HZ, M, Px4Protocol
 from tests.test_endpoint_udp import ACC_NE_POS_D, VEL_NE_POS_D, hostile_messages, malformed
 
 NAN = math.nan
@@ -213,7 +213,7 @@ def test_any_bytes_are_survived(data):
 # ---------------------------------------------------------------------- the plant speaking ArduPilot (issue 30)
 
 def ardupilot_plant(**kw):
-    from sim.ardupilot import ArduPilotProtocol
+    from swingdamp.sim.ardupilot import ArduPilotProtocol
 
     plant = Plant(Scenario(seed=3), autopilot="ardupilot")
     return plant, ArduPilotProtocol(plant, **kw)
@@ -236,7 +236,7 @@ def ap_setpoint(proto, mask, pos=(0.0, 0.0, 0.0), vel=(0.0, 0.0, 0.0), acc=(0.0,
 
 
 def airborne_in_guided(altitude_m=3.0):
-    from sim.ardupilot import GPS_READY_S, GUIDED
+    from swingdamp.sim.ardupilot import GPS_READY_S, GUIDED
 
     plant, proto = ardupilot_plant()
     fly_for(plant, proto, GPS_READY_S + 0.2)
@@ -249,7 +249,7 @@ def airborne_in_guided(altitude_m=3.0):
 
 
 def test_ardupilot_plant_heartbeat_arming_delay_and_takeoff_rules():
-    from sim.ardupilot import GPS_READY_S, GUIDED
+    from swingdamp.sim.ardupilot import GPS_READY_S, GUIDED
 
     plant, proto = ardupilot_plant()
     hb = [m for m in fly_for(plant, proto, 1.2) if m.get_type() == "HEARTBEAT"]
@@ -305,7 +305,7 @@ def test_ardupilot_guided_masks_the_silent_drop_the_partial_mask_stop_and_no_ack
 
 
 def test_ardupilot_guid_timeout_stops_the_vehicle_and_stays_in_guided():
-    from sim.ardupilot import GUIDED
+    from swingdamp.sim.ardupilot import GUIDED
 
     plant, proto = airborne_in_guided()
     ap = plant.autopilot

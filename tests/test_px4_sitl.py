@@ -11,10 +11,10 @@ from pathlib import Path
 import pytest
 from pymavlink.dialects.v20 import common as mavlink
 
-from sim.hil import FIELDS_IMU_MAG_BARO, GPS_HZ, STEP_US, HilSimulator, pressure_hpa, px4_parameters
-from sim.params import GRAVITY_MPS2
-from sim.px4_sitl import LockstepStats, serve_px4
-from sim.scenario import load_scenario
+from swingdamp.sim.hil import FIELDS_IMU_MAG_BARO, GPS_HZ, STEP_US, HilSimulator, pressure_hpa, px4_parameters
+from swingdamp.sim.params import GRAVITY_MPS2
+from swingdamp.sim.px4_sitl import LockstepStats, serve_px4
+from swingdamp.sim.scenario import load_scenario
 
 ROOT = Path(__file__).resolve().parent.parent
 IRIS = load_scenario(ROOT / "scenarios" / "px4_iris.toml")
@@ -101,7 +101,7 @@ needs_px4 = pytest.mark.skipif(not PX4_DIR or not (Path(PX4_DIR) / "build/px4_si
 
 @needs_px4
 def test_real_px4_boots_on_the_plant_and_answers_in_lockstep(tmp_path):
-    from sim.px4_sitl import start_px4, stop
+    from swingdamp.sim.px4_sitl import start_px4, stop
 
     proc = start_px4(PX4_DIR, tmp_path, IRIS, speed=1.0)
     try:
@@ -126,8 +126,8 @@ def test_real_px4_a_ground_stations_hold_is_a_takeover(tmp_path):
     import json
     import subprocess
 
-    from companion.mission import TAKEN_OVER_EXIT_CODE
-    from sim.px4_sitl import stop
+    from swingdamp.mission import TAKEN_OVER_EXIT_CODE
+    from swingdamp.sim.px4_sitl import stop
     from tests.sim_process import MavClient
     from tests.test_takeover_flights import fly_until_a_ground_station_holds
 

@@ -6,7 +6,7 @@ import pytest
 from hypothesis import assume, given, settings
 from hypothesis import strategies as st
 
-from companion.control.qp import DaqpQP, OsqpQP, blocking_matrix, difference_matrix, make_solver, move_blocks
+from swingdamp.control.qp import DaqpQP, OsqpQP, blocking_matrix, difference_matrix, make_solver, move_blocks
 
 
 @settings(max_examples=40, deadline=None)

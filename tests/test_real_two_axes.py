@@ -8,8 +8,8 @@ E 0.171. The test fits one (q, p) on both axes (20, 12: North's searched pair) t
 
 import pytest
 
-from companion.ident.pipeline import BOTH_AXES_FREQUENCY_TOLERANCE, BOTH_AXES_NMAE_RATIO, fit_both_axes
-from companion.logs import read_log
+from swingdamp.fit.pipeline import BOTH_AXES_FREQUENCY_TOLERANCE, BOTH_AXES_NMAE_RATIO, fit_both_axes
+from swingdamp.logs import read_log
 from tests.real_data import DATA, needs_real_data
 
 TWO_AXIS = DATA / "2021-08-12_05_manual_xy_vel_steps_2mps.csv"

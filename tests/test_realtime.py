@@ -8,16 +8,16 @@ import pickle
 import numpy as np
 import pytest
 
-from companion.control.factory import build_controller, design_damping
-from companion.ident.model import ModelKind
-from companion.ident.pipeline import fit_logs
-from companion.loop_monitor import LoopMonitor, StageFigures, format_loop_line
-from companion.offload import Offloader
-from companion.plans import plan_from_mapping
-from sim.lockstep import LockstepVehicle
-from sim.faults import LinkFaults
-from sim.params import Scenario
-from sim.plant import Plant
+from swingdamp.design.factory import build_controller, design_damping
+from swingdamp.fit.model import ModelKind
+from swingdamp.fit.pipeline import fit_logs
+from swingdamp.loop_monitor import LoopMonitor, StageFigures, format_loop_line
+from swingdamp.offload import Offloader
+from swingdamp.plan.flight_plan import plan_from_mapping
+from swingdamp.sim.lockstep import LockstepVehicle
+from swingdamp.sim.faults import LinkFaults
+from swingdamp.sim.params import Scenario
+from swingdamp.sim.plant import Plant
 from tests.id_flights import id_flight
 
 PLAN = plan_from_mapping({"name": "rt", "damping": {"controllers": ["PID", "LQR", "MPC"], "settle_s": 2.0,
@@ -51,7 +51,7 @@ def test_controllers_designed_in_a_worker_process_fly_as_if_designed_here(models
         theirs = asyncio.run(off.run(build_controller, "MPC", models, PLAN))
     for ctl in (mine, theirs):
         ctl.reset()
-    from companion.control.base import Measurement
+    from swingdamp.control.base import Measurement
 
     # the same design to the last bits: a worker's BLAS may round a product differently (memory
     # alignment picks its kernels), so equal within 1e-12, not bit for bit; lockstep runs design in
@@ -145,9 +145,9 @@ def test_after_a_hand_back_the_next_controller_starts_from_a_calm_payload(models
     """A hand-back (swing above safety.handback_swing_deg) leaves the vehicle to the autopilot's
     hold until the swing has stayed under half the limit for a whole period: a swinging payload
     passes through zero twice a period, and the next controller must not start on a zero crossing."""
-    from companion.logs import read_log
-    from companion.mission import run_mission
-    from sim.lockstep import lockstep_vehicle
+    from swingdamp.logs import read_log
+    from swingdamp.mission import run_mission
+    from swingdamp.sim.lockstep import lockstep_vehicle
 
     plan = plan_from_mapping({"name": "handback", "safety": {"handback_swing_deg": 3.0},
                               "damping": {"controllers": ["LQR", "MPC"], "settle_s": 2.0,
@@ -163,7 +163,7 @@ def test_after_a_hand_back_the_next_controller_starts_from_a_calm_payload(models
 
 
 def test_the_demo_picks_the_speed_this_machine_sustains():
-    from companion.demo_speed import pick_speed
+    from swingdamp.sim.demo_speed import pick_speed
 
     assert pick_speed(0.03, 0.0001).speed == 10.0  # an idle desktop-class machine
     assert pick_speed(0.2, 0.0001).speed == 3.0  # a companion computer: the CPU decides
@@ -185,12 +185,12 @@ def test_the_worker_process_does_not_outlive_a_killed_companion(tmp_path):
     import sys
     import time
 
-    from sim.process import ROOT
+    from swingdamp.sim.process import ROOT
 
-    code = ("from companion.offload import Offloader\nimport time\no = Offloader(process=True).start()\n"
+    code = ("from swingdamp.offload import Offloader\nimport time\no = Offloader(process=True).start()\n"
             "print(o.worker_pid(), flush=True)\ntime.sleep(60)\n")
     child = subprocess.Popen([sys.executable, "-c", code], cwd=ROOT, stdout=subprocess.PIPE, text=True,
-                             env={**os.environ, "PYTHONPATH": str(ROOT)})
+                             env={**os.environ, "PYTHONPATH": str(ROOT / "src")})
     worker = int(child.stdout.readline())
     os.kill(worker, 0)  # it is there
     child.send_signal(signal.SIGKILL)

@@ -9,12 +9,12 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from companion.ident.online import HOLD_S, THRESHOLD, PayloadMonitor
-from companion.mission import MissionStatus
-from sim.lockstep import run_lockstep
-from companion.plans import load_plan
-from sim.process import ROOT
-from sim.scenario import load_scenario
+from swingdamp.fit.online import HOLD_S, THRESHOLD, PayloadMonitor
+from swingdamp.mission import MissionStatus
+from swingdamp.sim.lockstep import run_lockstep
+from swingdamp.plan.flight_plan import load_plan
+from swingdamp.sim.process import ROOT
+from swingdamp.sim.scenario import load_scenario
 
 TS = 0.03
 
@@ -67,7 +67,7 @@ def test_s6_the_pick_up_is_noticed_refitted_and_flown_without_landing(s6):
     assert "payload changed" in interrupted.payload_change and not interrupted.completed
     assert (out / "reidentification-1.csv").is_file() and (out / "refit-1" / "model-greybox.json").is_file()
     # one flight: the re-identification and the re-fitted controllers follow without a landing
-    from companion.logs import read_log
+    from swingdamp.logs import read_log
     assert read_log(out / "reidentification-1.csv")["mode"][0] == "OFFBOARD"
 
 

@@ -14,14 +14,14 @@ from types import SimpleNamespace
 
 import pytest
 
-from companion.mission import MissionStatus
-from sim.lockstep import run_lockstep
-from companion.plans import plan_from_mapping
-from companion.report.html import write_report
-from companion.report.metrics import FIELDS
-from companion.report.run import load_run
-from sim.params import Scenario
-from sim.process import ROOT
+from swingdamp.mission import MissionStatus
+from swingdamp.sim.lockstep import run_lockstep
+from swingdamp.plan.flight_plan import plan_from_mapping
+from swingdamp.report.html import write_report
+from swingdamp.report.metrics import FIELDS
+from swingdamp.report.run import load_run
+from swingdamp.sim.params import Scenario
+from swingdamp.sim.process import ROOT
 
 ARTEFACTS = Path(os.environ.get("SWINGDAMP_TEST_ARTEFACTS", ROOT / "test-artefacts"))
 CHROMIUM = shutil.which("chromium") or shutil.which("chromium-browser")
@@ -86,13 +86,13 @@ def test_an_aborted_run_keeps_the_finished_controllers_figures(mission, tmp_path
             holder["abort"].set()
 
     async def fly():
-        from companion.mission import run_mission
-        from sim.lockstep import lockstep_vehicle
+        from swingdamp.mission import run_mission
+        from swingdamp.sim.lockstep import lockstep_vehicle
         holder["abort"] = asyncio.Event()
         plan = short_plan()
         for name in ("model-dmdc.json", "model-greybox.json"):
             shutil.copy(done / name, tmp_path / name)
-        from companion.cli import _load_models
+        from swingdamp.cli import _load_models
         models = _load_models([tmp_path / "model-dmdc.json", tmp_path / "model-greybox.json"])
         return await run_mission(lockstep_vehicle(plan, Scenario(seed=3)), plan, out, models=models,
                                  events=SimpleNamespace(progress=progress), abort=holder["abort"])
@@ -103,16 +103,16 @@ def test_an_aborted_run_keeps_the_finished_controllers_figures(mission, tmp_path
     html = (out / "report.html").read_text()
     assert 'id="metrics-step-1"' in html and "interrupted" in html
     (out / "summary.json").unlink()
-    proc = subprocess.run([sys.executable, "-m", "companion.cli", "report", str(out), "--quiet"], cwd=ROOT,
-                          capture_output=True, text=True, env={**os.environ, "PYTHONPATH": str(ROOT)})
+    proc = subprocess.run([sys.executable, "-m", "swingdamp.cli", "report", str(out), "--quiet"], cwd=ROOT,
+                          capture_output=True, text=True, env={**os.environ, "PYTHONPATH": str(ROOT / "src")})
     assert proc.returncode == 0, proc.stderr
     html = (out / "report.html").read_text()
     assert "left no summary.json" in html and 'id="metrics-step-2"' in html
 
 
 def test_report_of_a_folder_that_is_no_run_is_one_line(tmp_path):
-    proc = subprocess.run([sys.executable, "-m", "companion.cli", "report", str(tmp_path)], cwd=ROOT,
-                          capture_output=True, text=True, env={**os.environ, "PYTHONPATH": str(ROOT)})
+    proc = subprocess.run([sys.executable, "-m", "swingdamp.cli", "report", str(tmp_path)], cwd=ROOT,
+                          capture_output=True, text=True, env={**os.environ, "PYTHONPATH": str(ROOT / "src")})
     assert proc.returncode == 2
     assert proc.stderr.count("\n") == 1 and "not a swingdamp run folder" in proc.stderr
 
@@ -153,9 +153,9 @@ def test_a_paused_step_is_left_out_and_the_report_replays_the_pause(mission, tmp
     mission and by the report (which replays the schedule clock over the log)."""
     import asyncio
 
-    from companion.cli import _load_models
-    from companion.mission import run_mission
-    from sim.lockstep import lockstep_vehicle
+    from swingdamp.cli import _load_models
+    from swingdamp.mission import run_mission
+    from swingdamp.sim.lockstep import lockstep_vehicle
 
     _, done = mission
     out = tmp_path / "paused"

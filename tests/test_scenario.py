@@ -6,8 +6,8 @@ from pathlib import Path
 import pytest
 from hypothesis import given, strategies as st
 
-from sim.params import PayloadKind, Scenario
-from sim.scenario import ScenarioError, load_scenario, scenario_from_mapping, with_overrides
+from swingdamp.sim.params import PayloadKind, Scenario
+from swingdamp.sim.scenario import ScenarioError, load_scenario, scenario_from_mapping, with_overrides
 
 ROOT = Path(__file__).resolve().parent.parent
 

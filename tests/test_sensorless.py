@@ -8,18 +8,18 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from companion.ident.accelerometer import body_to_ned, cable_angles
-from companion.ident.model import ModelKind
-from companion.ident.pipeline import fit_logs
-from companion.ident.signals import thrust_tilt_tangents
-from companion.ident.sensorless import NoPayload
-from companion.logs import FlightLog, read_log
-from companion.mission import MissionStatus
-from sim.lockstep import run_lockstep
-from companion.plans import PlanError, plan_from_mapping
-from sim.dynamics import unit_from_angles
-from sim.params import GRAVITY_MPS2, MassStep, NoiseParams, PayloadKind, PayloadParams, Scenario
-from sim.plant import Plant
+from swingdamp.fit.accelerometer import body_to_ned, cable_angles
+from swingdamp.fit.model import ModelKind
+from swingdamp.fit.pipeline import fit_logs
+from swingdamp.fit.signals import thrust_tilt_tangents
+from swingdamp.fit.sensorless import NoPayload
+from swingdamp.logs import FlightLog, read_log
+from swingdamp.mission import MissionStatus
+from swingdamp.sim.lockstep import run_lockstep
+from swingdamp.plan.flight_plan import PlanError, plan_from_mapping
+from swingdamp.sim.dynamics import unit_from_angles
+from swingdamp.sim.params import GRAVITY_MPS2, MassStep, NoiseParams, PayloadKind, PayloadParams, Scenario
+from swingdamp.sim.plant import Plant
 from tests.id_flights import id_flight, id_plan
 
 angle = st.floats(-0.5, 0.5)
@@ -229,7 +229,7 @@ steps = [[1.0, 20.0], [-1.0, 20.0]]
 
 
 def test_over_udp_the_estimate_tracks_the_sensor_within_a_degree(tmp_path):
-    """The smaller tier over real UDP (`python -m sim` at 5x, `swingdamp fly`): LQR and MPC
+    """The smaller tier over real UDP (`python -m swingdamp.sim` at 5x, `swingdamp fly`): LQR and MPC
     damping flights on the estimate (the sensor logged beside it): the estimate within
     the issue's 1 deg RMS of the sensor, the payload weighed present, no hand-back. The settling
     ratio is the lockstep benchmark's (benchmarks/sensorless.py): over UDP on these 2-core
@@ -240,7 +240,7 @@ def test_over_udp_the_estimate_tracks_the_sensor_within_a_degree(tmp_path):
     import subprocess
     import sys
 
-    from sim.process import ROOT, SimProcess, free_udp_port
+    from swingdamp.sim.process import ROOT, SimProcess, free_udp_port
 
     log = id_flight(0.2, 1.0)
     paths = []
@@ -251,7 +251,7 @@ def test_over_udp_the_estimate_tracks_the_sensor_within_a_degree(tmp_path):
     plan.write_text(UDP_PLAN)
     port = free_udp_port()
     with SimProcess(port, "--seed", "4", speed=5.0):
-        fly = subprocess.run([sys.executable, "-m", "companion.cli", "fly", "--plan", str(plan), "--connect",
+        fly = subprocess.run([sys.executable, "-m", "swingdamp.cli", "fly", "--plan", str(plan), "--connect",
                               f"udpin://127.0.0.1:{port}", "--out", str(tmp_path / "estimated"), "--payload-angles",
                               "estimated+debug_vect:PAYLOAD", *paths, "--json"], cwd=ROOT, capture_output=True,
                              text=True, timeout=300)
@@ -270,7 +270,7 @@ def test_over_udp_the_estimate_tracks_the_sensor_within_a_degree(tmp_path):
 def test_the_bare_vehicle_model_is_the_pendulum_model_without_its_payload(mq, c_air, gain, lag, l):
     """The no-payload hypothesis's [v, a_f] model is the grey box's as the payload's mass goes
     to zero (no cable damping): the cable no longer pulls on the vehicle."""
-    from companion.ident.physical import PendulumParams, discrete_matrices, vehicle_matrices
+    from swingdamp.fit.physical import PendulumParams, discrete_matrices, vehicle_matrices
 
     p = PendulumParams(mq, 1e-9, l, 0.0, c_air, gain, lag)
     A4, B4, _ = discrete_matrices(p, 0.03)

@@ -4,8 +4,8 @@ import math
 
 import pytest
 
-from companion.px4 import M, Mode, Setpoint, custom_mode, param_to_wire
-from companion.session import CommandRefused, LinkLost, Px4Session, VehicleError
+from swingdamp.link.px4 import M, Mode, Setpoint, custom_mode, param_to_wire
+from swingdamp.link.session import CommandRefused, LinkLost, Px4Session, VehicleError
 
 _PX4 = M.MAVLink(None, 1, 1)
 _PARSER = M.MAVLink(None, 9, 9)
@@ -238,7 +238,7 @@ def test_parameter_retries_are_sized_to_a_slow_link():
 
 
 def test_stream_rates_follow_the_swing_source():
-    from companion.session import stream_requests
+    from swingdamp.link.session import stream_requests
 
     def hz(reqs):
         return {M.mavlink_map[r.msg_id].msgname: (1e6 / r.interval_us if r.interval_us > 0 else r.interval_us)
@@ -402,7 +402,7 @@ def test_payload_angles_from_the_payload_systems_position_and_the_pendulum_betwe
 
 
 def test_stream_requests_with_a_payload_system_ask_for_the_vehicles_global_position():
-    from companion.session import stream_requests
+    from swingdamp.link.session import stream_requests
 
     reqs = {r.msg_id: r for r in stream_requests(0.03, None, payload_sysid=2)}
     assert reqs[M.MAVLINK_MSG_ID_GLOBAL_POSITION_INT].interval_us == 15_000

@@ -8,8 +8,8 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from companion.control.base import Measurement
-from companion.control.shaping import ShapedPID, shaper_impulses
+from swingdamp.control.base import Measurement
+from swingdamp.control.shaping import ShapedPID, shaper_impulses
 
 
 def residual(amps, times, f_d, zeta):
@@ -52,12 +52,12 @@ def test_the_shaped_reference_is_the_step_split_into_its_impulses():
 
 
 def test_pid_with_a_zv_shaper_flies_in_the_damping_flight_and_cuts_the_pid_swing(tmp_path):
-    from companion.ident.model import ModelKind
-    from companion.ident.pipeline import fit_logs
-    from companion.mission import MissionStatus
-    from sim.lockstep import run_lockstep
-    from companion.plans import plan_from_mapping
-    from sim.params import PayloadParams, Scenario
+    from swingdamp.fit.model import ModelKind
+    from swingdamp.fit.pipeline import fit_logs
+    from swingdamp.mission import MissionStatus
+    from swingdamp.sim.lockstep import run_lockstep
+    from swingdamp.plan.flight_plan import plan_from_mapping
+    from swingdamp.sim.params import PayloadParams, Scenario
     from tests.id_flights import id_flight
 
     grey, _ = fit_logs([id_flight(0.3, 2.0)], "greybox")

@@ -13,18 +13,18 @@ import time
 
 import pytest
 
-from companion.link import MavlinkCodec
-from mavsign import read_key_file
-from companion.mission import MissionStatus, run_mission
-from sim.lockstep import lockstep_vehicle
-from companion.plans import plan_from_mapping
-from companion.session import NoHeartbeat
-from sim.lockstep import LockstepVehicle
-from sim.autopilot import HEADING_STABLE_S
-from sim.params import Scenario
-from sim.plant import Plant
-from sim.process import ROOT, SimProcess
-from sim.px4_protocol import M, Px4Protocol
+from swingdamp.link.transports import MavlinkCodec
+from swingdamp._mavsign import read_key_file
+from swingdamp.mission import MissionStatus, run_mission
+from swingdamp.sim.lockstep import lockstep_vehicle
+from swingdamp.plan.flight_plan import plan_from_mapping
+from swingdamp.link.session import NoHeartbeat
+from swingdamp.sim.lockstep import LockstepVehicle
+from swingdamp.sim.autopilot import HEADING_STABLE_S
+from swingdamp.sim.params import Scenario
+from swingdamp.sim.plant import Plant
+from swingdamp.sim.process import ROOT, SimProcess
+from swingdamp.sim.px4_protocol import M, Px4Protocol
 from tests.sim_process import MavClient, flight_speed
 
 KEY = hashlib.sha256(b"swingdamp test key").digest()
@@ -125,13 +125,13 @@ def test_over_udp_an_unsigned_client_cannot_arm_and_a_signed_companion_flies(tmp
         c.close()
     plan = tmp_path / "short.toml"
     plan.write_text('name = "short"\n[identification]\nsettle_s = 1.0\nsteps = [[1.0, 3.0], [0.0, 3.0]]\n')
-    from sim.process import free_udp_port
+    from swingdamp.sim.process import free_udp_port
     port = free_udp_port()
     with SimProcess(port, "--signing-key-file", str(kf), speed=flight_speed(10.0)):
         t0 = time.monotonic()
-        r = subprocess.run([sys.executable, "-m", "companion.cli", "fly", "--plan", str(plan), "--connect",
+        r = subprocess.run([sys.executable, "-m", "swingdamp.cli", "fly", "--plan", str(plan), "--connect",
                             f"udpin://127.0.0.1:{port}", "--out", str(tmp_path / "out"), "--signing-key-file",
                             str(kf), "--json"], cwd=ROOT, capture_output=True, text=True, timeout=120,
-                           env={**os.environ, "PYTHONPATH": str(ROOT)})
+                           env={**os.environ, "PYTHONPATH": str(ROOT / "src")})
     assert r.returncode == 0, r.stdout[-2000:] + r.stderr[-2000:]
     assert json.loads(r.stdout.strip().splitlines()[-1])["status"] == "ok" and time.monotonic() - t0 < 120

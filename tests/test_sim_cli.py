@@ -1,4 +1,4 @@
-"""`python -m sim` / `swingdamp sim` as a user meets it: banner, bad input, Ctrl-C."""
+"""`python -m swingdamp.sim` / `swingdamp sim` as a user meets it: banner, bad input, Ctrl-C."""
 
 import os
 import signal
@@ -6,12 +6,12 @@ import subprocess
 import sys
 
 from tests.sim_process import MavClient
-from sim.process import ROOT, SimProcess
+from swingdamp.sim.process import ROOT, SimProcess
 
 
 def run_cli(*args):
-    return subprocess.run([sys.executable, "-m", "sim", *args], cwd=ROOT, capture_output=True, text=True,
-                          env={**os.environ, "PYTHONPATH": str(ROOT)}, timeout=60)
+    return subprocess.run([sys.executable, "-m", "swingdamp.sim", *args], cwd=ROOT, capture_output=True, text=True,
+                          env={**os.environ, "PYTHONPATH": str(ROOT / "src")}, timeout=60)
 
 
 def test_bad_input_is_refused_before_anything_starts(tmp_path):
@@ -40,8 +40,8 @@ def test_banner_and_ctrl_c_exit_cleanly():
 
 
 def test_swingdamp_sim_is_the_same_command():
-    r = subprocess.run([sys.executable, "-m", "companion.cli", "sim", "--speed", "20", "--duration", "0.5",
+    r = subprocess.run([sys.executable, "-m", "swingdamp.cli", "sim", "--speed", "20", "--duration", "0.5",
                         "--bind", "127.0.0.1:0"], cwd=ROOT, capture_output=True, text=True, timeout=60,
-                       env={**os.environ, "PYTHONPATH": str(ROOT)})
+                       env={**os.environ, "PYTHONPATH": str(ROOT / "src")})
     assert r.returncode == 0 and "swingdamp sim: listening on udp 127.0.0.1:" in r.stdout
     assert "stopped at vehicle time 0.50 s" in r.stdout

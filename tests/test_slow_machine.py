@@ -12,7 +12,7 @@ import math
 
 import pytest
 
-from sim.process import ROOT
+from swingdamp.sim.process import ROOT
 from tests.slow_machine import fly_confined, slow_cpu_unavailable
 
 pytestmark = [pytest.mark.slow, pytest.mark.slow_machine]

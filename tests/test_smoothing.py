@@ -1,4 +1,4 @@
-"""MATLAB smoothdata's Gaussian and loess (companion.ident.smoothing) and the thesis's in-sample
+"""MATLAB smoothdata's Gaussian and loess (swingdamp.fit.smoothing) and the thesis's in-sample
 protocol that uses them (fit --protocol thesis)."""
 
 import numpy as np
@@ -6,10 +6,10 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from companion.ident.pipeline import fit_logs
-from companion.ident.signals import THESIS_TEST_S, IdentificationError, prepare_thesis
-from companion.ident.smoothing import gaussian, loess, window_offsets
-from companion.logs import read_log
+from swingdamp.fit.pipeline import fit_logs
+from swingdamp.fit.signals import THESIS_TEST_S, IdentificationError, prepare_thesis
+from swingdamp.fit.smoothing import gaussian, loess, window_offsets
+from swingdamp.logs import read_log
 from tests.id_flights import id_flight
 from tests.real_data import DATA, needs_real_data
 

@@ -1,4 +1,4 @@
-"""The controllers' weights carried to the payload flown (companion.control.swing_scaling)."""
+"""The controllers' weights carried to the payload flown (swingdamp.design.swing_scaling)."""
 
 import math
 
@@ -6,12 +6,12 @@ import numpy as np
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from companion.control import swing_scaling
-from companion.control.factory import build_controller, swing_frequency_of
-from companion.control.lqr import augmented_model, lqr_gain
-from companion.ident.model import ModelKind
-from companion.ident.physical import PendulumParams, discrete_matrices, physical_model
-from companion.plans import load_plan
+from swingdamp.design import swing_scaling
+from swingdamp.design.factory import build_controller, swing_frequency_of
+from swingdamp.control.lqr import augmented_model, lqr_gain
+from swingdamp.fit.model import ModelKind
+from swingdamp.fit.physical import PendulumParams, discrete_matrices, physical_model
+from swingdamp.plan.flight_plan import load_plan
 from tests.conftest import ROOT
 
 
@@ -58,7 +58,7 @@ def test_the_factory_designs_on_the_identified_swing():
     freedom, defaults.LQR_RESPONSE_REFERENCE) its integral weight is then LQR_INTEGRAL_SCALE x."""
     import dataclasses
 
-    from companion.control import defaults
+    from swingdamp.control import defaults
 
     def as_flown(q):
         q = tuple(q)

@@ -5,9 +5,9 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from companion.px4 import M, Mode, Setpoint
-from companion.session import TakenOver
-from companion.takeover import ControlWatch, Takeover
+from swingdamp.link.px4 import M, Mode, Setpoint
+from swingdamp.link.session import TakenOver
+from swingdamp.link.takeover import ControlWatch, Takeover
 from tests.test_session import ack, connected, heartbeat, position, px4, sent
 
 NOT_COMMANDS = ("HEARTBEAT", "TIMESYNC")

@@ -9,14 +9,14 @@ import asyncio
 
 import pytest
 
-from companion.ident.model import ModelKind
-from companion.ident.pipeline import fit_logs
-from companion.logs import read_log
-from companion.mission import TAKEN_OVER_EXIT_CODE, MissionStatus, run_mission
-from companion.plans import plan_from_mapping
-from sim.lockstep import LockstepVehicle
-from sim.plant import Plant
-from sim.scenario import scenario_from_mapping
+from swingdamp.fit.model import ModelKind
+from swingdamp.fit.pipeline import fit_logs
+from swingdamp.logs import read_log
+from swingdamp.mission import TAKEN_OVER_EXIT_CODE, MissionStatus, run_mission
+from swingdamp.plan.flight_plan import plan_from_mapping
+from swingdamp.sim.lockstep import LockstepVehicle
+from swingdamp.sim.plant import Plant
+from swingdamp.sim.scenario import scenario_from_mapping
 from tests.id_flights import id_flight
 
 TS = 0.03
@@ -150,7 +150,7 @@ def test_a_ground_station_takes_over_during_a_re_identification(tmp_path, models
 
 
 def test_over_udp_the_pilots_switch_ends_the_run_and_nothing_follows(tmp_path):
-    """`python -m sim --scenario scenarios/pilot_takeover.toml` (the RC switch to Position 15 s
+    """`python -m swingdamp.sim --scenario scenarios/pilot_takeover.toml` (the RC switch to Position 15 s
     into OFFBOARD) and `swingdamp fly` over real UDP at 4x (or what the machine sustains): exit
     code 4, the status, and the plant's count of what arrived once the takeover was shown. Over a real link a setpoint already
     in flight when the companion learnt of it may still arrive: within 0.2 s of vehicle time (50 ms
@@ -160,7 +160,7 @@ def test_over_udp_the_pilots_switch_ends_the_run_and_nothing_follows(tmp_path):
     import subprocess
     import sys
 
-    from sim.process import ROOT, SimProcess, free_udp_port
+    from swingdamp.sim.process import ROOT, SimProcess, free_udp_port
     from tests.sim_process import flight_speed
     plan = tmp_path / "id.toml"
     plan.write_text('name = "id"\n[identification]\nsettle_s = 2.0\n'
@@ -169,9 +169,9 @@ def test_over_udp_the_pilots_switch_ends_the_run_and_nothing_follows(tmp_path):
     port = free_udp_port()
     with SimProcess(port, "--scenario", str(ROOT / "scenarios" / "pilot_takeover.toml"), "--no-gcs",
                     speed=flight_speed(4.0)) as sim:
-        r = subprocess.run([sys.executable, "-m", "companion.cli", "fly", "--plan", str(plan), "--connect",
+        r = subprocess.run([sys.executable, "-m", "swingdamp.cli", "fly", "--plan", str(plan), "--connect",
                             f"udpin://127.0.0.1:{port}", "--out", str(tmp_path / "out"), "--json"], cwd=ROOT,
-                           capture_output=True, text=True, timeout=240, env={**os.environ, "PYTHONPATH": str(ROOT)})
+                           capture_output=True, text=True, timeout=240, env={**os.environ, "PYTHONPATH": str(ROOT / "src")})
         _, said = sim.stop()
     assert r.returncode == TAKEN_OVER_EXIT_CODE, r.stdout[-2000:] + r.stderr[-2000:]
     summary = json.loads(r.stdout.strip().splitlines()[-1])
@@ -195,11 +195,11 @@ def fly_until_a_ground_station_holds(plan, connection: str, out_dir, gcs) -> tup
     import subprocess
     import sys
 
-    from sim.process import ROOT
+    from swingdamp.sim.process import ROOT
     from tests.sim_process import M
-    fly = subprocess.Popen([sys.executable, "-m", "companion.cli", "fly", "--plan", str(plan), "--connect", connection,
+    fly = subprocess.Popen([sys.executable, "-m", "swingdamp.cli", "fly", "--plan", str(plan), "--connect", connection,
                             "--out", str(out_dir), "--json"], cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
-                           text=True, env={**os.environ, "PYTHONPATH": str(ROOT)})
+                           text=True, env={**os.environ, "PYTHONPATH": str(ROOT / "src")})
     try:
         gcs.wait_mode(6, 0, timeout=120.0)  # the companion's OFFBOARD, seen from the ground station
         gcs.wait_vehicle_time(4.0)
@@ -218,7 +218,7 @@ def test_over_udp_a_ground_stations_hold_on_its_own_link_ends_the_run(tmp_path):
     at once, and the companion stops (exit code 4), naming a ground station or the pilot."""
     import json
 
-    from sim.process import SimProcess, free_udp_port
+    from swingdamp.sim.process import SimProcess, free_udp_port
     from tests.sim_process import MavClient, flight_speed
     plan = tmp_path / "id.toml"
     plan.write_text('name = "id"\n[identification]\nsettle_s = 2.0\n'

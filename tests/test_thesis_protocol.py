@@ -1,4 +1,4 @@
-"""The thesis author's protocol (companion.ident.thesis, ``fit --protocol thesis``) against his own
+"""The thesis author's protocol (swingdamp.fit.thesis, ``fit --protocol thesis``) against his own
 code's figures on the real flights, and its parts against independent computations.
 
 Reference: his pipeline (esl-sun/Quad_Sim-Murray-Louw, system_id/, HEAD f669ae4) run in GNU Octave
@@ -11,11 +11,11 @@ tests fit at his (q, p) and sweep p at his q.
 import numpy as np
 import pytest
 
-from companion.ident import thesis
-from companion.ident.model import LinearModel, ModelKind
-from companion.ident.pipeline import fit_logs
-from companion.ident.signals import IdentificationError, Segment, prepare_thesis
-from companion.logs import read_log
+from swingdamp.fit import thesis
+from swingdamp.fit.model import LinearModel, ModelKind
+from swingdamp.fit.pipeline import fit_logs
+from swingdamp.fit.signals import IdentificationError, Segment, prepare_thesis
+from swingdamp.logs import read_log
 from tests.real_data import DATA, needs_real_data
 
 FLIGHTS = {"l1": "2021-08-20_03_l-1_mp-0.2_wind-0.5.csv", "l2": "2021-08-20_02_l-2_mp-0.3-wind-0.5.csv"}

@@ -7,7 +7,7 @@ from pathlib import Path
 
 import pytest
 
-import sim.process  # noqa: F401  imported here once: pytester's in-process runs would import numpy again
+import swingdamp.sim.process  # noqa: F401  imported here once: pytester's in-process runs would import numpy again
 import tests.id_flights  # noqa: F401
 from tests.conftest import TIMEOUT_S
 
@@ -20,18 +20,18 @@ CONFTEST = (Path(__file__).resolve().parent / "conftest.py").read_text() + (
 
 TIERED = '''
 import pytest
-from sim.process import free_udp_port
+from swingdamp.sim.process import free_udp_port
 from tests.id_flights import id_plan
 
 
 def helper():
-    from sim.process import SimProcess
+    from swingdamp.sim.process import SimProcess
     return SimProcess
 
 
 @pytest.fixture
 def flight():
-    from sim.lockstep import run_lockstep
+    from swingdamp.sim.lockstep import run_lockstep
     return run_lockstep
 
 

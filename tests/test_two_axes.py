@@ -7,17 +7,17 @@ import math
 import numpy as np
 import pytest
 
-from companion.control.factory import build_controller
-from companion.ident.model import ModelKind
-from companion.ident.model_set import ModelSet
-from companion.logs import read_log
-from companion.mission import MissionStatus
-from sim.lockstep import run_lockstep
-from companion.plans import PlanError, load_plan, plan_from_mapping
-from companion.report.metrics import step_metrics
-from companion.schedule import StepSchedule
-from sim.params import Scenario
-from sim.process import ROOT
+from swingdamp.design.factory import build_controller
+from swingdamp.fit.model import ModelKind
+from swingdamp.fit.model_set import ModelSet
+from swingdamp.logs import read_log
+from swingdamp.mission import MissionStatus
+from swingdamp.sim.lockstep import run_lockstep
+from swingdamp.plan.flight_plan import PlanError, load_plan, plan_from_mapping
+from swingdamp.report.metrics import step_metrics
+from swingdamp.plan.schedule import StepSchedule
+from swingdamp.sim.params import Scenario
+from swingdamp.sim.process import ROOT
 
 
 @pytest.fixture(scope="module")
@@ -59,7 +59,7 @@ def test_the_diagonal_step_settles_within_two_periods_on_both_axes(flight):
 
 def test_an_axis_without_a_model_of_its_own_flies_the_other_axis_model_at_zero_trims(flight):
     plan, result, out = flight
-    from companion.ident.model import LinearModel
+    from swingdamp.fit.model import LinearModel
 
     north = {ModelKind.DELAY: LinearModel.load(out / "model-dmdc.json"),
              ModelKind.PHYSICAL: LinearModel.load(out / "model-greybox.json")}

@@ -1,11 +1,11 @@
-"""The typed results of the pipeline: the controllers' spec registry (companion.control.kinds)."""
+"""The typed results of the pipeline: the controllers' spec registry (swingdamp.design.kinds)."""
 
 import pytest
 
-from companion.control.base import SetpointKind
-from companion.control.kinds import SPECS, base_name, models_needed, refit_name, spec_of
-from companion.ident.model import ModelKind
-from companion.plans import CONTROLLERS, needs_models, not_flyable, plan_from_mapping
+from swingdamp.control.base import SetpointKind
+from swingdamp.design.kinds import SPECS, base_name, models_needed, refit_name, spec_of
+from swingdamp.fit.model import ModelKind
+from swingdamp.plan.flight_plan import CONTROLLERS, needs_models, not_flyable, plan_from_mapping
 
 
 def test_the_plans_names_are_the_registrys():
@@ -43,12 +43,12 @@ def test_flyability_from_the_specs():
 
 
 def _model(kind, axis, method):
-    from companion.ident.model import LinearModel
+    from swingdamp.fit.model import LinearModel
     return LinearModel(A=[[0.9]], B=[[0.1]], C=[[1.0], [0.0]], ts=0.03, kind=kind, method=method, axis=axis)
 
 
 def test_model_set_keys_by_kind_and_axis_with_a_first_axis_per_kind():
-    from companion.ident.model_set import Axis, DuplicateModel, ModelSet
+    from swingdamp.fit.model_set import Axis, DuplicateModel, ModelSet
     models = ModelSet()
     east, north = _model(ModelKind.DELAY, "E", "dmdc"), _model(ModelKind.DELAY, "N", "dmdc")
     models.add(east)  # the first of its kind: its first axis
@@ -62,9 +62,9 @@ def test_model_set_keys_by_kind_and_axis_with_a_first_axis_per_kind():
 
 
 def test_model_set_from_files_and_from_a_run_folder(tmp_path):
-    from companion.cli import _load_models
-    from companion.ident.model_set import ModelSet
-    from companion.plans import PlanError
+    from swingdamp.cli import _load_models
+    from swingdamp.fit.model_set import ModelSet
+    from swingdamp.plan.flight_plan import PlanError
     _model(ModelKind.DELAY, "N", "dmdc").save(tmp_path / "model-dmdc.json")
     _model(ModelKind.DELAY, "E", "dmdc").save(tmp_path / "model-dmdc-E.json")
     _model(ModelKind.PHYSICAL, "N", "greybox").save(tmp_path / "model-greybox.json")
@@ -80,7 +80,7 @@ def test_model_set_from_files_and_from_a_run_folder(tmp_path):
 
 
 def test_a_controller_design_is_its_summary_entry_and_its_line():
-    from companion.control.design import ControllerDesign, Design
+    from swingdamp.design.design import ControllerDesign, Design
     lqr = ControllerDesign("LQR", designed_for_s=0.06, tolerates_s=0.21, gain=(1.0, -2.5), Q=(1.0, 2.0))
     zv = ControllerDesign("PID+ZV", shaper="ZV", f_d_hz=0.38, zeta=0.1, impulses=((0.6, 0.0), (0.4, 1.32)))
     mpc = ControllerDesign("MPC", designed_for_s=0.12, tolerates_s=-0.01, gain_norm=3.25, fallback_from_s=0.3)
@@ -96,7 +96,7 @@ def test_a_controller_design_is_its_summary_entry_and_its_line():
 
 
 def test_log_stages_are_written_and_read_back_by_one_class():
-    from companion.stage_names import LogStage, Stage
+    from swingdamp.flights.stage_names import LogStage, Stage
     assert str(LogStage(Stage.DAMPING, "PID+ZV-refit2", paused=True)) == "damping-PID+ZV-refit2-paused"
     assert str(LogStage(Stage.IDENTIFICATION)) == "identification" and f"{Stage.DAMPING}" == "damping"
     for text in ("damping-MPC", "damping-LQR-refit-paused", "return", "identification"):
@@ -107,8 +107,8 @@ def test_log_stages_are_written_and_read_back_by_one_class():
 
 
 def test_the_estimators_are_a_registry():
-    from companion.ident.pipeline import DISTURBANCE_FIT, ESTIMATORS, METHODS, fit_logs
-    from companion.ident.signals import IdentificationError
+    from swingdamp.fit.pipeline import DISTURBANCE_FIT, ESTIMATORS, METHODS, fit_logs
+    from swingdamp.fit.signals import IdentificationError
     assert METHODS == ("dmdc", "havok", "whitebox", "greybox")
     assert [e.kind for e in ESTIMATORS.values()] == [ModelKind.DELAY] * 2 + [ModelKind.PHYSICAL] * 2
     assert ESTIMATORS["greybox"].refine and not ESTIMATORS["whitebox"].refine and ESTIMATORS["dmdc"].thesis

@@ -1,12 +1,12 @@
-"""sim.ulog_params: a ULog's parameters and what the plant takes of them (issue 29, item 2)."""
+"""swingdamp.sim.ulog_params: a ULog's parameters and what the plant takes of them (issue 29, item 2)."""
 
 import pytest
 
 from tests.real_data import DATA, REASON
-from sim import px4_params
-from sim.plant import Plant
-from sim.params import HONEYBEE_ULOG_PX4, Scenario
-from sim.ulog_params import (FLIGHT_CONTROL_PARAMS, ULogParamsError, plant_params,
+from swingdamp.sim import px4_params
+from swingdamp.sim.plant import Plant
+from swingdamp.sim.params import HONEYBEE_ULOG_PX4, Scenario
+from swingdamp.sim.ulog_params import (FLIGHT_CONTROL_PARAMS, ULogParamsError, plant_params,
                              read_ulog_params)
 
 ULOG = DATA / "log_120_no_load_velocity_steps.ulg"

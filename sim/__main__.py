@@ -1,5 +1,0 @@
-import sys
-
-from sim.serve import main
-
-sys.exit(main())

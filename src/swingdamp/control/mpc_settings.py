@@ -1,0 +1,72 @@
+"""The MPC's settings: one class for the plan's ``[damping.mpc]`` table and the controller.
+
+The plan's keys (:data:`PLAN_KEYS`, ``flightplans/reference.toml``) are fields with their bounds
+(:func:`tomlschema.spec`, checked when a plan is loaded); the design sets the rest (the bound
+on |a| from ``safety.max_acceleration_mps2``, the input delay from the link's round trip), and
+the estimator's and solver's constants are defaults of the controller. Defaults: the seed's
+Table 5.2 (:mod:`swingdamp.control.defaults`).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+from swingdamp.control import defaults
+from swingdamp._tomlschema import spec
+
+# [damping.mpc] key -> field (the plan says "solver", the controller "qp_solver")
+PLAN_KEYS = {"Np": "Np", "Nc": "Nc", "w_y": "w_y", "w_u": "w_u", "w_du": "w_du", "b_ud": "b_ud",
+             "constrained": "constrained", "slew_mps3": "slew_mps3", "solver": "qp_solver",
+             "move_blocks": "move_blocks", "model": "model"}
+# a plan's slew bound when it gives none (the bare controller's is inf: no bound)
+PLAN_DEFAULTS = {"slew_mps3": defaults.MPC_SLEW_MPS3}
+
+
+@dataclass(frozen=True)
+class MPCSettings:
+    """Horizons (ticks), weights, bounds and the estimator's noises of :class:`swingdamp.control.mpc.AxisMPC`."""
+
+    Np: int = spec(defaults.MPC_NP, ge=1, le=1000)
+    Nc: int = spec(defaults.MPC_NC, ge=1, le=1000)
+    w_y: tuple[float, float, float] = spec(defaults.MPC_W_Y, ge=0.0)  # on [v, theta, theta_dot]
+    w_u: float = spec(defaults.MPC_W_U, ge=0.0)
+    w_du: float = spec(defaults.MPC_W_DU, gt=0.0)
+    b_ud: float = spec(defaults.MPC_B_UD, gt=0.0)
+    # bound |a| by a_max_mps2 and the setpoint's rate by slew_mps3 (the QP); False: the unconstrained gain
+    constrained: bool = True
+    slew_mps3: float = spec(math.inf, gt=0.0)  # bound on the setpoint's rate of change (m/s^3); inf = none
+    qp_solver: str = spec(defaults.MPC_SOLVER, choices=("daqp", "osqp"))  # the QP's solver (swingdamp.control.qp)
+    # the Nc moves grouped into this many blocks of growing length; 0 or None: all free
+    move_blocks: int = spec(defaults.MPC_MOVE_BLOCKS, ge=0, le=1000)
+    model: str = spec("dmdc", choices=("dmdc", "havok"))  # the fitted model the plan's MPC flies on
+    # set by the design, not by the plan
+    a_max_mps2: float = math.inf  # input bound (absolute setpoint, m/s^2); inf = none
+    # Ticks between computing a move and the autopilot acting on it. The identified model's
+    # input is the autopilot's own acceleration setpoint at the tick; a setpoint sent at tick k
+    # reaches the position loop (50 Hz) some 5-25 ms later, so over MAVLink the move is planned
+    # for the state one tick ahead (a Smith-predictor step).
+    input_delay_steps: int = 1
+    # the controller's constants
+    osqp_max_iter: int = 4000  # the QP's budget, in iterations (never in seconds: deterministic)
+    process_noise: float = 1e-6  # Kalman: one-step model error variance of the outputs
+    # the input disturbance's random walk (per tick): 1e-4 tracked part of a short cable's swing
+    # (0.8 Hz at 0.5 m) as disturbance and rang (residual swing 0.4-0.8 deg); 1e-5 does not, and
+    # still takes out a 2 m/s wind step within 6 s
+    disturbance_noise: float = 1e-5
+    bias_noise: float = 1e-8  # the swing-angle sensor's bias drifts very slowly
+    measurement_noise: tuple[float, float] = (0.02 ** 2, math.radians(0.2) ** 2)
+
+    @property
+    def bounds(self) -> tuple[float, float]:
+        """(|a| bound m/s^2, slew bound m/s^3) the controller applies: (inf, inf) unless constrained."""
+        return (self.a_max_mps2, self.slew_mps3) if self.constrained else (math.inf, math.inf)
+
+    @property
+    def bounded(self) -> bool:
+        """A bound applies: the controller solves the QP when it is active."""
+        return any(math.isfinite(b) for b in self.bounds)
+
+    def plan_dict(self) -> dict:
+        """The ``[damping.mpc]`` keys and values (the logs' sidecars hold the plan so)."""
+        return {key: getattr(self, name) for key, name in PLAN_KEYS.items()}

@@ -1,0 +1,431 @@
+"""A whole run of a plan against one vehicle: connect, identification flight, fit (off the event
+loop), controllers, damping flights -> :class:`MissionResult`.
+
+The vehicle is any :class:`swingdamp.link.vehicle.Vehicle` adapter (UDP to PX4 or the plant, or the
+lockstep plant); the caller owns signals and printing (``src/swingdamp/cli.py``).
+"""
+
+from __future__ import annotations
+
+import asyncio
+import dataclasses
+import enum
+import json
+import math
+import traceback
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from swingdamp.design.kinds import models_needed, refit_name, spec_of
+from swingdamp.events import MissionObserver, Observers
+from swingdamp.fit.model_set import ModelSet
+from swingdamp.plan.flight_plan import FlightPlan, needs_models as plan_needs_models, not_flyable
+from swingdamp.flights.common import ControllerFailure, SafetyAbort, UserAbort
+from swingdamp.flights.damping import ControllerRun, fly_damping
+from swingdamp.flights.identification import IdentificationResult, fly_identification
+from swingdamp.flights.stage_names import Stage
+from swingdamp.report.run import SUMMARY
+from swingdamp.link.session import LinkLost, TakenOver, VehicleError
+
+
+class MissionStatus(enum.Enum):
+    OK = "ok"
+    DEGRADED = "degraded"  # flown to the end, but a damping controller did not damp (or was handed back)
+    FAILED = "failed"
+    INTERRUPTED = "interrupted"
+
+    @property
+    def exit_code(self) -> int:
+        return {MissionStatus.OK: 0, MissionStatus.FAILED: 1, MissionStatus.DEGRADED: 3,
+                MissionStatus.INTERRUPTED: 130}[self]
+
+
+TAKEN_OVER_EXIT_CODE = 4
+
+
+@dataclass
+class MissionResult:
+    plan: str
+    out_dir: str
+    status: MissionStatus = MissionStatus.OK
+    reason: str = ""
+    log: str | None = None  # the identification log
+    rows: int = 0
+    identification: IdentificationResult | None = None
+    fits: dict[str, dict] = field(default_factory=dict)  # model kind -> fit summary
+    damping: list[ControllerRun] = field(default_factory=list)
+    warnings: list[str] = field(default_factory=list)
+    loop_latency_s: float = math.nan  # measured one way, vehicle time
+    designs: dict[str, dict] = field(default_factory=dict)  # per controller: gain, delay designed for/tolerated
+    report: str | None = None  # report.html, written at the end
+    scenario: dict | None = None  # the plant's scenario, when the run flew the built-in plant
+    mqtt: object | None = None  # the MQTT bridge's counters, when the run published over MQTT
+    live: object | None = None  # the Foxglove live view / run.mcap (swingdamp.telemetry.live_view.LiveView), when there was one
+    reidentifications: list[dict] = field(default_factory=list)  # payload changes seen in flight and their re-fits
+    loop: dict = field(default_factory=dict)  # the loop monitor's figures per stage (swingdamp.loop_monitor)
+    taken_over: dict | None = None  # when someone else took the vehicle: when, PX4's mode, by whom
+
+    @property
+    def exit_code(self) -> int:
+        """The status's exit code; 4 when the vehicle was taken over (a status of its own)."""
+        return TAKEN_OVER_EXIT_CODE if self.taken_over is not None else self.status.exit_code
+
+    @property
+    def status_text(self) -> str:
+        return self.status.value if not self.reason else f"{self.status.value}: {self.reason}"
+
+    @property
+    def controllers(self) -> dict[str, dict]:
+        """Each controller's figures on its first step (DESIGN.md section 8)."""
+        return {r.name: (r.steps[0] if r.steps else {}) for r in self.damping}
+
+    def summary(self) -> dict:
+        """The JSON summary: ``status``, ``log``, ``rows``, identification figures, ``damping``
+        (per controller: log, rows, every step's figures) and ``controllers`` (first step)."""
+        out = {"status": self.status_text, "log": self.log, "rows": self.rows, "plan": self.plan,
+               "out_dir": self.out_dir, "warnings": self.warnings, "loop_latency_ms": self.loop_latency_s * 1e3,
+               "designs": self.designs}
+        if self.report:
+            out["report"] = self.report
+        if self.taken_over is not None:
+            out["taken_over"] = self.taken_over
+        if self.scenario:
+            out["scenario"] = self.scenario
+        if self.identification is not None:
+            i = self.identification
+            out.update(steps=i.steps, planned_s=i.planned_s, flown_s=i.flown_s, peak_swing_deg=i.peak_swing_deg)
+        if self.fits:
+            out["fits"] = self.fits
+        if self.reidentifications:
+            out["reidentifications"] = self.reidentifications
+        if self.loop:
+            out["loop"] = self.loop
+        if self.damping:
+            out["damping"] = {r.name: {"log": r.log, "rows": r.rows, "steps": r.steps, "completed": r.completed,
+                                       "settled": r.settled, "handed_back": r.handed_back, "filled": r.filled,
+                                       "payload_change": r.payload_change}
+                              for r in self.damping}
+            out["controllers"] = self.controllers
+        return out
+
+
+def identified_axes(plan: FlightPlan) -> tuple[str, ...]:
+    """The axes the plan's identification flight excites: its models are fitted on these."""
+    axis = plan.identification.axis if plan.identification is not None else "N"
+    return ("N", "E") if axis == "both" else (axis,)
+
+
+def fit_for_damping(plan: FlightPlan, id_log_path: Path, out_dir: Path, say) -> tuple[dict, dict]:
+    """Fit the models the plan's controllers need from the identification log, on every axis it
+    excited; returns (a :class:`swingdamp.fit.model_set.ModelSet`, the fit summaries by
+    :meth:`ModelSet.label <swingdamp.fit.model_set.ModelSet.label>`). A re-identification segment is
+    fitted the same way: (q, p) searched again, on its own validation part (a minute of data
+    wants a smaller rank than the first flight's three)."""
+    from swingdamp.fit.model import ModelKind
+    from swingdamp.fit.pipeline import fit_logs
+    from swingdamp.logs import read_log
+
+    log = read_log(id_log_path)
+    d = plan.damping
+    models, fits = ModelSet(), {}
+    kinds = models_needed(d.controllers, plan.payload_angles.estimated)
+    wanted = [(kind, method, stabilise) for kind, method, stabilise in
+              ((ModelKind.DELAY, d.mpc.model, True), (ModelKind.PHYSICAL, d.lqr.model, False)) if kind in kinds]
+    out_dir.mkdir(parents=True, exist_ok=True)
+    axes = identified_axes(plan)
+    for i, axis in enumerate(axes):
+        for kind, method, stabilise in wanted:
+            m, s = fit_logs([log], method, axis, stabilise=stabilise)
+            models.add(m, first=i == 0)
+            fits[models.label(kind, axis)] = s
+            m.save(out_dir / (f"model-{method}.json" if i == 0 else f"model-{method}-{axis}.json"))
+            on = f" ({axis})" if len(axes) > 1 else ""
+            if "stabilised" in s:
+                st = s["stabilised"]
+                say(f"the {method} model{on} was unstable (spectral radius {st['spectral_radius_before']:.4f}); "
+                    f"contracted onto the unit circle for the MPC: test NMAE {st['nmae_before']:.4f} -> "
+                    f"{st['nmae_after']:.4f}")
+            if kind is ModelKind.DELAY:
+                say(f"fitted {method}{on}: q = {s['q']}, p = {s['p']}, test NMAE {s['nmae']:.4f}, "
+                    f"spectral radius {s['spectral_radius']:.4f}")
+            else:
+                say(f"fitted {method}{on}: m_Q = {s['vehicle_mass']:.3f} kg, m_p = {s['payload_mass']:.3f} kg, "
+                    f"l = {s['cable_length']:.3f} m, test NMAE {s['nmae']:.4f}")
+                for w in ("mass_warning", "mode_warning"):
+                    if w in s:
+                        say(f"warning: {s[w]}")
+    for s in fits.values():
+        s.pop("search", None)
+    return models, fits
+
+
+def fit_collecting(plan: FlightPlan, log_path: Path, out_dir: Path) -> tuple[dict, dict, list[str]]:
+    """:func:`fit_for_damping` with what it says collected (for a worker process)."""
+    said: list[str] = []
+    models, fits = fit_for_damping(plan, log_path, out_dir, said.append)
+    return models, fits, said
+
+
+def design_with_reference(plan: FlightPlan, models: dict, median_rtt_s: float, id_log: str | None):
+    """The damping design (:func:`swingdamp.design.factory.design_damping`) and the vertical
+    thrust of the identification flight (the payload monitor's reference), for a worker."""
+    from swingdamp.design.factory import design_damping
+    from swingdamp.fit.online import hover_thrust_of
+    from swingdamp.logs import read_log
+
+    design = design_damping(plan, models, median_rtt_s)
+    return design, (hover_thrust_of(read_log(id_log)) if id_log is not None else None)
+
+
+def refit_and_design(plan: FlightPlan, log_path: Path, out_dir: Path, median_rtt_s: float, names: list[str]):
+    """A re-identification's fit and the design of the controllers still to fly, for a worker."""
+    from swingdamp.design.factory import design_damping
+
+    models, fits, said = fit_collecting(plan, log_path, out_dir)
+    return models, fits, said, design_damping(plan, models, median_rtt_s, names)
+
+
+def report_in_worker(out_dir: str) -> str:
+    """The run's report.html from its logs on disk (for a worker)."""
+    from swingdamp.report.html import write_report
+
+    return str(write_report(out_dir))
+
+
+def reidentification_summary(change, n: int, log_path: Path, fits: dict) -> dict:
+    """What a re-identification saw and fitted, for the summary."""
+    out = {"n": n, "t_s": change.t_s, "mass_ratio": change.ratio, "reason": change.describe(),
+           "log": str(log_path), "fits": fits}
+    phys = fits.get("physical")
+    if phys is not None:
+        out.update(payload_mass=phys["payload_mass"], cable_length=phys["cable_length"])
+    return out
+
+
+async def run_mission(vehicle, plan: FlightPlan, out_dir: Path, *, models: ModelSet | dict | None = None,
+                      meta: dict | None = None, events: MissionObserver | None = None,
+                      abort: asyncio.Event | None = None, pause: asyncio.Event | None = None,
+                      report: bool = True) -> MissionResult:
+    """Fly ``plan`` with ``vehicle`` (entered here with ``async with``). Never raises for a
+    flight that went wrong: the result's status and reason say what happened. ``summary.json``
+    is kept up to date in ``out_dir`` as the stages end, and with ``report`` the run's
+    ``report.html`` is written at the end. ``pause`` (set/cleared by a ground station) holds the
+    step schedules. ``events`` (:mod:`swingdamp.events`: any of say, progress, stage, link_lost)
+    hears the mission: its lines, every tick's progress, each stage as it starts ("connecting",
+    "identification", "fitting", "damping", "report") and the final status, a lost link.
+
+    Nothing heavy runs on the event loop: over a real link (``vehicle.realtime``) the fits, the
+    designs and the report run in a worker process (:mod:`swingdamp.offload`), started before the
+    link opens; a :class:`swingdamp.loop_monitor.LoopMonitor` measures the loop's stalls, the
+    ticks' lateness and the CPU per tick of every stage (``result.loop``)."""
+    import gc
+
+    from swingdamp.design.factory import ModelMissing
+    from swingdamp.fit.signals import IdentificationError
+    from swingdamp.logs import FlightLogWriter, versions
+    from swingdamp.loop_monitor import LoopMonitor
+    from swingdamp.offload import Offloader
+
+    events = Observers(events)
+    say, progress = events.say, events.progress
+    vehicle.on_link_lost = events.link_lost
+    out_dir = Path(out_dir)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    abort = abort or asyncio.Event()
+    result = MissionResult(plan=plan.name, out_dir=str(out_dir))
+    models = ModelSet.of(models)
+    meta = {"ts": plan.sample_time_s, "plan": plan.as_dict(), **(meta or {})}
+    writer = None
+    scen = meta.get("scenario")
+    result.scenario = dataclasses.asdict(scen) if dataclasses.is_dataclass(scen) else scen
+    reason = not_flyable(plan)
+    if reason is not None:
+        result.status, result.reason = MissionStatus.FAILED, reason
+        return result
+    realtime = getattr(vehicle, "realtime", False)
+    offload = Offloader(process=realtime).start()
+    session = vehicle.session
+    session.configure(plan.autopilot, plan.payload_angles.sysid)  # the dialect and the payload's system
+    monitor = LoopMonitor(plan.sample_time_s, vehicle_time=lambda: session.state.t_s,
+                          lateness=vehicle.latencies_s, sample_lag=realtime,
+                          on_stall=lambda lag: session.note_stall(vehicle._now()))
+    vehicle.loop_monitor = monitor
+    def stage(name: str) -> None:
+        monitor.stage(name)
+        events.stage(name)
+
+    versions()  # the package metadata scan, once, before any flight (every log's sidecar names them)
+    gc.collect()
+    gc.freeze()  # what was imported and built so far is never scanned again: shorter collections in flight
+    try:
+        await offload.ready()  # the worker's imports done before the link is listened to
+        async with monitor, vehicle:
+            try:
+                stage(Stage.CONNECTING)
+                say(f"waiting for the autopilot on {vehicle.description}")
+                await vehicle.connect(plan.heartbeat_timeout_s)
+                st = vehicle.telemetry.state
+                say(f"connected to system {st.sysid} in {st.mode_name}, vehicle time {st.t_s:.1f} s")
+                for w in vehicle.warnings:
+                    say(f"warning: {w}")
+                result.warnings = list(vehicle.warnings)
+                needs_models = plan_needs_models(plan)
+                if plan.identification is not None and not (needs_models and models):
+                    path = out_dir / "identification.csv"
+                    writer = FlightLogWriter(path, {**meta, "stage": Stage.IDENTIFICATION.value})
+                    result.log = str(path)
+                    stage(Stage.IDENTIFICATION)
+                    result.identification = await fly_identification(vehicle, plan, writer, progress=progress,
+                                                                      report=say, abort=abort, pause=pause)
+                    result.rows = writer.rows
+                    writer.close(status="ok")
+                    writer = None
+                    write_summary(result)
+                if plan.damping is not None:
+                    rtt_rest = session.rtt_s * session.state.time_rate  # before any heavy work of ours
+                    if needs_models and not models:
+                        if result.log is None:
+                            raise ModelMissing("the damping controllers need models: fly an identification first "
+                                               "or give fitted models")
+                        stage(Stage.FITTING)
+                        say("fitting the models from the identification flight")
+                        models, result.fits, said = await offload.run(fit_collecting, plan, Path(result.log),
+                                                                      out_dir)
+                        for line in said:
+                            say(line)
+                        result.warnings += [f[k] for f in result.fits.values() for k in ("mass_warning", "mode_warning")
+                                            if k in f]
+                        write_summary(result)
+                    rtt = _design_rtt(session, rtt_rest, say)
+                    result.loop_latency_s = rtt / 2.0
+                    stage(Stage.DESIGNING)
+                    design, reference = await offload.run(design_with_reference, plan, models, rtt, result.log)
+                    controllers, result.designs = design.controllers, design.summary()
+                    for line in design.said:
+                        say(line)
+                    result.warnings += design.refused
+                    for dsg in design.designs.values():
+                        say(dsg.describe())
+                    stage(Stage.DAMPING)
+
+                    async def refit(log_path: Path, change, n: int, names: list[str]):
+                        nonlocal models
+                        stage(Stage.refitting(n))
+                        say(f"re-fitting the models from {log_path.name}")
+                        try:
+                            models, fits, said, dsg = await offload.run(refit_and_design, plan, log_path,
+                                                                        out_dir / f"refit-{n}", rtt, names)
+                        except (IdentificationError, ModelMissing) as exc:
+                            raise ControllerFailure(f"re-identification {n} failed: {exc}") from None
+                        for line in said + dsg.said:
+                            say(line)
+                        for c in dsg.controllers:
+                            c.name = refit_name(c.name, n)
+                        result.reidentifications.append(reidentification_summary(change, n, log_path, fits))
+                        write_summary(result)
+                        stage(Stage.DAMPING)
+                        return dsg.controllers, dsg.swing_period_s, dsg.estimator
+
+                    await fly_damping(vehicle, plan, controllers, out_dir, meta, result.damping, progress=progress,
+                                      report=say, abort=abort, swing_period_s=design.swing_period_s, pause=pause,
+                                      refit=refit if plan.damping.reidentify and needs_models else None,
+                                      payload_reference=reference, estimator=design.estimator,
+                                      offload=offload.run)
+                    undamped = [r for r in result.damping if spec_of(r.name).needs_angles and not r.settled
+                                and not r.payload_change]
+                    if undamped or design.refused:
+                        result.status = MissionStatus.DEGRADED
+                        result.reason = "; ".join(design.refused + [
+                            r.handed_back or f"{r.name} did not settle the swing within its steps" for r in undamped])
+            except LinkLost as exc:  # what did the autopilot do? (its failsafe, if the link comes back)
+                raise LinkLost(f"{exc}; {await _after_link_loss(vehicle)}") from None
+    except UserAbort as exc:
+        result.status, result.reason = MissionStatus.INTERRUPTED, str(exc)
+    except TakenOver:  # described now: PX4's STATUSTEXTs that came just after the mode change say who
+        tk, texts = session.takeover, session.state.statustexts
+        result.status, result.reason = MissionStatus.INTERRUPTED, tk.describe(texts)
+        result.taken_over = {"t_s": tk.t_s, "mode": tk.mode, "was": tk.was, "disarmed": tk.disarmed,
+                             "by": tk.by(texts)}
+        result.warnings = list(dict.fromkeys(result.warnings + vehicle.warnings))
+    except (SafetyAbort, VehicleError, ConnectionError, ModelMissing, IdentificationError) as exc:
+        result.status, result.reason = MissionStatus.FAILED, str(exc)
+    except Exception as exc:  # a crash anywhere (a background task's too) ends the run with its message
+        result.status, result.reason = MissionStatus.FAILED, f"{type(exc).__name__}: {exc}"
+        (out_dir / "traceback.txt").write_text("".join(traceback.format_exception(exc)))
+    finally:
+        gc.unfreeze()
+        if writer is not None:
+            result.rows = writer.rows
+            writer.close(status=result.status_text)
+        result.loop = _loop_figures(monitor, session, vehicle)
+        write_summary(result)
+    try:
+        if report:
+            events.stage(Stage.REPORT)
+            try:
+                result.report = await offload.run(report_in_worker, result.out_dir)
+                write_summary(result)
+            except Exception as exc:  # noqa: BLE001 - the flight is over; say why and keep its result
+                result.warnings.append(f"the report could not be written: {type(exc).__name__}: {exc}")
+                say(result.warnings[-1])
+    finally:
+        offload.close()
+    events.stage(result.status_text)
+    return result
+
+
+def _design_rtt(session, rtt_rest: float, say) -> float:
+    """The round trip (vehicle s) the controllers are designed for: the link's median now, never
+    more than it was at rest (before the fit), with what was dropped said."""
+    now = session.rtt_s * session.state.time_rate
+    rtt = min(x for x in (now, rtt_rest) if math.isfinite(x)) if math.isfinite(now) or math.isfinite(rtt_rest) \
+        else 0.0
+    dropped = (f"; {session.rtt_dropped} round trip(s) across a stall of the companion's own loop dropped"
+               if session.rtt_dropped else "")
+    say(f"measured link latency {rtt / 2 * 1e3:.1f} ms each way, round trip {rtt * 1e3:.1f} ms "
+        f"(median, p90 {session.rtt_p90_s * 1e3:.1f} ms; TIMESYNC{dropped}); the controllers are designed for it")
+    return rtt
+
+
+def _loop_figures(monitor, session, vehicle) -> dict:
+    """The loop monitor's per-stage figures with the session's dropped-RTT count and, over a UDP
+    link, what its reader did: datagrams, wake-ups that read any, holds between ticks that ended
+    with datagrams waiting, and ticks whose position arrived during a hold."""
+    out = monitor.summary()
+    out["overall"].update(rtt_dropped=session.rtt_dropped)
+    link = getattr(vehicle, "link", None)
+    if hasattr(link, "wakeups"):
+        out["overall"].update(datagrams=link.datagrams, reader_wakeups=link.wakeups, held_reads=link.held,
+                              early_positions=getattr(vehicle, "early_positions", 0))
+    return out
+
+
+def write_summary(result: MissionResult) -> Path:
+    """``summary.json`` in the run folder (atomically): the mission's figures so far."""
+    from swingdamp.logs import versions
+
+    path = Path(result.out_dir) / SUMMARY
+    tmp = path.with_suffix(".json.tmp")
+    tmp.write_text(json.dumps(json_clean({**result.summary(), "versions": versions()}), default=str, indent=1))
+    tmp.replace(path)
+    return path
+
+
+async def _after_link_loss(vehicle, wait_s: float = 5.0) -> str:
+    """What the autopilot was doing once it was heard from again after the link was lost."""
+    st = vehicle.telemetry.state
+    if not await vehicle.heard_from_again(wait_s):
+        return f"the autopilot was not heard from again within {wait_s:g} s"
+    return (f"the link came back: the autopilot was in {st.mode_name}"
+            + (" (its offboard-loss failsafe)" if st.mode_name in ("RTL", "HOLD", "LAND") else ""))
+
+
+def json_clean(o):
+    """Strict JSON: non-finite floats become null (for swing settling, null means "never")."""
+    if isinstance(o, float):
+        return o if math.isfinite(o) else None
+    if isinstance(o, dict):
+        return {k: json_clean(v) for k, v in o.items()}
+    if isinstance(o, (list, tuple)):
+        return [json_clean(v) for v in o]
+    return o

@@ -1,0 +1,5 @@
+import sys
+
+from swingdamp.sim.serve import main
+
+sys.exit(main())

@@ -1,0 +1,1 @@
+"""Side channels: MQTT telemetry and commands, the Foxglove live view, MCAP export."""
