@@ -19,6 +19,7 @@ from swingdamp.sim.faults import LinkFaults
 from swingdamp.sim.params import Scenario
 from swingdamp.sim.plant import Plant
 from tests.id_flights import id_flight
+from swingdamp.plan.flight_plan import DEFAULT_SAMPLE_TIME_S
 
 PLAN = plan_from_mapping({"name": "rt", "damping": {"controllers": ["PID", "LQR", "MPC"], "settle_s": 2.0,
                                                     "steps": [[1.0, 5.0], [0.0, 5.0]]}})
@@ -66,7 +67,7 @@ def connected_lockstep(latency_s: float) -> LockstepVehicle:
     faults = LinkFaults(latency_s=latency_s, keep_order=True) if latency_s else None
     plant = Plant(Scenario(seed=5))
     plant.warm_up()
-    v = LockstepVehicle(plant, faults=faults)
+    v = LockstepVehicle(plant, faults=faults, sample_time_s=DEFAULT_SAMPLE_TIME_S)
     asyncio.run(v.connect())
     return v
 
@@ -178,7 +179,9 @@ def test_the_demo_picks_the_speed_this_machine_sustains():
 def test_the_worker_process_does_not_outlive_a_killed_companion(tmp_path):
     """A companion killed outright (SIGKILL, the OOM killer) leaves no worker behind: the kernel
     kills it with its parent (PR_SET_PDEATHSIG; its own watch of its parent runs SCHED_IDLE and
-    may wait seconds for a core on a busy machine)."""
+    may wait seconds for a core on a busy machine). The companion is killed as soon as its worker
+    exists, before the worker's start-up and imports (SCHED_IDLE: minutes on a loaded machine)
+    are done: a worker that starts after its companion died must end too."""
     import os
     import signal
     import subprocess
@@ -188,7 +191,7 @@ def test_the_worker_process_does_not_outlive_a_killed_companion(tmp_path):
     from swingdamp.sim.process import ROOT
 
     code = ("from swingdamp.offload import Offloader\nimport time\no = Offloader(process=True).start()\n"
-            "print(o.worker_pid(), flush=True)\ntime.sleep(60)\n")
+            "print(next(iter(o._pool._processes)), flush=True)\ntime.sleep(60)\n")  # spawned, not yet up
     child = subprocess.Popen([sys.executable, "-c", code], cwd=ROOT, stdout=subprocess.PIPE, text=True,
                              env={**os.environ, "PYTHONPATH": str(ROOT / "src")})
     worker = int(child.stdout.readline())
@@ -200,7 +203,7 @@ def test_the_worker_process_does_not_outlive_a_killed_companion(tmp_path):
             return open(f"/proc/{worker}/stat").read().rsplit(")", 1)[1].split()[0] in ("Z", "X")
         except FileNotFoundError:
             return True
-    deadline = time.monotonic() + 10.0
+    deadline = time.monotonic() + 30.0
     while time.monotonic() < deadline:
         if exited():
             break

@@ -29,15 +29,17 @@ WARM_IMPORTS = ("swingdamp.fit.pipeline", "swingdamp.design.factory", "swingdamp
                 "swingdamp.report.html", "swingdamp.report.run")
 
 
-def _worker_init() -> None:
+def _worker_init(parent: int) -> None:
     """In the worker: a lower priority than the loop, deaf to the pilot's Ctrl-C (the mission
     hears it and lands; a worker killed by it would lose the fit), gone with its parent (a
     companion killed outright would otherwise leave it behind: a spawned worker holds both ends
-    of its own call pipe and never sees it close), the heavy imports done."""
+    of its own call pipe and never sees it close), the heavy imports done. ``parent`` is the pid
+    of the companion that started it, given by the companion itself: a companion killed while
+    this process was still starting has left it to another parent already, which
+    ``os.getppid()`` here would take for its own."""
     signal.signal(signal.SIGINT, signal.SIG_IGN)
-    parent = os.getppid()
     _die_with_parent()
-    if os.getppid() != parent:  # it died before that took hold
+    if os.getppid() != parent:  # it died before that took hold (or before this process ran at all)
         os._exit(0)
 
     def orphaned() -> None:  # where the kernel cannot be asked (not Linux)
@@ -91,7 +93,7 @@ class Offloader:
         """Start the worker now, so that its start-up and imports overlap the flight before."""
         if self.process and self._pool is None:
             self._pool = cf.ProcessPoolExecutor(1, mp_context=multiprocessing.get_context("spawn"),
-                                                initializer=_worker_init)
+                                                initializer=_worker_init, initargs=(os.getpid(),))
             self._started = self._pool.submit(_ready)  # starts the process (and its imports) at once
         return self
 
