@@ -31,6 +31,7 @@ from swingdamp.sim.faults import LinkFaults  # noqa: E402
 from swingdamp.sim.params import Scenario  # noqa: E402
 from swingdamp.sim.plant import Plant  # noqa: E402
 from tests.id_flights import id_flight  # noqa: E402
+from swingdamp.plan.flight_plan import DEFAULT_SAMPLE_TIME_S
 
 PLAN = plan_from_mapping({"name": "fault_tolerance", "safety": {"max_horizontal_speed_mps": 2.5,
                                                                 "geofence_radius_m": 60.0},
@@ -42,7 +43,7 @@ PERIOD_S = 2 * math.pi / math.sqrt(9.80665 * (0.796 + 0.2) / (0.796 * 1.0))
 def one(models, latency_s: float, loss: float, seed: int):
     faults = LinkFaults(latency_s=latency_s, jitter_s=latency_s / 2, loss=loss, seed=seed) \
         if latency_s or loss else None
-    vehicle = LockstepVehicle(Plant(Scenario(seed=seed)), faults=faults)
+    vehicle = LockstepVehicle(Plant(Scenario(seed=seed)), faults=faults, sample_time_s=DEFAULT_SAMPLE_TIME_S)
     with tempfile.TemporaryDirectory() as out:
         result = asyncio.run(run_mission(vehicle, PLAN, Path(out), models=models))
     figures = {}

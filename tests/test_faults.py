@@ -20,6 +20,7 @@ from swingdamp.sim.params import PayloadParams, Scenario
 from swingdamp.sim.plant import Plant
 from swingdamp.sim.process import ROOT
 from tests.id_flights import id_flight
+from swingdamp.plan.flight_plan import DEFAULT_SAMPLE_TIME_S
 
 MQ, G = 0.796, 9.80665
 
@@ -88,7 +89,7 @@ def faulty(latency, jitter, loss=0.0, blackouts=(), seed=1):
 def test_the_whole_mission_through_25_ms_jitter_and_20_percent_loss(tmp_path):
     plan = load_plan(ROOT / "flightplans" / "id_then_damp.toml")
     s1 = Scenario(payload=PayloadParams(mass_kg=0.3, cable_length_m=2.0), seed=4)
-    vehicle = LockstepVehicle(Plant(s1), faults=faulty(0.025, 0.010, 0.2))
+    vehicle = LockstepVehicle(Plant(s1), faults=faulty(0.025, 0.010, 0.2), sample_time_s=DEFAULT_SAMPLE_TIME_S)
     result = asyncio.run(run_mission(vehicle, plan, tmp_path))
     assert result.status is MissionStatus.OK, result.status_text
     # the latency the companion measured (TIMESYNC round trips) is the one injected
@@ -116,7 +117,7 @@ DAMP = {"name": "faulty", "safety": {"max_horizontal_speed_mps": 2.5, "geofence_
 
 
 def test_the_default_payload_through_25_ms_and_20_percent_loss(tmp_path, default_models):
-    vehicle = LockstepVehicle(Plant(Scenario(seed=5)), faults=faulty(0.025, 0.010, 0.2))
+    vehicle = LockstepVehicle(Plant(Scenario(seed=5)), faults=faulty(0.025, 0.010, 0.2), sample_time_s=DEFAULT_SAMPLE_TIME_S)
     result = asyncio.run(run_mission(vehicle, plan_from_mapping(DAMP), tmp_path, models=default_models))
     assert result.status is MissionStatus.OK, result.status_text
     for name, fig in result.controllers.items():
@@ -124,7 +125,7 @@ def test_the_default_payload_through_25_ms_and_20_percent_loss(tmp_path, default
 
 
 def test_50_ms_with_jitter_still_settles_or_hands_back_never_aborts(tmp_path, default_models):
-    vehicle = LockstepVehicle(Plant(Scenario(seed=6)), faults=faulty(0.050, 0.025))
+    vehicle = LockstepVehicle(Plant(Scenario(seed=6)), faults=faulty(0.050, 0.025), sample_time_s=DEFAULT_SAMPLE_TIME_S)
     result = asyncio.run(run_mission(vehicle, plan_from_mapping(DAMP), tmp_path, models=default_models))
     assert result.status in (MissionStatus.OK, MissionStatus.DEGRADED), result.status_text
     assert "safety" not in result.reason
@@ -133,7 +134,7 @@ def test_50_ms_with_jitter_still_settles_or_hands_back_never_aborts(tmp_path, de
 
 
 def test_a_2_s_blackout_mid_damping_the_companion_and_the_autopilot_agree(tmp_path, default_models):
-    vehicle = LockstepVehicle(Plant(Scenario(seed=7)), faults=faulty(0.0, 0.0, blackouts=((40.0, 2.0),)))
+    vehicle = LockstepVehicle(Plant(Scenario(seed=7)), faults=faulty(0.0, 0.0, blackouts=((40.0, 2.0),)), sample_time_s=DEFAULT_SAMPLE_TIME_S)
     plan = plan_from_mapping({**DAMP, "damping": {**DAMP["damping"], "controllers": ["MPC"]}})
     result = asyncio.run(run_mission(vehicle, plan, tmp_path, models=default_models))
     ap = vehicle.plant.autopilot

@@ -11,6 +11,7 @@ from swingdamp.link.transports import ConnectionStringError, MemoryLink, parse_c
 from swingdamp.link.px4 import (M, Mode, Setpoint, custom_mode, decode_custom_mode, param_from_wire, param_to_wire)
 from swingdamp.link.session import CommandTracker, VehicleState, prestream_ok
 from swingdamp.link.vehicle import CommandRefused, LinkVehicle, NoHeartbeat
+from swingdamp.plan.flight_plan import DEFAULT_SAMPLE_TIME_S
 
 
 @pytest.mark.parametrize("text,mode,host,port", [
@@ -147,7 +148,7 @@ async def _mode_change(double_ack: bool):
     link, _ = MemoryLink.pair()
     px4 = ScriptedPx4(double_ack)
     link.other, px4.peer = px4, link
-    async with LinkVehicle(link) as v:
+    async with LinkVehicle(link, sample_time_s=DEFAULT_SAMPLE_TIME_S) as v:
         px4.heartbeat()
         await v._wait_until(lambda: v.state.sysid == 1, 2.0, "heartbeat")
         await v.action.set_mode(Mode.LAND, timeout_s=2.0)
@@ -162,7 +163,7 @@ def test_mode_change_is_confirmed_from_the_heartbeat_not_the_first_ack():
 
 async def _no_heartbeat():
     link, _ = MemoryLink.pair()
-    async with LinkVehicle(link) as v:
+    async with LinkVehicle(link, sample_time_s=DEFAULT_SAMPLE_TIME_S) as v:
         await v.connect(timeout_s=0.3)
 
 
@@ -206,7 +207,7 @@ async def _connect(refuse):
     link.other, px4.peer = px4, link
     task = asyncio.create_task(px4.stream())
     try:
-        async with LinkVehicle(link) as v:
+        async with LinkVehicle(link, sample_time_s=DEFAULT_SAMPLE_TIME_S) as v:
             await v.connect(timeout_s=2.0)
             return v.warnings, px4.requested
     finally:
@@ -256,7 +257,7 @@ def test_what_the_link_queued_before_the_vehicle_listened_is_dropped_as_stale():
         for _ in range(500):  # stale: a heartbeat in AUTO.LOITER and a position, 500 times
             px4.heartbeat()
         assert link._queue.qsize() == 1000
-        async with LinkVehicle(link) as v:
+        async with LinkVehicle(link, sample_time_s=DEFAULT_SAMPLE_TIME_S) as v:
             assert v.stale_dropped == 1000 and link._queue.empty()
             await asyncio.sleep(0.05)
             assert v.state.sysid != 1  # nothing of the stale batch reached the session

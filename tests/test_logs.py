@@ -40,7 +40,7 @@ def test_real_flight_csv_imports_with_the_documented_signs(path):
 
 @needs_real_data
 def test_ulog_imports_onto_the_ts_grid():
-    log = read_log(DATA / "log_120_no_load_velocity_steps.ulg")
+    log = read_log(DATA / "log_120_no_load_velocity_steps.ulg", ts=0.03)
     assert np.allclose(np.diff(log["t"]), 0.03)
     assert len(log) > 2000 and np.nanmax(np.abs(log["v_n"])) > 0.5
     assert np.isfinite(log["a_n_sp"][100:]).all() and np.isfinite(log["yaw"]).all()
@@ -114,4 +114,6 @@ def test_unknown_files_are_refused(tmp_path):
     g = tmp_path / "bad.ulg"
     g.write_bytes(b"not a ulog")
     with pytest.raises(LogFormatError, match="not a readable ULog"):
+        read_log(g, ts=0.03)
+    with pytest.raises(LogFormatError, match="a PX4 ULog has no Ts of ours"):
         read_log(g)

@@ -6,6 +6,7 @@ import pytest
 
 from swingdamp.link.px4 import M, Mode, Setpoint, custom_mode, param_to_wire
 from swingdamp.link.session import CommandRefused, LinkLost, Px4Session, VehicleError
+from swingdamp.plan.flight_plan import DEFAULT_SAMPLE_TIME_S
 
 _PX4 = M.MAVLink(None, 1, 1)
 _PARSER = M.MAVLink(None, 9, 9)
@@ -36,7 +37,7 @@ def sent(session, now, kind=None):
 
 
 def connected(now=0.0) -> Px4Session:
-    s = Px4Session()
+    s = Px4Session(sample_time_s=DEFAULT_SAMPLE_TIME_S)
     s.on_message(heartbeat(), now)
     return s
 
@@ -296,7 +297,7 @@ def ap_position(t_s, d=-2.5, vd=0.0):
 
 
 def test_the_heartbeat_picks_ardupilots_dialect_and_its_modes_go_by_their_roles():
-    s = Px4Session()
+    s = Px4Session(sample_time_s=DEFAULT_SAMPLE_TIME_S)
     s.on_message(ap_heartbeat(4), 0.0)
     assert s.dialect.name == "ardupilot"
     assert s.state.mode_name == "OFFBOARD"  # GUIDED: the companion flies it
@@ -314,20 +315,20 @@ def test_the_heartbeat_picks_ardupilots_dialect_and_its_modes_go_by_their_roles(
 
 
 def test_a_plan_for_px4_refuses_an_ardupilot_and_the_other_way_round():
-    s = Px4Session(autopilot="px4")
+    s = Px4Session(autopilot="px4", sample_time_s=DEFAULT_SAMPLE_TIME_S)
     s.on_message(ap_heartbeat(), 0.0)
     with pytest.raises(VehicleError, match="plan's autopilot is 'px4' but the vehicle's HEARTBEAT says ArduPilot"):
         s.check()
-    s = Px4Session(autopilot="ardupilot")
+    s = Px4Session(autopilot="ardupilot", sample_time_s=DEFAULT_SAMPLE_TIME_S)
     s.on_message(heartbeat(), 0.0)
     with pytest.raises(VehicleError, match="'ardupilot' but the vehicle's HEARTBEAT says autopilot type 12"):
         s.check()
     with pytest.raises(ValueError, match="autopilot must be one of auto, px4, ardupilot"):
-        Px4Session(autopilot="inav")
+        Px4Session(autopilot="inav", sample_time_s=DEFAULT_SAMPLE_TIME_S)
 
 
 def test_ardupilot_setpoints_hold_altitude_with_our_own_loop_never_a_d_position():
-    s = Px4Session()
+    s = Px4Session(sample_time_s=DEFAULT_SAMPLE_TIME_S)
     s.on_message(ap_heartbeat(4, armed=True), 0.0)
     s.on_message(ap_position(1.0, d=-2.0, vd=0.5), 0.0)  # 0.5 m below the 2.5 m asked for, sinking
     s.start_stream(Setpoint.velocity_ne(1.0, -0.5, -2.5, 0.3))
@@ -348,7 +349,7 @@ def test_ardupilot_setpoints_hold_altitude_with_our_own_loop_never_a_d_position(
 
 
 def test_ardupilot_parameters_travel_as_plain_floats_and_takeoff_is_above_home():
-    s = Px4Session()
+    s = Px4Session(sample_time_s=DEFAULT_SAMPLE_TIME_S)
     s.on_message(ap_heartbeat(), 0.0)
     s.on_message(ardupilot(M.MAVLink_param_value_message(b"GUID_OPTIONS", 32.0, M.MAV_PARAM_TYPE_INT32, 900, 3)), 0.1)
     assert s.state.params["GUID_OPTIONS"] == 32.0  # not PX4's bytewise INT32
@@ -360,7 +361,7 @@ def test_ardupilot_parameters_travel_as_plain_floats_and_takeoff_is_above_home()
     with pytest.raises(ValueError, match="MPC_XY_CRUISE has no ArduPilot counterpart"):
         s.dialect.param_names("MPC_XY_CRUISE")
     assert s.dialect.takeoff_params(2.5, 584.0)[6] == 2.5  # metres above home, not AMSL as PX4's
-    assert Px4Session().dialect.takeoff_params(2.5, 584.0)[6] == 586.5
+    assert Px4Session(sample_time_s=DEFAULT_SAMPLE_TIME_S).dialect.takeoff_params(2.5, 584.0)[6] == 586.5
 
 
 def gpi(mav, t_s, north_m=0.0, east_m=0.0, down_m=0.0, vel=(0.0, 0.0, 0.0), lat0=47.3977419, lon0=8.5455938,
@@ -374,7 +375,7 @@ def gpi(mav, t_s, north_m=0.0, east_m=0.0, down_m=0.0, vel=(0.0, 0.0, 0.0), lat0
 
 
 def test_payload_angles_from_the_payload_systems_position_and_the_pendulum_between_reports():
-    s = Px4Session(payload_vector=None, payload_sysid=2)
+    s = Px4Session(payload_vector=None, payload_sysid=2, sample_time_s=DEFAULT_SAMPLE_TIME_S)
     s.on_message(ap_heartbeat(4, armed=True), 0.0)
     theta0 = math.radians(10.0)
     r_n, r_d = 2.0 * math.sin(theta0), 2.0 * math.cos(theta0)  # a 2 m line swung 10 deg north, at rest

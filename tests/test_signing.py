@@ -26,6 +26,7 @@ from swingdamp.sim.plant import Plant
 from swingdamp.sim.process import ROOT, SimProcess
 from swingdamp.sim.px4_protocol import M, Px4Protocol
 from tests.sim_process import MavClient, flight_speed
+from swingdamp.plan.flight_plan import DEFAULT_SAMPLE_TIME_S
 
 KEY = hashlib.sha256(b"swingdamp test key").digest()
 SHORT = {"name": "short", "identification": {"settle_s": 1.0, "steps": [[1.0, 3.0], [0.0, 3.0]]}}
@@ -54,7 +55,7 @@ def test_a_signed_companion_flies_a_signed_plant_in_lockstep(tmp_path):
 def test_a_wrong_key_gets_no_heartbeat(tmp_path):
     plan = plan_from_mapping(SHORT)
     plant = Plant(Scenario())
-    vehicle = LockstepVehicle(plant, signing_key=bytes(32 * [7]), plant_signing_key=KEY)
+    vehicle = LockstepVehicle(plant, signing_key=bytes(32 * [7]), plant_signing_key=KEY, sample_time_s=DEFAULT_SAMPLE_TIME_S)
 
     async def run():
         async with vehicle:
@@ -68,7 +69,7 @@ def test_a_wrong_key_gets_no_heartbeat(tmp_path):
 def test_provisioning_a_key_with_setup_signing(tmp_path):
     plan = plan_from_mapping(SHORT)
     plant = Plant(Scenario())
-    vehicle = LockstepVehicle(plant, signing_key=KEY, provision_signing=True)  # the plant has no key yet
+    vehicle = LockstepVehicle(plant, signing_key=KEY, provision_signing=True, sample_time_s=DEFAULT_SAMPLE_TIME_S)  # the plant has no key yet
     result = asyncio.run(run_mission(vehicle, plan, tmp_path))
     assert result.status is MissionStatus.OK, result.status_text
     assert vehicle.protocol.signing_key == KEY

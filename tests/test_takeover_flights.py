@@ -18,6 +18,7 @@ from swingdamp.sim.lockstep import LockstepVehicle
 from swingdamp.sim.plant import Plant
 from swingdamp.sim.scenario import scenario_from_mapping
 from tests.id_flights import id_flight
+from swingdamp.plan.flight_plan import DEFAULT_SAMPLE_TIME_S
 
 TS = 0.03
 SAFETY = {"max_horizontal_speed_mps": 2.5, "geofence_radius_m": 60.0}
@@ -38,7 +39,7 @@ def models():
 def fly(tmp_path, plan: dict, events: list[dict], models=None, **scenario):
     """The plan in lockstep against the default plant with ``events``; (result, plant protocol)."""
     scen = scenario_from_mapping({"name": "takeover", "seed": 5, "events": events, **scenario})
-    vehicle = LockstepVehicle(Plant(scen), payload_vector="PAYLOAD")
+    vehicle = LockstepVehicle(Plant(scen), payload_vector="PAYLOAD", sample_time_s=DEFAULT_SAMPLE_TIME_S)
     vehicle.plant.warm_up()
     result = asyncio.run(run_mission(vehicle, plan_from_mapping(plan), tmp_path, models=models,
                                      meta={"plant": "lockstep"}))

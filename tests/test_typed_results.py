@@ -1,9 +1,9 @@
-"""The typed results of the pipeline: the controllers' spec registry (swingdamp.design.kinds)."""
+"""The typed results of the pipeline: the controllers' spec registry (swingdamp.control.kinds)."""
 
 import pytest
 
 from swingdamp.control.base import SetpointKind
-from swingdamp.design.kinds import SPECS, base_name, models_needed, refit_name, spec_of
+from swingdamp.control.kinds import SPECS, base_name, models_needed, refit_name, spec_of
 from swingdamp.fit.model import ModelKind
 from swingdamp.plan.flight_plan import CONTROLLERS, needs_models, not_flyable, plan_from_mapping
 
@@ -96,7 +96,7 @@ def test_a_controller_design_is_its_summary_entry_and_its_line():
 
 
 def test_log_stages_are_written_and_read_back_by_one_class():
-    from swingdamp.flights.stage_names import LogStage, Stage
+    from swingdamp.stage_names import LogStage, Stage
     assert str(LogStage(Stage.DAMPING, "PID+ZV-refit2", paused=True)) == "damping-PID+ZV-refit2-paused"
     assert str(LogStage(Stage.IDENTIFICATION)) == "identification" and f"{Stage.DAMPING}" == "damping"
     for text in ("damping-MPC", "damping-LQR-refit-paused", "return", "identification"):

@@ -289,10 +289,11 @@ def _cmd_fit(args: argparse.Namespace) -> int:
     from swingdamp.fit.pipeline import fit_logs
     from swingdamp.fit.signals import IdentificationError
     from swingdamp.logs import LogFormatError, read_log
+    from swingdamp.plan.flight_plan import DEFAULT_SAMPLE_TIME_S
     from swingdamp.mission import json_clean
 
     try:
-        logs = [read_log(p) for p in args.logs]
+        logs = [read_log(p, ts=DEFAULT_SAMPLE_TIME_S) for p in args.logs]  # a ULog on the plan default's grid
         print(f"swingdamp fit: {args.method} on {len(logs)} log(s), axis {args.axis}, "
               f"{sum(len(x) for x in logs)} rows, protocol {args.protocol}", flush=True)
         kw = dict(q=args.q, p=args.p, payload_mass_kg=args.payload_mass, airframe=Airframe(mass_kg=args.vehicle_mass),

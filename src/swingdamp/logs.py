@@ -24,7 +24,6 @@ from typing import Any
 
 import numpy as np
 
-from swingdamp.plan.flight_plan import DEFAULT_SAMPLE_TIME_S
 
 FORMAT = "swingdamp-flightlog"
 VERSION = 1
@@ -245,13 +244,16 @@ class FlightLogWriter:
 
 def read_log(path: str | Path, ts: float | None = None) -> FlightLog:
     """Read any supported log: our CSV, the real-flight CSV, or a PX4 ULog (.ulg). ``ts`` (s) is
-    the grid a ULog is resampled on (:func:`read_ulog`); a CSV's Ts is its own."""
+    the grid a ULog is resampled on (:func:`read_ulog`; required for one: the caller gives the
+    plan's Ts); a CSV's Ts is its own."""
     path = Path(path)
     if not path.exists():
         raise LogFormatError(f"{path}: no such file")
     if path.is_dir():
         raise LogFormatError(f"{path}: is a directory; give the flight log's CSV (or .ulg) file")
     if path.suffix.lower() == ".ulg":
+        if ts is None:
+            raise LogFormatError(f"{path}: a PX4 ULog has no Ts of ours: give the grid (s) to resample it on")
         return read_ulog(path, ts=ts)
     try:
         with open(path, newline="", encoding="utf-8") as f:
@@ -328,10 +330,9 @@ def read_real_flight_csv(path: str | Path) -> FlightLog:
     return FlightLog(data, meta)
 
 
-def read_ulog(path: str | Path, ts: float | None = None, payload_topic: str | None = None) -> FlightLog:
-    """A PX4 ULog resampled onto the ``ts`` grid (s) of its vehicle_local_position; a ULog has no
-    Ts of ours, so None is the plan's default Ts (:data:`swingdamp.plan.flight_plan.DEFAULT_SAMPLE_TIME_S`),
-    the grid the companion's own logs are on unless a plan says otherwise.
+def read_ulog(path: str | Path, ts: float, payload_topic: str | None = None) -> FlightLog:
+    """A PX4 ULog resampled onto the ``ts`` grid (s) of its vehicle_local_position (a ULog has no
+    Ts of ours: the caller gives the plan's, e.g. ``swingdamp fit`` the plan default's).
 
     Uses vehicle_local_position (velocity, position), vehicle_local_position_setpoint
     (acceleration and velocity setpoints, thrust), vehicle_attitude (roll, pitch, yaw),
@@ -341,7 +342,7 @@ def read_ulog(path: str | Path, ts: float | None = None, payload_topic: str | No
     """
     from pyulog import ULog
 
-    ts = DEFAULT_SAMPLE_TIME_S if ts is None else float(ts)
+    ts = float(ts)
     try:
         ulog = ULog(str(path))
     except Exception as exc:  # pyulog raises assorted errors on bad files

@@ -16,14 +16,14 @@ import traceback
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from swingdamp.design.kinds import models_needed, refit_name, spec_of
+from swingdamp.control.kinds import models_needed, refit_name, spec_of
 from swingdamp.events import MissionObserver, Observers
 from swingdamp.fit.model_set import ModelSet
 from swingdamp.plan.flight_plan import FlightPlan, needs_models as plan_needs_models, not_flyable
 from swingdamp.flights.common import ControllerFailure, SafetyAbort, UserAbort
 from swingdamp.flights.damping import ControllerRun, fly_damping
 from swingdamp.flights.identification import IdentificationResult, fly_identification
-from swingdamp.flights.stage_names import Stage
+from swingdamp.stage_names import Stage
 from swingdamp.report.run import SUMMARY
 from swingdamp.link.session import LinkLost, TakenOver, VehicleError
 

@@ -32,8 +32,8 @@ from dataclasses import dataclass, field
 import numpy as np
 from scipy.optimize import linprog
 
-V_BAND = 0.02  # velocity settling band, fraction of |dv| (the step figures' 2 %)
-SWING_BAND_RAD = math.radians(1.0)  # swing settling band (the step figures' 1 degree)
+from swingdamp.settling import SWING_BAND_RAD, VELOCITY_BAND as V_BAND  # noqa: F401  the step figures' 2 %, 1 degree
+
 STEP_LIMIT_MAX_S = 8.0  # the longest T* a step's figures look for (s)
 
 

@@ -11,7 +11,7 @@ from swingdamp.control import defaults
 from swingdamp.design import swing_scaling
 from swingdamp.control.base import SetpointKind, TwoAxis
 from swingdamp.design.design import ControllerDesign, Design
-from swingdamp.design.kinds import SPECS, spec_of
+from swingdamp.control.kinds import SPECS, spec_of
 from swingdamp.control.lqr import AxisLQR, lqr_gain
 from swingdamp.control.min_time import (DOUBLE_PENDULUM_STATE_WEIGHT_SCALE, DOUBLE_PENDULUM_SWING_DEG,
                                         STATE_WEIGHT_SCALE, AxisMinTime, ResponseProfiles, TransferProfiles,

@@ -31,7 +31,7 @@ from swingdamp.flights.common import ControllerFailure, Progress, SafetyMonitor,
 from swingdamp.flights.damping_loop import ESTIMATE_COLUMNS, DampingLoop, Stop, swing_deg
 from swingdamp.flights.identification import (IdentificationResult, fly_steps, reidentification_schedule,
                                              return_to)
-from swingdamp.flights.stage_names import Stage
+from swingdamp.stage_names import Stage
 from swingdamp.link.vehicle import Vehicle
 
 

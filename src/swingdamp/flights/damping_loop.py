@@ -23,7 +23,7 @@ from swingdamp.plan.schedule import ScheduleClock, StepSchedule
 from swingdamp.link.session import Sample, VehicleError
 from swingdamp.flights.common import (ControllerFailure, Progress, SafetyMonitor, is_paused, log_row, progress_of,
                                      stop_reason)
-from swingdamp.flights.stage_names import LogStage, Stage
+from swingdamp.stage_names import LogStage, Stage
 
 ESTIMATE_COLUMNS = ("sensor_theta_n", "sensor_theta_e", "est_sd_n", "est_sd_e", "pseudo_theta_n", "pseudo_theta_e",
                     "payload_probability")

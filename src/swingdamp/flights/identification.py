@@ -17,7 +17,7 @@ from swingdamp.link.px4 import Setpoint
 from swingdamp.plan.schedule import ScheduleClock, StepSchedule
 from swingdamp.flights.common import (Progress, SafetyMonitor, gain_overrides, is_paused, land_after, log_row,
                                      progress_of, stop_reason)
-from swingdamp.flights.stage_names import Stage
+from swingdamp.stage_names import Stage
 from swingdamp.link.vehicle import Vehicle
 
 STAGE = Stage.IDENTIFICATION.value

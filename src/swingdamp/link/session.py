@@ -24,7 +24,6 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from swingdamp.link.dialect import PX4, Dialect, DialectError, dialect_for, tilt_acceleration
-from swingdamp.plan.flight_plan import DEFAULT_SAMPLE_TIME_S
 from swingdamp.link.payload_position import GlobalFix, PendulumFill, acceleration_ned, interpolate, swing_fix
 from swingdamp.link.takeover import ControlWatch, Takeover
 from swingdamp.link.px4 import (NAN, PRESTREAM_MIN_HZ, PRESTREAM_S, M, Mode, Setpoint, custom_mode,
@@ -561,13 +560,13 @@ class Px4Session:
     ----------
     own : (sysid, compid) the companion speaks as.
     payload_vector : DEBUG_VECT name of the payload angles, or None.
-    sample_time_s : Ts; the setpoint keep-alive resends the current setpoint once per Ts of
+    sample_time_s : Ts (s), the plan's (required: Ts has one default, the plan's); the setpoint keep-alive resends the current setpoint once per Ts of
         vehicle time when no new one was sent.
     watchdog_s : telemetry silence (in the caller's clock) after which the link is lost.
     """
 
-    def __init__(self, own: tuple[int, int] = COMPANION_IDS, payload_vector: str | None = "PAYLOAD",
-                 sample_time_s: float = DEFAULT_SAMPLE_TIME_S, watchdog_s: float = 0.5, command_retry_s: float = 0.5,
+    def __init__(self, own: tuple[int, int] = COMPANION_IDS, payload_vector: str | None = "PAYLOAD", *,
+                 sample_time_s: float, watchdog_s: float = 0.5, command_retry_s: float = 0.5,
                  command_attempts: int = 8, heartbeat_period_s: float = 1.0, autopilot: str = "auto",
                  payload_sysid: int | None = None):
         self.own = own

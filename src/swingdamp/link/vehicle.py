@@ -28,7 +28,6 @@ from typing import AsyncIterator, Callable, Protocol
 from swingdamp.link.transports import SESSION_MSG_IDS, Link, MavlinkCodec
 from swingdamp.link.budget import fit_streams
 from swingdamp._mavsign import timestamp_now
-from swingdamp.plan.flight_plan import DEFAULT_SAMPLE_TIME_S
 from swingdamp.link.px4 import M, Mode, Setpoint
 from swingdamp.link.session import (COMPANION_IDS, CommandRefused, LinkLost, NoHeartbeat, Operation, Px4Session,
                                Sample, VehicleError, VehicleState, stream_requests)
@@ -271,7 +270,7 @@ class SessionVehicle:
     link_bytes_per_s: float | None = None  # the link's byte budget (a serial line's baud / 10), None: not limited
     realtime = False  # True when the autopilot's clock runs whether or not the companion computes
 
-    def __init__(self, *, payload_vector: str | None = "PAYLOAD", sample_time_s: float = DEFAULT_SAMPLE_TIME_S,
+    def __init__(self, *, payload_vector: str | None = "PAYLOAD", sample_time_s: float,
                  watchdog_s: float = 0.5, command_retry_s: float = 0.5, own: tuple[int, int] = COMPANION_IDS,
                  signing_key: bytes | None = None, provision_signing: bool = False, imu_swing: bool | None = None):
         self.sample_time_s = sample_time_s

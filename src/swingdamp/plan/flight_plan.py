@@ -24,7 +24,7 @@ from typing import Any
 import numpy as np
 
 from swingdamp.control import defaults
-from swingdamp.design.kinds import SPECS as CONTROLLER_SPECS, models_needed, spec_of
+from swingdamp.control.kinds import SPECS as CONTROLLER_SPECS, models_needed, spec_of
 from swingdamp.control.mpc_settings import PLAN_DEFAULTS as PLAN_MPC_DEFAULTS, PLAN_KEYS as PLAN_MPC_KEYS, MPCSettings
 from swingdamp.frames import heading_unit
 from swingdamp._tomlschema import SchemaError, build, check_number, convert, load_toml, spec
@@ -123,7 +123,7 @@ class IdentificationPlan:
     generated: GeneratedSteps | None = None  # the generator settings the steps came from, if any
 
 
-CONTROLLERS = tuple(CONTROLLER_SPECS)  # the names a plan can give, in the plan's order (swingdamp.design.kinds)
+CONTROLLERS = tuple(CONTROLLER_SPECS)  # the names a plan can give, in the plan's order (swingdamp.control.kinds)
 DEFAULT_CONTROLLERS = ("PID", "LQR", "MPC")
 
 

@@ -15,9 +15,8 @@ import numpy as np
 
 from swingdamp.frames import along
 from swingdamp.logs import median_interval
+from swingdamp.settling import SWING_BAND_RAD, VELOCITY_BAND
 
-SWING_BAND_RAD = math.radians(1.0)
-VELOCITY_BAND = 0.02  # the settling band, a fraction of the step
 VELOCITY_AVERAGE_S = 0.3  # the moving average the velocity figures are read on (s)
 SWING_AVERAGE_S = 0.15  # the moving average the swing settling is read on (s)
 # the velocity band is widened by this many sigma of the averaged velocity's noise: a velocity

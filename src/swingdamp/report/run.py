@@ -21,7 +21,7 @@ from swingdamp.logs import FlightLog, LogFormatError, read_swingdamp_csv
 from swingdamp.plan.flight_plan import CONTROLLERS, Step
 from swingdamp.report.metrics import schedule_metrics
 from swingdamp.plan.schedule import ScheduleClock, StepSchedule
-from swingdamp.flights.stage_names import LogStage, Stage
+from swingdamp.stage_names import LogStage, Stage
 
 SUMMARY = "summary.json"
 

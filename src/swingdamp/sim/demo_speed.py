@@ -23,6 +23,7 @@ import asyncio
 import math
 import time
 from dataclasses import dataclass
+from swingdamp.plan.flight_plan import DEFAULT_SAMPLE_TIME_S
 
 MAX_SPEED = 10.0
 MIN_SPEED = 1.0
@@ -98,7 +99,7 @@ def measure_cost(seed: int | None = None) -> float:
     scen = Scenario() if seed is None else Scenario(seed=seed)
     plant = Plant(scen)
     plant.warm_up()
-    vehicle = LockstepVehicle(plant)
+    vehicle = LockstepVehicle(plant, sample_time_s=DEFAULT_SAMPLE_TIME_S)
     p = PendulumParams(VehicleParams().mass_kg, PayloadParams().mass_kg, PayloadParams().cable_length_m, 0.001, 0.1)
     lqr = TwoAxis("LQR", AxisLQR(p, vehicle.sample_time_s), AxisLQR(p, vehicle.sample_time_s))
 
