@@ -29,30 +29,44 @@ MPC_JERK_MAX); the replays are flown with the identification gains (without), th
 velocity gains alone, and all of the file's flight-control parameters the plant has, and the output
 says which the plant has no counterpart for. ``--check-attitude`` adds the plant's attitude step
 with the file's gains beside the real attitude response in the ULog (tilt against the tilt its
-acceleration setpoint asks for). With ``--params-from`` the last line's figures are those of the
-file's gains; targets (issue 29): corr >= 0.9, peak within 10 %, frequency within 3 %, v NMAE <= 0.03.
+acceleration setpoint asks for: a delay + lag fit and the frequency response). With
+``--params-from`` the last line's figures are those of the file's gains; targets (issue 29): corr
+>= 0.9, peak within 10 %, frequency within 3 %, v NMAE <= 0.03. ``--vehicle as-flown``: the replay's
+vehicle is sim.params.HONEYBEE_AS_FLOWN (the default Honeybee stays the plant's default). Every run
+prints each single-pendulum flight's payload pull (:func:`payload_pull`).
 ``--lengths 1=1.045,2=2.08``: the replay's cable length per nominal length (the effective pendulum
 is longer than the cable); with ``--calibrate`` and ``--params-from`` the drag and damping search
 flies the file's gains and these lengths (replay options only, the plant's defaults stay).
-Last line: ``worst single-pendulum sim/real: corr C, peak P %, frequency F %``.
+Last line: ``worst single-pendulum sim/real: corr C, peak P %, frequency F %, v nmae V (VEHICLE vehicle)``.
 
 Found (December 17, ``--singles --params-from log_120_no_load_velocity_steps.ulg``, 15 s lead-in):
-with the file's gains l = 2 m meets every target (corr 0.91, peak -1 %, f +1.6 %, v NMAE 0.017;
-with ``--lengths 2=2.08`` 0.94, -2 %, -0.1 %, 0.015); l = 1 m does not: corr 0.81 (0.89 with
-``--lengths 1=1.045``, the length that puts f within 0.4 %), peak -10 % (-7 % past the first step).
-Drag and cable damping do not close it (``--calibrate`` at 0.0025-0.02 m^2: corr 0.83-0.88, the
-peak moves < 2 points). Per 10 s window the l = 1 m swing correlates at 0.89-0.96; what is missing
-is amplitude between the large steps (real 8-15 deg, plant 3-9 deg) while the plant's velocity
-overshoots more on the large steps (peak 1.44-1.48 m/s, real 1.31-1.37). The plant's attitude
-loop with the file's gains is faster than the vehicle's (``--check-attitude``: tilt lag 35 + 50
-ms against the ULog's 40 + 85 ms).
-Then (same day) the plant's rate loop got PX4's gyro low-pass (IMU_GYRO_CUTOFF 30 Hz, sim/cascade.py):
-tilt lag 30 + 55 ms, 0.2 rad step 82 ms (+0.9 %); replay figures unchanged within a point (l = 2 m corr
-0.91, peak -1 %, f +1.6 %, v NMAE 0.017; l = 1 m 0.81, -11 %, +2.0 %, 0.017). The ULog's 85 ms is
-not its setpoint's noise: both signals low-passed alike at 10 / 5 / 2 Hz give 85 / 85 / 90 ms. A
-slower motor does not make the plant slower (motor time constant 15 / 30 / 50 ms: lag 55 / 50 / 40
-ms, the delay 30 / 35 / 40 ms), so the plant's vehicle was left as it is; the ULog's settings are
-the named profile sim.params.HONEYBEE_ULOG_PX4, not the plant's default (the l = 1 m replay misses).
+with the file's gains l = 2 m meets every target (corr 0.91, peak -1 %, f +1.6 %, v NMAE 0.017);
+l = 1 m does not: corr 0.81, peak -11 %, f +2.0 %, v NMAE 0.017 (with PX4's gyro low-pass,
+IMU_GYRO_CUTOFF 30 Hz, in the profile).
+
+Then (December 18), why:
+- The "tilt lag" figures before were mis-sampled: ``plant.advance`` runs whole 2 ms ticks, so the
+  step's 2.5 ms samples were 4 ms apart (its 82 ms rise is 130 ms) and the replayed ULog's 5 ms
+  samples 6 ms apart (its 30 + 55 ms lag is 40 + 60 ms sampled right). For a type-1 attitude loop
+  the mean delay from setpoint to tilt is 1 / MC_ROLL_P = 100 ms whatever the rate loop does
+  (the rate loop, motor and filters only move how that delay is spread), which is why no plant
+  parameter made it "slower"; the ULog's 40 + 85 ms fit (R^2 0.84) is a first-order fit to a
+  response that is not first order: its frequency response rises to 1.13 at 2 Hz with -131 deg at
+  3 Hz (underdamped), the plant's falls to 0.83 / -93 deg (overdamped); below 1 Hz, where the swing
+  lives, both are 0.95-1.04 within 2 deg.
+- The swing does not care: a 40 or 100 ms delay on the attitude setpoint, a 40 ms motor, 3x the
+  inertia, a 5 Hz low-pass on the velocity derivative: l = 1 m corr 0.80-0.81 every one.
+- What it does care about is how hard the payload pulls the vehicle: the real swing decays
+  between the steps at about a third of the plant's rate (after 10 s the plant's RMS swing is 37 %
+  of the real one's on both flights), and the vehicle's acceleration regressed on its lagged
+  acceleration setpoint, g theta and v (:func:`payload_pull`) gives a payload pull 0.75x / 0.69x
+  what m_p / 0.796 kg predicts (l = 2 m / 1 m; the plant's own replays give its ratio back within
+  5 %). As a vehicle mass: 1.07 / 1.15 kg.
+- sim.params.HONEYBEE_AS_FLOWN (1.11 kg; roll and pitch inertia x3 and a 30 ms motor, which give
+  the ULog's tilt response: 1.22 / -76 deg at 2 Hz, 0.82 / -133 at 3 Hz, RMS error 0.10 against
+  0.34) with the file's gains meets every target on both flights: l = 2 m corr 0.97, peak +4 %,
+  f +1.6 %, v NMAE 0.015; l = 1 m 0.93, -8 %, +1.6 %, 0.016. The mass is what does it (1.11 kg
+  with the default inertia and motor: 0.97 / 0.93 alike).
 """
 
 from __future__ import annotations
@@ -72,7 +86,9 @@ sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 from companion.ident.swing_mode import fit_swing_mode  # noqa: E402
 from companion.logs import read_log  # noqa: E402
 from sim.autopilot import PositionTarget  # noqa: E402
-from sim.params import PayloadKind, PayloadParams, Scenario  # noqa: E402
+from sim.params import (GRAVITY_MPS2 as GRAVITY, HONEYBEE_AS_FLOWN, PayloadKind, PayloadParams, Scenario,  # noqa: E402
+                        VehicleParams)
+from sim.plant import TICK_US  # noqa: E402
 from sim.plant import Plant  # noqa: E402
 from sim.scripted import enter_offboard, take_off  # noqa: E402
 from sim.ulog_params import VELOCITY_GAINS, plant_params, read_ulog_params  # noqa: E402
@@ -82,6 +98,9 @@ DATA = Path(os.environ.get("SWINGDAMP_REAL_FLIGHTS",
 NAN = math.nan
 IDENTIFICATION_GAINS = (("MPC_XY_VEL_P_ACC", 1.5), ("MPC_XY_VEL_I_ACC", 0.3))
 GAINS = (("identification gains", IDENTIFICATION_GAINS), ("PX4 defaults", ()))
+# the replay's vehicle (--vehicle): the plant's default Honeybee, or the Honeybee as the shared
+# flights show it (sim.params.HONEYBEE_AS_FLOWN: heavier, slower in tilt)
+VEHICLES = {"default": VehicleParams(), "as-flown": HONEYBEE_AS_FLOWN}
 
 
 def flights() -> list[Path]:
@@ -123,15 +142,18 @@ class Replay:
 LEAD_IN_S = 15.0  # s: the replay's ramp to the record's first velocity setpoint
 
 
-def replay(path: Path, gains=IDENTIFICATION_GAINS, lead_in_s: float = 0.0, **payload) -> Replay:
+def replay(path: Path, gains=IDENTIFICATION_GAINS, lead_in_s: float = 0.0, vehicle: VehicleParams | None = None,
+           **payload) -> Replay:
     """The plant flying the flight's recorded velocity setpoints. The records start in flight at
     about 1 m/s: the plant reaches that first setpoint on a ``lead_in_s`` ramp (0: a step from
     hover, which swings the payload some 5 degrees more than the real one at the record's start:
     the l = 2 m flight's whole peak error with the ULog's gains) and holds it 3 s. The default 0
-    keeps benchmarks/real_flights.py's figures; this script's command line ramps LEAD_IN_S."""
+    keeps benchmarks/real_flights.py's figures; this script's command line ramps LEAD_IN_S.
+    ``vehicle``: the plant's vehicle (default: the scenario's, the default Honeybee)."""
     log = read_log(path)
     # as the vehicle's parameters at boot (MPC_THR_HOVER seeds the hover-thrust estimate there)
-    plant = Plant(Scenario(payload=payload_of(path, **payload), px4=tuple(gains)))
+    plant = Plant(Scenario(vehicle=vehicle or VehicleParams(), payload=payload_of(path, **payload),
+                           px4=tuple(gains)))
     ap = plant.autopilot
     z = take_off(plant, 5.0, hover_s=3.0)
     sp_n, sp_e = np.nan_to_num(log["sp_v_n"]), np.nan_to_num(log["sp_v_e"])
@@ -209,7 +231,7 @@ def length_over(path: Path, lengths: dict[float, float]) -> dict:
 
 def calibrate(paths: list[Path], gains=IDENTIFICATION_GAINS, drags=(0.0, 0.0025, 0.005, 0.0075, 0.01),
               dampings=(0.0, 0.001), lengths: dict[float, float] | None = None,
-              lead_in_s: float = LEAD_IN_S) -> tuple[float, float]:
+              lead_in_s: float = LEAD_IN_S, vehicle: VehicleParams | None = None) -> tuple[float, float]:
     """The payload drag area and cable damping that make the plant's swing damping ratio match
     the real flights' (least squares on the relative error of zeta over the single-pendulum
     flights, flown with ``gains``: the identification gains, or a ULog's with ``--params-from``);
@@ -222,7 +244,7 @@ def calibrate(paths: list[Path], gains=IDENTIFICATION_GAINS, drags=(0.0, 0.0025,
         for damping in dampings:
             cost, cells = 0.0, []
             for p in singles:
-                f = figures(replay(p, gains, lead_in_s, drag_area_m2=drag, cable_damping_nms=damping,
+                f = figures(replay(p, gains, lead_in_s, vehicle, drag_area_m2=drag, cable_damping_nms=damping,
                                    **length_over(p, lengths or {})))
                 cost += (f["zeta"][0] / f["zeta"][1] - 1.0) ** 2
                 cells.append(f"{f['zeta'][0]:.4f}/{f['zeta'][1]:.4f} {f['theta_corr']:+.2f} {f['peak_error']:+.0%}")
@@ -250,6 +272,73 @@ def flown_velocity_gains(path: Path) -> tuple[float, float, float, float]:
     c, *_ = np.linalg.lstsq(x, a[ok], rcond=None)
     r2 = 1.0 - float(np.var(a[ok] - x @ c) / np.var(a[ok]))
     return float(c[0]), float(c[1]), float(c[2]), r2
+
+
+@dataclass(frozen=True)
+class PayloadPull:
+    """How hard a flight's payload pulls its vehicle (:func:`payload_pull`)."""
+
+    ratio: float  # vehicle acceleration per g * theta_N (-): the effective m_p / m_Q
+    nominal: float  # m_p / m_Q with the file name's payload mass and the given vehicle mass
+    delay_s: float  # the tilt lag fitted alongside: pure delay (s)
+    tau_s: float  # and first-order time constant (s)
+    setpoint_gain: float  # vehicle acceleration per (lagged) acceleration setpoint
+    r2: float
+
+    def vehicle_mass_kg(self, payload_kg: float) -> float:
+        """The vehicle mass that makes the nominal ratio the measured one."""
+        return payload_kg / self.ratio
+
+
+def payload_pull(v: np.ndarray, a_sp: np.ndarray, theta: np.ndarray, ts: float,
+                 nominal: float = math.nan) -> PayloadPull:
+    """The payload's horizontal pull on the vehicle, read off a flight: least squares of the
+    vehicle's acceleration (the derivative of v, m/s^2) on its acceleration setpoint through a delay
+    and a first-order lag (grid 0-210 ms, 20-200 ms), on g * theta (the cable's pull per unit
+    payload-to-vehicle mass ratio, rad: mean-removed swing angle), on v (drag) and a constant. For
+    a point mass on a cable from the centre of mass the theta coefficient is m_p / m_Q (on the
+    plant's replays it comes out within 5 % of it)."""
+    from scipy.signal import lfilter
+
+    ok = np.isfinite(v) & np.isfinite(a_sp) & np.isfinite(theta)
+    ok[:20] = False  # the lag filter's start
+    acc = np.gradient(np.nan_to_num(v), ts)
+    a_sp = np.nan_to_num(a_sp)
+    best = None
+    for d in range(0, 8):
+        u = np.concatenate([np.repeat(a_sp[:1], d), a_sp[:len(a_sp) - d]])
+        for tau in (0.02, 0.04, 0.06, 0.08, 0.1, 0.12, 0.15, 0.2):
+            alpha = math.exp(-ts / tau)
+            x = np.column_stack([lfilter([1 - alpha], [1, -alpha], u), GRAVITY * np.nan_to_num(theta), np.nan_to_num(v),
+                                 np.ones_like(v)])[ok]
+            c, *_ = np.linalg.lstsq(x, acc[ok], rcond=None)
+            cost = float(np.sum((acc[ok] - x @ c) ** 2))
+            if best is None or cost < best[0]:
+                best = (cost, d * ts, tau, c)
+    cost, delay, tau, c = best
+    r2 = 1.0 - cost / float(np.sum((acc[ok] - acc[ok].mean()) ** 2))
+    return PayloadPull(float(c[1]), nominal, delay, tau, float(c[0]), r2)
+
+
+def flight_payload_pull(path: Path, vehicle: VehicleParams | None = None) -> PayloadPull:
+    """:func:`payload_pull` of a real single-pendulum flight (North axis), its nominal ratio from
+    the file name's payload mass and ``vehicle``'s mass."""
+    log = read_log(path)
+    m_q = (vehicle or VehicleParams()).mass_kg
+    return payload_pull(log["v_n"], log["a_n_sp"], log["theta_n"] - np.nanmean(log["theta_n"]), log.ts,
+                        payload_of(path).mass_kg / m_q)
+
+
+def print_payload_pulls(paths: list[Path]) -> None:
+    """Per single-pendulum flight: the payload's measured pull on the vehicle against the default
+    Honeybee's m_p / m_Q, and the vehicle mass that would make them agree."""
+    print("the payload's pull on the vehicle (a_N on the lagged a_N_sp, g theta_N, v_N): measured / m_p over the "
+          "default m_Q, and the vehicle mass that makes them agree")
+    for p in (p for p in paths if single_pendulum(p)):
+        pull = flight_payload_pull(p)
+        print(f"  {p.name[:44]:44} {pull.ratio:.3f} / {pull.nominal:.3f} ({pull.ratio / pull.nominal:.2f}x): "
+              f"m_Q {pull.vehicle_mass_kg(payload_of(p).mass_kg):.3f} kg  (tilt lag {pull.delay_s * 1e3:.0f} + "
+              f"{pull.tau_s * 1e3:.0f} ms, setpoint gain {pull.setpoint_gain:.2f}, R^2 {pull.r2:.3f})", flush=True)
 
 
 def ulog_gain_sets(path: Path) -> tuple:
@@ -306,13 +395,15 @@ def fit_tilt_lag(sp: np.ndarray, tilt: np.ndarray, dt: float) -> tuple[float, fl
     return best[1], best[2], 1.0 - best[0] / float(np.sum(tilt ** 2))
 
 
-def _attitude_step(gains: tuple, step_rad: float = 0.2, dt_s: float = 0.0025) -> tuple[float, float]:
+def _attitude_step(gains: tuple, step_rad: float = 0.2, vehicle: VehicleParams | None = None) -> tuple[float, float]:
     """``(rise_s, overshoot)``: 10-90 % rise time and overshoot of the plant's true pitch on an
-    offboard attitude step of ``step_rad`` from hover (no payload), sampled every ``dt_s``."""
+    offboard attitude step of ``step_rad`` from hover (no payload), sampled every rate-loop tick
+    (2 ms; the plant advances in whole ticks, so a 2.5 ms sample period would really be 4 ms)."""
     from sim.autopilot import AttitudeTarget
     from sim.cascade import quat_from_euler, quat_to_euler
 
-    plant = Plant(Scenario(payload=PayloadParams(kind=PayloadKind.NONE), px4=tuple(gains)))
+    plant = Plant(Scenario(vehicle=vehicle or VehicleParams(), payload=PayloadParams(kind=PayloadKind.NONE),
+                           px4=tuple(gains)))
     ap = plant.autopilot
     z = take_off(plant, 5.0, hover_s=2.0)
     hold = PositionTarget(pos=(NAN, NAN, z), vel=(0.0, 0.0, NAN))
@@ -322,20 +413,45 @@ def _attitude_step(gains: tuple, step_rad: float = 0.2, dt_s: float = 0.0025) ->
         plant.advance(0.02)
     thrust = ap.thrust_sp / math.cos(step_rad)
     q_step = quat_from_euler(0.0, step_rad, quat_to_euler(plant.truth().attitude_q)[2])
+    dt_s = TICK_US * 1e-6
     pitch = []
-    for _ in range(int(1.0 / dt_s)):
+    for _ in range(int(round(1.0 / dt_s))):
         ap.set_attitude_target(AttitudeTarget(q_step, (0.0, 0.0, 0.0), thrust))
-        plant.advance(dt_s)
+        plant.step()
         pitch.append(quat_to_euler(plant.truth().attitude_q)[1])
     p = np.asarray(pitch)
     t10, t90 = np.argmax(p >= 0.1 * step_rad), np.argmax(p >= 0.9 * step_rad)
     return float((t90 - t10) * dt_s), float(p.max() / step_rad - 1.0)
 
 
+TILT_FREQS_HZ = (0.5, 1.0, 1.5, 2.0, 3.0, 4.0)
+
+
+def tilt_frequency_response(sp: np.ndarray, tilt: np.ndarray, dt: float,
+                            freqs=TILT_FREQS_HZ) -> np.ndarray:
+    """The tilt's frequency response to its setpoint (complex, per frequency of ``freqs``, Hz):
+    cross-spectrum over the setpoint's spectrum (Welch, 8 s segments), N and E averaged (rows N
+    and E, columns time, every ``dt`` s)."""
+    from scipy.signal import csd, welch
+
+    h = []
+    for ax in range(2):
+        x, y = sp[ax] - sp[ax].mean(), tilt[ax] - tilt[ax].mean()
+        f, pxy = csd(x, y, fs=1.0 / dt, nperseg=int(round(8.0 / dt)))
+        _, pxx = welch(x, fs=1.0 / dt, nperseg=int(round(8.0 / dt)))
+        h.append(pxy / pxx)
+    hm = (h[0] + h[1]) / 2.0
+    return np.array([hm[np.argmin(np.abs(f - f0))] for f0 in freqs])
+
+
+PLANT_DT_S = 0.01  # the plant's attitude sampled every 5 rate-loop ticks, twice per 50 Hz setpoint
+
+
 def check_attitude(ulog: Path, gains: dict) -> None:
     """The plant's attitude loop with the file's gains against the real one: the tilt against the
-    tilt its thrust setpoint asks for, fitted as a delay and a first-order lag, on the ULog's own
-    flight and on the plant (no payload) flying the ULog's velocity setpoints; and the plant's
+    tilt its thrust setpoint asks for, fitted as a delay and a first-order lag and as a frequency
+    response (|H| and phase), on the ULog's own flight and on the plant (no payload) flying the
+    ULog's velocity setpoints, with the default vehicle and the as-flown one; and the plant's
     10-90 % rise time and overshoot on a 0.2 rad attitude step."""
     from pyulog import ULog
 
@@ -353,32 +469,40 @@ def check_attitude(ulog: Path, gains: dict) -> None:
     # in flight only: the log ends on the ground with the vehicle tipped over (tilt > 2 rad)
     over = np.flatnonzero(np.max(np.abs(real), axis=0) > 0.6)
     end = (over[0] - int(1.0 / ATT_DT_S)) if len(over) else real.shape[1]
-    rows = [("real (ULog)", fit_tilt_lag(real_sp[:, :end], real[:, :end], ATT_DT_S))]
+    real_sp, real = real_sp[:, :end], real[:, :end]
+    h_real = tilt_frequency_response(real_sp, real, ATT_DT_S)
+    rows = [("real (ULog)", fit_tilt_lag(real_sp, real, ATT_DT_S), h_real, None)]
     # the plant, no payload, flying the ULog's velocity setpoints at 50 Hz
     vx, vy = sp["vx"][ok], sp["vy"][ok]
-    for label, g in (("plant, ULog gains", tuple(gains.items())), ("plant, default gains", ())):
-        plant = Plant(Scenario(payload=PayloadParams(kind=PayloadKind.NONE), px4=g))
+    n_sub = int(round(0.02 / PLANT_DT_S))
+    for label, g, vehicle in (("plant, ULog gains", tuple(gains.items()), VehicleParams()),
+                              ("as-flown, ULog gains", tuple(gains.items()), HONEYBEE_AS_FLOWN),
+                              ("plant, default gains", (), VehicleParams())):
+        plant = Plant(Scenario(vehicle=vehicle, payload=PayloadParams(kind=PayloadKind.NONE), px4=g))
         ap = plant.autopilot
         z = take_off(plant, 5.0, hover_s=2.0)
         enter_offboard(plant, PositionTarget(pos=(NAN, NAN, z), vel=(vx[0], vy[0], NAN)))
         q, q_sp = [], []
         for j in range(len(vx)):
             ap.set_position_target(PositionTarget(pos=(NAN, NAN, z), vel=(vx[j], vy[j], NAN)))
-            for _ in range(4):
-                plant.advance(ATT_DT_S)
+            for _ in range(n_sub):
+                plant.advance(PLANT_DT_S)
                 tm = plant.telemetry()
                 q.append(tm.attitude_q)
                 q_sp.append(tm.attitude_sp_q)
-        q, q_sp = np.array(q).T, np.array(q_sp).T
-        rows.append((label, fit_tilt_lag(np.array(_tilt_ne(*_body_z(q_sp))), np.array(_tilt_ne(*_body_z(q))),
-                                         ATT_DT_S), _attitude_step(g)))
-    print("attitude loop: tilt against its setpoint, fitted delay + first-order lag (N and E together)")
-    print(f"  {'':22} {'delay ms':>8} {'tau ms':>7} {'-3 dB Hz':>8} {'R^2':>6} "
-          f"{'0.2 rad step: 10-90 % ms, overshoot':>36}")
-    for label, (delay, tau, r2), *step_fig in rows:
-        step = f"{step_fig[0][0] * 1e3:28.0f} {step_fig[0][1]:+7.1%}" if step_fig else f"{'-':>36}"
-        print(f"  {label:22} {delay * 1e3:8.0f} {tau * 1e3:7.0f} {1 / (2 * math.pi * tau):8.2f} {r2:6.3f} {step}",
-              flush=True)
+        tilt_sp, tilt = np.array(_tilt_ne(*_body_z(np.array(q_sp).T))), np.array(_tilt_ne(*_body_z(np.array(q).T)))
+        rows.append((label, fit_tilt_lag(tilt_sp, tilt, PLANT_DT_S), tilt_frequency_response(tilt_sp, tilt, PLANT_DT_S),
+                     _attitude_step(g, vehicle=vehicle)))
+    print("attitude loop: tilt against its setpoint, fitted delay + first-order lag (N and E together), its frequency "
+          "response |H| / phase deg, and the RMS of H minus the ULog's over those frequencies")
+    print(f"  {'':22} {'delay ms':>8} {'tau ms':>7} {'R^2':>6} "
+          + " ".join(f"{format(f, 'g') + ' Hz':>12}" for f in TILT_FREQS_HZ)
+          + f" {'vs ULog':>7} {'0.2 rad step: 10-90 % ms, overshoot':>36}")
+    for label, (delay, tau, r2), h, step_fig in rows:
+        step = f"{step_fig[0] * 1e3:28.0f} {step_fig[1]:+7.1%}" if step_fig else f"{'-':>36}"
+        resp = " ".join(f"{abs(x):5.2f}/{math.degrees(np.angle(x)):+5.0f}" + " " for x in h)
+        err = float(np.sqrt(np.mean(np.abs(h - h_real) ** 2)))
+        print(f"  {label:22} {delay * 1e3:8.0f} {tau * 1e3:7.0f} {r2:6.3f} {resp}{err:7.3f} {step}", flush=True)
 
 
 def main() -> None:
@@ -395,6 +519,9 @@ def main() -> None:
                     help=f"ramp to the record's first setpoint over S s (default {LEAD_IN_S:g}; 0: step from hover)")
     ap.add_argument("--lengths", type=replay_lengths, default={}, metavar="L=LEN,...",
                     help="replay cable length per nominal length, e.g. 1=1.045,2=2.08 (m)")
+    ap.add_argument("--vehicle", choices=tuple(VEHICLES), default="default",
+                    help="the replay's vehicle: the plant's default Honeybee, or as the shared flights show it "
+                         "(sim.params.HONEYBEE_AS_FLOWN)")
     ap.add_argument("--drags", type=lambda t: tuple(float(x) for x in t.split(",")),
                     help="--calibrate's drag areas (m^2, comma-separated)")
     ap.add_argument("--dampings", type=lambda t: tuple(float(x) for x in t.split(",")),
@@ -412,22 +539,25 @@ def main() -> None:
     if not paths:
         sys.exit(f"sim_to_real: no real flights in {DATA} (they come from the thesis author's public flight "
                  f"logs, not shipped; set SWINGDAMP_REAL_FLIGHTS)")
+    vehicle = VEHICLES[args.vehicle]
     if args.calibrate:
         calibrate(paths, gain_sets[-1][1] if args.params_from else IDENTIFICATION_GAINS, lengths=args.lengths,
-                  lead_in_s=args.lead_in, **grid)
+                  lead_in_s=args.lead_in, vehicle=vehicle, **grid)
         return
+    print_payload_pulls(paths)
     over = {k: v for k, v in (("drag_area_m2", args.drag), ("cable_damping_nms", args.damping)) if v is not None}
+    print(f"vehicle: {args.vehicle} ({vehicle})")
     print(HEADER)
-    worst = {"corr": 1.0, "peak": 0.0, "f": 0.0}
+    worst = {"corr": 1.0, "peak": 0.0, "f": 0.0, "v": 0.0}
     for path in paths:
         for label, gains in gain_sets:
-            f = figures(replay(path, gains, args.lead_in, **over, **length_over(path, args.lengths)))
+            f = figures(replay(path, gains, args.lead_in, vehicle, **over, **length_over(path, args.lengths)))
             print(line(path.name, label, f), flush=True)
             if label == gain_sets[-1 if args.params_from else 0][0] and single_pendulum(path):
                 worst = {"corr": min(worst["corr"], f["theta_corr"]), "peak": max(worst["peak"], abs(f["peak_error"])),
-                         "f": max(worst["f"], abs(f["f_error"]))}
+                         "f": max(worst["f"], abs(f["f_error"])), "v": max(worst["v"], f["v_nmae"])}
     print(f"worst single-pendulum sim/real: corr {worst['corr']:.2f}, peak {worst['peak']:.0%}, "
-          f"frequency {worst['f']:.1%}")
+          f"frequency {worst['f']:.1%}, v nmae {worst['v']:.3f} ({args.vehicle} vehicle)")
 
 
 if __name__ == "__main__":

@@ -195,6 +195,23 @@ HONEYBEE_ULOG_PX4: tuple[tuple[str, float], ...] = (
 )
 
 
+# The Honeybee as the shared real flights show it (issue 29, item 2; benchmarks/sim_to_real.py
+# --vehicle as-flown), a named vehicle, not the default:
+# - mass: the payload pulls the vehicle 0.72x as hard as m_p / 0.796 kg predicts, alike on both
+#   single-pendulum flights (the vehicle's acceleration regressed on its acceleration setpoint
+#   through the tilt lag, g * theta and v: 0.281 / 0.377 on l = 2 m, 0.174 / 0.251 on l = 1 m; the
+#   regression recovers the plant's own ratio within 5 %). 0.3 / 0.281 and 0.2 / 0.174 are 1.07 and
+#   1.15 kg; 1.11 is their mean: the vehicle with its payload rig, or a cable attached below the
+#   centre of mass (which the plant does not model) - the data do not tell which;
+# - roll and pitch inertia x3 and a 30 ms motor time constant: the no-load ULog's tilt response to
+#   its thrust setpoint (--check-attitude) peaks at 1.13 near 2 Hz with -131 deg at 3 Hz; the
+#   default vehicle's is overdamped (0.83 at 2 Hz, -93 deg at 3 Hz), these two give 1.22 and -133
+#   (they do not move the replayed swing: the mass does).
+#   The ULog's MPC_THR_HOVER 0.27 is no-load; the payload flights' hover thrust is not recorded.
+HONEYBEE_AS_FLOWN = VehicleParams(mass_kg=1.11, inertia_kgm2=(3 * 9.305e-4, 3 * 1.326e-3, 1.95e-3),
+                                  motor_time_constant_s=0.03)
+
+
 @dataclass(frozen=True)
 class Scenario:
     """Everything the plant needs to start. `px4` overrides PX4 parameter defaults by name.

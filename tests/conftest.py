@@ -91,6 +91,7 @@ MODULE_TIERS = {
     "test_shaping.py": "unit",
     "test_signing.py": "unit",
     "test_sim_cli.py": "unit",
+    "test_sim_to_real.py": "lockstep",
     "test_slow_machine.py": "external",
     "test_smoothing.py": "unit",
     "test_swing_scaling.py": "unit",
