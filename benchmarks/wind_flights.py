@@ -8,6 +8,18 @@ after it). The calm flight is the same scenario and seed without any wind. Each 
 identification stage of tests/id_flights.py's plan (its softer velocity gains, generated steps of
 1.5 m/s); ``count`` steps keep it short.
 
+The rows (:func:`print_wind_rows`) check the argument that the 1.5x target is out of reach of
+any fit (the wind changes inside the MPC's 5 s horizon): each fit is also judged told how the
+disturbance went on inside the horizon, and on the model alone (the gusty fit on calm data).
+Found (December 18): told the disturbance, the calm fit's horizon NMAE on the gusty flight falls
+from 0.137 to 0.045 (DMDc; HAVOK 0.134 to 0.042): two thirds of it is the wind changing inside the
+horizon, as argued. The rest is not a fit's either: told the disturbance the gusts/calm ratio is
+still 4.2-6.6 for every fit (calm 0.007-0.009, gusts 0.034-0.060), the gusty fits no better on the
+gusty data than the calm fit (0.039 against 0.044): the gusts also push the payload and change the
+quadratic drag, which the MPC's disturbance model (an input offset on v, a bias on theta) cannot
+carry. Judged on the model (the gusty fit on the calm flight over the calm fit): best 1.93x (DMDc,
+disturbance-aware), not within 1.5x either.
+
 The cache (``$SWINGDAMP_WIND_FLIGHTS`` or ``~/.cache/swingdamp/wind-flights``) is keyed by the
 scenario, the plan and the plant's and companion's sources (a changed plant flies again).
 """
@@ -79,8 +91,10 @@ def wind_figures(gust_rms_mps: float = GUST_RMS_MPS, methods=METHODS) -> list[di
     Kalman estimate predicted over its horizon, :func:`companion.ident.metrics.horizon_nmae`) of
     the fit to the calm flight and of the fit to the gusty one, each on its own flight's last
     40 %, and the gusty fit's on the calm flight's last 40 % (the model alone, without the gusts
-    no model predicts)."""
-    from companion.ident.metrics import horizon_nmae
+    no model predicts). Beside each horizon NMAE the same told how the disturbance went on
+    (``*_known``: :func:`companion.ident.metrics.horizon_nmae_known_disturbance`, a diagnostic no
+    MPC can have), and the calm fit on the gusty flight, both ways."""
+    from companion.ident.metrics import horizon_nmae, horizon_nmae_known_disturbance
     from companion.ident.pipeline import fit_logs
     from companion.ident.signals import prepare
 
@@ -93,11 +107,17 @@ def wind_figures(gust_rms_mps: float = GUST_RMS_MPS, methods=METHODS) -> list[di
             for k, log in logs.items():
                 model, s = fit_logs([log], method, disturbance=disturbance)
                 row[k] = horizon_nmae(model, data[k].test, data[k].y_range)[0]
+                row[f"{k}_known"] = horizon_nmae_known_disturbance(model, data[k].test, data[k].y_range)[0]
                 row[f"{k}_60_40"] = s["nmae"]
                 row[f"{k}_qp"] = (s.get("q"), s.get("p"))
+                if k == "calm":
+                    row["calm_on_gust"] = horizon_nmae(model, data["gust"].test, data["gust"].y_range)[0]
+                    row["calm_on_gust_known"] = horizon_nmae_known_disturbance(
+                        model, data["gust"].test, data["gust"].y_range)[0]
                 if k == "gust":
                     row["gust_on_calm"] = horizon_nmae(model, data["calm"].test, data["calm"].y_range)[0]
             row["ratio"] = row["gust"] / row["calm"]
+            row["ratio_known"] = row["gust_known"] / row["calm_known"]
             rows.append(row)
     return rows
 
@@ -111,6 +131,15 @@ def print_wind_rows(rows: list[dict], gust_rms_mps: float = GUST_RMS_MPS) -> Non
               f"{r['gust']:.4f} ({r['gust_60_40']:.4f}){qp('gust')}, ratio {r['ratio']:.2f} (target <= "
               f"{WIND_RATIO_TARGET}); the gusty fit on the calm flight {r['gust_on_calm']:.4f} "
               f"({r['gust_on_calm'] / r['calm']:.2f}x)", flush=True)
+        print(f"wind {r['method']:8} {r['fit']:17}: told the disturbance: calm {r['calm_known']:.4f}, gusts "
+              f"{r['gust_known']:.4f}, ratio {r['ratio_known']:.2f}; the calm fit on the gusty flight {r['calm_on_gust']:.4f} "
+              f"(told the disturbance {r['calm_on_gust_known']:.4f})", flush=True)
+    model = min(rows, key=lambda r: r["gust_on_calm"] / r["calm"])
+    print(f"wind judged on the model (the gusty fit on the calm flight over the calm fit there): best "
+          f"{model['gust_on_calm'] / model['calm']:.2f} ({model['method']}, {model['fit']}); target <= {WIND_RATIO_TARGET}")
+    known = min(rows, key=lambda r: r["ratio_known"])
+    print(f"wind told the disturbance (the filter's later estimates inside the horizon): ratio gusts/calm best "
+          f"{known['ratio_known']:.2f} ({known['method']}, {known['fit']})")
     best = min(rows, key=lambda r: r["ratio"])
     today = min(r["ratio"] for r in rows if r["fit"] == "today's")
     print(f"wind horizon nmae ratio gusts/calm: best {best['ratio']:.2f} ({best['method']}, {best['fit']}), "

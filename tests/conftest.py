@@ -63,6 +63,7 @@ MODULE_TIERS = {
     "test_dynamics.py": "unit",
     "test_endpoint_udp.py": "udp",
     "test_faults.py": "unit",
+    "test_horizon_metrics.py": "unit",
     "test_ident.py": "unit",
     "test_identification_flight.py": "udp",
     "test_link_session.py": "unit",

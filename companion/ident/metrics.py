@@ -76,3 +76,38 @@ def horizon_nmae(model: LinearModel, segments: list[Segment], y_range: np.ndarra
     settings = settings or MPCSettings()
     errors = [e for seg in segments for e in horizon_errors(model, seg, settings, stride)]
     return normalised_mean(errors, y_range, "held-out data too short for a prediction over the MPC's horizon")
+
+
+def horizon_errors_known_disturbance(model: LinearModel, seg: Segment, settings=None, stride: int = 10,
+                                     warmup: int = 100) -> list[np.ndarray]:
+    """As :func:`companion.control.mpc.horizon_errors`, but each prediction is told how the
+    disturbances went on: before its j-th step it takes the input disturbance d and the angle
+    bias d_theta the MPC's Kalman filter estimated at tick k + j (from the measurements up to
+    k + j, never the one predicted). No MPC can know them in flight: a diagnostic of how much of
+    the horizon error is the disturbance changing inside the horizon rather than the model."""
+    from companion.control.mpc import MPCSettings, augment, mpc_estimator
+
+    settings = settings or MPCSettings()
+    Aa, Ba, Cm, _, _ = augment(model, settings.b_ud)
+    kf = mpc_estimator(Aa, Ba, Cm, model.n_states, settings)
+    n, Np = model.n_states, settings.Np
+    u, y = seg.u[:, 0], seg.y
+    X = np.array([kf.step(u[k - 1] if k else 0.0, y[k]).copy() for k in range(len(seg))])
+    out = []
+    for k in range(warmup, len(seg) - Np, stride):
+        Xp = X[k].copy()
+        pred = np.empty((Np, y.shape[1]))
+        for j in range(Np):
+            Xp[n + 1:n + 3] = X[k + j, n + 1:n + 3]
+            Xp = Aa @ Xp + Ba[:, 0] * u[k + j]
+            pred[j] = Cm @ Xp
+        out.append(np.abs(pred - y[k + 1:k + 1 + Np]))
+    return out
+
+
+def horizon_nmae_known_disturbance(model: LinearModel, segments: list[Segment], y_range: np.ndarray,
+                                   settings=None, stride: int = 10) -> tuple[float, np.ndarray]:
+    """(NMAE over outputs, per output) of :func:`horizon_errors_known_disturbance` on the
+    held-out data, normalised as :func:`horizon_nmae`."""
+    errors = [e for seg in segments for e in horizon_errors_known_disturbance(model, seg, settings, stride)]
+    return normalised_mean(errors, y_range, "held-out data too short for a prediction over the MPC's horizon")
