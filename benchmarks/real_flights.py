@@ -10,7 +10,9 @@ For each payload flight in ``$SWINGDAMP_REAL_FLIGHTS`` (or ``shared/data/real-fl
   thesis``, companion.ident.thesis: his full sweep q = 50:10:120, p = 2..q) beside his code's
   figure (issue 29: its Octave run), per output too; target within 2 %;
 - sim-to-real (benchmarks/sim_to_real.py, identification gains): swing correlation (>= 0.9),
-  peak swing error (within 10 %), swing frequency error (within 3 %), damping ratio sim / real.
+  peak swing error (within 10 %), swing frequency error (within 3 %), damping ratio sim / real;
+  then the same replays with the ULog's gains on the Honeybee as flown (sim.params.HONEYBEE_AS_FLOWN,
+  issue 29 item 2's targets, v NMAE <= 0.03 too).
 Then the two-axis flight (``*manual_xy*``, issue 29 item 3): ``fit --axis both``'s figures per
 axis, the swing frequency of each (targets: within 3 % of each other, the worse axis's 60/40
 NMAE at most 1.5x the better's; why E is worse: companion/ident/pipeline.py beside
@@ -35,10 +37,31 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 from companion.ident.pipeline import fit_logs, fit_both_axes  # noqa: E402
 from companion.ident.thesis import author_figure  # noqa: E402
 from companion.logs import read_log  # noqa: E402
-from sim_to_real import DATA, figures, flights, replay, single_pendulum  # noqa: E402
+from sim.params import HONEYBEE_AS_FLOWN, HONEYBEE_ULOG_PX4  # noqa: E402
+from sim_to_real import DATA, LEAD_IN_S, figures, flights, replay, single_pendulum  # noqa: E402
 from wind_flights import print_wind_rows, wind_figures  # noqa: E402
 
 NMAE_TARGET, HORIZON_GATE = 0.05, 0.03  # issue 29, item 5: the 60/40 target with the horizon as its gate
+
+
+def replay_targets_met(f: dict) -> bool:
+    """Issue 29's replay targets: corr >= 0.9, peak within 10 %, frequency within 3 %, v NMAE <= 0.03."""
+    return f["theta_corr"] >= 0.9 and abs(f["peak_error"]) <= 0.10 and abs(f["f_error"]) <= 0.03 \
+        and f["v_nmae"] <= 0.03
+
+
+def print_as_flown_replays(paths: list[Path]) -> None:
+    """The single-pendulum replays with the ULog's gains on the Honeybee as flown
+    (sim_to_real.py --params-from log_120_no_load_velocity_steps.ulg --vehicle as-flown)."""
+    met = 0
+    singles = [p for p in paths if single_pendulum(p) and not two_axis(p)]
+    for path in singles:
+        f = figures(replay(path, HONEYBEE_ULOG_PX4, LEAD_IN_S, HONEYBEE_AS_FLOWN))
+        met += replay_targets_met(f)
+        print(f"replay, ULog gains, Honeybee as flown: {path.name[:36]} corr {f['theta_corr']:.2f}, peak "
+              f"{f['peak_error']:+.0%}, frequency {f['f_error']:+.1%}, v nmae {f['v_nmae']:.3f}", flush=True)
+    print(f"replay targets (corr >= 0.9, peak within 10 %, frequency within 3 %, v nmae <= 0.03) with the ULog's gains "
+          f"on the Honeybee as flown: met on {met} of {len(singles)} single-pendulum flights")
 
 
 def two_axis(path: Path) -> bool:
@@ -100,6 +123,7 @@ def main() -> None:
           f"{len(passed)} of {len(gates)} single-pendulum flights pass"
           + "".join(f"; {name[:32]} nmae {split['nmae']:.4f}, horizon {split['horizon_nmae']:.4f}"
                     for name, split in gates))
+    print_as_flown_replays(paths)
     print(f"{len(paths)} flights in {time.perf_counter() - t0:.0f} s")
     print_wind_rows(wind_figures())
     print(f"thesis protocol ratio to the author's code: {worst_ratio:.4f}")

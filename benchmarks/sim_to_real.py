@@ -67,6 +67,9 @@ Then (December 18), why:
   0.34) with the file's gains meets every target on both flights: l = 2 m corr 0.97, peak +4 %,
   f +1.6 %, v NMAE 0.015; l = 1 m 0.93, -8 %, +1.6 %, 0.016. The mass is what does it (1.11 kg
   with the default inertia and motor: 0.97 / 0.93 alike).
+- ``--calibrate --vehicle as-flown`` with the file's gains: payload drag 0.005 m^2 and cable damping
+  0.001 (zeta 0.0099 / 0.0095 and 0.0073 / 0.0080; cost 0.010), the scenario's 0.005 / 0 beside it
+  (cost 0.038, corr and peak within a point): the payload defaults stand.
 """
 
 from __future__ import annotations

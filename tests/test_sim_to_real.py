@@ -75,10 +75,13 @@ def test_the_real_payloads_pull_their_vehicle_less_than_the_default_honeybee_pre
 
 
 @needs_real_data
-def test_the_l1_replay_with_the_ulogs_gains_on_the_honeybee_as_flown_meets_the_targets():
-    path = next(p for p in payload_flights() if "_l-1_" in p.name)
+@pytest.mark.parametrize("length", ["1", "2"])
+def test_the_replays_with_the_ulogs_gains_on_the_honeybee_as_flown_meet_the_targets(length):
+    # measured: l = 1 m corr 0.93 (0.81 on the default vehicle), peak -8 %, f +1.6 %, v NMAE 0.016;
+    # l = 2 m 0.97 (0.91), +4 %, +1.6 %, 0.015
+    path = next(p for p in payload_flights() if f"_l-{length}_" in p.name)
     f = figures(replay(path, HONEYBEE_ULOG_PX4, LEAD_IN_S, HONEYBEE_AS_FLOWN))
-    assert f["theta_corr"] >= 0.9  # 0.93 (0.81 on the default vehicle)
-    assert abs(f["peak_error"]) <= 0.10  # -8 %
-    assert abs(f["f_error"]) <= 0.03  # +1.6 %
-    assert f["v_nmae"] <= 0.03  # 0.016
+    assert f["theta_corr"] >= 0.9
+    assert abs(f["peak_error"]) <= 0.10
+    assert abs(f["f_error"]) <= 0.03
+    assert f["v_nmae"] <= 0.03
