@@ -132,11 +132,12 @@ def print_wind_rows(rows: list[dict], gust_rms_mps: float = GUST_RMS_MPS) -> Non
               f"{WIND_RATIO_TARGET}); the gusty fit on the calm flight {r['gust_on_calm']:.4f} "
               f"({r['gust_on_calm'] / r['calm']:.2f}x)", flush=True)
         print(f"wind {r['method']:8} {r['fit']:17}: told the disturbance: calm {r['calm_known']:.4f}, gusts "
-              f"{r['gust_known']:.4f}, ratio {r['ratio_known']:.2f}; the calm fit on the gusty flight {r['calm_on_gust']:.4f} "
-              f"(told the disturbance {r['calm_on_gust_known']:.4f})", flush=True)
+              f"{r['gust_known']:.4f}, ratio {r['ratio_known']:.2f}; the calm fit on the gusty flight "
+              f"{r['calm_on_gust']:.4f} (told the disturbance {r['calm_on_gust_known']:.4f})", flush=True)
     model = min(rows, key=lambda r: r["gust_on_calm"] / r["calm"])
     print(f"wind judged on the model (the gusty fit on the calm flight over the calm fit there): best "
-          f"{model['gust_on_calm'] / model['calm']:.2f} ({model['method']}, {model['fit']}); target <= {WIND_RATIO_TARGET}")
+          f"{model['gust_on_calm'] / model['calm']:.2f} ({model['method']}, {model['fit']}); "
+          f"target <= {WIND_RATIO_TARGET}")
     known = min(rows, key=lambda r: r["ratio_known"])
     print(f"wind told the disturbance (the filter's later estimates inside the horizon): ratio gusts/calm best "
           f"{known['ratio_known']:.2f} ({known['method']}, {known['fit']})")
