@@ -14,8 +14,15 @@ permission to make a namespace.
     python benchmarks/ardupilot_sitl_payload.py --grid             # 1 m and 2 m x 0.3 kg and 0.5 kg
 
 Prints per payload the mission's status, the fitted line length against SIM_SLUP_LINELEN and each
-controller's swing settling in periods (mean over the plan's steps); last line
-``ardupilot sitl swing periods LQR/MPC: X/Y`` (the means over the payloads flown).
+controller's swing settling in periods per step, as the companion measured it and on the true
+swing (SITL's own dataflash log, the SLUP message: the payload's offset from the simulated
+vehicle, the simulator's state and not the EKF's, as issue 30 asks), with the companion's swing
+against the true one (rms and mean error, deg). The companion's swing is the payload's true
+position against the vehicle's EKF position, whose error (measured on SITL: -1 cm and 26 ms of
+lag, i.e. 1.0 deg + 2.1 deg per m/s on a 1 m line) it takes for swing. Last line
+``ardupilot sitl swing periods LQR/MPC: X/Y``: the true swing's settling, the means over the
+steps and payloads flown (the companion's own figure on the line before it).
+``--keep-sitl`` keeps SITL's working directory (its dataflash logs) for a look afterwards.
 
 Measured 2026-12-17 (SITL f04add8b1b0e at --speedup 1, quad 3.0 kg, SIM_SLUP_WEIGHT 0.5,
 LINELEN 2, DRAG 1; the shared 2-core host at load 10-12; 256 s): status ok, the fitted line
@@ -70,6 +77,31 @@ def skip(reason: str) -> int:
 
 
 # ---------------------------------------------------------------------- the terrain relay
+
+def true_swing(workdir: Path, out: Path):
+    """(t, theta_N, theta_E) of the true swing (vehicle s, rad), from SITL's own dataflash logs
+    (``workdir/logs/*.BIN``, written while armed): the SLUP message's payload offset from the
+    simulated vehicle (SIM_SlungPayload.cpp:226-269, 10 Hz, float, TimeUS on the vehicle's clock),
+    i.e. the simulator's truth, not the EKF's. Also written to ``out/truth-swing.csv``."""
+    import numpy as np
+    from pymavlink import DFReader
+
+    rows = []
+    for log in sorted((workdir / "logs").glob("*.BIN")):
+        try:
+            reader = DFReader.DFReader_binary(str(log))
+            while (m := reader.recv_match(type="SLUP")) is not None:
+                if not m.Land and m.PD > 0.05:
+                    rows.append((m.TimeUS * 1e-6, math.atan2(m.PN, m.PD), math.atan2(m.PE, m.PD)))
+        except Exception as exc:  # a log cut short when SITL was stopped: what was read counts
+            print(f"  (dataflash {log.name}: {type(exc).__name__}: {exc})")
+    if not rows:
+        return np.empty(0), np.empty(0), np.empty(0)
+    arr = np.array(sorted(rows))
+    out.mkdir(parents=True, exist_ok=True)
+    np.savetxt(out / "truth-swing.csv", arr, delimiter=",", header="t,theta_n,theta_e", comments="", fmt="%.4f")
+    return arr[:, 0], arr[:, 1], arr[:, 2]
+
 
 async def relay(say) -> asyncio.AbstractServer:
     """TCP RELAY_PORT <-> SITL's SERIAL0, answering TERRAIN_REQUEST with flat ground."""
@@ -137,6 +169,47 @@ def start_sitl(workdir: Path, length_m: float, mass_kg: float, speedup: int) -> 
     return subprocess.Popen(cmd, cwd=workdir, stdout=open(workdir / "arducopter.log", "w"), stderr=subprocess.STDOUT)
 
 
+def truth_figures(plan, out: Path, truth) -> dict:
+    """Per damping controller: the swing settling per step (periods) on the true swing, and the
+    companion's swing (the log's theta along the steps' direction) against it: rms error (deg)."""
+    import numpy as np
+
+    from companion.frames import along
+    from companion.report.metrics import schedule_metrics
+    from companion.stages.damping import damping_schedule
+
+    t_true, th_n, th_e = truth
+    schedule, unit = damping_schedule(plan), plan.damping.unit
+    out_figs = {}
+    for name in plan.damping.controllers:
+        log = out / f"damping-{name}.csv"
+        if not log.exists() or len(t_true) < 10:
+            continue
+        d = np.genfromtxt(log, delimiter=",", names=True, dtype=None, encoding="utf-8")
+        t = np.asarray(d["t"], dtype=float)
+        theta = along(np.asarray(d["theta_n"], float), np.asarray(d["theta_e"], float), unit)
+        v = along(np.asarray(d["v_n"], float), np.asarray(d["v_e"], float), unit)
+        a = along(np.asarray(d["sp_a_n"], float), np.asarray(d["sp_a_e"], float), unit)
+        true = along(np.interp(t, t_true, th_n), np.interp(t, t_true, th_e), unit)
+        inside = (t >= t_true[0]) & (t <= t_true[-1]) & np.isfinite(theta)
+        err = np.degrees(theta[inside] - true[inside])
+        steps = schedule_metrics(t - t[0] - schedule.lead_s, v, true, a, schedule.windows, schedule.lead_s, unit,
+                                 _swing_period(log))
+        out_figs[name] = {"periods": [s_.get("swing_periods", math.inf) for s_ in steps],
+                          "err_rms_deg": float(np.sqrt(np.mean(err ** 2))) if len(err) else math.nan,
+                          "err_bias_deg": float(np.mean(err)) if len(err) else math.nan}
+    return out_figs
+
+
+def _swing_period(log: Path) -> float | None:
+    import json
+
+    try:
+        return json.loads(log.with_suffix(".json").read_text()).get("swing_period_s")
+    except (OSError, ValueError):
+        return None
+
+
 async def fly_one(plan, out: Path, say):
     from companion.link import open_link
     from companion.mission import run_mission
@@ -153,25 +226,30 @@ async def fly_one(plan, out: Path, say):
         server.close()
 
 
-def run_payload(plan, length_m: float, mass_kg: float, speedup: int, out_root: Path) -> dict:
+def run_payload(plan, length_m: float, mass_kg: float, speedup: int, out_root: Path, keep: bool = False) -> dict:
     work = Path(tempfile.mkdtemp(prefix="swingdamp-ap-sitl-"))
     proc = start_sitl(work, length_m, mass_kg, speedup)
     t0 = time.time()
     say = lambda m: print(f"  [{time.time() - t0:6.1f} s] {m}", flush=True)  # noqa: E731
     say(f"arducopter pid {proc.pid} in {work} (SIM_SLUP_LINELEN {length_m}, SIM_SLUP_WEIGHT {mass_kg})")
+    out = out_root / f"l{length_m:g}-m{mass_kg:g}"
     try:
-        result = asyncio.run(fly_one(plan, out_root / f"l{length_m:g}-m{mass_kg:g}", say))
+        result = asyncio.run(fly_one(plan, out, say))
     finally:
         proc.terminate()
         try:
             proc.wait(10)
         except subprocess.TimeoutExpired:
             proc.kill()
-        shutil.rmtree(work, ignore_errors=True)
+        truth = true_swing(work, out)
+        if keep:
+            say(f"SITL's working directory (its dataflash logs) kept: {work}")
+        else:
+            shutil.rmtree(work, ignore_errors=True)
     periods = {r.name: [s.get("swing_periods", math.inf) for s in r.steps] for r in result.damping}
     fit = result.fits.get("physical", {})
     return {"length": length_m, "mass": mass_kg, "status": result.status_text, "l_fit": fit.get("cable_length"),
-            "periods": periods, "wall_s": time.time() - t0}
+            "periods": periods, "truth": truth_figures(plan, out, truth), "wall_s": time.time() - t0}
 
 
 def mean(values) -> float:
@@ -187,6 +265,7 @@ def main(argv=None) -> int:
     ap.add_argument("--grid", action="store_true", help="1 m and 2 m lines x 0.3 kg and 0.5 kg")
     ap.add_argument("--speedup", type=int, default=1, help="SITL's --speedup (the companion follows its clock)")
     ap.add_argument("--out", default=None, help="run folders (default: a temporary folder)")
+    ap.add_argument("--keep-sitl", action="store_true", help="keep SITL's working directory (its dataflash logs)")
     ap.add_argument("--inside", action="store_true", help=argparse.SUPPRESS)
     args = ap.parse_args(argv)
     if not BINARY.exists():
@@ -208,7 +287,7 @@ def main(argv=None) -> int:
     rows = []
     for length, mass in payloads:
         print(f"payload {mass:g} kg on {length:g} m: flying {Path(args.plan).name} against ArduPilot SITL", flush=True)
-        row = run_payload(plan, length, mass, args.speedup, out_root)
+        row = run_payload(plan, length, mass, args.speedup, out_root, args.keep_sitl)
         rows.append(row)
         l_fit = row["l_fit"]
         err = f"{100 * (l_fit / length - 1):+.1f} %" if l_fit else "n/a"
@@ -216,10 +295,15 @@ def main(argv=None) -> int:
               f"SIM_SLUP_LINELEN); swing periods " + ", ".join(
                   f"{n} {'/'.join(f'{p:.2f}' for p in ps)}" for n, ps in row["periods"].items())
               + f"; {row['wall_s']:.0f} s", flush=True)
+        for n, tf in row["truth"].items():
+            print(f"  {n} on the true swing (SITL's SLUP log): periods {'/'.join(f'{p:.2f}' for p in tf['periods'])}; "
+                  f"the companion's swing against it: rms {tf['err_rms_deg']:.2f} deg, mean "
+                  f"{tf['err_bias_deg']:+.2f} deg", flush=True)
     print(f"run folders: {out_root}")
-    lqr = mean(mean(r["periods"].get("LQR", [])) for r in rows)
-    mpc = mean(mean(r["periods"].get("MPC", [])) for r in rows)
-    print(f"{LAST}: {lqr:.2f}/{mpc:.2f}")
+    own = [mean(mean(r["periods"].get(n, [])) for r in rows) for n in ("LQR", "MPC")]
+    print(f"on the companion's own swing (the payload's position against the EKF's): {own[0]:.2f}/{own[1]:.2f}")
+    true = [mean(mean(r["truth"].get(n, {}).get("periods", [math.nan])) for r in rows) for n in ("LQR", "MPC")]
+    print(f"{LAST}: {true[0]:.2f}/{true[1]:.2f}")
     return 0
 
 
