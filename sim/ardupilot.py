@@ -14,9 +14,14 @@ NAV_TAKEOFF only armed, landed and in GUIDED (its TakeOff submode, then a positi
 GUIDED), and GUIDED's submodes: Pos, VelAccel (the velocity target jerk-limited to the commanded
 one at WPNAV_ACCEL), Accel (the acceleration target jerk-limited at PSC_JERK_XY / PSC_JERK_Z and
 integrated into velocity and position targets the loops track, unless GUID_OPTIONS bit 5 turns
-horizontal velocity stabilisation off), and GUID_TIMEOUT (no setpoint for that long: velocity and
+horizontal velocity stabilisation off; the horizontal jerk no more than the angular acceleration
+limit allows, AC_PosControl.cpp:449-470), and GUID_TIMEOUT (no setpoint for that long: velocity and
 acceleration zeroed, the vehicle stops and holds, still in GUIDED). LOITER and BRAKE hold
-position (the plant's Hold), LAND and RTL are the plant's.
+position (the plant's Hold), LAND and RTL are the plant's. In every mode the attitude the
+position controller asks for goes through ArduPilot's attitude input shaping
+(:class:`AttitudeShaper`: ATC_INPUT_TC, ATC_ACCEL_x_MAX, its angular velocity fed forward to the
+rate loop) before the attitude loop, and ATTITUDE_TARGET reports the shaped target, as
+ArduPilot's does (GCS_MAVLink_Copter.cpp:86-107).
 
 :class:`ArduPilotProtocol` is its MAVLink side (:class:`sim.px4_protocol.Px4Protocol`'s framing,
 timing and streams): HEARTBEAT with autopilot ARDUPILOTMEGA and Copter's mode number, no
@@ -37,6 +42,7 @@ import math
 from pymavlink.dialects.v20 import development as mavlink
 
 from sim.autopilot import Autopilot, CommandOutcome, LandedState, NavState, Result, _Ramp
+from sim.cascade import quat_conj, quat_mul
 from sim.px4_protocol import NAN, Px4Protocol, _finite, geodetic
 from sim.plant import Telemetry
 
@@ -58,6 +64,12 @@ AP_PARAMS = {
     "WPNAV_SPEED_UP": (250.0, 10.0, 1000.0, M.MAV_PARAM_TYPE_REAL32),  # cm/s
     "PILOT_ACCEL_Z": (250.0, 50.0, 500.0, M.MAV_PARAM_TYPE_INT16),  # cm/s^2
     "DISARM_DELAY": (10.0, 0.0, 127.0, M.MAV_PARAM_TYPE_INT16),
+    # the attitude target's input shaping (AC_AttitudeControl.cpp:153, :63, :123; ATTITUDE_TARGET reports it)
+    "ATC_INPUT_TC": (0.15, 0.0, 1.0, M.MAV_PARAM_TYPE_REAL32),  # s
+    "ATC_ACCEL_R_MAX": (110000.0, 0.0, 180000.0, M.MAV_PARAM_TYPE_REAL32),  # cdeg/s^2 (0: no limit)
+    "ATC_ACCEL_P_MAX": (110000.0, 0.0, 180000.0, M.MAV_PARAM_TYPE_REAL32),
+    "ATC_ACCEL_Y_MAX": (27000.0, 0.0, 72000.0, M.MAV_PARAM_TYPE_REAL32),
+    "ATC_RATE_FF_ENAB": (1.0, 0.0, 1.0, M.MAV_PARAM_TYPE_INT8),
 }
 # ArduPilot's velocity-loop gains (this tree's names) read and written as the plant's PX4 ones (same units)
 AP_ALIASES = {"PSC_VELXY_P": "MPC_XY_VEL_P_ACC", "PSC_VELXY_I": "MPC_XY_VEL_I_ACC", "PSC_VELXY_D": "MPC_XY_VEL_D_ACC",
@@ -74,6 +86,62 @@ PAYLOAD_PERIOD_US = 100_000  # 10 Hz (SIM_SlungPayload.h:85)
 
 def _toward(x: float, target: float, step: float) -> float:
     return x + max(-step, min(step, target - x))
+
+
+def sqrt_controller(error: float, p: float, second_ord_lim: float, dt: float) -> float:
+    """ArduPilot's square-root controller (AP_Math/control.cpp:468-505): linear ``p error``
+    near zero, the square root of twice the limit past ``limit / p^2``, never past the error
+    in one step."""
+    if second_ord_lim <= 0.0:
+        rate = error * p
+    else:
+        linear = second_ord_lim / (p * p)
+        if error > linear:
+            rate = math.sqrt(2.0 * second_ord_lim * (error - linear / 2.0))
+        elif error < -linear:
+            rate = -math.sqrt(2.0 * second_ord_lim * (-error - linear / 2.0))
+        else:
+            rate = error * p
+    if dt > 0.0:
+        rate = max(-abs(error) / dt, min(abs(error) / dt, rate))
+    return rate
+
+
+class AttitudeShaper:
+    """ArduPilot's attitude input shaping with rate feed-forward (ATC_RATE_FF_ENAB,
+    AC_AttitudeControl.cpp:856-871 and :1065-1093): the attitude target moves towards the
+    attitude the position controller asks for at the angular velocity
+    ``sqrt_controller(error, 1 / ATC_INPUT_TC, ATC_ACCEL_x_MAX)``, itself slewed at
+    ATC_ACCEL_x_MAX, per body axis (the error as a small rotation vector). In the linear region
+    the target follows with the first-order time constant ATC_INPUT_TC. The target and its
+    angular velocity (the rate loop's feed-forward) are what the attitude loop tracks and what
+    ATTITUDE_TARGET reports."""
+
+    def __init__(self) -> None:
+        self.q: tuple | None = None
+        self.rates = (0.0, 0.0, 0.0)
+
+    def reset(self, q) -> None:
+        self.q, self.rates = tuple(q), (0.0, 0.0, 0.0)
+
+    def step(self, q_desired, tc: float, accel_max, dt: float):
+        if self.q is None:
+            self.reset(q_desired)
+            return self.q
+        qe = quat_mul(quat_conj(self.q), q_desired)
+        sign = 1.0 if qe[0] >= 0.0 else -1.0
+        err = [2.0 * sign * qe[i + 1] for i in range(3)]
+        p = 1.0 / max(tc, 0.01)
+        rates = []
+        for e, w, a_max in zip(err, self.rates, accel_max):
+            want = sqrt_controller(e, p, a_max, dt)
+            rates.append(_toward(w, want, a_max * dt) if a_max > 0.0 else want)
+        self.rates = tuple(rates)
+        wx, wy, wz = (r * dt / 2.0 for r in rates)  # q <- q (x) exp(omega dt / 2)
+        q = quat_mul(self.q, (1.0, wx, wy, wz))
+        n = math.sqrt(sum(c * c for c in q))
+        self.q = tuple(c / n for c in q)
+        return self.q
 
 
 class ArduCopter(Autopilot):
@@ -96,6 +164,40 @@ class ArduCopter(Autopilot):
         self._tgt_vel = [0.0, 0.0, 0.0]
         self._tgt_acc = [0.0, 0.0, 0.0]
         self.timed_out = False  # GUID_TIMEOUT zeroed the last velocity/acceleration command
+        self.shaper = AttitudeShaper()
+
+    # ------------------------------------------------------------------ attitude
+    def position_tick(self, t_s: float, est, dt: float) -> None:
+        """The cascade's position tick, then ArduPilot's attitude input shaping on its attitude
+        setpoint (:class:`AttitudeShaper`): what the attitude loop tracks and ATTITUDE_TARGET
+        reports is the shaped target, not the position controller's attitude."""
+        super().position_tick(t_s, est, dt)
+        ap = self.ap_params
+        flying = self.armed and not (self.landed_state == LandedState.ON_GROUND and not self._wants_climb())
+        if not flying or self.attitude_target is not None or int(ap["ATC_RATE_FF_ENAB"]) == 0:
+            self.shaper.reset(self.q_sp)
+            return
+        accel = tuple(math.radians(ap[k] / 100.0) for k in ("ATC_ACCEL_R_MAX", "ATC_ACCEL_P_MAX", "ATC_ACCEL_Y_MAX"))
+        self.q_sp = self.shaper.step(self.q_sp, ap["ATC_INPUT_TC"], accel, dt)
+
+    def attitude_tick(self, est) -> None:
+        """The attitude loop on the shaped target, its angular velocity fed forward."""
+        super().attitude_tick(est)
+        if self.armed and self.attitude_target is None and any(self.shaper.rates):
+            lim = self.att_ctl.rate_max
+            self.rates_sp = tuple(max(-m, min(m, r + f)) for r, f, m in zip(self.rates_sp, self.shaper.rates, lim))
+
+    def jerk_limit_xy(self) -> float:
+        """The horizontal jerk GUIDED shapes with (m/s^3): PSC_JERK_XY, no more than the average
+        jerk the angular acceleration limit allows, 0.5 sqrt(WPNAV_ACCEL ATC_ACCEL_x_MAX g)
+        (AC_PosControl.cpp:449-470, with rate feed-forward on; ATC_RATE_R/P_MAX are 0, no limit)."""
+        ap = self.ap_params
+        jerk = ap["PSC_JERK_XY"]
+        snap = min(ap["ATC_ACCEL_R_MAX"], ap["ATC_ACCEL_P_MAX"])
+        if int(ap["ATC_RATE_FF_ENAB"]) and snap > 0.0:
+            snap_mssss = math.radians(snap / 100.0) * 9.80665
+            jerk = min(jerk, 0.5 * math.sqrt(ap["WPNAV_ACCEL"] / 100.0 * snap_mssss))
+        return jerk
 
     # ------------------------------------------------------------------ parameters
     def get_ap_param(self, name: str) -> float | None:
@@ -283,7 +385,7 @@ class ArduCopter(Autopilot):
         return tuple(self._tgt_pos), tuple(self._tgt_vel), tuple(self._tgt_acc), yaw
 
     def _jerks(self) -> tuple[float, float]:
-        return self.ap_params["PSC_JERK_XY"], self.ap_params["PSC_JERK_Z"]
+        return self.jerk_limit_xy(), self.ap_params["PSC_JERK_Z"]
 
     def _shape_acceleration(self, dt: float) -> None:
         """The acceleration target towards the command at most at the jerk limit (shape_accel_xy)."""

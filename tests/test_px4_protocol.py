@@ -321,6 +321,46 @@ def test_ardupilot_guid_timeout_stops_the_vehicle_and_stays_in_guided():
     assert abs(plant.telemetry().velocity_mps[0]) < 0.1 and ap.ap_mode == GUIDED  # braked and holding
 
 
+def _tilt_after_step(proto, plant, acc_n, seconds):
+    """ATTITUDE_TARGET's tilt acceleration (north, m/s^2) and the time (s) since ``acc_n`` (m/s^2
+    north) was first asked for, over ``seconds`` of 0x0C3F setpoints at 20 Hz."""
+    from companion.dialect import tilt_acceleration
+
+    t0, rows = plant.time_s, []
+    while plant.time_s < t0 + seconds:
+        ap_setpoint(proto, 0x0C3F, acc=(acc_n, 0.0, 0.0))
+        for m in fly_for(plant, proto, 0.05):
+            if m.get_type() == "ATTITUDE_TARGET":
+                rows.append((m.time_boot_ms / 1000.0 - t0, tilt_acceleration(m.q)[0]))
+    return rows
+
+
+@pytest.mark.parametrize("tc", [0.15, 0.4])
+def test_ardupilot_attitude_target_is_shaped_with_atc_input_tc(tc):
+    """ArduPilot's ATTITUDE_TARGET is the attitude target after its input shaping (a first-order
+    lag of ATC_INPUT_TC on the lean angle asked for), not the position controller's attitude:
+    a 0.8 m/s^2 acceleration step reaches 63 % of its tilt about ATC_INPUT_TC later (plus the
+    jerk limit's ramp), and the jerk limit is PSC_JERK_XY no more than the angular acceleration
+    limit allows (0.5 sqrt(WPNAV_ACCEL * ATC_ACCEL_R_MAX g): 10.8 m/s^3 by default)."""
+    plant, proto = airborne_in_guided()
+    ap = plant.autopilot
+    ap.set_ap_param("ATC_INPUT_TC", tc)
+    ap.set_ap_param("PSC_JERK_XY", 20.0)
+    ap.set_ap_param("GUID_OPTIONS", 32)  # the acceleration alone, as the damping flights fly it
+    assert ap.jerk_limit_xy() == pytest.approx(0.5 * math.sqrt(2.5 * math.radians(1100.0) * 9.80665), rel=1e-6)
+    _tilt_after_step(proto, plant, 0.0, 1.0)
+    rows = _tilt_after_step(proto, plant, 0.8, 2.0)
+    final = np.mean([a for t, a in rows if t > 1.5])
+    assert final == pytest.approx(0.8, abs=0.1)
+    t63 = next(t for t, a in rows if a >= 0.63 * final)
+    ramp_s = 0.8 / ap.jerk_limit_xy()
+    assert tc < t63 < tc + ramp_s + 0.15, (tc, t63)
+    ap.set_ap_param("ATC_RATE_FF_ENAB", 0)  # no shaping: the target is the attitude asked for
+    _tilt_after_step(proto, plant, 0.0, 1.5)
+    rows = _tilt_after_step(proto, plant, 0.8, 1.0)
+    assert next(t for t, a in rows if a >= 0.63 * final) < ramp_s + 0.1
+
+
 def test_ardupilot_parameters_and_streams_as_ardupilot_answers_them():
     plant, proto = ardupilot_plant()
     read = lambda name: decode(proto.receive_datagram(  # noqa: E731
