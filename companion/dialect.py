@@ -103,6 +103,14 @@ class Dialect:
         """(name, value) parameter overrides for the damping flights (restored afterwards)."""
         return ()
 
+    setpoint_lag_params: tuple[str, ...] = ()  # the parameters setpoint_lag_s needs (read from the autopilot)
+
+    def setpoint_lag_s(self, values: dict) -> float:
+        """The first-order lag (s) between the companion's acceleration setpoint and the input
+        the identification took (:mod:`companion.setpoint_path`), from ``values`` of
+        ``setpoint_lag_params``: none on PX4, whose identification input is the setpoint itself."""
+        return 0.0
+
 
 # ArduPilot Copter's modes (ArduCopter/mode.h:77-109)
 ARDUPILOT_MODES = {0: "STABILIZE", 1: "ACRO", 2: "ALT_HOLD", 3: "AUTO", 4: "GUIDED", 5: "LOITER", 6: "RTL",
@@ -125,6 +133,7 @@ _PARAMS = {"MPC_XY_VEL_P_ACC": ("PSC_VELXY_P", "PSC_NE_VEL_P"),
            "MPC_XY_VEL_D_ACC": ("PSC_VELXY_D", "PSC_NE_VEL_D")}
 GUID_OPTIONS_NO_VEL_STAB_XY = 32  # GUID_OPTIONS bit 5: acceleration setpoints not tracked by the velocity loop
 PSC_JERK_XY_MAX = 20.0  # m/s^3, the parameter's range end (AC_PosControl.cpp:308-315)
+ATC_INPUT_TC_DEFAULT_S = 0.15  # Copter's attitude input time constant (AC_AttitudeControl.cpp:15)
 
 
 class ArduPilotDialect(Dialect):
@@ -201,6 +210,19 @@ class ArduPilotDialect(Dialect):
         """The damping flights' acceleration setpoints as PX4 flies them: not tracked by GUIDED's
         velocity loop (GUID_OPTIONS bit 5) and with the fastest jerk limit PSC_JERK_XY allows."""
         return (("GUID_OPTIONS", float(GUID_OPTIONS_NO_VEL_STAB_XY)), ("PSC_JERK_XY", PSC_JERK_XY_MAX))
+
+    setpoint_lag_params = ("ATC_RATE_FF_ENAB", "ATC_INPUT_TC")
+
+    def setpoint_lag_s(self, values: dict) -> float:
+        """ATC_INPUT_TC: the identification's input is ATTITUDE_TARGET's tilt, the attitude
+        target after the input shaping (AC_AttitudeControl.cpp:856-871, a first-order lag of
+        ATC_INPUT_TC in its linear region), which a damping setpoint still has to go through;
+        no shaping (0) with ATC_RATE_FF_ENAB = 0. A value not read (NaN or absent): Copter's
+        defaults, shaping on with 0.15 s."""
+        ff, tc = values.get("ATC_RATE_FF_ENAB", math.nan), values.get("ATC_INPUT_TC", math.nan)
+        if math.isfinite(ff) and int(ff) == 0:
+            return 0.0
+        return float(tc) if math.isfinite(tc) and tc >= 0.0 else ATC_INPUT_TC_DEFAULT_S
 
 
 PX4 = Dialect()

@@ -166,23 +166,25 @@ def fit_collecting(plan: FlightPlan, log_path: Path, out_dir: Path) -> tuple[dic
     return models, fits, said
 
 
-def design_with_reference(plan: FlightPlan, models: dict, median_rtt_s: float, id_log: str | None):
+def design_with_reference(plan: FlightPlan, models: dict, median_rtt_s: float, id_log: str | None,
+                          setpoint_lag_s: float = 0.0):
     """The damping design (:func:`companion.control.factory.design_damping`) and the vertical
     thrust of the identification flight (the payload monitor's reference), for a worker."""
     from companion.control.factory import design_damping
     from companion.ident.online import hover_thrust_of
     from companion.logs import read_log
 
-    design = design_damping(plan, models, median_rtt_s)
+    design = design_damping(plan, models, median_rtt_s, setpoint_lag_s=setpoint_lag_s)
     return design, (hover_thrust_of(read_log(id_log)) if id_log is not None else None)
 
 
-def refit_and_design(plan: FlightPlan, log_path: Path, out_dir: Path, median_rtt_s: float, names: list[str]):
+def refit_and_design(plan: FlightPlan, log_path: Path, out_dir: Path, median_rtt_s: float, names: list[str],
+                     setpoint_lag_s: float = 0.0):
     """A re-identification's fit and the design of the controllers still to fly, for a worker."""
     from companion.control.factory import design_damping
 
     models, fits, said = fit_collecting(plan, log_path, out_dir)
-    return models, fits, said, design_damping(plan, models, median_rtt_s, names)
+    return models, fits, said, design_damping(plan, models, median_rtt_s, names, setpoint_lag_s)
 
 
 def report_in_worker(out_dir: str) -> str:
@@ -299,7 +301,8 @@ async def run_mission(vehicle, plan: FlightPlan, out_dir: Path, *, models: Model
                     rtt = _design_rtt(session, rtt_rest, say)
                     result.loop_latency_s = rtt / 2.0
                     stage(Stage.DESIGNING)
-                    design, reference = await offload.run(design_with_reference, plan, models, rtt, result.log)
+                    lag = await _setpoint_lag_s(vehicle, session, say)
+                    design, reference = await offload.run(design_with_reference, plan, models, rtt, result.log, lag)
                     controllers, result.designs = design.controllers, design.summary()
                     for line in design.said:
                         say(line)
@@ -314,7 +317,7 @@ async def run_mission(vehicle, plan: FlightPlan, out_dir: Path, *, models: Model
                         say(f"re-fitting the models from {log_path.name}")
                         try:
                             models, fits, said, dsg = await offload.run(refit_and_design, plan, log_path,
-                                                                        out_dir / f"refit-{n}", rtt, names)
+                                                                        out_dir / f"refit-{n}", rtt, names, lag)
                         except (IdentificationError, ModelMissing) as exc:
                             raise ControllerFailure(f"re-identification {n} failed: {exc}") from None
                         for line in said + dsg.said:
@@ -372,6 +375,25 @@ async def run_mission(vehicle, plan: FlightPlan, out_dir: Path, *, models: Model
         offload.close()
     events.stage(result.status_text)
     return result
+
+
+async def _setpoint_lag_s(vehicle, session, say) -> float:
+    """The autopilot's lag between the damping setpoint and the identification's input
+    (:meth:`companion.dialect.Dialect.setpoint_lag_s`; 0 on PX4), its parameters read from it."""
+    dialect = getattr(session, "dialect", None)
+    if dialect is None or not dialect.setpoint_lag_params:
+        return 0.0
+    values = {}
+    for name in dialect.setpoint_lag_params:
+        try:
+            values[name] = await vehicle.param.get(name)
+        except VehicleError as exc:
+            say(f"could not read {name} ({exc}): the autopilot's default assumed")
+    lag = dialect.setpoint_lag_s(values)
+    if lag > 0.0:
+        say(f"the setpoints reach the identification's input through {lag * 1e3:.0f} ms of the autopilot's "
+            f"attitude input shaping: the controllers are designed behind it")
+    return lag
 
 
 def _design_rtt(session, rtt_rest: float, say) -> float:

@@ -88,6 +88,7 @@ MODULE_TIERS = {
     "test_scenario.py": "unit",
     "test_sensorless.py": "unit",
     "test_session.py": "unit",
+    "test_setpoint_path.py": "unit",
     "test_shaping.py": "unit",
     "test_signing.py": "unit",
     "test_sim_cli.py": "unit",

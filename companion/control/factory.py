@@ -243,14 +243,17 @@ def build_estimator(models: ModelSet | dict, plan: FlightPlan):
 
 
 def design_damping(plan: FlightPlan, models: ModelSet | dict, median_rtt_s: float,
-                   names: list[str] | None = None) -> Design:
+                   names: list[str] | None = None, setpoint_lag_s: float = 0.0) -> Design:
     """Build the plan's damping controllers (or ``names``) for a link whose median round trip
-    (vehicle s) is ``median_rtt_s``, with their :func:`controller_design`. A design that does not
+    (vehicle s) is ``median_rtt_s``, with their :func:`controller_design`, on the models behind
+    the autopilot's ``setpoint_lag_s`` (:mod:`companion.setpoint_path`). A design that does not
     settle on its own model even at the delay it was designed for (a negative margin) is never
     flown: it is designed again for a local link (one tick) and flown so if that settles, else
     refused, each with one line in ``said``. Seconds of numerics: run it off the event loop."""
+    from companion.setpoint_path import with_setpoint_lag
+
     names = list(plan.damping.controllers if names is None else names)
-    models = ModelSet.of(models)
+    models = with_setpoint_lag(models, setpoint_lag_s)
     controllers, designs, said, refused = [], {}, [], []
     for name in names:
         ctl = build_controller(name, models, plan, median_rtt_s)
