@@ -12,6 +12,8 @@ permission to make a namespace.
 
     python benchmarks/ardupilot_sitl_payload.py                    # 2 m, 0.5 kg (SIM_SLUP_LINELEN, _WEIGHT)
     python benchmarks/ardupilot_sitl_payload.py --grid             # 1 m and 2 m x 0.3 kg and 0.5 kg
+    python benchmarks/ardupilot_sitl_payload.py --grid --plant     # each also on our plant like SITL's vehicle
+    python benchmarks/ardupilot_sitl_payload.py --grid --plant-only  # our plant alone (no SITL needed)
 
 Prints per payload the mission's status, the fitted line length against SIM_SLUP_LINELEN and each
 controller's swing settling in periods per step, as the companion measured it and on the true
@@ -24,22 +26,25 @@ lag, i.e. 1.0 deg + 2.1 deg per m/s on a 1 m line) it takes for swing. Last line
 steps and payloads flown (the companion's own figure on the line before it).
 ``--keep-sitl`` keeps SITL's working directory (its dataflash logs) for a look afterwards.
 
-Measured 2026-12-17 (SITL f04add8b1b0e at --speedup 1, quad 3.0 kg, SIM_SLUP_WEIGHT 0.5,
-LINELEN 2, DRAG 1; the shared 2-core host at load 10-12; 256 s): status ok, the fitted line
-1.987 m (-0.7 % of SIM_SLUP_LINELEN; target 10 %), swing settling per step LQR 0.76/1.11
-periods, MPC 1.32/3.09 (the MPC's return step over the issue's 2 periods); last line
-``ardupilot sitl swing periods LQR/MPC: 0.93/2.20``. The first try lost the link for 0.51 s when
-SITL armed for the damping flights (no LOCAL_POSITION_NED; SITL writes its log then): the
-companion's telemetry watchdog is 2 s here (``WATCHDOG_S``).
+Session 11 (2026-12-17, SITL f04add8b1b0e at --speedup 1, quad 3.0 kg, DRAG 1, graded on the
+companion's own swing, designs without the attitude shaping's lag) missed the 2 periods on the
+MPC's return steps (3.1-3.2 on 2 m) and on the 1 m line (LQR 4.7-5.0 on the return step); one
+1 m flight failed on a 2 s silence of SITL (a starved host; the watchdog is 5 s now, below).
+Both causes are in docs/ardupilot-sitl.md (facts 12-14).
 
-``--grid`` the same day (about 4.5 min a payload; swing periods per step, step 1 out at 1 m/s,
-step 2 back to hover): 0.3 kg / 1 m failed in the MPC's flight (SITL silent for 2 s: "timed out
-waiting for the next control tick"), l 0.992 m (-0.8 %), LQR 1.29/4.68, MPC 1.68; 0.5 kg / 1 m ok,
-l 0.995 m (-0.5 %), LQR 1.36/4.97, MPC 2.67/3.53; 0.3 kg / 2 m ok, l 1.998 m (-0.1 %), LQR
-0.78/1.09, MPC 1.23/3.13; 0.5 kg / 2 m ok, l 1.993 m (-0.4 %), LQR 0.74/0.79, MPC 1.30/3.23; last
-line ``ardupilot sitl swing periods LQR/MPC: 1.96/2.31``. The line length is within 1 % everywhere;
-the 2-period target holds for the LQR on the 2 m line and for every first step but the 1 m MPC's,
-not for the return steps on the 1 m line nor for the MPC's return steps.
+``--grid`` 2026-12-18 (session 16; 4 min a payload, step 1 out at 1 m/s, step 2 back to hover;
+periods per step on the true swing, the companion's own figure in brackets), every flight ok:
+
+    0.3 kg / 1 m  l 0.992 m (-0.8 %)  LQR 0.91/0.95 (0.90/4.41)  MPC 1.39/1.47 (1.40/3.15)
+    0.5 kg / 1 m  l 0.995 m (-0.5 %)  LQR 0.94/0.96 (0.99/0.99)  MPC 1.33/1.59 (2.62/5.36)
+    0.3 kg / 2 m  l 1.997 m (-0.1 %)  LQR 0.82/0.88 (0.80/0.91)  MPC 1.11/1.22 (1.11/2.96)
+    0.5 kg / 2 m  l 1.993 m (-0.3 %)  LQR 0.85/0.88 (0.81/0.95)  MPC 1.20/1.26 (1.19/2.96)
+
+companion's swing against the true one: rms 1.9-2.1 deg on 1 m, 0.8-0.9 deg on 2 m (mean error
++1.4 to +1.8 and +0.7 to +0.8 deg: the EKF's lag); last line
+``ardupilot sitl swing periods LQR/MPC: 0.90/1.32`` (own swing 1.34/2.60). On 1 m / 0.5 kg the
+design's lag alone (same session, true swing) took the LQR from 1.33/1.36 to 0.94/0.96 periods
+and the MPC from 1.46/1.48 to 1.44/1.46.
 """
 
 from __future__ import annotations
@@ -67,7 +72,7 @@ SITL_PORT = 5760
 RELAY_PORT = 15760
 TERRAIN_AMSL_M = 584  # the default home's (CMAC) altitude
 LAST = "ardupilot sitl swing periods LQR/MPC"
-WATCHDOG_S = 2.0
+WATCHDOG_S = 5.0
 
 
 def skip(reason: str) -> int:
@@ -219,7 +224,10 @@ async def fly_one(plan, out: Path, say):
     try:
         link = await open_link(f"tcpout://127.0.0.1:{RELAY_PORT}")
         # SITL on this shared 2-core host stalls for tenths of a second at times (its dataflash log at
-        # arming): a 2 s telemetry watchdog instead of the 0.5 s one
+        # arming) and for seconds when the host is starved (session 11: "SITL silent for 2 s"). Its
+        # simulated time stands still meanwhile (Aircraft::sync_frame_time, SIM_Aircraft.cpp:285-311:
+        # one physics step per frame, the sleep debt capped at -0.1 s, so no catch-up): the world
+        # pauses, no vehicle flies unattended. A 5 s telemetry watchdog instead of the 0.5 s one.
         vehicle = LinkVehicle(link, payload_vector=None, sample_time_s=plan.sample_time_s, watchdog_s=WATCHDOG_S)
         return await run_mission(vehicle, plan, out, events=SimpleNamespace(say=say), report=False)
     finally:
@@ -252,6 +260,47 @@ def run_payload(plan, length_m: float, mass_kg: float, speedup: int, out_root: P
             "periods": periods, "truth": truth_figures(plan, out, truth), "wall_s": time.time() - t0}
 
 
+# SITL's quad (libraries/SITL/SIM_Frame.h:85-114, SIM_Frame.cpp:603-607): 3.0 kg, 0.35 m diagonal,
+# 15.08 m/s at 45 degrees of tilt (its drag), hovering at about 0.42 of full thrust with the payload
+# (ATTITUDE_TARGET's thrust on these flights); SIM_SLUP_DRAG's 0.07 m^2 sphere for the payload
+SITL_VEHICLE_KG = 3.0
+SITL_ARM_M = 0.35 / 2
+SITL_DRAG_AREA_M2 = 2 * SITL_VEHICLE_KG * 9.80665 / (1.225 * 15.08 ** 2)  # C_D A: drag = m g at 15.08 m/s
+SITL_HOVER_SHARE = 0.42
+PAYLOAD_DRAG_AREA_M2 = 0.07
+
+
+def sitl_like_scenario(length_m: float, mass_kg: float, seed: int = 11):
+    """Our plant's scenario with SITL's vehicle and payload (the constants above). The inertia is
+    not SITL's (0.023 kg m^2 about x): it is scaled so that the rotors' angular acceleration
+    authority is our airframe's, for which the plant's attitude and rate gains are tuned (SITL's
+    rate loop is tuned for its own; its attitude follows its shaped target within 5 ms on these
+    flights, the grey box's fit)."""
+    from sim.params import PayloadParams, Scenario, VehicleParams
+
+    base = VehicleParams()
+    thrust = (SITL_VEHICLE_KG + mass_kg) * 9.80665 / (4 * SITL_HOVER_SHARE)
+    scale = (thrust * SITL_ARM_M) / (base.max_thrust_per_motor_n * base.arm_length_m)
+    vehicle = dataclasses.replace(base, mass_kg=SITL_VEHICLE_KG, arm_length_m=SITL_ARM_M,
+                                  max_thrust_per_motor_n=thrust, inertia_kgm2=tuple(j * scale for j in base.inertia_kgm2),
+                                  drag_area_m2=(SITL_DRAG_AREA_M2, SITL_DRAG_AREA_M2, 1.5 * SITL_DRAG_AREA_M2))
+    payload = PayloadParams(mass_kg=mass_kg, cable_length_m=length_m, drag_area_m2=PAYLOAD_DRAG_AREA_M2)
+    return Scenario(vehicle=vehicle, payload=payload, seed=seed, name=f"sitl-like-l{length_m:g}-m{mass_kg:g}")
+
+
+def run_plant(plan, length_m: float, mass_kg: float, out_root: Path) -> dict:
+    """The same mission in lockstep on our plant speaking ArduPilot, configured like SITL's vehicle."""
+    from sim.lockstep import run_lockstep
+
+    t0 = time.time()
+    result = run_lockstep(plan, sitl_like_scenario(length_m, mass_kg), out_root / f"plant-l{length_m:g}-m{mass_kg:g}",
+                          autopilot="ardupilot")
+    periods = {r.name: [s.get("swing_periods", math.inf) for s in r.steps] for r in result.damping}
+    fit = result.fits.get("physical", {})
+    return {"status": result.status_text, "l_fit": fit.get("cable_length"), "periods": periods,
+            "wall_s": time.time() - t0}
+
+
 def mean(values) -> float:
     values = [v for v in values if v is not None]
     return sum(values) / len(values) if values else math.nan
@@ -266,8 +315,13 @@ def main(argv=None) -> int:
     ap.add_argument("--speedup", type=int, default=1, help="SITL's --speedup (the companion follows its clock)")
     ap.add_argument("--out", default=None, help="run folders (default: a temporary folder)")
     ap.add_argument("--keep-sitl", action="store_true", help="keep SITL's working directory (its dataflash logs)")
+    ap.add_argument("--plant", action="store_true",
+                    help="also fly each payload on our plant speaking ArduPilot, configured like SITL's vehicle")
+    ap.add_argument("--plant-only", action="store_true", help="only our plant (no SITL): --plant's half alone")
     ap.add_argument("--inside", action="store_true", help=argparse.SUPPRESS)
     args = ap.parse_args(argv)
+    if args.plant_only:
+        return plant_only(args)
     if not BINARY.exists():
         return skip(f"no ArduPilot SITL build at {BINARY} (docs/ardupilot-sitl.md; ARDUPILOT_SITL overrides)")
     if not args.inside:  # into a network namespace of our own, loopback up
@@ -289,6 +343,9 @@ def main(argv=None) -> int:
         print(f"payload {mass:g} kg on {length:g} m: flying {Path(args.plan).name} against ArduPilot SITL", flush=True)
         row = run_payload(plan, length, mass, args.speedup, out_root, args.keep_sitl)
         rows.append(row)
+        if args.plant:
+            row["plant"] = run_plant(plan, length, mass, out_root)
+            print_plant(row["plant"], row["truth"])
         l_fit = row["l_fit"]
         err = f"{100 * (l_fit / length - 1):+.1f} %" if l_fit else "n/a"
         print(f"  status {row['status']}; fitted l = {l_fit if l_fit is None else round(l_fit, 3)} m ({err} of "
@@ -303,7 +360,41 @@ def main(argv=None) -> int:
     own = [mean(mean(r["periods"].get(n, [])) for r in rows) for n in ("LQR", "MPC")]
     print(f"on the companion's own swing (the payload's position against the EKF's): {own[0]:.2f}/{own[1]:.2f}")
     true = [mean(mean(r["truth"].get(n, {}).get("periods", [math.nan])) for r in rows) for n in ("LQR", "MPC")]
+    if args.plant:
+        on_plant = [mean(mean(r["plant"]["periods"].get(n, [])) for r in rows) for n in ("LQR", "MPC")]
+        print(f"on our plant configured like SITL's vehicle: {on_plant[0]:.2f}/{on_plant[1]:.2f} "
+              f"(SITL's true swing over it: {true[0] / on_plant[0]:.2f}/{true[1] / on_plant[1]:.2f})")
     print(f"{LAST}: {true[0]:.2f}/{true[1]:.2f}")
+    return 0
+
+
+def print_plant(plant: dict, truth: dict | None = None) -> None:
+    print(f"  our plant like SITL's vehicle: status {plant['status']}; fitted l = "
+          f"{plant['l_fit'] if plant['l_fit'] is None else round(plant['l_fit'], 3)} m; swing periods " + ", ".join(
+              f"{n} {'/'.join(f'{p:.2f}' for p in ps)}" for n, ps in plant["periods"].items())
+          + f"; {plant['wall_s']:.0f} s", flush=True)
+    for n, ps in plant["periods"].items():
+        sitl = (truth or {}).get(n, {}).get("periods")
+        if sitl:
+            print(f"  {n}: SITL's true swing over our plant's: {mean(sitl) / mean(ps):.2f} (target within 30 %)",
+                  flush=True)
+
+
+def plant_only(args) -> int:
+    from companion.plans import load_plan
+
+    plan = dataclasses.replace(load_plan(args.plan), autopilot="ardupilot", payload_angles="position:2")
+    out_root = Path(args.out or tempfile.mkdtemp(prefix="swingdamp-ap-runs-"))
+    payloads = [(l, m) for l in (1.0, 2.0) for m in (0.3, 0.5)] if args.grid else [(args.length, args.mass)]
+    rows = []
+    for length, mass in payloads:
+        print(f"payload {mass:g} kg on {length:g} m: flying {Path(args.plan).name} on our plant like SITL's vehicle",
+              flush=True)
+        rows.append(run_plant(plan, length, mass, out_root))
+        print_plant(rows[-1])
+    lqr, mpc = (mean(mean(r["periods"].get(n, [])) for r in rows) for n in ("LQR", "MPC"))
+    print(f"run folders: {out_root}")
+    print(f"our plant like SITL's vehicle, swing periods LQR/MPC: {lqr:.2f}/{mpc:.2f}")
     return 0
 
 
