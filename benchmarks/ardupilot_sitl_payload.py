@@ -45,6 +45,11 @@ companion's swing against the true one: rms 1.9-2.1 deg on 1 m, 0.8-0.9 deg on 2
 ``ardupilot sitl swing periods LQR/MPC: 0.90/1.32`` (own swing 1.34/2.60). On 1 m / 0.5 kg the
 design's lag alone (same session, true swing) took the LQR from 1.33/1.36 to 0.94/0.96 periods
 and the MPC from 1.46/1.48 to 1.44/1.46.
+
+The default payload with ``--plant`` (2 m, 0.5 kg, same day): status ok, l 1.993 m (-0.4 %),
+true swing LQR 0.85/0.88, MPC 1.19/1.26 (own swing 0.81/0.92, 1.16/3.26); our plant like SITL's
+vehicle LQR 0.81/0.84, MPC 1.01/1.13 (SITL over plant 1.05 and 1.14); last line
+``ardupilot sitl swing periods LQR/MPC: 0.86/1.22``.
 """
 
 from __future__ import annotations
@@ -343,9 +348,6 @@ def main(argv=None) -> int:
         print(f"payload {mass:g} kg on {length:g} m: flying {Path(args.plan).name} against ArduPilot SITL", flush=True)
         row = run_payload(plan, length, mass, args.speedup, out_root, args.keep_sitl)
         rows.append(row)
-        if args.plant:
-            row["plant"] = run_plant(plan, length, mass, out_root)
-            print_plant(row["plant"], row["truth"])
         l_fit = row["l_fit"]
         err = f"{100 * (l_fit / length - 1):+.1f} %" if l_fit else "n/a"
         print(f"  status {row['status']}; fitted l = {l_fit if l_fit is None else round(l_fit, 3)} m ({err} of "
@@ -356,6 +358,9 @@ def main(argv=None) -> int:
             print(f"  {n} on the true swing (SITL's SLUP log): periods {'/'.join(f'{p:.2f}' for p in tf['periods'])}; "
                   f"the companion's swing against it: rms {tf['err_rms_deg']:.2f} deg, mean "
                   f"{tf['err_bias_deg']:+.2f} deg", flush=True)
+        if args.plant:
+            row["plant"] = run_plant(plan, length, mass, out_root)
+            print_plant(row["plant"], row["truth"])
     print(f"run folders: {out_root}")
     own = [mean(mean(r["periods"].get(n, [])) for r in rows) for n in ("LQR", "MPC")]
     print(f"on the companion's own swing (the payload's position against the EKF's): {own[0]:.2f}/{own[1]:.2f}")
