@@ -73,6 +73,7 @@ MODULE_TIERS = {
     "test_mavsdk_client.py": "external",
     "test_min_time.py": "unit",
     "test_mpc_speed_equivalence.py": "unit",
+    "test_mpc_preview.py": "unit",
     "test_mqtt.py": "unit",
     "test_payloads.py": "lockstep",
     "test_physical_limit.py": "unit",

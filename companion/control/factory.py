@@ -7,7 +7,7 @@ import math
 
 import numpy as np
 
-from companion.control import defaults, swing_scaling
+from companion.control import defaults, mpc_settings, swing_scaling
 from companion.control.base import SetpointKind, TwoAxis
 from companion.control.design import ControllerDesign, Design
 from companion.control.kinds import SPECS, spec_of
@@ -18,7 +18,7 @@ from companion.control.min_time import (DOUBLE_PENDULUM_STATE_WEIGHT_SCALE, DOUB
 from companion.control.physical_limit import transfer_model
 from companion.control.pid import AutopilotPID
 from companion.control.shaping import ShapedPID
-from companion.control.mpc import AxisMPC
+from companion.control.mpc import AxisMPC, PreviewTransfers
 from companion.ident.model import LinearModel, ModelKind
 from companion.ident.model_set import ModelSet
 from companion.ident.physical import PendulumParams, discrete_matrices, params_from_model
@@ -164,11 +164,40 @@ def build_controller(name: str, models: ModelSet | dict, plan: FlightPlan,
             if abs(m.ts - ts) > 1e-9:
                 raise ModelMissing(f"the model's Ts ({m.ts} s) differs from the plan's sample time ({ts} s)")
             w_y, w_du = swing_scaling.mpc_weights(s.w_y, s.w_du, _swing_ratio(models, axis, plan))
+            preview = _mpc_preview(models, m, plan, axis) if mpc_settings.PREVIEW else None
+            if preview is not None:
+                w_y = tuple(w * mpc_settings.PREVIEW_OUTPUT_WEIGHT_SCALE for w in w_y)
             st = dataclasses.replace(settings, w_y=w_y, w_du=w_du)
-            return AxisMPC(m, st) if own else AxisMPC(m, st, u_trim=0.0, y_trim=np.zeros(2))
+            return AxisMPC(m, st, preview=preview) if own else AxisMPC(m, st, u_trim=0.0, y_trim=np.zeros(2),
+                                                                        preview=preview)
 
         return TwoAxis("MPC", axis_mpc("N"), axis_mpc("E"), max_acc_mps2=amax)
     raise ValueError(f"unknown controller {name!r}")
+
+
+def _mpc_preview(models: ModelSet, m: LinearModel, plan: FlightPlan, axis: str) -> PreviewTransfers | None:
+    """The time-optimal transfers the MPC previews (:data:`companion.control.mpc_settings.PREVIEW`)
+    for the plan's changes along ``axis``, under the axis's share of the plan's bounds (as
+    MinTime's): planned on the axis's grey box when there is one (the model T* is taken on,
+    :func:`companion.control.physical_limit.transfer_model`), else on the MPC's own delay model
+    ``m`` (whose state, its outputs' history, must be still for a whole window at the end: a
+    longer transfer); None where the model admits none (the MPC then flies steps)."""
+    d = plan.damping
+    share = abs(d.unit[0] if axis == "N" else d.unit[1])
+    if share < 1e-9:
+        return None
+    grey = models.for_axis(ModelKind.PHYSICAL, axis)[0] if mpc_settings.PREVIEW_MODEL == "greybox" else None
+    deg = DOUBLE_PENDULUM_SWING_DEG if grey is not None and "double_pendulum" in grey.params else \
+        mpc_settings.PREVIEW_SWING_DEG
+    theta = math.radians(deg) * share if mpc_settings.PREVIEW_SWING_DEG else None
+    A, B, C, ts = transfer_model(grey, m.ts) if grey is not None else (m.A, m.B, m.C, m.ts)
+    try:
+        profiles = TransferProfiles(A, B, C, ts, plan_changes(d.steps, axis),
+                                    plan.safety.max_acceleration_mps2 * mpc_settings.PREVIEW_ACC_SHARE * share,
+                                    d.mpc.slew_mps3 * share, theta)
+    except ValueError:
+        return None
+    return PreviewTransfers.of(profiles, C)
 
 
 def controller_design(ctl, models: ModelSet | dict, plan: FlightPlan) -> ControllerDesign | None:

@@ -25,6 +25,7 @@ from __future__ import annotations
 
 import enum
 import math
+from dataclasses import dataclass
 
 import numpy as np
 
@@ -133,12 +134,33 @@ def horizon_errors(model: LinearModel, seg, settings: MPCSettings = MPCSettings(
     return out
 
 
+@dataclass(frozen=True)
+class PreviewTransfers:
+    """The velocity changes an :class:`AxisMPC` previews over its horizon: ``transfers`` [(|dv|
+    m/s, u, v, theta)] by increasing |dv|, per m/s of change the setpoint u_j (m/s^2), velocity
+    v_j (m/s) and swing theta_j (rad) at ticks j = 0..N (deviations from the model's trim, at
+    rest from N on); a change is flown on the least magnitude >= it, scaled."""
+
+    transfers: tuple
+
+    @classmethod
+    def of(cls, profiles, C) -> "PreviewTransfers":
+        """From :class:`companion.control.min_time.TransferProfiles` on a model with outputs C (v, theta rows)."""
+        C = np.asarray(C, dtype=float)
+        out = []
+        for d, rows in profiles.profiles:
+            r = np.asarray(rows, dtype=float)
+            x = r[:, 1:]
+            out.append((d, r[:, 0].copy(), x @ C[0], x @ C[1]))
+        return cls(tuple(out))
+
+
 class AxisMPC:
     """One axis. ``step(v, theta, v_sp)`` takes measurements (absolute units) and returns the
     acceleration setpoint (m/s^2); trims convert to and from the model's deviation coordinates."""
 
     def __init__(self, model: LinearModel, settings: MPCSettings = MPCSettings(),
-                 u_trim: float | None = None, y_trim: np.ndarray | None = None):
+                 u_trim: float | None = None, y_trim: np.ndarray | None = None, preview=None):
         if model.kind is not ModelKind.DELAY:
             raise ValueError(f"the MPC needs a delay model (dmdc or havok), got {model.method}")
         s = self.settings = settings
@@ -197,9 +219,88 @@ class AxisMPC:
         self.qp_solves = 0
         self._qp = None
         self._fold_step()
+        self.preview = preview
+        self._preview_tables = [] if preview is None else self._preview_law(preview, S, D, GW)
         if s.bounded:
             self._setup_qp()
         self.reset()
+
+    def _preview_law(self, preview: "PreviewTransfers", S: np.ndarray, D: np.ndarray, GW: np.ndarray) -> list:
+        """Per magnitude of ``preview`` [(|dv|, table)], table[j] (j = 0 .. its length - 1) the
+        change, per m/s of a velocity change made j ticks ago, of the folded law's output [U;
+        U + u_trim; the moves' differences; f] and the transfer's own moves at the blocks'
+        starts c, when the reference over the horizon is the transfer instead of the step.
+
+        The moves are the transfer's plus the QP's blocks, u = c + S U (c_i = u_ref(j + i) -
+        m_r per m/s, against the step's offset-free target; the move sent now acts at the
+        transfer's index j, the horizon's outputs are at j + 1 ..): a reference that the
+        blocked moves could not follow is then followed exactly when the model is on it. The
+        outputs [v, theta, theta_dot] are weighted against the transfer's, the input against
+        its target (c cancels there), the moves' differences against the transfer's. Past the
+        table's end the transfer is at rest at its velocity and is folded into the step."""
+        s, ts = self.settings, self.ts
+        Np, nb = s.Np, len(self.blocks)
+        starts = np.concatenate([[0], np.cumsum(self.blocks)[:-1]]).astype(int)
+        # the outputs' response to a per-tick input sequence over the horizon (Toeplitz)
+        N = self.Aa.shape[0]
+        marks = np.empty((Np, 3))
+        x = self.Ba[:, 0].copy()
+        for i in range(Np):
+            marks[i] = self.Cc @ x
+            x = self.Aa @ x
+        G0 = np.zeros((Np * 3, Np))
+        for i in range(Np):
+            G0[3 * i:3 * i + 3, :i + 1] = marks[i::-1].T
+        vt = np.sort(np.concatenate([np.arange(0, 3 * Np, 3), np.arange(1, 3 * Np, 3)]))
+        tables = []
+        for d, u, v, th in preview.transfers:
+            L = len(u)
+            pad = L + Np + 1
+            u = np.concatenate([u, np.full(pad, u[-1])])
+            v = np.concatenate([v, np.full(pad, v[-1])])
+            th = np.concatenate([th, np.full(pad, th[-1])])
+            th1 = th[-1]
+            tab = np.empty((L, 6 * nb))
+            yc = np.empty((L, 2 * Np))
+            for j in range(L):
+                dR = np.empty((Np, 3))
+                dR[:, 0] = v[j + 1:j + 1 + Np] - 1.0  # the step's reference is 1 per m/s
+                dR[:, 1] = th[j + 1:j + 1 + Np] - th1
+                dR[:, 2] = (th[j + 1:j + 1 + Np] - th[j:j + Np]) / ts
+                c = u[j:j + Np] - self.m_r
+                Yc = G0 @ c
+                F = GW @ (Yc - dR.ravel())
+                F += s.w_du ** 2 * D[0] * ((u[j - 1] if j else 0.0) - self.m_r)
+                U = -(self._Hinv @ F)
+                cs = c[starts]
+                # a block's first move steps from the last tick of the block before (c_{s - 1})
+                dc = np.concatenate([[c[0]], c[starts[1:]] - c[starts[1:] - 1]])
+                dus = U - np.concatenate([[0.0], U[:-1]]) + dc
+                tab[j] = np.concatenate([U, U + cs, dus, F, cs, dc])
+                yc[j] = Yc[vt]
+            tables.append((d, tab, yc))
+        return tables
+
+    def _preview_change(self, v_sp: float) -> None:
+        """A new velocity reference starts a previewed transfer (the least precomputed
+        magnitude >= the change; above them all the step alone); finished ones are dropped."""
+        if self._v_sp_prev is not None and v_sp != self._v_sp_prev:
+            dv = v_sp - self._v_sp_prev
+            for d, tab, yc in self._preview_tables:
+                if abs(dv) <= d + 1e-9:
+                    self._transfers.append([self._tick, dv, tab, yc])
+                    break
+        self._v_sp_prev = v_sp
+        if self._transfers:
+            self._transfers = [t for t in self._transfers if self._tick - t[0] < len(t[2])]
+
+    def _preview_correction(self):
+        """The sum of the transfers' corrections to the law's output at this tick (None: none)."""
+        corr = None
+        for start, dv, tab, _ in self._transfers:
+            c = dv * tab[self._tick - start]
+            corr = c if corr is None else corr + c
+        return corr
 
     def _fold_step(self) -> None:
         """The flight path's arithmetic, folded at construction into one matrix per tick.
@@ -261,19 +362,32 @@ class AxisMPC:
         self._du_bound = du
         self._lo_u, self._hi_u = -amax - self.u_trim, amax - self.u_trim
 
-    def solve_qp(self, f: np.ndarray, u_prev: float, tight: bool = False) -> tuple[np.ndarray | None, str]:
+    def solve_qp(self, f: np.ndarray, u_prev: float, tight: bool = False,
+                 offsets: np.ndarray | None = None) -> tuple[np.ndarray | None, str]:
         """Solve the constrained QP for the linear term f (block values of the moves, deviation
-        coordinates); returns (U or None, status). ``tight``: OSQP to 1e-10 (tests)."""
+        coordinates); returns (U or None, status). ``tight``: OSQP to 1e-10 (tests).
+        ``offsets``: a previewed transfer's moves added to the blocks' ([its moves at the blocks'
+        starts; their steps from the tick before each], :meth:`_preview_law`): the bounds hold
+        on the sums."""
         s = self.settings
         du = self._du_bound
         lo_du, hi_du = self._lo_du, self._hi_du  # the solvers copy them
+        lo_u, hi_u = self._lo_u, self._hi_u
+        if offsets is not None:  # [the moves at the blocks' starts; their steps from the tick before]
+            nb = len(offsets) // 2
+            cs, dc = offsets[:nb], offsets[nb:]
+            lo_du, hi_du = lo_du.copy(), hi_du.copy()
+            lo_du[1:] = -du - dc[1:]
+            hi_du[1:] = du - dc[1:]
+            u_prev = u_prev - float(dc[0])
+            lo_u, hi_u = lo_u - cs, hi_u - cs
         lo_du[0] = -du + u_prev  # du_0 = U_0 - u_prev
         hi_du[0] = du + u_prev
         warm = self._U_prev
         if warm is not None and len(warm) == s.Nc:  # no blocking: the last plan, one tick on
             warm = np.append(warm[1:], warm[-1])
         kw = {"tight": True} if tight and s.qp_solver == "osqp" else {}
-        U, status = self._qp.solve(f, self._lo_u, self._hi_u, lo_du, hi_du, warm, **kw)
+        U, status = self._qp.solve(f, lo_u, hi_u, lo_du, hi_du, warm, **kw)
         self.qp_solves += 1
         if U is not None:
             self._U_prev = U
@@ -289,6 +403,10 @@ class AxisMPC:
         self.last_status = QPStatus.UNCONSTRAINED
         self.last_solver_status = ""  # the solver's own status text of the last fallback
         self._U_prev = None
+        self._tick = 0
+        self._v_sp_prev: float | None = None
+        self._transfers: list[list] = []  # [start tick, dv, table] of the previewed transfers under way
+        self._corr = None  # this tick's preview correction of the law's output
 
     def linear_term(self, X: np.ndarray, r: float, u_t: float, u_prev: float) -> np.ndarray:
         return self._f_r * r + self._f_x @ X + self._f_t * u_t + self._f_p * u_prev
@@ -319,15 +437,23 @@ class AxisMPC:
             zc[-3] = r
             zc[-2] = self.u_prev
             law = self._law @ zc
+        corr = None
+        if self._preview_tables:
+            self._preview_change(v_sp)
+            corr = self._corr = self._preview_correction()
         if not constrained:
             u0 = float(law[0])
+            if corr is not None:
+                nb = self._nb
+                u0 += float(corr[0] + corr[4 * nb])  # the block's change and the transfer's move
             self.last_status = QPStatus.UNCONSTRAINED
         else:
-            u0 = self._constrained_move(law)
+            u0 = self._constrained_move(law if corr is None else law + corr[:4 * self._nb], corr)
         self.u_prev = u0
         del ap[0]  # the pipe of moves, in place
         ap.append(u0)
         self.a = u0 + self.u_trim
+        self._tick += 1
         return self.a
 
     def prediction(self, v_sp: float) -> tuple[int, np.ndarray, np.ndarray]:
@@ -359,11 +485,18 @@ class AxisMPC:
             U = np.array(self._U_prev, dtype=float)
         else:
             U = self._law[:nb] @ zc
-        U[0] = ap[-1]  # the move applied (the unconstrained law's to the last bit, a fallback's clip)
+            if self._corr is not None:
+                U = U + self._corr[:nb]
+        Yc = 0.0
+        if self._corr is not None:  # a previewed transfer's moves ride on the blocks (_preview_law)
+            U[0] = ap[-1] - self._corr[4 * nb]
+            Yc = sum(dv * yc[self._tick - 1 - start] for start, dv, _, yc in self._transfers)
+        else:
+            U[0] = ap[-1]  # the move applied (the unconstrained law's to the last bit, a fallback's clip)
         X = x
         for j in range(d):
             X = self.Aa @ X + self.Ba[:, 0] * ap[j]
-        Y = self._Phi_vt @ X + self._Gamma_vt @ U
+        Y = self._Phi_vt @ X + self._Gamma_vt @ U + Yc
         return d, Y[0::2] + self._y_trim[0], Y[1::2] + (self._y_trim[1] + float(x[-1]))
 
     def one_step(self) -> tuple[float, float]:
@@ -381,19 +514,25 @@ class AxisMPC:
         self.kalman.step(self._applied[0], y)
         del self._applied[0]
         self._applied.append(self.u_prev)
+        if self._preview_tables:
+            self._preview_change(v_sp)
+        self._tick += 1
 
-    def _constrained_move(self, law: np.ndarray) -> float:
+    def _constrained_move(self, law: np.ndarray, corr: np.ndarray | None = None) -> float:
         """The QP's first move from the folded law's output [U; U + u_trim, dU; f]: the whole
         unconstrained sequence is needed anyway to check the bounds, and its first element is
-        the unconstrained move."""
+        the unconstrained move. ``corr``: a previewed transfer's (its moves at the blocks'
+        starts, ``corr[4 nb:]``, are added to the blocks, whose bounds shift by them)."""
         nb = self._nb
         U = law[:nb]
-        u0 = float(U[0])
+        c = None if corr is None else corr[4 * nb:]
+        c0 = 0.0 if c is None else float(c[0])
+        u0 = float(U[0]) + c0
         if np.count_nonzero(np.abs(law[nb:3 * nb]) <= self._check_lim) == 2 * nb:  # every bound holds (NaN: none)
             self._U_prev = U  # the unconstrained optimum is feasible: it is the QP's solution
             self.last_status = QPStatus.INACTIVE
             return u0
-        sol, status = self.solve_qp(law[3 * nb:], self.u_prev)
+        sol, status = self.solve_qp(law[3 * nb:4 * nb], self.u_prev, offsets=c)
         if sol is None:  # not solved within osqp_max_iter (or infeasible): the clipped move
             self.fallbacks += 1
             self.last_status = QPStatus.FALLBACK
@@ -404,7 +543,7 @@ class AxisMPC:
             hi = min(amax - self.u_trim, self.u_prev + du)
             return float(min(max(u0, lo), hi))
         self.last_status = QPStatus.OSQP
-        return float(sol[0])
+        return float(sol[0]) + c0
 
     def state(self) -> dict:
         X = self.kalman.x

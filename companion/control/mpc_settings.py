@@ -19,6 +19,18 @@ from tomlschema import spec
 PLAN_KEYS = {"Np": "Np", "Nc": "Nc", "w_y": "w_y", "w_u": "w_u", "w_du": "w_du", "b_ud": "b_ud",
              "constrained": "constrained", "slew_mps3": "slew_mps3", "solver": "qp_solver",
              "move_blocks": "move_blocks", "model": "model"}
+# The plan's MPC previews the time-optimal transfer (companion.control.min_time.TransferProfiles
+# on its own delay model, deviation coordinates) over its horizon instead of a step of the
+# reference (AxisMPC's ``preview``): the transfers keep PREVIEW_ACC_SHARE of the plan's |a| bound
+# and, when nonzero, a peak swing of PREVIEW_SWING_DEG (deg). Measured: benchmarks/physical_limit.py
+PREVIEW = True
+PREVIEW_ACC_SHARE = 0.9
+PREVIEW_SWING_DEG = 8.0
+# the model the previewed transfers are planned on: "greybox" (the axis's, when fitted) or "own" (the MPC's)
+PREVIEW_MODEL = "greybox"
+# with a preview the outputs' weights w_y are scaled by this (the reference does the transfer; the feedback
+# mostly answers the models' mismatch and the noise, as MinTime's gentler LQR)
+PREVIEW_OUTPUT_WEIGHT_SCALE = 0.1
 # a plan's slew bound when it gives none (the bare controller's is inf: no bound)
 PLAN_DEFAULTS = {"slew_mps3": defaults.MPC_SLEW_MPS3}
 
