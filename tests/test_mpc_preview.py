@@ -138,7 +138,7 @@ def test_a_pickled_previewing_mpc_goes_on_as_the_original(dmdc_model, preview):
         assert ctl.step(0.02 * k, 0.001, 1.0) == twin.step(0.02 * k, 0.001, 1.0)
 
 
-def test_the_factory_previews_on_the_grey_box_with_gentler_output_weights(dmdc_model):
+def test_the_factory_previews_on_the_grey_box_with_gentler_output_weights_on_a_local_link(dmdc_model):
     from companion.ident.physical import physical_model
 
     plan = dataclasses.replace(mission_plan(), sample_time_s=dmdc_model.ts)
@@ -156,6 +156,10 @@ def test_the_factory_previews_on_the_grey_box_with_gentler_output_weights(dmdc_m
     # the grey box's transfer (T* on it) is shorter than the one on the delay model, whose state
     # (its outputs' last q samples) must be still for a whole window
     assert len(both.north.preview.transfers[0][1]) < len(own.north.preview.transfers[0][1])
+    # over a link (a round trip: the delay design) the MPC flies steps, as before the preview
+    linked = build_controller("MPC", {ModelKind.DELAY: dmdc_model, ModelKind.PHYSICAL: grey}, plan, median_rtt_s=0.05)
+    assert linked.north.settings.input_delay_steps > 1 and linked.north.preview is None
+    assert linked.north.settings.w_y == pytest.approx(plan.damping.mpc.w_y, rel=0.5)
     mpc_settings_preview = mpc_settings.PREVIEW
     try:
         mpc_settings.PREVIEW = False

@@ -164,7 +164,12 @@ def build_controller(name: str, models: ModelSet | dict, plan: FlightPlan,
             if abs(m.ts - ts) > 1e-9:
                 raise ModelMissing(f"the model's Ts ({m.ts} s) differs from the plan's sample time ({ts} s)")
             w_y, w_du = swing_scaling.mpc_weights(s.w_y, s.w_du, _swing_ratio(models, axis, plan))
-            preview = _mpc_preview(models, m, plan, axis) if mpc_settings.PREVIEW else None
+            # the preview on a local link only: a time-optimal transfer rides on the slew bound, and a
+            # setpoint the link drops (held by the autopilot) puts it a whole slew step off
+            # (tests/test_faults.py, 25 ms and 20 % loss: the swing settled in 5.0 s previewed, the
+            # test's bound 3.6 s); over a link the MPC flies steps, as it did before the preview
+            local = settings.input_delay_steps == 1
+            preview = _mpc_preview(models, m, plan, axis) if mpc_settings.PREVIEW and local else None
             if preview is not None:
                 w_y = tuple(w * mpc_settings.PREVIEW_OUTPUT_WEIGHT_SCALE for w in w_y)
             st = dataclasses.replace(settings, w_y=w_y, w_du=w_du)

@@ -16,6 +16,13 @@ solver fails within its iteration budget, the clipped unconstrained move is sent
 Optional move blocking groups the Nc moves into fewer blocks of growing length (single ticks
 first). Nothing is decided on wall time, so a run is the same on any machine.
 
+With a ``preview`` (:class:`PreviewTransfers`, issue 26: the plan's MPC, built by
+:mod:`companion.control.factory`), a change of the velocity reference is flown as a precomputed
+time-optimal transfer instead of a step: over the horizon the outputs are weighted against the
+transfer's and its moves ride on the QP's (``_preview_law``), so that on its own model the MPC
+flies the transfer exactly and the feedback answers only what the model gets wrong; per tick one
+precomputed vector per transfer under way is added to the folded law's output.
+
 Per tick the linear part (the filter's update, the prediction over the moves not yet acting,
 the target, f and the unconstrained U with the bounds' check) is one product with a matrix
 folded at construction (:meth:`AxisMPC._fold_step`); the QP runs only when a bound is active.
