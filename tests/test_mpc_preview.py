@@ -19,6 +19,7 @@ from companion.control.min_time import TransferProfiles
 from companion.control.mpc import AxisMPC, MPCSettings, PreviewTransfers, QPStatus
 from companion.ident.model import ModelKind
 from companion.ident.pipeline import fit_logs
+from companion.plans import plan_from_mapping
 from tests.id_flights import id_flight
 from tests.test_min_time import P, mission_plan
 
@@ -160,6 +161,12 @@ def test_the_factory_previews_on_the_grey_box_with_gentler_output_weights_on_a_l
     linked = build_controller("MPC", {ModelKind.DELAY: dmdc_model, ModelKind.PHYSICAL: grey}, plan, median_rtt_s=0.05)
     assert linked.north.settings.input_delay_steps > 1 and linked.north.preview is None
     assert linked.north.settings.w_y == pytest.approx(plan.damping.mpc.w_y, rel=0.5)
+    # nor on estimated swing angles
+    est = plan_from_mapping({"name": "est", "flight": {"payload_angles": "estimated"},
+                             "safety": {"max_acceleration_mps2": 4.0},
+                             "damping": {"controllers": ["MPC"], "steps": [[1.0, 12.0], [0.0, 10.0]]}})
+    est = dataclasses.replace(est, sample_time_s=dmdc_model.ts)
+    assert build_controller("MPC", {ModelKind.DELAY: dmdc_model, ModelKind.PHYSICAL: grey}, est).north.preview is None
     mpc_settings_preview = mpc_settings.PREVIEW
     try:
         mpc_settings.PREVIEW = False

@@ -167,8 +167,10 @@ def build_controller(name: str, models: ModelSet | dict, plan: FlightPlan,
             # the preview on a local link only: a time-optimal transfer rides on the slew bound, and a
             # setpoint the link drops (held by the autopilot) puts it a whole slew step off
             # (tests/test_faults.py, 25 ms and 20 % loss: the swing settled in 5.0 s previewed, the
-            # test's bound 3.6 s); over a link the MPC flies steps, as it did before the preview
-            local = settings.input_delay_steps == 1
+            # test's bound 3.6 s); over a link the MPC flies steps, as it did before the preview. Nor on
+            # estimated swing angles (companion.control.swing_estimator): tests/test_sensorless.py's
+            # whole mission, the MPC previewing: 9.8 swing periods to settle (the test's bound 2)
+            local = settings.input_delay_steps == 1 and not plan.payload_angles.estimated
             preview = _mpc_preview(models, m, plan, axis) if mpc_settings.PREVIEW and local else None
             if preview is not None:
                 w_y = tuple(w * mpc_settings.PREVIEW_OUTPUT_WEIGHT_SCALE for w in w_y)
