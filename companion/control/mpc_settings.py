@@ -19,17 +19,23 @@ from tomlschema import spec
 PLAN_KEYS = {"Np": "Np", "Nc": "Nc", "w_y": "w_y", "w_u": "w_u", "w_du": "w_du", "b_ud": "b_ud",
              "constrained": "constrained", "slew_mps3": "slew_mps3", "solver": "qp_solver",
              "move_blocks": "move_blocks", "model": "model"}
-# The plan's MPC previews the time-optimal transfer (companion.control.min_time.TransferProfiles
-# on its own delay model, deviation coordinates) over its horizon instead of a step of the
-# reference (AxisMPC's ``preview``): the transfers keep PREVIEW_ACC_SHARE of the plan's |a| bound
-# and, when nonzero, a peak swing of PREVIEW_SWING_DEG (deg). Measured: benchmarks/physical_limit.py
+# The plan's MPC previews the time-optimal transfer (companion.control.min_time.TransferProfiles)
+# over its horizon instead of a step of the reference (AxisMPC's ``preview``, built by
+# companion.control.factory on a local link with measured swing angles): the transfers keep
+# PREVIEW_ACC_SHARE of the plan's |a| bound and, when nonzero, a peak swing of PREVIEW_SWING_DEG
+# (deg; a double pendulum's own fit: min_time.DOUBLE_PENDULUM_SWING_DEG), planned on the axis's
+# grey box (PREVIEW_MODEL "greybox", the model T* is taken on) when one was fitted, else on the
+# MPC's own delay model. With a preview the outputs' weights w_y are scaled by
+# PREVIEW_OUTPUT_WEIGHT_SCALE: the reference does the transfer, and the feedback answers the models'
+# mismatch and the noise (as MinTime's gentler LQR). Measured, benchmarks/physical_limit.py
+# --points 0.3/2,S4, noise on, transfer / T* of the MPC: no preview 2.41 / 2.11; greybox, scale
+# 1: 1.78 / 2.38 (S4 at 8 deg: 2.69); 0.3: 1.83 / 1.26; 0.1: 1.11 / 1.06 (whole grid 1.06-1.21);
+# "own" model, scale 1, 8 deg: 2.32 / 2.50 (its state, the outputs' last q samples, must be
+# still for a whole window at the end: T* on it 2.4 s against 1.5 s on the grey box)
 PREVIEW = True
 PREVIEW_ACC_SHARE = 0.9
 PREVIEW_SWING_DEG = 8.0
-# the model the previewed transfers are planned on: "greybox" (the axis's, when fitted) or "own" (the MPC's)
-PREVIEW_MODEL = "greybox"
-# with a preview the outputs' weights w_y are scaled by this (the reference does the transfer; the feedback
-# mostly answers the models' mismatch and the noise, as MinTime's gentler LQR)
+PREVIEW_MODEL = "greybox"  # the model the transfers are planned on: "greybox" (when fitted) or "own"
 PREVIEW_OUTPUT_WEIGHT_SCALE = 0.1
 # a plan's slew bound when it gives none (the bare controller's is inf: no bound)
 PLAN_DEFAULTS = {"slew_mps3": defaults.MPC_SLEW_MPS3}
