@@ -201,7 +201,7 @@ def _mpc_preview(models: ModelSet, m: LinearModel, plan: FlightPlan, axis: str) 
     try:
         profiles = TransferProfiles(A, B, C, ts, plan_changes(d.steps, axis),
                                     plan.safety.max_acceleration_mps2 * mpc_settings.PREVIEW_ACC_SHARE * share,
-                                    d.mpc.slew_mps3 * share, theta)
+                                    d.mpc.slew_mps3 * mpc_settings.PREVIEW_SLEW_SHARE * share, theta)
     except ValueError:
         return None
     return PreviewTransfers.of(profiles, C)

@@ -34,6 +34,10 @@ PLAN_KEYS = {"Np": "Np", "Nc": "Nc", "w_y": "w_y", "w_u": "w_u", "w_du": "w_du",
 # still for a whole window at the end: T* on it 2.4 s against 1.5 s on the grey box)
 PREVIEW = True
 PREVIEW_ACC_SHARE = 0.9
+# and this share of the plan's slew bound: a transfer on the bound itself made the MPC's feedback
+# push its moves over it in about 8 % of the damping ticks, each a QP solve (the MPC's in-flight
+# compute p99 423 us of CPU here, 1459 us scaled to the slow machine, benchmarks/realtime.py)
+PREVIEW_SLEW_SHARE = 0.9
 PREVIEW_SWING_DEG = 8.0
 PREVIEW_MODEL = "greybox"  # the model the transfers are planned on: "greybox" (when fitted) or "own"
 PREVIEW_OUTPUT_WEIGHT_SCALE = 0.1
