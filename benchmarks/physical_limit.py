@@ -26,10 +26,11 @@ The line before the last: the largest over the points of the better of LQR and M
 target for them: 1.3); last line: ``worst ratio to the physical limit: X``, the largest over the
 points of MinTime's (target 1.15, with overshoot <= 10 %).
 
-Measured (December 18, this machine, noise on, 294 s for the 11 missions, the MPC previewing the
-time-optimal transfer over its horizon, companion.control.mpc ``preview``): the MPC 1.06-1.21 on all
-11 points (S4 1.06, S5 1.21, 0.5 m cables 1.06-1.08, 2 m 1.06-1.13), best of LQR/MPC 1.21 (S5),
-MinTime 1.04-1.12 (last line 1.12), overshoot <= 2.7 %; the LQR as below. Before that preview
+Measured (December 18, this machine, noise on, 348 s for the 11 missions, the MPC previewing the
+time-optimal transfer over its horizon, companion.control.mpc ``preview``, at 0.9 of |a| and of the
+slew bound): the MPC 1.08-1.13 on all 11 points (S4 1.08, S5 1.11, 0.3 kg on 2 m 1.13), best of
+LQR/MPC 1.13, MinTime 1.04-1.12 (last line 1.12), overshoot <= 2.7 %; the LQR as below (with the
+preview on the full slew bound: the MPC 1.06-1.21, S5 1.21). Before that preview
 (December 18, this machine, noise on, 287 s for the 11 missions, on b400404: MinTime on
 S4's double-pendulum fit with a gentler feedback): MinTime 1.04-1.12 on all 11 points (last line
 1.12, 0.3 kg on 1 m; S4 1.04, 0.1 kg on 2 m 1.04; overshoot <= 2.6 %); the LQR 1.13-1.46 on the
