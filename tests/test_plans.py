@@ -57,6 +57,8 @@ BAD = [
     (with_("flight.payload_angles", "joystick"), "flight.payload_angles: expected 'none', 'debug_vect:NAME'"),
     (with_("flight.payload_angles", "position:0"), "'position:SYSID' (SYSID 1-255), got 'position:0'"),
     (with_("flight.payload_angles", "position:300"), "'position:SYSID' (SYSID 1-255), got 'position:300'"),
+    (with_("flight.payload_position_offset_s", 0.5), "flight.payload_position_offset_s: must be <= 0.2, got 0.5"),
+    (with_("flight.payload_position_offset_s", "26ms"), "flight.payload_position_offset_s: must be a number"),
     (with_("flight.autopilot", "inav"), "flight.autopilot: must be one of auto, px4, ardupilot, got 'inav'"),
     (with_("connection.url", "ftp://x:1"), "connection.url: unknown scheme 'ftp'"),
     (with_("safety.geofence_radius_m", 0), "safety.geofence_radius_m: must be > 0"),
@@ -152,6 +154,8 @@ def test_an_ardupilot_plan_with_the_payloads_own_position():
     assert not_flyable(plan) is None  # LQR and MPC have their angles
     assert load_plan(ROOT / "flightplans" / "quick_id_then_damp.toml").autopilot == "auto"
     assert load_plan(ROOT / "flightplans" / "quick_id_then_damp.toml").payload_sysid is None
+    assert plan.payload_position_offset_s == 0.0  # none unless the plan says
+    assert plan_from_mapping({"flight": {"payload_position_offset_s": 0.026}}).payload_position_offset_s == 0.026
 
 
 @pytest.mark.parametrize("text, vector, sysid, estimated", [

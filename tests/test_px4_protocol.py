@@ -398,3 +398,40 @@ def test_ardupilot_plant_payload_reports_as_its_own_system_at_10_hz_once_we_have
     home = plant.scenario.home
     assert last.alt % 10 == 0  # whole centimetres
     assert last.alt / 1000.0 == pytest.approx(home.alt_m - truth.payload_position_m[2], abs=0.02)
+
+
+def test_a_known_lag_on_the_vehicles_position_is_compensated_by_the_payload_position_offset():
+    """The plant speaking ArduPilot reports its payload's true position (as SITL's does); the
+    vehicle's own GLOBAL_POSITION_INT is re-stamped 60 ms late (an EKF behind the payload's GPS).
+    Its swing from ``position:2`` then reads a false swing of lag * v / l while the vehicle moves;
+    with ``payload_offset_s`` = the lag it follows the true swing as closely as the plant's 2 cm
+    position noise on its 1 m line allows (0.9 deg rms without any lag), closer than 20 ms either side."""
+    from swingdamp.link.session import Px4Session
+
+    lag_s = 0.06
+    plant, proto = airborne_in_guided()
+    sessions = {off: Px4Session(payload_vector=None, sample_time_s=0.03) for off in (0.0, 0.04, lag_s, 0.08)}
+    for off, s in sessions.items():
+        s.configure("ardupilot", 2, off)
+    truth_ms, errors = {}, {off: [] for off in sessions}
+    legs = [(1.5, 6.0), (0.0, 4.0), (-1.5, 6.0), (0.0, 4.0)]
+    for v_n, seconds in legs:
+        end = plant.time_s + seconds
+        while plant.time_s < end:
+            if plant.tick % 100 == 0:  # the velocity setpoint again, well inside GUID_TIMEOUT
+                ap_setpoint(proto, 0x09C7, vel=(v_n, 0.0, 0.0))
+            plant.step()
+            truth_ms[plant.time_us // 1000] = plant.truth().payload_angles_rad[0]
+            if not proto.pending():
+                continue
+            for msg in decode(proto.poll()):
+                if msg.get_type() == "GLOBAL_POSITION_INT" and msg.get_srcSystem() == 1:
+                    msg.time_boot_ms += int(lag_s * 1000)  # the vehicle's report of p(t) labelled t + lag
+                for off, s in sessions.items():
+                    if s.on_message(msg, 0.0) == "PAYLOAD_POSITION" and math.isfinite(s.state.payload_angles[0]):
+                        errors[off].append(s.state.payload_angles[0] - truth_ms[msg.time_boot_ms])
+    rms = {off: math.degrees(math.sqrt(np.mean(np.square(e)))) for off, e in errors.items()}
+    assert min(len(e) for e in errors.values()) > 150  # the payload's 10 Hz over 20 s of flight
+    assert rms[0.0] > 1.0  # the lag's false swing (1.5 m/s over the plant's line)
+    assert rms[lag_s] < 0.3 * rms[0.0] and rms[lag_s] < 1.1
+    assert rms[lag_s] < min(rms[0.04], rms[0.08])

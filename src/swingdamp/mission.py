@@ -247,7 +247,7 @@ async def run_mission(vehicle, plan: FlightPlan, out_dir: Path, *, models: Model
     realtime = getattr(vehicle, "realtime", False)
     offload = Offloader(process=realtime).start()
     session = vehicle.session
-    session.configure(plan.autopilot, plan.payload_angles.sysid)  # the dialect and the payload's system
+    session.configure(plan.autopilot, plan.payload_angles.sysid, plan.payload_position_offset_s)  # the dialect and the payload's system
     monitor = LoopMonitor(plan.sample_time_s, vehicle_time=lambda: session.state.t_s,
                           lateness=vehicle.latencies_s, sample_lag=realtime,
                           on_stall=lambda lag: session.note_stall(vehicle._now()))

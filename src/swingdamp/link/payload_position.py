@@ -13,6 +13,13 @@ the vehicle's acceleration a as its input: from its accelerometer and attitude, 
 without them), corrects with each report and carries the
 estimate to every tick; it fills for at most ``FILL_MAX_S`` after a report, so a payload that
 stops reporting is stale for the controllers within their ``max_measurement_age_s``.
+
+The two positions come from different estimators (the payload's GPS, or SITL's truth; the
+vehicle's EKF), each with its own lag. A vehicle position that lags the payload's by d reads as a
+false swing of d v / l (v the vehicle's speed, l the line): 1.5 deg per m/s for SITL's 26 ms on a
+1 m line. The plan's ``flight.payload_position_offset_s`` (d, s; positive when the vehicle's
+position is the later one) compares the payload's report of t with the vehicle's position of
+t + d (:func:`interpolate` there; past the vehicle's newest fix by its velocity).
 """
 
 from __future__ import annotations

@@ -83,6 +83,7 @@ class VehicleState:
 
     payload_vector: str | None = "PAYLOAD"
     payload_sysid: int | None = None
+    payload_offset_s: float = 0.0  # how far the vehicle's reported position lags the payload's (plan key)
     dialect: Dialect = PX4
     autopilot_id: int | None = None  # the autopilot's HEARTBEAT autopilot field
     sysid: int | None = None
@@ -247,7 +248,7 @@ class VehicleState:
             self.n_stale += 1
             return "STALE"
         self.n_payload += 1
-        vehicle = interpolate(self.global_history, fix.t_s)
+        vehicle = interpolate(self.global_history, fix.t_s + self.payload_offset_s)
         swing = swing_fix(vehicle, fix) if vehicle is not None else None
         if swing is None:  # no vehicle position then, or the payload not below the vehicle (on the ground)
             self.payload_fill.fix = None
@@ -600,15 +601,18 @@ class Px4Session:
         self._listening_since = -math.inf
         self.control = ControlWatch()  # who is in charge: the takeover, once someone else took the vehicle
 
-    def configure(self, autopilot: str = "auto", payload_sysid: int | None = None) -> None:
+    def configure(self, autopilot: str = "auto", payload_sysid: int | None = None,
+                  payload_offset_s: float = 0.0) -> None:
         """The plan's autopilot ("auto": PX4's dialect unless the HEARTBEAT says ArduPilot) and
-        the payload's own MAVLink system, if the swing comes from its position; before connecting."""
+        the payload's own MAVLink system, if the swing comes from its position, with how far (s)
+        the vehicle's reported position lags the payload's; before connecting."""
         dialect_for(autopilot)  # a clear error for a bad name
         self.autopilot = autopilot
         if autopilot != "auto" or self.state.autopilot_id is None:
             self.state.dialect = dialect_for(autopilot)
             self.state._mode_name = (None, "")
         self.state.payload_sysid = payload_sysid
+        self.state.payload_offset_s = payload_offset_s
 
     @property
     def dialect(self) -> Dialect:

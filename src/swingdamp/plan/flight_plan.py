@@ -76,6 +76,10 @@ class FlightSection:
     sample_time_s: float = spec(DEFAULT_SAMPLE_TIME_S, ge=0.005, le=0.1)  # Ts of the control ticks and logs
     payload_angles: str = "debug_vect:PAYLOAD"  # or "none", "estimated", "estimated+debug_vect:NAME", "position:SYSID"
     autopilot: str = "auto"  # "px4", "ardupilot", or "auto": the HEARTBEAT's autopilot field says (swingdamp.link.dialect)
+    # with payload_angles = "position:SYSID": how far (s) the vehicle's reported position lags the
+    # payload's (its EKF against the payload's GPS; ArduPilot SITL: 0.026); the payload's report at t
+    # is compared with the vehicle's report of t + this (swingdamp.link.payload_position)
+    payload_position_offset_s: float = spec(0.0, ge=-0.2, le=0.2)
 
 
 @dataclass(frozen=True)
@@ -215,6 +219,7 @@ class FlightPlan:
     # the text of flight.payload_angles is parsed on construction (dataclasses.replace with a string too)
     payload_angles: PayloadAngles = field(default_factory=lambda: PayloadAngles.parse(FlightSection.payload_angles))
     autopilot: str = FlightSection.autopilot
+    payload_position_offset_s: float = FlightSection.payload_position_offset_s
     safety: SafetyLimits = field(default_factory=SafetyLimits)
     identification: IdentificationPlan | None = None
     damping: DampingPlan | None = None
@@ -373,7 +378,8 @@ def _build_plan(data, default_name, source) -> FlightPlan:
     return FlightPlan(name=name, connection=conn.url, heartbeat_timeout_s=conn.heartbeat_timeout_s,
                       signing_key_file=key_file, provision_signing=conn.provision_signing,
                       takeoff_altitude_m=alt, sample_time_s=flight.sample_time_s,
-                      payload_angles=angles, autopilot=flight.autopilot, safety=safety,
+                      payload_angles=angles, autopilot=flight.autopilot,
+                      payload_position_offset_s=flight.payload_position_offset_s, safety=safety,
                       identification=ident, damping=damping, mqtt=mqtt, foxglove=foxglove, source=source)
 
 
