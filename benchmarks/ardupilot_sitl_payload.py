@@ -25,6 +25,10 @@ lag, i.e. 1.0 deg + 2.1 deg per m/s on a 1 m line) it takes for swing. Last line
 ``ardupilot sitl swing periods LQR/MPC: X/Y``: the true swing's settling, the means over the
 steps and payloads flown (the companion's own figure on the line before it).
 ``--keep-sitl`` keeps SITL's working directory (its dataflash logs) for a look afterwards.
+``--payload-offset S`` is the plan's ``flight.payload_position_offset_s`` (default 0.026, the
+EKF's lag measured on SITL's logs; 0 flies without it); per controller the benchmark also
+prints the offset still in the companion's swing, the least-squares d of err = c + d v / l
+against SITL's truth (docs/ardupilot-sitl.md fact 15).
 
 Session 11 (2026-12-17, SITL f04add8b1b0e at --speedup 1, quad 3.0 kg, DRAG 1, graded on the
 companion's own swing, designs without the attitude shaping's lag) missed the 2 periods on the
@@ -50,6 +54,19 @@ The default payload with ``--plant`` (2 m, 0.5 kg, same day): status ok, l 1.993
 true swing LQR 0.85/0.88, MPC 1.19/1.26 (own swing 0.81/0.92, 1.16/3.26); our plant like SITL's
 vehicle LQR 0.81/0.84, MPC 1.01/1.13 (SITL over plant 1.05 and 1.14); last line
 ``ardupilot sitl swing periods LQR/MPC: 0.86/1.22``.
+
+Session 17 (2026-12-18, default payload 2 m / 0.5 kg, the position offset of fact 15), one run
+each, every flight ok, l 1.991-1.992 m:
+
+    --payload-offset 0      err rms LQR 0.80 MPC 0.72 deg (offset left +25/+19 ms); own swing
+                            LQR 0.80/0.95 MPC 1.35/2.72; true LQR 0.84/0.88 MPC 1.26/1.25;
+                            last line 0.86/1.25 (own 0.88/2.04)
+    --payload-offset 0.026  err rms LQR 0.39 MPC 0.37 deg (offset left +0/-6 ms); own swing
+                            LQR 0.78/1.75 MPC 1.00/2.75; true LQR 0.85/0.88 MPC 1.21/1.27;
+                            last line 0.86/1.24 (own 1.26/1.87)
+
+The own swing's return steps are held out of the 1 deg band by the EKF's 0-2 cm wander near
+hover (0.65 deg on 2 m), which no offset removes.
 """
 
 from __future__ import annotations
@@ -78,6 +95,9 @@ RELAY_PORT = 15760
 TERRAIN_AMSL_M = 584  # the default home's (CMAC) altitude
 LAST = "ardupilot sitl swing periods LQR/MPC"
 WATCHDOG_S = 5.0
+
+
+SITL_EKF_LAG_S = 0.026  # the EKF's position behind SITL's truth, measured on its POS and SIM logs (docs/ardupilot-sitl.md, 12)
 
 
 def skip(reason: str) -> int:
@@ -179,9 +199,11 @@ def start_sitl(workdir: Path, length_m: float, mass_kg: float, speedup: int) -> 
     return subprocess.Popen(cmd, cwd=workdir, stdout=open(workdir / "arducopter.log", "w"), stderr=subprocess.STDOUT)
 
 
-def truth_figures(plan, out: Path, truth) -> dict:
+def truth_figures(plan, out: Path, truth, length_m: float = math.nan) -> dict:
     """Per damping controller: the swing settling per step (periods) on the true swing, and the
-    companion's swing (the log's theta along the steps' direction) against it: rms error (deg)."""
+    companion's swing (the log's theta along the steps' direction) against it: rms error (deg),
+    and the position offset still in it (s): the least-squares d of err = c + d v / l (a vehicle
+    position lagging the payload's by d reads as a false swing d v / l)."""
     import numpy as np
 
     from swingdamp.frames import along
@@ -203,11 +225,17 @@ def truth_figures(plan, out: Path, truth) -> dict:
         true = along(np.interp(t, t_true, th_n), np.interp(t, t_true, th_e), unit)
         inside = (t >= t_true[0]) & (t <= t_true[-1]) & np.isfinite(theta)
         err = np.degrees(theta[inside] - true[inside])
+        x = v[inside] / length_m
+        ok = np.isfinite(x) & np.isfinite(err)
+        resid_s = math.nan
+        if ok.sum() > 10 and np.var(x[ok]) > 0:
+            resid_s = float(np.polyfit(x[ok], np.radians(err[ok]), 1)[0])
         steps = schedule_metrics(t - t[0] - schedule.lead_s, v, true, a, schedule.windows, schedule.lead_s, unit,
                                  _swing_period(log))
         out_figs[name] = {"periods": [s_.get("swing_periods", math.inf) for s_ in steps],
                           "err_rms_deg": float(np.sqrt(np.mean(err ** 2))) if len(err) else math.nan,
-                          "err_bias_deg": float(np.mean(err)) if len(err) else math.nan}
+                          "err_bias_deg": float(np.mean(err)) if len(err) else math.nan,
+                          "offset_left_s": resid_s}
     return out_figs
 
 
@@ -262,7 +290,7 @@ def run_payload(plan, length_m: float, mass_kg: float, speedup: int, out_root: P
     periods = {r.name: [s.get("swing_periods", math.inf) for s in r.steps] for r in result.damping}
     fit = result.fits.get("physical", {})
     return {"length": length_m, "mass": mass_kg, "status": result.status_text, "l_fit": fit.get("cable_length"),
-            "periods": periods, "truth": truth_figures(plan, out, truth), "wall_s": time.time() - t0}
+            "periods": periods, "truth": truth_figures(plan, out, truth, length_m), "wall_s": time.time() - t0}
 
 
 # SITL's quad (libraries/SITL/SIM_Frame.h:85-114, SIM_Frame.cpp:603-607): 3.0 kg, 0.35 m diagonal,
@@ -323,6 +351,9 @@ def main(argv=None) -> int:
     ap.add_argument("--plant", action="store_true",
                     help="also fly each payload on our plant speaking ArduPilot, configured like SITL's vehicle")
     ap.add_argument("--plant-only", action="store_true", help="only our plant (no SITL): --plant's half alone")
+    ap.add_argument("--payload-offset", type=float, default=SITL_EKF_LAG_S,
+                    help="the plan's flight.payload_position_offset_s (s): how far the EKF's position lags the "
+                         "payload's (default SITL's measured 0.026; 0 for none)")
     ap.add_argument("--inside", action="store_true", help=argparse.SUPPRESS)
     args = ap.parse_args(argv)
     if args.plant_only:
@@ -340,6 +371,7 @@ def main(argv=None) -> int:
     from swingdamp.plan.flight_plan import load_plan
 
     plan = dataclasses.replace(load_plan(args.plan), autopilot="ardupilot", payload_angles="position:2",
+                               payload_position_offset_s=args.payload_offset,
                                connection=f"tcpout://127.0.0.1:{RELAY_PORT}", heartbeat_timeout_s=60.0)
     out_root = Path(args.out or tempfile.mkdtemp(prefix="swingdamp-ap-runs-"))
     payloads = [(l, m) for l in (1.0, 2.0) for m in (0.3, 0.5)] if args.grid else [(args.length, args.mass)]
@@ -357,7 +389,8 @@ def main(argv=None) -> int:
         for n, tf in row["truth"].items():
             print(f"  {n} on the true swing (SITL's SLUP log): periods {'/'.join(f'{p:.2f}' for p in tf['periods'])}; "
                   f"the companion's swing against it: rms {tf['err_rms_deg']:.2f} deg, mean "
-                  f"{tf['err_bias_deg']:+.2f} deg", flush=True)
+                  f"{tf['err_bias_deg']:+.2f} deg, position offset left in it {1000 * tf['offset_left_s']:+.0f} ms",
+                  flush=True)
         if args.plant:
             row["plant"] = run_plant(plan, length, mass, out_root)
             print_plant(row["plant"], row["truth"])
