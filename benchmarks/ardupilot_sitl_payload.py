@@ -65,6 +65,13 @@ each, every flight ok, l 1.991-1.992 m:
                             LQR 0.78/1.75 MPC 1.00/2.75; true LQR 0.85/0.88 MPC 1.21/1.27;
                             last line 0.86/1.24 (own 1.26/1.87)
 
+``--grid`` with the offset (true swing, own in brackets): 0.3 kg/1 m LQR 0.92/0.95 (0.92/4.58)
+MPC 1.26/4.94 (1.22/5.16); 0.5 kg/1 m LQR 0.94/0.94 (0.93/4.53) MPC 1.38/1.48 (1.20/3.12);
+0.3 kg/2 m LQR 0.81/0.88 (0.74/0.89) MPC 1.17/1.25 (1.05/2.76); 0.5 kg/2 m LQR 0.84/0.88
+(0.80/0.93) MPC 1.27/1.27 (1.20/2.82); err rms 0.78-1.05 deg on 1 m, 0.35-0.43 on 2 m; last
+line 0.89/1.75 (own 1.79/2.32). 0.3 kg/1 m flown again: MPC 1.39/1.47 (own 1.32/1.64), LQR
+0.91/0.95 (0.88/4.45), last line 0.93/1.43: the 4.94 was that payload's outlier.
+
 The own swing's return steps are held out of the 1 deg band by the EKF's 0-2 cm wander near
 hover (0.65 deg on 2 m), which no offset removes.
 """
