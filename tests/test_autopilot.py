@@ -262,6 +262,10 @@ def test_the_quick_mission_on_the_ardupilot_speaking_plant_matches_the_px4_speak
 
     plan = load_plan(ROOT / "flightplans" / "quick_id_then_damp.toml")
     assert plan.autopilot == "auto"
+    # the MPC flies steps on both (it previews its transfers only where no attitude input shaping
+    # sits behind the setpoint: on PX4, not on ArduPilot), so that the two compare one controller
+    plan = dataclasses.replace(plan, damping=dataclasses.replace(
+        plan.damping, mpc=dataclasses.replace(plan.damping.mpc, preview=False)))
     scenario = Scenario(seed=11)
     ap = run_lockstep(dataclasses.replace(plan, payload_angles="position:2"), scenario, tmp_path / "ardupilot",
                       autopilot="ardupilot")

@@ -167,10 +167,10 @@ def test_the_factory_previews_on_the_grey_box_with_gentler_output_weights_on_a_l
                              "damping": {"controllers": ["MPC"], "steps": [[1.0, 12.0], [0.0, 10.0]]}})
     est = dataclasses.replace(est, sample_time_s=dmdc_model.ts)
     assert build_controller("MPC", {ModelKind.DELAY: dmdc_model, ModelKind.PHYSICAL: grey}, est).north.preview is None
-    mpc_settings_preview = mpc_settings.PREVIEW
-    try:
-        mpc_settings.PREVIEW = False
-        plain = build_controller("MPC", {ModelKind.DELAY: dmdc_model, ModelKind.PHYSICAL: grey}, plan)
-    finally:
-        mpc_settings.PREVIEW = mpc_settings_preview
+    off = dataclasses.replace(plan, damping=dataclasses.replace(
+        plan.damping, mpc=dataclasses.replace(plan.damping.mpc, preview=False)))  # [damping.mpc] preview = false
+    plain = build_controller("MPC", {ModelKind.DELAY: dmdc_model, ModelKind.PHYSICAL: grey}, off)
+    # nor behind an autopilot's attitude input shaping (design_damping's setpoint_lag_s)
+    assert build_controller("MPC", {ModelKind.DELAY: dmdc_model, ModelKind.PHYSICAL: grey}, plan,
+                            preview_ok=False).north.preview is None
     assert plain.north.preview is None and plain.north.settings.w_y != both.north.settings.w_y

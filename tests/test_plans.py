@@ -193,7 +193,7 @@ def test_the_plans_mpc_section_is_the_controllers_settings():
     assert free.damping.mpc.qp_solver == "osqp" and free.damping.mpc.slew_mps3 == defaults.MPC_SLEW_MPS3
     assert not free.damping.mpc.bounded and free.as_dict()["damping"]["mpc"]["solver"] == "osqp"
     assert set(free.as_dict()["damping"]["mpc"]) == {"Np", "Nc", "w_y", "w_u", "w_du", "b_ud", "constrained",
-                                                      "slew_mps3", "solver", "move_blocks", "model"}
+                                                      "slew_mps3", "solver", "move_blocks", "model", "preview"}
     with pytest.raises(PlanError, match=r"damping\.mpc\.solver: must be 'daqp' or 'osqp'"):
         plan_from_mapping({"damping": {**damp, "mpc": {"solver": "cvx"}}})
     for key in ("qp_solver", "a_max_mps2", "process_noise"):  # the controller's own fields are no plan keys

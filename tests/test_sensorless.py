@@ -64,9 +64,11 @@ def test_the_angle_sources_parse_and_bad_ones_are_refused():
 
 
 def plan(angles):
+    """Both flights' plan; the MPC flies steps on both (``preview = false``: the MPC previews its
+    transfers only on measured angles, so the sensor's figure would be another controller's)."""
     return plan_from_mapping({"name": "sensorless", "flight": {"payload_angles": angles},
                               "damping": {"controllers": ["LQR", "MPC"], "steps": [[1.0, 20.0], [-1.0, 20.0]],
-                                          "settle_s": 5.0}})
+                                          "settle_s": 5.0, "mpc": {"preview": False}}})
 
 
 @pytest.fixture(scope="module")

@@ -18,7 +18,7 @@ from swingdamp._tomlschema import spec
 # [damping.mpc] key -> field (the plan says "solver", the controller "qp_solver")
 PLAN_KEYS = {"Np": "Np", "Nc": "Nc", "w_y": "w_y", "w_u": "w_u", "w_du": "w_du", "b_ud": "b_ud",
              "constrained": "constrained", "slew_mps3": "slew_mps3", "solver": "qp_solver",
-             "move_blocks": "move_blocks", "model": "model"}
+             "move_blocks": "move_blocks", "model": "model", "preview": "preview"}
 # The plan's MPC previews the time-optimal transfer (swingdamp.control.min_time.TransferProfiles)
 # over its horizon instead of a step of the reference (AxisMPC's ``preview``, built by
 # swingdamp.design.factory on a local link with measured swing angles): the transfers keep
@@ -32,7 +32,7 @@ PLAN_KEYS = {"Np": "Np", "Nc": "Nc", "w_y": "w_y", "w_u": "w_u", "w_du": "w_du",
 # 1: 1.78 / 2.38 (S4 at 8 deg: 2.69); 0.3: 1.83 / 1.26; 0.1: 1.11 / 1.06 (whole grid 1.06-1.21);
 # "own" model, scale 1, 8 deg: 2.32 / 2.50 (its state, the outputs' last q samples, must be
 # still for a whole window at the end: T* on it 2.4 s against 1.5 s on the grey box)
-PREVIEW = True
+PREVIEW = True  # the plan's default (``[damping.mpc] preview``; false: steps of the reference, as before)
 PREVIEW_ACC_SHARE = 0.9
 # and this share of the plan's slew bound: a transfer on the bound itself made the MPC's feedback
 # push its moves over it in about 8 % of the damping ticks, each a QP solve (the MPC's in-flight
@@ -62,6 +62,7 @@ class MPCSettings:
     # the Nc moves grouped into this many blocks of growing length; 0 or None: all free
     move_blocks: int = spec(defaults.MPC_MOVE_BLOCKS, ge=0, le=1000)
     model: str = spec("dmdc", choices=("dmdc", "havok"))  # the fitted model the plan's MPC flies on
+    preview: bool = PREVIEW  # preview the time-optimal transfers where the design allows (PREVIEW above)
     # set by the design, not by the plan
     a_max_mps2: float = math.inf  # input bound (absolute setpoint, m/s^2); inf = none
     # Ticks between computing a move and the autopilot acting on it. The identified model's

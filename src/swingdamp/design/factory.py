@@ -64,7 +64,7 @@ def shaper_mode(m: LinearModel, frequency_scale: float = 1.0) -> tuple[float, fl
 
 
 def build_controller(name: str, models: ModelSet | dict, plan: FlightPlan,
-                     median_rtt_s: float = 0.0):
+                     median_rtt_s: float = 0.0, preview_ok: bool = True):
     """PID -> the autopilot's own velocity PID (velocity setpoints); LQR, MPC and MinTime (the
     time-optimal transfer flown with the LQR around it, :mod:`swingdamp.control.min_time`) ->
     TwoAxis acceleration controllers. The LQR flies its own step response on its model as the
@@ -73,7 +73,9 @@ def build_controller(name: str, models: ModelSet | dict, plan: FlightPlan,
 
     ``models``: a :class:`swingdamp.fit.model_set.ModelSet` (or ``{ModelKind: model}``). An
     axis identified on its own flies its own model with its trims; one that was not flies the
-    other axis's model at zero trims."""
+    other axis's model at zero trims. ``preview_ok`` False: the MPC flies steps even where the
+    plan's ``[damping.mpc] preview`` would have it preview (an autopilot's input shaping behind
+    the setpoint; a design fallen back to the local link's)."""
     models = ModelSet.of(models)
     d = plan.damping
     ts = plan.sample_time_s
@@ -170,9 +172,12 @@ def build_controller(name: str, models: ModelSet | dict, plan: FlightPlan,
             # (tests/test_faults.py, 25 ms and 20 % loss: the swing settled in 5.0 s previewed, the
             # test's bound 3.6 s); over a link the MPC flies steps, as it did before the preview. Nor on
             # estimated swing angles (swingdamp.control.swing_estimator): tests/test_sensorless.py's
-            # whole mission, the MPC previewing: 9.8 swing periods to settle (the test's bound 2)
-            local = settings.input_delay_steps == 1 and not plan.payload_angles.estimated
-            preview = _mpc_preview(models, m, plan, axis) if mpc_settings.PREVIEW and local else None
+            # whole mission, the MPC previewing: 9.8 swing periods to settle (the test's bound 2). Nor
+            # behind an autopilot's attitude input shaping (ArduPilot's ATC_INPUT_TC, design_damping's
+            # setpoint_lag_s): the quick mission on the plant speaking ArduPilot, MPC 1.95 / 2.03 swing
+            # periods previewing against 1.15 / 1.17 flying steps
+            local = settings.input_delay_steps == 1 and not plan.payload_angles.estimated and preview_ok
+            preview = _mpc_preview(models, m, plan, axis) if s.preview and local else None
             if preview is not None:
                 w_y = tuple(w * mpc_settings.PREVIEW_OUTPUT_WEIGHT_SCALE for w in w_y)
             st = dataclasses.replace(settings, w_y=w_y, w_du=w_du)
@@ -293,10 +298,10 @@ def design_damping(plan: FlightPlan, models: ModelSet | dict, median_rtt_s: floa
     models = with_setpoint_lag(models, setpoint_lag_s)
     controllers, designs, said, refused = [], {}, [], []
     for name in names:
-        ctl = build_controller(name, models, plan, median_rtt_s)
+        ctl = build_controller(name, models, plan, median_rtt_s, preview_ok=setpoint_lag_s == 0.0)
         dsg = controller_design(ctl, models, plan)
         if dsg is not None and not dsg.settles:
-            local = build_controller(name, models, plan, 0.0)
+            local = build_controller(name, models, plan, 0.0, preview_ok=False)
             local_dsg = controller_design(local, models, plan)
             if local_dsg.settles and local_dsg.designed_for_s < dsg.designed_for_s:
                 said.append(f"{name}: the design for {dsg.designed_for_s * 1e3:.0f} ms of loop delay does not "
