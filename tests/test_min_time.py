@@ -14,7 +14,8 @@ import pytest
 from swingdamp.control import min_time, physical_limit
 from swingdamp.design.factory import MIN_TIME, build_controller, design_report, input_delay_steps
 from swingdamp.control.min_time import AxisMinTime, TransferProfiles, plan_changes
-from swingdamp.control.physical_limit import SWING_BAND_RAD, minimum_transfer
+from swingdamp.control.physical_limit import minimum_transfer
+from swingdamp.settling import SWING_BAND_RAD
 from swingdamp.fit.model import ModelKind
 from swingdamp.fit.physical import PendulumParams, discrete_matrices, physical_model
 from swingdamp.plan.flight_plan import Step, plan_from_mapping

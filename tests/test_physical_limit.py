@@ -40,7 +40,8 @@ import pytest
 from scipy.linalg import expm
 from scipy.optimize import brentq
 
-from swingdamp.control.physical_limit import SWING_BAND_RAD, limit_curve, minimum_transfer
+from swingdamp.control.physical_limit import limit_curve, minimum_transfer
+from swingdamp.settling import SWING_BAND_RAD
 from swingdamp.fit.physical import G, PendulumParams, physical_model
 from swingdamp.report.metrics import FIELDS, step_metrics, transfer_figures
 

@@ -32,7 +32,7 @@ from dataclasses import dataclass, field
 import numpy as np
 from scipy.optimize import linprog
 
-from swingdamp.settling import SWING_BAND_RAD, VELOCITY_BAND as V_BAND  # noqa: F401  the step figures' 2 %, 1 degree
+from swingdamp.settling import VELOCITY_BAND as V_BAND  # the step figures' 2 % band
 
 STEP_LIMIT_MAX_S = 8.0  # the longest T* a step's figures look for (s)
 
