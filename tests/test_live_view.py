@@ -340,9 +340,9 @@ def test_a_killed_run_keeps_its_mcap_up_to_the_last_second(watched, tmp_path):
 def test_a_udp_flight_live_equals_its_csv(tmp_path):
     udp, port = free_udp_port(), free_tcp_port()
     plan = short_plan(count=2, listen=f"127.0.0.1:{port}", connection=f"udpin://127.0.0.1:{udp}")
-    from swingdamp.cli import _link_vehicle
+    from swingdamp.cli import link_vehicle
     client = FoxgloveClient(f"ws://127.0.0.1:{port}", TOPICS)
-    make_link = _link_vehicle(plan)
+    make_link = link_vehicle(plan)
 
     async def make():
         await asyncio.to_thread(client.start)

@@ -14,7 +14,7 @@ import aiomqtt
 import pytest
 from hypothesis import given, strategies as st
 
-from swingdamp.cli import _link_vehicle, fly
+from swingdamp.cli import link_vehicle, fly
 from swingdamp.mission import MissionStatus
 from swingdamp.sim.lockstep import lockstep_vehicle
 from swingdamp.telemetry.mqtt import COMMANDS, MqttBridge, MqttUrlError, parse_command, parse_mqtt_url, telemetry_payload
@@ -99,7 +99,7 @@ def fly_over_udp(broker, plan, port: int, out, on_message):
     UDP, watched on ``broker``, which is stopped afterwards."""
     try:
         with SimProcess(port, "--seed", str(SEED), speed=flight_speed(10.0)):
-            return asyncio.run(fly_watched(broker.port, _link_vehicle(plan), plan, out, on_message))
+            return asyncio.run(fly_watched(broker.port, link_vehicle(plan), plan, out, on_message))
     finally:
         broker.stop()
 

@@ -117,7 +117,9 @@ def _clock_to(live, vehicle) -> None:
         live.armed = lambda: vehicle.telemetry.state.armed
 
 
-def _print_summary(result, as_json: bool) -> None:
+def print_summary(result, as_json: bool) -> None:
+    """A mission's result as the command line prints it (``fly``, ``demo``): the step figures'
+    table, the run folder, the loop's figures; with ``as_json`` one JSON line last."""
     from swingdamp.mission import json_clean
     from swingdamp.report.metrics import format_table
 
@@ -157,7 +159,9 @@ def _print_summary(result, as_json: bool) -> None:
         print(json.dumps(json_clean(result.summary()), default=str))
 
 
-def _load_plan_with_overrides(args):
+def load_plan_with_overrides(args):
+    """The plan named by ``args.plan`` with the command line's overrides (connection, payload
+    angles, autopilot, signing key, MQTT, Foxglove) applied and checked; PlanError in one line."""
     from swingdamp.link.transports import ConnectionStringError, parse_connection
     from swingdamp.plan.flight_plan import PayloadAngles, PlanError, load_plan, needs_models, not_flyable
 
@@ -214,7 +218,8 @@ class BadInput(Exception):
     """Bad input found while starting (an address that cannot be opened): one line, exit 2."""
 
 
-def _link_vehicle(plan):
+def link_vehicle(plan):
+    """A coroutine function returning the (not yet entered) LinkVehicle on the plan's connection."""
     from swingdamp.link.transports import open_link
     from swingdamp.link.vehicle import LinkVehicle
 
@@ -266,10 +271,10 @@ def _cmd_fly(args: argparse.Namespace) -> int:
     from swingdamp.plan.flight_plan import PlanError
 
     try:
-        plan = _load_plan_with_overrides(args)
+        plan = load_plan_with_overrides(args)
         models = _load_models(args.model)
         out = output_folder(args.out)
-        factory = _link_vehicle(plan)
+        factory = link_vehicle(plan)
     except (PlanError, ModelFileError) as exc:
         print(f"swingdamp fly: {exc}", file=sys.stderr)
         return EXIT_BAD_INPUT
@@ -279,7 +284,7 @@ def _cmd_fly(args: argparse.Namespace) -> int:
     except BadInput as exc:
         print(f"swingdamp fly: {exc}", file=sys.stderr)
         return EXIT_BAD_INPUT
-    _print_summary(result, args.json)
+    print_summary(result, args.json)
     return result.exit_code
 
 
@@ -449,6 +454,16 @@ def _plant_command(name: str):
     return run
 
 
+def _add_side_channel_options(parser: argparse.ArgumentParser) -> None:
+    """``--mqtt`` and ``--foxglove``, the same on every command that flies."""
+    parser.add_argument("--mqtt", metavar="URL", help="publish telemetry/status/events/result and take commands "
+                        "(abort, pause, resume) over MQTT: mqtt://[user:pass@]host[:port] or mqtts://... "
+                        "(overrides the plan's [mqtt] url)")
+    parser.add_argument("--foxglove", metavar="[HOST:]PORT", help="serve the flight live to Foxglove over WebSocket on "
+                        "[HOST:]PORT (host default 127.0.0.1, port 0: any free port; overrides the plan's [foxglove] "
+                        "listen); every run is also recorded as run.mcap beside the CSVs")
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="swingdamp", description="Identify and damp a suspended payload's "
                                                                    "swing on a PX4 multirotor.")
@@ -475,12 +490,7 @@ def build_parser() -> argparse.ArgumentParser:
     demo.add_argument("--json", action="store_true", help="print one JSON summary as the last line")
     demo.add_argument("--signing-key-file", metavar="FILE", help="fly with MAVLink 2 signing: the plant and the "
                       "companion both hold this key (64 hex digits or a passphrase)")
-    demo.add_argument("--mqtt", metavar="URL", help="publish telemetry/status/events/result and take commands "
-                      "(abort, pause, resume) over MQTT: mqtt://[user:pass@]host[:port] or mqtts://... "
-                      "(overrides the plan's [mqtt] url)")
-    demo.add_argument("--foxglove", metavar="[HOST:]PORT", help="serve the flight live to Foxglove over WebSocket on [HOST:]PORT (host default 127.0.0.1, port 0: "
-                      "any free port; overrides the plan's [foxglove] listen); every run is also recorded as "
-                      "run.mcap beside the CSVs")
+    _add_side_channel_options(demo)
     demo.set_defaults(func=_plant_command("cmd_demo"))
 
     fl = sub.add_parser("fly", help="fly a plan against a PX4 autopilot (or `swingdamp sim`)")
@@ -498,12 +508,7 @@ def build_parser() -> argparse.ArgumentParser:
     fl.add_argument("--json", action="store_true", help="print one JSON summary as the last line")
     fl.add_argument("--signing-key-file", metavar="FILE", help="MAVLink 2 signing key file (64 hex digits or a "
                     "passphrase); overrides the plan's connection.signing_key_file. Never the key itself")
-    fl.add_argument("--mqtt", metavar="URL", help="publish telemetry/status/events/result and take commands "
-                      "(abort, pause, resume) over MQTT: mqtt://[user:pass@]host[:port] or mqtts://... "
-                      "(overrides the plan's [mqtt] url)")
-    fl.add_argument("--foxglove", metavar="[HOST:]PORT", help="serve the flight live to Foxglove over WebSocket on [HOST:]PORT (host default 127.0.0.1, port 0: "
-                      "any free port; overrides the plan's [foxglove] listen); every run is also recorded as "
-                      "run.mcap beside the CSVs")
+    _add_side_channel_options(fl)
     fl.set_defaults(func=_cmd_fly)
 
     fit = sub.add_parser("fit", help="fit a model to flight logs (ours, the real-flight CSV format, or ULog)")

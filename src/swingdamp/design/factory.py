@@ -176,8 +176,8 @@ def build_controller(name: str, models: ModelSet | dict, plan: FlightPlan,
             # behind an autopilot's attitude input shaping (ArduPilot's ATC_INPUT_TC, design_damping's
             # setpoint_lag_s): the quick mission on the plant speaking ArduPilot, MPC 1.95 / 2.03 swing
             # periods previewing against 1.15 / 1.17 flying steps
-            local = settings.input_delay_steps == 1 and not plan.payload_angles.estimated and preview_ok
-            preview = _mpc_preview(models, m, plan, axis) if s.preview and local else None
+            previewable = settings.input_delay_steps == 1 and not plan.payload_angles.estimated and preview_ok
+            preview = _mpc_preview(models, m, plan, axis) if s.preview and previewable else None
             if preview is not None:
                 w_y = tuple(w * mpc_settings.PREVIEW_OUTPUT_WEIGHT_SCALE for w in w_y)
             st = dataclasses.replace(settings, w_y=w_y, w_du=w_du)

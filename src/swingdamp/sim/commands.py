@@ -14,8 +14,8 @@ import sys
 import time
 from pathlib import Path
 
-from swingdamp.cli import (EXIT_BAD_INPUT, EXIT_FAILED, BadInput, _link_vehicle, _load_plan_with_overrides,
-                           _print_summary, find_plan, fly, output_folder, signing_key_of)
+from swingdamp.cli import (EXIT_BAD_INPUT, EXIT_FAILED, BadInput, link_vehicle, load_plan_with_overrides,
+                           print_summary, find_plan, fly, output_folder, signing_key_of)
 
 
 def _demo_scenario(args):
@@ -46,7 +46,7 @@ def cmd_demo(args: argparse.Namespace) -> int:
     args.connect = None
     args.model = None
     try:
-        plan = _demo_autopilot(_load_plan_with_overrides(args), args)
+        plan = _demo_autopilot(load_plan_with_overrides(args), args)
         scenario = _demo_scenario(args)
         out = output_folder(args.out or f"runs/demo-{time.strftime('%Y%m%d-%H%M%S')}")
         key = signing_key_of(plan)
@@ -76,7 +76,7 @@ def cmd_demo(args: argparse.Namespace) -> int:
             return EXIT_BAD_INPUT
         if result is None:
             return EXIT_FAILED
-    _print_summary(result, args.json)
+    print_summary(result, args.json)
     return result.exit_code
 
 
@@ -127,7 +127,7 @@ def _demo_over_udp(args, plan, out: Path, meta: dict):
         return None
     with sim:
         print(sim.banner, flush=True)
-        return asyncio.run(fly(_link_vehicle(plan), plan, out, meta={**meta, "plant": "udp", "speed": args.speed,
+        return asyncio.run(fly(link_vehicle(plan), plan, out, meta={**meta, "plant": "udp", "speed": args.speed,
                                                                      "command": sim.command[2:],
                                                                      "banner": sim.banner}))
 
