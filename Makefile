@@ -27,13 +27,21 @@ $(VENV)/.installed: pyproject.toml
 demo: $(VENV)/.installed
 	$(BIN)/swingdamp demo
 
-# Every tier: the CPU-bound two over the workers, then the wall-clock two one test at a time
-# (two pytest runs, not four: each collects the whole suite first). Both run even after a
-# failure; fails if either did.
+# Every tier, at once: the wall-clock two (udp, external) one test at a time at normal priority,
+# and beside them the CPU-bound two over the workers at the lowest priority there is (SCHED_IDLE,
+# chrt; nice 19 without it), so that they take only the CPU the paced tests leave and never
+# delay a tick of theirs (measured: the udp tier takes the same time as alone, and the two end
+# together). Their output is kept and printed when both are done (Ctrl-C stops both). Both always
+# run to the end; fails if either did.
+IDLE := $(shell command -v chrt >/dev/null 2>&1 && chrt --idle 0 true 2>/dev/null && echo "chrt --idle 0" || echo "nice -n 19")
 test: $(VENV)/.installed
-	@status=0; \
-	$(PYTEST) -m "unit or lockstep" $(PARALLEL) || status=1; \
+	@status=0; out=$$(mktemp); \
+	echo "make test: the unit and lockstep tiers run beside the udp and external tiers, at idle priority; their output follows these"; \
+	$(IDLE) $(PYTEST) -m "unit or lockstep" $(PARALLEL) > $$out 2>&1 & cpu=$$!; \
+	trap 'kill $$cpu 2>/dev/null; rm -f $$out' INT TERM; \
 	$(PYTEST) -m "udp or external" || status=1; \
+	wait $$cpu || status=1; \
+	echo "--- the unit and lockstep tiers:"; cat $$out; rm -f $$out; \
 	exit $$status
 
 test-fast: test-unit

@@ -86,6 +86,62 @@ def faulty(latency, jitter, loss=0.0, blackouts=(), seed=1):
     return LinkFaults(latency_s=latency, jitter_s=jitter, loss=loss, blackouts=blackouts, seed=seed)
 
 
+class Said:
+    def __init__(self):
+        self.lines: list[str] = []
+
+    def say(self, text: str) -> None:
+        self.lines.append(text)
+
+
+PID_ONLY = {"name": "pid", "damping": {"controllers": ["PID"], "settle_s": 1.0, "steps": [[1.0, 3.0], [0.0, 3.0]]}}
+
+
+def without_timesync_answers(vehicle, until_s: float = math.inf) -> None:
+    """The plant answers no TIMESYNC of the companion's before vehicle time ``until_s``."""
+    from pymavlink.dialects.v20 import common as mavlink
+    receive, parse, plant = vehicle.protocol.receive_datagram, mavlink.MAVLink(None), vehicle.plant
+
+    def answers(data):
+        out = receive(data)
+        if plant.time_s >= until_s:
+            return out
+        return [f for f in out if not any(m.get_type() == "TIMESYNC" for m in parse.parse_buffer(f) or [])]
+    vehicle.protocol.receive_datagram = answers
+
+
+def test_a_plan_without_identification_waits_for_the_links_round_trip_before_designing(tmp_path):
+    """No identification: the design comes about 1.5 s of vehicle time after connecting (over UDP
+    at 5x, 0.3 s of wall time: one or two of the session's 5 Hz TIMESYNCs). Here none is answered
+    before 2 s; the mission waits for three round trips, so the 25 ms link is designed for as
+    25 ms (before, as 0 ms: test_the_udp_fault_proxy_carries_a_real_flight_and_its_latency's
+    failure under load)."""
+    vehicle = LockstepVehicle(Plant(Scenario(seed=2)), faults=faulty(0.025, 0.0), sample_time_s=DEFAULT_SAMPLE_TIME_S)
+    without_timesync_answers(vehicle, until_s=2.0)
+    said = Said()
+    result = asyncio.run(run_mission(vehicle, plan_from_mapping(PID_ONLY, "pid"), tmp_path, events=said,
+                                     report=False))
+    assert result.status is MissionStatus.OK, result.status_text
+    assert abs(result.loop_latency_s - 0.025) <= 0.002, (result.loop_latency_s, said.lines)
+
+
+def test_an_autopilot_that_answers_no_timesync_flies_with_its_latency_unknown_and_said(tmp_path):
+    """The design's round trip is never made up: with no TIMESYNC answer at all the mission says
+    so, designs for none, and reports the latency as unknown (null), not as 0 ms."""
+    from swingdamp.mission import RTT_WAIT_S, json_clean
+
+    vehicle = LockstepVehicle(Plant(Scenario(seed=2)), sample_time_s=DEFAULT_SAMPLE_TIME_S)
+    without_timesync_answers(vehicle)
+    said = Said()
+    result = asyncio.run(run_mission(vehicle, plan_from_mapping(PID_ONLY, "pid"), tmp_path, events=said,
+                                     report=False))
+    assert result.status is MissionStatus.OK, result.status_text
+    assert math.isnan(result.loop_latency_s) and json_clean(result.summary())["loop_latency_ms"] is None
+    assert f"0 TIMESYNC round trip(s) measured in {RTT_WAIT_S:g} s (0 dropped across stalls of the companion's " \
+           f"own loop)" in said.lines, said.lines
+    assert any(line.startswith("warning: no TIMESYNC round trip measured") for line in said.lines), said.lines
+
+
 def test_the_whole_mission_through_25_ms_jitter_and_20_percent_loss(tmp_path):
     plan = load_plan(ROOT / "flightplans" / "id_then_damp.toml")
     s1 = Scenario(payload=PayloadParams(mass_kg=0.3, cable_length_m=2.0), seed=4)

@@ -16,6 +16,7 @@ import json
 import math
 import shutil
 import socket
+import time
 import tomllib
 
 import pytest
@@ -28,7 +29,7 @@ from swingdamp.cli import fly, main
 from swingdamp.telemetry.live_view import (ESTIMATE_FIELDS, ROW_TOPICS, SETPOINT_FIELDS, STATE_FIELDS, SWING_FIELDS,
                                  FoxgloveSettings, LiveView, LiveViewError, RowEncoder, channel_specs,
                                  parse_listen, payload_offset_ned, quaternion_nwu)
-from swingdamp.logs import COLUMNS, read_log
+from swingdamp.logs import COLUMNS, ROW_SINK, read_log
 from swingdamp.telemetry.mcap_export import run_logs
 from swingdamp.mission import MissionStatus
 from swingdamp.sim.lockstep import lockstep_vehicle
@@ -655,12 +656,22 @@ def test_a_client_connecting_mid_step_gets_every_tick_from_the_next_one_on(tmp_p
 
     async def make():
         vehicle = lockstep_vehicle(plan, Scenario(seed=SEED))
+        live = ROW_SINK.get()
 
-        async def connect_later():  # half a second of wall time into the identification
-            while vehicle.telemetry.state.mode_name != "OFFBOARD":
-                await asyncio.sleep(0.01)
-            await asyncio.sleep(0.5)
-            await asyncio.to_thread(client.start)
+        async def connect_later():
+            """Three vehicle seconds into the identification, with the vehicle's clock stopped (the
+            lockstep plant runs on this loop, which waits here) until the server's thread has
+            seen the subscription: mid-log on any machine, however slow the connection."""
+            state = vehicle.telemetry.state
+            while state.mode_name != "OFFBOARD":
+                await asyncio.sleep(0.001)
+            t_start = state.t_s
+            while state.t_s < t_start + 3.0:
+                await asyncio.sleep(0.001)
+            client.start()
+            deadline = time.monotonic() + 30.0
+            while not live.joined_s and time.monotonic() < deadline:
+                time.sleep(0.005)
         tasks.append(asyncio.get_running_loop().create_task(connect_later()))
         return vehicle
     tasks: list = []

@@ -284,7 +284,7 @@ async def run_mission(vehicle, plan: FlightPlan, out_dir: Path, *, models: Model
                     writer = None
                     write_summary(result)
                 if plan.damping is not None:
-                    rtt_rest = session.rtt_s * session.state.time_rate  # before any heavy work of ours
+                    rtt_rest = await _round_trip_at_rest(vehicle, session, say)  # before any heavy work of ours
                     if needs_models and not models:
                         if result.log is None:
                             raise ModelMissing("the damping controllers need models: fly an identification first "
@@ -299,7 +299,8 @@ async def run_mission(vehicle, plan: FlightPlan, out_dir: Path, *, models: Model
                                             if k in f]
                         write_summary(result)
                     rtt = _design_rtt(session, rtt_rest, say)
-                    result.loop_latency_s = rtt / 2.0
+                    result.loop_latency_s = rtt / 2.0  # NaN (null in the summary) when none was measured
+                    rtt = rtt if math.isfinite(rtt) else 0.0
                     stage(Stage.DESIGNING)
                     lag = await _setpoint_lag_s(vehicle, session, say)
                     design, reference = await offload.run(design_with_reference, plan, models, rtt, result.log, lag)
@@ -396,14 +397,38 @@ async def _setpoint_lag_s(vehicle, session, say) -> float:
     return lag
 
 
+# TIMESYNC round trips the design waits for, and for how long (the vehicle's clock: wall time on
+# a link, vehicle time in lockstep). A plan with no identification designs about a second after
+# connecting, when a lossy or slow link may have answered none of the session's 5 Hz requests.
+RTT_SAMPLES_MIN = 3
+RTT_WAIT_S = 5.0
+
+
+async def _round_trip_at_rest(vehicle, session, say) -> float:
+    """The link's median round trip (vehicle s) before the fit and the design, once
+    :data:`RTT_SAMPLES_MIN` TIMESYNC round trips are in (waited for up to :data:`RTT_WAIT_S`);
+    NaN, said, when none came back."""
+    if len(session.rtt_samples) < RTT_SAMPLES_MIN:
+        got = await vehicle.await_round_trips(RTT_SAMPLES_MIN, RTT_WAIT_S)
+        if got < RTT_SAMPLES_MIN:
+            say(f"{got} TIMESYNC round trip(s) measured in {RTT_WAIT_S:g} s "
+                f"({session.rtt_dropped} dropped across stalls of the companion's own loop)")
+    return session.rtt_s * session.state.time_rate
+
+
 def _design_rtt(session, rtt_rest: float, say) -> float:
     """The round trip (vehicle s) the controllers are designed for: the link's median now, never
-    more than it was at rest (before the fit), with what was dropped said."""
+    more than it was at rest (before the fit), with what was dropped said; NaN when the link
+    answered no TIMESYNC at all (said: the controllers are then designed for none)."""
     now = session.rtt_s * session.state.time_rate
-    rtt = min(x for x in (now, rtt_rest) if math.isfinite(x)) if math.isfinite(now) or math.isfinite(rtt_rest) \
-        else 0.0
+    finite = [x for x in (now, rtt_rest) if math.isfinite(x)]
     dropped = (f"; {session.rtt_dropped} round trip(s) across a stall of the companion's own loop dropped"
                if session.rtt_dropped else "")
+    if not finite:
+        say(f"warning: no TIMESYNC round trip measured{dropped}: the link's latency is unknown and the "
+            f"controllers are designed for none")
+        return math.nan
+    rtt = min(finite)
     say(f"measured link latency {rtt / 2 * 1e3:.1f} ms each way, round trip {rtt * 1e3:.1f} ms "
         f"(median, p90 {session.rtt_p90_s * 1e3:.1f} ms; TIMESYNC{dropped}); the controllers are designed for it")
     return rtt

@@ -82,6 +82,7 @@ class Vehicle(Protocol):
     warnings: list[str]
 
     async def connect(self, timeout_s: float = 10.0) -> None: ...
+    async def await_round_trips(self, count: int, timeout_s: float) -> int: ...
 
 
 # ---------------------------------------------------------------------- the parts
@@ -353,6 +354,14 @@ class SessionVehicle:
         except VehicleError:
             return False
         return True
+
+    async def await_round_trips(self, count: int, timeout_s: float) -> int:
+        """Wait up to ``timeout_s`` (the adapter's clock) until the session holds ``count``
+        TIMESYNC round trips; returns how many it holds."""
+        samples, end = self.session.rtt_samples, self._now() + timeout_s
+        await self._wait_until(lambda: len(samples) >= count or self._now() >= end, timeout_s + 1.0,
+                               "TIMESYNC round trips")
+        return len(samples)
 
     async def command(self, command: int, *params: float, what: str | None = None, timeout_s: float = 5.0) -> int:
         """COMMAND_LONG with retries; returns MAV_RESULT_ACCEPTED or raises CommandRefused."""
