@@ -1,15 +1,14 @@
-"""The test suite's wall time per tier (issue 27 targets: ``make test`` <= 5 minutes where the
-plant alone runs 80x, <= 15 on a slow 2-core machine; ``make test-fast`` <= 2 minutes).
+"""The test suite's wall time (issue 27 targets: ``make test`` <= 5 minutes where the plant alone
+runs 80x, <= 15 on a slow 2-core machine; ``make test-fast`` <= 2 minutes).
 
 Prints the plant's own speed first (``benchmarks/plant_speed.py``'s figure, one run, to read the
-minutes against the issue's 80x), then runs each tier as the Makefile states it (``make -s
-test-TIER``: unit and lockstep over the pytest-xdist workers, udp and external one test at a
-time) and prints its wall time, exit code and pytest's closing line. The last line, ``make test
-minutes: X``, is the tiers' sum (``make test`` runs the same tests in two pytest runs, unit +
-lockstep and then udp + external, so it collects twice instead of four times and packs the first
-two tiers together: it is a little shorter), or with ``--make`` the time of ``make test`` itself.
-``--tiers unit,lockstep`` times some tiers only; ``--save DIR`` keeps each run's output. Run it on a quiet machine: the udp tier is paced
-by the wall clock and the others share its two cores.
+minutes against the issue's 80x), then, with ``--tiers unit,lockstep,...``, runs each of those
+tiers alone as the Makefile states it (``make -s test-TIER``: unit and lockstep over the
+pytest-xdist workers, udp and external one test at a time) and prints its wall time, exit code
+and pytest's closing line; then times ``make test`` itself (the udp and external tiers one test at
+a time with the unit and lockstep tiers beside them at idle priority: its time is about the
+longer of the two, not their sum). The last line is ``make test minutes: X``. ``--save DIR``
+keeps each run's output. Run it on a quiet machine: the udp tier is paced by the wall clock.
 """
 
 from __future__ import annotations
@@ -57,8 +56,7 @@ def plant_speed() -> float:
 
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    ap.add_argument("--tiers", default=",".join(TIERS), help="comma-separated tiers to time (default: all)")
-    ap.add_argument("--make", action="store_true", help="also time `make test` itself; the last line is its time")
+    ap.add_argument("--tiers", default="", help="comma-separated tiers to time alone first (default: none)")
     ap.add_argument("--save", type=Path, help="keep each run's whole output in this folder (with PYTEST_ARGS="
                                               "--durations=0: every test's time)")
     args = ap.parse_args()
@@ -67,19 +65,15 @@ def main() -> int:
     if bad:
         ap.error(f"unknown tier(s) {', '.join(bad)}: choose from {', '.join(TIERS)}")
     print(f"plant alone: {plant_speed():.1f}x real time", flush=True)
-    total, failed = 0.0, False
+    failed = False
     for tier in tiers:
         wall, code, summary = run(f"test-{tier}", args.save)
-        total += wall
         failed |= code not in (0, 5)
         print(f"{tier:9s} {wall / 60:6.2f} min  (exit {code}; {summary})", flush=True)
-    print(f"tiers summed: {total / 60:.2f} min")
-    if args.make:
-        wall, code, summary = run("test", args.save)
-        failed |= code != 0
-        print(f"make test  {wall / 60:6.2f} min  (exit {code}; {summary})")
-        total = wall
-    print(f"make test minutes: {total / 60:.1f}")
+    wall, code, summary = run("test", args.save)
+    failed |= code != 0
+    print(f"make test  {wall / 60:6.2f} min  (exit {code}; {summary})")
+    print(f"make test minutes: {wall / 60:.1f}")
     return 1 if failed else 0
 
 
