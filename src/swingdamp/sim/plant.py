@@ -163,7 +163,8 @@ class Plant:
         gn = self._noise.take(3)
         s = self.scenario.noise.gyro_radps
         x = self.x
-        self._gyro = (x[10] + s * gn[0], x[11] + s * gn[1], x[12] + s * gn[2])
+        p, q, r = x[10:13].tolist()  # Python floats: the controllers' arithmetic on them is several times faster
+        self._gyro = (p + s * gn[0], q + s * gn[1], r + s * gn[2])
         cmd = self._motor_ext if ext else ap.rate_tick(self._gyro, TICK_US * 1e-6)
         m = self._motor
         m[0], m[1], m[2], m[3] = cmd
@@ -203,12 +204,12 @@ class Plant:
 
     # ------------------------------------------------------------------ sensing
     def _sample_estimate(self) -> Estimate:
-        x = self.x
+        x = self.x[:13].tolist()  # Python floats (see step)
         nz = self.scenario.noise
         n = self._noise.take(14)
         pos = (x[0] + nz.position_m * n[0], x[1] + nz.position_m * n[1], x[2] + nz.position_m * n[2])
         vel = (x[3] + nz.velocity_mps * n[3], x[4] + nz.velocity_mps * n[4], x[5] + nz.velocity_mps * n[5])
-        a = self._aux
+        a = self._aux[:3].tolist()
         acc = (a[0] + nz.accel_mps2 * n[6], a[1] + nz.accel_mps2 * n[7], a[2] + nz.accel_mps2 * n[8])
         h = 0.5 * nz.attitude_rad
         dq = (1.0, h * n[9], h * n[10], h * n[11])
@@ -216,7 +217,7 @@ class Plant:
         q = quat_mul((x[6], x[7], x[8], x[9]), (1.0 / nq, dq[1] / nq, dq[2] / nq, dq[3] / nq))
         self._specific_force = self._sample_imu()
         if self._has_payload:
-            tn, te = dyn.projected_angles(x[17:20])
+            tn, te = dyn.projected_angles(self.x[17:20])
             b = nz.payload_angle_bias_rad
             self._payload_meas = (tn + b[0] + nz.payload_angle_rad * n[12],
                                   te + b[1] + nz.payload_angle_rad * n[13])
@@ -231,9 +232,10 @@ class Plant:
         n = self._imu_noise.take(3)
         f = self._f_scratch
         dyn.specific_force_body(self.x[6:10], self._aux[0:3], f)
+        f0, f1, f2 = f.tolist()
         sd = self._imu_sd
         b = nz.accel_bias_mps2
-        return (float(f[0] + b[0] + sd * n[0]), float(f[1] + b[1] + sd * n[1]), float(f[2] + b[2] + sd * n[2]))
+        return (f0 + b[0] + sd * n[0], f1 + b[1] + sd * n[1], f2 + b[2] + sd * n[2])
 
     def telemetry(self) -> Telemetry:
         """The latest estimate and autopilot outputs, as PX4 would stream them."""
