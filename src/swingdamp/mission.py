@@ -220,162 +220,219 @@ async def run_mission(vehicle, plan: FlightPlan, out_dir: Path, *, models: Model
     designs and the report run in a worker process (:mod:`swingdamp.offload`), started before the
     link opens; a :class:`swingdamp.loop_monitor.LoopMonitor` measures the loop's stalls, the
     ticks' lateness and the CPU per tick of every stage (``result.loop``)."""
-    import gc
-
-    from swingdamp.design.factory import ModelMissing
-    from swingdamp.fit.signals import IdentificationError
-    from swingdamp.logs import FlightLogWriter, versions
-    from swingdamp.loop_monitor import LoopMonitor
-    from swingdamp.offload import Offloader
-
-    events = Observers(events)
-    say, progress = events.say, events.progress
-    vehicle.on_link_lost = events.link_lost
-    out_dir = Path(out_dir)
-    out_dir.mkdir(parents=True, exist_ok=True)
-    abort = abort or asyncio.Event()
-    result = MissionResult(plan=plan.name, out_dir=str(out_dir))
-    models = ModelSet.of(models)
-    meta = {"ts": plan.sample_time_s, "plan": plan.as_dict(), **(meta or {})}
-    writer = None
-    scen = meta.get("scenario")
-    result.scenario = dataclasses.asdict(scen) if dataclasses.is_dataclass(scen) else scen
+    mission = _Mission(vehicle, plan, Path(out_dir), models, meta, Observers(events), abort or asyncio.Event(), pause)
     reason = not_flyable(plan)
     if reason is not None:
-        result.status, result.reason = MissionStatus.FAILED, reason
+        mission.result.status, mission.result.reason = MissionStatus.FAILED, reason
+        return mission.result
+    return await mission.run(report)
+
+
+class _Mission:
+    """One run of :func:`run_mission`, its steps as methods: connect, the identification flight,
+    the fit, the design, the damping flights (with their re-fits), the report. It holds what
+    passes between them: the models, the round trip and setpoint lag designed for, the worker
+    process (:mod:`swingdamp.offload`), the loop monitor and the result as it grows."""
+
+    def __init__(self, vehicle, plan: FlightPlan, out_dir: Path, models, meta: dict | None, events: Observers,
+                 abort: asyncio.Event, pause: asyncio.Event | None):
+        self.vehicle, self.plan, self.out_dir, self.events = vehicle, plan, out_dir, events
+        self.say, self.abort, self.pause = events.say, abort, pause
+        vehicle.on_link_lost = events.link_lost
+        out_dir.mkdir(parents=True, exist_ok=True)
+        self.result = MissionResult(plan=plan.name, out_dir=str(out_dir))
+        self.models = ModelSet.of(models)
+        self.meta = {"ts": plan.sample_time_s, "plan": plan.as_dict(), **(meta or {})}
+        scen = self.meta.get("scenario")
+        self.result.scenario = dataclasses.asdict(scen) if dataclasses.is_dataclass(scen) else scen
+        self.session = vehicle.session
+        self.needs_models = plan_needs_models(plan)
+        self.writer = None  # the identification log while it is written
+        self.offload = self.monitor = None  # started by run()
+        self.rtt_s = 0.0  # the round trip the controllers are designed for (vehicle s)
+        self.lag_s = 0.0  # the autopilot's setpoint lag they are designed behind (s)
+
+    def stage(self, name: str) -> None:
+        self.monitor.stage(name)
+        self.events.stage(name)
+
+    async def run(self, report: bool) -> MissionResult:
+        """The whole run; never raises for a flight that went wrong (the result says it)."""
+        import gc
+
+        from swingdamp.design.factory import ModelMissing
+        from swingdamp.fit.signals import IdentificationError
+        from swingdamp.logs import versions
+        from swingdamp.loop_monitor import LoopMonitor
+        from swingdamp.offload import Offloader
+
+        vehicle, session, result, plan = self.vehicle, self.session, self.result, self.plan
+        realtime = getattr(vehicle, "realtime", False)
+        self.offload = Offloader(process=realtime).start()
+        session.configure(plan.autopilot, plan.payload_angles.sysid, plan.payload_position_offset_s)  # the dialect and the payload's system
+        self.monitor = LoopMonitor(plan.sample_time_s, vehicle_time=lambda: session.state.t_s,
+                                   lateness=vehicle.latencies_s, sample_lag=realtime,
+                                   on_stall=lambda lag: session.note_stall(vehicle._now()))
+        vehicle.loop_monitor = self.monitor
+        versions()  # the package metadata scan, once, before any flight (every log's sidecar names them)
+        gc.collect()
+        gc.freeze()  # what was imported and built so far is never scanned again: shorter collections in flight
+        try:
+            await self.offload.ready()  # the worker's imports done before the link is listened to
+            async with self.monitor, vehicle:
+                try:
+                    await self._connect()
+                    if plan.identification is not None and not (self.needs_models and self.models):
+                        await self._identify()
+                    if plan.damping is not None:
+                        await self._damp()
+                except LinkLost as exc:  # what did the autopilot do? (its failsafe, if the link comes back)
+                    raise LinkLost(f"{exc}; {await _after_link_loss(vehicle)}") from None
+        except UserAbort as exc:
+            result.status, result.reason = MissionStatus.INTERRUPTED, str(exc)
+        except TakenOver:  # described now: PX4's STATUSTEXTs that came just after the mode change say who
+            tk, texts = session.takeover, session.state.statustexts
+            result.status, result.reason = MissionStatus.INTERRUPTED, tk.describe(texts)
+            result.taken_over = {"t_s": tk.t_s, "mode": tk.mode, "was": tk.was, "disarmed": tk.disarmed,
+                                 "by": tk.by(texts)}
+            result.warnings = list(dict.fromkeys(result.warnings + vehicle.warnings))
+        except (SafetyAbort, VehicleError, ConnectionError, ModelMissing, IdentificationError) as exc:
+            result.status, result.reason = MissionStatus.FAILED, str(exc)
+        except Exception as exc:  # a crash anywhere (a background task's too) ends the run with its message
+            result.status, result.reason = MissionStatus.FAILED, f"{type(exc).__name__}: {exc}"
+            (self.out_dir / "traceback.txt").write_text("".join(traceback.format_exception(exc)))
+        finally:
+            gc.unfreeze()
+            if self.writer is not None:
+                result.rows = self.writer.rows
+                self.writer.close(status=result.status_text)
+            result.loop = _loop_figures(self.monitor, session, vehicle)
+            write_summary(result)
+        try:
+            if report:
+                await self._report()
+        finally:
+            self.offload.close()
+        self.events.stage(result.status_text)
         return result
-    realtime = getattr(vehicle, "realtime", False)
-    offload = Offloader(process=realtime).start()
-    session = vehicle.session
-    session.configure(plan.autopilot, plan.payload_angles.sysid, plan.payload_position_offset_s)  # the dialect and the payload's system
-    monitor = LoopMonitor(plan.sample_time_s, vehicle_time=lambda: session.state.t_s,
-                          lateness=vehicle.latencies_s, sample_lag=realtime,
-                          on_stall=lambda lag: session.note_stall(vehicle._now()))
-    vehicle.loop_monitor = monitor
-    def stage(name: str) -> None:
-        monitor.stage(name)
-        events.stage(name)
 
-    versions()  # the package metadata scan, once, before any flight (every log's sidecar names them)
-    gc.collect()
-    gc.freeze()  # what was imported and built so far is never scanned again: shorter collections in flight
-    try:
-        await offload.ready()  # the worker's imports done before the link is listened to
-        async with monitor, vehicle:
-            try:
-                stage(Stage.CONNECTING)
-                say(f"waiting for the autopilot on {vehicle.description}")
-                await vehicle.connect(plan.heartbeat_timeout_s)
-                st = vehicle.telemetry.state
-                say(f"connected to system {st.sysid} in {st.mode_name}, vehicle time {st.t_s:.1f} s")
-                for w in vehicle.warnings:
-                    say(f"warning: {w}")
-                result.warnings = list(vehicle.warnings)
-                needs_models = plan_needs_models(plan)
-                if plan.identification is not None and not (needs_models and models):
-                    path = out_dir / "identification.csv"
-                    writer = FlightLogWriter(path, {**meta, "stage": Stage.IDENTIFICATION.value})
-                    result.log = str(path)
-                    stage(Stage.IDENTIFICATION)
-                    result.identification = await fly_identification(vehicle, plan, writer, progress=progress,
-                                                                      report=say, abort=abort, pause=pause)
-                    result.rows = writer.rows
-                    writer.close(status="ok")
-                    writer = None
-                    write_summary(result)
-                if plan.damping is not None:
-                    rtt_rest = await _round_trip_at_rest(vehicle, session, say)  # before any heavy work of ours
-                    if needs_models and not models:
-                        if result.log is None:
-                            raise ModelMissing("the damping controllers need models: fly an identification first "
-                                               "or give fitted models")
-                        stage(Stage.FITTING)
-                        say("fitting the models from the identification flight")
-                        models, result.fits, said = await offload.run(fit_collecting, plan, Path(result.log),
-                                                                      out_dir)
-                        for line in said:
-                            say(line)
-                        result.warnings += [f[k] for f in result.fits.values() for k in ("mass_warning", "mode_warning")
-                                            if k in f]
-                        write_summary(result)
-                    rtt = _design_rtt(session, rtt_rest, say)
-                    result.loop_latency_s = rtt / 2.0  # NaN (null in the summary) when none was measured
-                    rtt = rtt if math.isfinite(rtt) else 0.0
-                    stage(Stage.DESIGNING)
-                    lag = await _setpoint_lag_s(vehicle, session, say)
-                    design, reference = await offload.run(design_with_reference, plan, models, rtt, result.log, lag)
-                    controllers, result.designs = design.controllers, design.summary()
-                    for line in design.said:
-                        say(line)
-                    result.warnings += design.refused
-                    for dsg in design.designs.values():
-                        say(dsg.describe())
-                    stage(Stage.DAMPING)
+    async def _connect(self) -> None:
+        vehicle, say = self.vehicle, self.say
+        self.stage(Stage.CONNECTING)
+        say(f"waiting for the autopilot on {vehicle.description}")
+        await vehicle.connect(self.plan.heartbeat_timeout_s)
+        st = vehicle.telemetry.state
+        say(f"connected to system {st.sysid} in {st.mode_name}, vehicle time {st.t_s:.1f} s")
+        for w in vehicle.warnings:
+            say(f"warning: {w}")
+        self.result.warnings = list(vehicle.warnings)
 
-                    async def refit(log_path: Path, change, n: int, names: list[str]):
-                        nonlocal models
-                        stage(Stage.refitting(n))
-                        say(f"re-fitting the models from {log_path.name}")
-                        try:
-                            models, fits, said, dsg = await offload.run(refit_and_design, plan, log_path,
-                                                                        out_dir / f"refit-{n}", rtt, names, lag)
-                        except (IdentificationError, ModelMissing) as exc:
-                            raise ControllerFailure(f"re-identification {n} failed: {exc}") from None
-                        for line in said + dsg.said:
-                            say(line)
-                        for c in dsg.controllers:
-                            c.name = refit_name(c.name, n)
-                        result.reidentifications.append(reidentification_summary(change, n, log_path, fits))
-                        write_summary(result)
-                        stage(Stage.DAMPING)
-                        return dsg.controllers, dsg.swing_period_s, dsg.estimator
+    async def _identify(self) -> None:
+        """The identification flight, logged to ``identification.csv``."""
+        from swingdamp.logs import FlightLogWriter
 
-                    await fly_damping(vehicle, plan, controllers, out_dir, meta, result.damping, progress=progress,
-                                      report=say, abort=abort, swing_period_s=design.swing_period_s, pause=pause,
-                                      refit=refit if plan.damping.reidentify and needs_models else None,
-                                      payload_reference=reference, estimator=design.estimator,
-                                      offload=offload.run)
-                    undamped = [r for r in result.damping if spec_of(r.name).needs_angles and not r.settled
-                                and not r.payload_change]
-                    if undamped or design.refused:
-                        result.status = MissionStatus.DEGRADED
-                        result.reason = "; ".join(design.refused + [
-                            r.handed_back or f"{r.name} did not settle the swing within its steps" for r in undamped])
-            except LinkLost as exc:  # what did the autopilot do? (its failsafe, if the link comes back)
-                raise LinkLost(f"{exc}; {await _after_link_loss(vehicle)}") from None
-    except UserAbort as exc:
-        result.status, result.reason = MissionStatus.INTERRUPTED, str(exc)
-    except TakenOver:  # described now: PX4's STATUSTEXTs that came just after the mode change say who
-        tk, texts = session.takeover, session.state.statustexts
-        result.status, result.reason = MissionStatus.INTERRUPTED, tk.describe(texts)
-        result.taken_over = {"t_s": tk.t_s, "mode": tk.mode, "was": tk.was, "disarmed": tk.disarmed,
-                             "by": tk.by(texts)}
-        result.warnings = list(dict.fromkeys(result.warnings + vehicle.warnings))
-    except (SafetyAbort, VehicleError, ConnectionError, ModelMissing, IdentificationError) as exc:
-        result.status, result.reason = MissionStatus.FAILED, str(exc)
-    except Exception as exc:  # a crash anywhere (a background task's too) ends the run with its message
-        result.status, result.reason = MissionStatus.FAILED, f"{type(exc).__name__}: {exc}"
-        (out_dir / "traceback.txt").write_text("".join(traceback.format_exception(exc)))
-    finally:
-        gc.unfreeze()
-        if writer is not None:
-            result.rows = writer.rows
-            writer.close(status=result.status_text)
-        result.loop = _loop_figures(monitor, session, vehicle)
+        result, path = self.result, self.out_dir / "identification.csv"
+        self.writer = FlightLogWriter(path, {**self.meta, "stage": Stage.IDENTIFICATION.value})
+        result.log = str(path)
+        self.stage(Stage.IDENTIFICATION)
+        result.identification = await fly_identification(self.vehicle, self.plan, self.writer,
+                                                          progress=self.events.progress, report=self.say,
+                                                          abort=self.abort, pause=self.pause)
+        result.rows = self.writer.rows
+        self.writer.close(status="ok")
+        self.writer = None
         write_summary(result)
-    try:
-        if report:
-            events.stage(Stage.REPORT)
-            try:
-                result.report = await offload.run(report_in_worker, result.out_dir)
-                write_summary(result)
-            except Exception as exc:  # noqa: BLE001 - the flight is over; say why and keep its result
-                result.warnings.append(f"the report could not be written: {type(exc).__name__}: {exc}")
-                say(result.warnings[-1])
-    finally:
-        offload.close()
-    events.stage(result.status_text)
-    return result
+
+    async def _damp(self) -> None:
+        """The fit (unless the models were given), the design, then every controller's damping
+        flight; the status says which did not damp."""
+        rtt_rest = await _round_trip_at_rest(self.vehicle, self.session, self.say)  # before any heavy work of ours
+        if self.needs_models and not self.models:
+            await self._fit()
+        design, reference = await self._design(rtt_rest)
+        self.stage(Stage.DAMPING)
+        plan, result = self.plan, self.result
+        await fly_damping(self.vehicle, plan, design.controllers, self.out_dir, self.meta, result.damping,
+                          progress=self.events.progress, report=self.say, abort=self.abort,
+                          swing_period_s=design.swing_period_s, pause=self.pause,
+                          refit=self._refit if plan.damping.reidentify and self.needs_models else None,
+                          payload_reference=reference, estimator=design.estimator, offload=self.offload.run)
+        undamped = [r for r in result.damping if spec_of(r.name).needs_angles and not r.settled
+                    and not r.payload_change]
+        if undamped or design.refused:
+            result.status = MissionStatus.DEGRADED
+            result.reason = "; ".join(design.refused + [
+                r.handed_back or f"{r.name} did not settle the swing within its steps" for r in undamped])
+
+    async def _fit(self) -> None:
+        """The models from the identification log, in the worker."""
+        from swingdamp.design.factory import ModelMissing
+
+        result = self.result
+        if result.log is None:
+            raise ModelMissing("the damping controllers need models: fly an identification first "
+                               "or give fitted models")
+        self.stage(Stage.FITTING)
+        self.say("fitting the models from the identification flight")
+        self.models, result.fits, said = await self.offload.run(fit_collecting, self.plan, Path(result.log),
+                                                                self.out_dir)
+        for line in said:
+            self.say(line)
+        result.warnings += [f[k] for f in result.fits.values() for k in ("mass_warning", "mode_warning") if k in f]
+        write_summary(result)
+
+    async def _design(self, rtt_rest: float):
+        """The controllers for the link's round trip and the autopilot's setpoint lag, in the
+        worker: (:class:`swingdamp.design.design.Design`, the payload monitor's reference)."""
+        result, say = self.result, self.say
+        rtt = _design_rtt(self.session, rtt_rest, say)
+        result.loop_latency_s = rtt / 2.0  # NaN (null in the summary) when none was measured
+        self.rtt_s = rtt if math.isfinite(rtt) else 0.0
+        self.stage(Stage.DESIGNING)
+        self.lag_s = await _setpoint_lag_s(self.vehicle, self.session, say)
+        design, reference = await self.offload.run(design_with_reference, self.plan, self.models, self.rtt_s,
+                                                   result.log, self.lag_s)
+        result.designs = design.summary()
+        for line in design.said:
+            say(line)
+        result.warnings += design.refused
+        for dsg in design.designs.values():
+            say(dsg.describe())
+        return design, reference
+
+    async def _refit(self, log_path: Path, change, n: int, names: list[str]):
+        """A re-identification (the damping flight's ``refit``): the models re-fitted from
+        ``log_path`` and the controllers still to fly designed again, in the worker."""
+        from swingdamp.design.factory import ModelMissing
+        from swingdamp.fit.signals import IdentificationError
+
+        self.stage(Stage.refitting(n))
+        self.say(f"re-fitting the models from {log_path.name}")
+        try:
+            self.models, fits, said, dsg = await self.offload.run(refit_and_design, self.plan, log_path,
+                                                                  self.out_dir / f"refit-{n}", self.rtt_s, names,
+                                                                  self.lag_s)
+        except (IdentificationError, ModelMissing) as exc:
+            raise ControllerFailure(f"re-identification {n} failed: {exc}") from None
+        for line in said + dsg.said:
+            self.say(line)
+        for c in dsg.controllers:
+            c.name = refit_name(c.name, n)
+        self.result.reidentifications.append(reidentification_summary(change, n, log_path, fits))
+        write_summary(self.result)
+        self.stage(Stage.DAMPING)
+        return dsg.controllers, dsg.swing_period_s, dsg.estimator
+
+    async def _report(self) -> None:
+        """``report.html``, in the worker; a report that fails is a warning (the flight is over)."""
+        result = self.result
+        self.events.stage(Stage.REPORT)
+        try:
+            result.report = await self.offload.run(report_in_worker, result.out_dir)
+            write_summary(result)
+        except Exception as exc:  # noqa: BLE001 - the flight is over; say why and keep its result
+            result.warnings.append(f"the report could not be written: {type(exc).__name__}: {exc}")
+            self.say(result.warnings[-1])
 
 
 async def _setpoint_lag_s(vehicle, session, say) -> float:
