@@ -44,10 +44,11 @@ def _settles(step: Callable[[float, float, float], float], plant_step, extra: in
 
 
 def _margin(make_controller, make_plant, ts: float) -> float:
-    """Largest extra delay (s) that still settles; -ts when even the design delay does not."""
+    """Largest extra delay (s) that still settles; -ts when even the design delay does not. One
+    controller flies every delay, reset before each (the extra delay is in the pipe, not in it)."""
     last_ok = -1
+    ctl = make_controller()
     for extra in range(MAX_EXTRA + 1):
-        ctl = make_controller()
         ctl.reset()
         if not _settles(ctl.step, make_plant(), extra, ts):
             break
@@ -56,7 +57,7 @@ def _margin(make_controller, make_plant, ts: float) -> float:
 
 
 def lqr_delay_margin_s(make_lqr, params: PendulumParams, ts: float) -> float:
-    """``make_lqr()`` returns a fresh AxisLQR; its model is the planar pendulum ``params``."""
+    """``make_lqr()`` returns an AxisLQR; its model is the planar pendulum ``params``."""
     A, B, _ = discrete_matrices(params, ts)
 
     def make_plant():
@@ -71,7 +72,7 @@ def lqr_delay_margin_s(make_lqr, params: PendulumParams, ts: float) -> float:
 
 
 def mpc_delay_margin_s(make_mpc, model: LinearModel) -> float:
-    """``make_mpc()`` returns a fresh AxisMPC; its model is the delay model ``model``."""
+    """``make_mpc()`` returns an AxisMPC; its model is the delay model ``model``."""
     u_trim, y_trim = float(model.u_trim[0]), np.asarray(model.y_trim, dtype=float)
 
     def make_plant():
