@@ -51,7 +51,7 @@ def id_flight(payload_mass_kg: float, cable_length_m: float, seed: int = 2021, c
     with open(_RUNS / f"{out.name}.lock", "w") as lock:
         fcntl.flock(lock, fcntl.LOCK_EX)  # another worker flying the same flight: wait for it
         if not done.exists():
-            result = run_lockstep(id_plan(seed, count), s, out)
+            result = run_lockstep(id_plan(seed, count), s, out, report=False)
             assert result.status.value == "ok", result.status_text
             done.write_text(result.log)
     return read_log(done.read_text())

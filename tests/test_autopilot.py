@@ -268,8 +268,8 @@ def test_the_quick_mission_on_the_ardupilot_speaking_plant_matches_the_px4_speak
         plan.damping, mpc=dataclasses.replace(plan.damping.mpc, preview=False)))
     scenario = Scenario(seed=11)
     ap = run_lockstep(dataclasses.replace(plan, payload_angles="position:2"), scenario, tmp_path / "ardupilot",
-                      autopilot="ardupilot")
-    px4 = run_lockstep(plan, scenario, tmp_path / "px4")
+                      autopilot="ardupilot", report=False)
+    px4 = run_lockstep(plan, scenario, tmp_path / "px4", report=False)
     assert ap.status is MissionStatus.OK, ap.status_text
     assert px4.status is MissionStatus.OK, px4.status_text
     log = (tmp_path / "ardupilot" / "identification.csv").read_text()

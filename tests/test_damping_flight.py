@@ -37,7 +37,7 @@ def models():
 
 def fly(tmp_path, models, controllers, dwell, scenario=None):
     scenario = scenario or Scenario(payload=PayloadParams(mass_kg=MP, cable_length_m=L))
-    result = run_lockstep(damping_plan(controllers, dwell), scenario, tmp_path, models=models)
+    result = run_lockstep(damping_plan(controllers, dwell), scenario, tmp_path, models=models, report=False)
     assert result.status.value == "ok", result.status_text
     return result
 

@@ -146,7 +146,7 @@ def test_the_whole_mission_through_25_ms_jitter_and_20_percent_loss(tmp_path):
     plan = load_plan(ROOT / "flightplans" / "id_then_damp.toml")
     s1 = Scenario(payload=PayloadParams(mass_kg=0.3, cable_length_m=2.0), seed=4)
     vehicle = LockstepVehicle(Plant(s1), faults=faulty(0.025, 0.010, 0.2), sample_time_s=DEFAULT_SAMPLE_TIME_S)
-    result = asyncio.run(run_mission(vehicle, plan, tmp_path))
+    result = asyncio.run(run_mission(vehicle, plan, tmp_path, report=False))
     assert result.status is MissionStatus.OK, result.status_text
     # the latency the companion measured (TIMESYNC round trips) is the one injected
     assert abs(result.loop_latency_s - 0.025) <= 0.005, result.loop_latency_s
@@ -174,7 +174,7 @@ DAMP = {"name": "faulty", "safety": {"max_horizontal_speed_mps": 2.5, "geofence_
 
 def test_the_default_payload_through_25_ms_and_20_percent_loss(tmp_path, default_models):
     vehicle = LockstepVehicle(Plant(Scenario(seed=5)), faults=faulty(0.025, 0.010, 0.2), sample_time_s=DEFAULT_SAMPLE_TIME_S)
-    result = asyncio.run(run_mission(vehicle, plan_from_mapping(DAMP), tmp_path, models=default_models))
+    result = asyncio.run(run_mission(vehicle, plan_from_mapping(DAMP), tmp_path, models=default_models, report=False))
     assert result.status is MissionStatus.OK, result.status_text
     for name, fig in result.controllers.items():
         assert fig["swing_settling_s"] <= 2 * period(0.2, 1.0) and fig["overshoot"] <= 0.20, (name, fig)
@@ -182,7 +182,7 @@ def test_the_default_payload_through_25_ms_and_20_percent_loss(tmp_path, default
 
 def test_50_ms_with_jitter_still_settles_or_hands_back_never_aborts(tmp_path, default_models):
     vehicle = LockstepVehicle(Plant(Scenario(seed=6)), faults=faulty(0.050, 0.025), sample_time_s=DEFAULT_SAMPLE_TIME_S)
-    result = asyncio.run(run_mission(vehicle, plan_from_mapping(DAMP), tmp_path, models=default_models))
+    result = asyncio.run(run_mission(vehicle, plan_from_mapping(DAMP), tmp_path, models=default_models, report=False))
     assert result.status in (MissionStatus.OK, MissionStatus.DEGRADED), result.status_text
     assert "safety" not in result.reason
     for r in result.damping:
@@ -192,7 +192,7 @@ def test_50_ms_with_jitter_still_settles_or_hands_back_never_aborts(tmp_path, de
 def test_a_2_s_blackout_mid_damping_the_companion_and_the_autopilot_agree(tmp_path, default_models):
     vehicle = LockstepVehicle(Plant(Scenario(seed=7)), faults=faulty(0.0, 0.0, blackouts=((40.0, 2.0),)), sample_time_s=DEFAULT_SAMPLE_TIME_S)
     plan = plan_from_mapping({**DAMP, "damping": {**DAMP["damping"], "controllers": ["MPC"]}})
-    result = asyncio.run(run_mission(vehicle, plan, tmp_path, models=default_models))
+    result = asyncio.run(run_mission(vehicle, plan, tmp_path, models=default_models, report=False))
     ap = vehicle.plant.autopilot
     assert result.status is MissionStatus.FAILED and result.reason.startswith("link lost")
     assert "the link came back: the autopilot was in RTL (its offboard-loss failsafe)" in result.reason

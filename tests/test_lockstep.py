@@ -67,7 +67,7 @@ def test_a_crash_in_the_reader_task_ends_the_flight_with_its_own_message(tmp_pat
                 raise RuntimeError("injected reader crash")
             return feed(msg, now)
         vehicle.session.on_message = crashing
-        return await run_mission(vehicle, plan, tmp_path)
+        return await run_mission(vehicle, plan, tmp_path, report=False)
 
     with SimProcess(port, speed=flight_speed(10.0)):
         result = asyncio.run(asyncio.wait_for(fly(), 120))
@@ -99,7 +99,7 @@ def test_ticks_missed_on_the_link_are_filled_from_the_autopilots_samples(tmp_pat
             frames = kept
         deliver(frames)
     vehicle._deliver = lossy
-    result = asyncio.run(run_mission(vehicle, plan, tmp_path))
+    result = asyncio.run(run_mission(vehicle, plan, tmp_path, report=False))
     assert result.status is MissionStatus.OK and len(lost) >= 3  # 0.1 s of positions at 1/Ts
     log = read_log(result.log)
     assert np.allclose(np.diff(log["t"]), 0.03) and 3 <= log["filled"].sum() <= 4

@@ -202,7 +202,8 @@ def fly(grey_box, out, controllers, direction_deg):
     from swingdamp.sim.params import NoiseParams, Scenario
 
     plan = mission_plan(controllers=controllers, direction_deg=direction_deg)
-    result = run_lockstep(plan, Scenario(noise=NoiseParams(enabled=False)), out, models={ModelKind.PHYSICAL: grey_box})
+    result = run_lockstep(plan, Scenario(noise=NoiseParams(enabled=False)), out, models={ModelKind.PHYSICAL: grey_box},
+                          report=False)
     assert result.status.value == "ok", result.status_text
     return plan, result, out
 

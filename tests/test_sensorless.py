@@ -191,7 +191,7 @@ def test_a_dropped_payload_stops_being_estimated(tmp_path):
 
 def test_without_a_payload_the_identification_says_it_found_none(tmp_path):
     scenario = Scenario(payload=PayloadParams(kind=PayloadKind.NONE), seed=2021)
-    result = run_lockstep(id_plan(2021, 20), scenario, tmp_path)
+    result = run_lockstep(id_plan(2021, 20), scenario, tmp_path, report=False)
     assert result.status is MissionStatus.OK, result.status_text
     with pytest.raises(NoPayload, match="no payload found: the accelerometer shows no cable pull"):
         fit_logs([read_log(result.log)], "greybox")

@@ -46,7 +46,7 @@ def test_key_files_hold_hex_or_a_passphrase(tmp_path):
 def test_a_signed_companion_flies_a_signed_plant_in_lockstep(tmp_path):
     plan = plan_from_mapping(SHORT)
     vehicle = lockstep_vehicle(plan, Scenario(), signing_key=KEY)
-    result = asyncio.run(run_mission(vehicle, plan, tmp_path))
+    result = asyncio.run(run_mission(vehicle, plan, tmp_path, report=False))
     assert result.status is MissionStatus.OK, result.status_text
     assert vehicle.codec.signed_received > 1000 and vehicle.protocol.stats["bad_signature"] == 0
     assert vehicle.protocol.stats["received"] > 500
@@ -70,7 +70,7 @@ def test_provisioning_a_key_with_setup_signing(tmp_path):
     plan = plan_from_mapping(SHORT)
     plant = Plant(Scenario())
     vehicle = LockstepVehicle(plant, signing_key=KEY, provision_signing=True, sample_time_s=DEFAULT_SAMPLE_TIME_S)  # the plant has no key yet
-    result = asyncio.run(run_mission(vehicle, plan, tmp_path))
+    result = asyncio.run(run_mission(vehicle, plan, tmp_path, report=False))
     assert result.status is MissionStatus.OK, result.status_text
     assert vehicle.protocol.signing_key == KEY
     # from now on an unsigned command is ignored

@@ -42,7 +42,7 @@ def fly(tmp_path, plan: dict, events: list[dict], models=None, **scenario):
     vehicle = LockstepVehicle(Plant(scen), payload_vector="PAYLOAD", sample_time_s=DEFAULT_SAMPLE_TIME_S)
     vehicle.plant.warm_up()
     result = asyncio.run(run_mission(vehicle, plan_from_mapping(plan), tmp_path, models=models,
-                                     meta={"plant": "lockstep"}))
+                                     meta={"plant": "lockstep"}, report=False))
     return result, vehicle
 
 
