@@ -295,9 +295,10 @@ def run_payload(plan, length_m: float, mass_kg: float, speedup: int, out_root: P
         else:
             shutil.rmtree(work, ignore_errors=True)
     periods = {r.name: [s.get("swing_periods", math.inf) for s in r.steps] for r in result.damping}
-    fit = result.fits.get("physical", {})
-    return {"length": length_m, "mass": mass_kg, "status": result.status_text, "l_fit": fit.get("cable_length"),
-            "periods": periods, "truth": truth_figures(plan, out, truth, length_m), "wall_s": time.time() - t0}
+    fit = result.fits.get("physical")
+    return {"length": length_m, "mass": mass_kg, "status": result.status_text,
+            "l_fit": fit.cable_length if fit else None, "periods": periods,
+            "truth": truth_figures(plan, out, truth, length_m), "wall_s": time.time() - t0}
 
 
 # SITL's quad (libraries/SITL/SIM_Frame.h:85-114, SIM_Frame.cpp:603-607): 3.0 kg, 0.35 m diagonal,
@@ -336,8 +337,8 @@ def run_plant(plan, length_m: float, mass_kg: float, out_root: Path) -> dict:
     result = run_lockstep(plan, sitl_like_scenario(length_m, mass_kg), out_root / f"plant-l{length_m:g}-m{mass_kg:g}",
                           autopilot="ardupilot")
     periods = {r.name: [s.get("swing_periods", math.inf) for s in r.steps] for r in result.damping}
-    fit = result.fits.get("physical", {})
-    return {"status": result.status_text, "l_fit": fit.get("cable_length"), "periods": periods,
+    fit = result.fits.get("physical")
+    return {"status": result.status_text, "l_fit": fit.cable_length if fit else None, "periods": periods,
             "wall_s": time.time() - t0}
 
 

@@ -68,8 +68,10 @@ def two_axis(path: Path) -> bool:
     return "manual_xy" in path.name
 
 
-def gate(split: dict) -> str:
-    ok = split["nmae"] <= NMAE_TARGET and split.get("horizon_nmae", float("inf")) <= HORIZON_GATE
+def gate(split) -> str:
+    """pass or fail: a FitSummary's 60/40 NMAE against its target, its horizon NMAE as the gate."""
+    horizon = split.horizon_nmae if split.horizon_nmae is not None else float("inf")
+    ok = split.nmae <= NMAE_TARGET and horizon <= HORIZON_GATE
     return "pass" if ok else "fail"
 
 
@@ -88,40 +90,41 @@ def main() -> None:
         _, thesis = fit_logs([log], "dmdc", protocol="thesis")
         f = figures(replay(path))
         author = author_figure(path.name)
-        ratio = thesis["nmae"] / author["nmae"] if author else None
+        ratio = thesis.nmae / author["nmae"] if author else None
         if single_pendulum(path):
-            worst = max(worst, split["nmae"])
+            worst = max(worst, split.nmae)
             gates.append((path.name, split))
         if ratio is not None:
             worst_ratio = max(worst_ratio, ratio)
             per_output.append((path.name, thesis, author))
         theirs = f"{author['nmae']:.4f}" if author else "-"
         ratio_s = f"{ratio:.3f}" if ratio else "-"
-        print(f"{path.name[:40]:40} {split['nmae']:6.4f} {str((split['q'], split['p'])):>8} "
-              f"{split['horizon_nmae']:7.4f} {gate(split):>4} {thesis['nmae']:7.4f} "
-              f"{str((thesis['q'], thesis['p'])):>9} {theirs:>6} {ratio_s:>5} "
+        print(f"{path.name[:40]:40} {split.nmae:6.4f} {str((split.q, split.p)):>8} "
+              f"{split.horizon_nmae:7.4f} {gate(split):>4} {thesis.nmae:7.4f} "
+              f"{str((thesis.q, thesis.p)):>9} {theirs:>6} {ratio_s:>5} "
               f"{f['theta_corr']:5.2f} {f['peak_error']:+5.0%} "
               f"{f['f_error']:+6.1%} {f['zeta'][0]:6.4f}/{f['zeta'][1]:.4f}", flush=True)
     for name, ours, author in per_output:
-        (v, a), (av, aa) = ours["nmae_outputs"], author["nmae_outputs"]
-        print(f"thesis protocol {name[:32]}: ours {ours['nmae']:.4f} at {(ours['q'], ours['p'])} (velocity {v:.4f}, "
+        (v, a), (av, aa) = ours.nmae_outputs, author["nmae_outputs"]
+        print(f"thesis protocol {name[:32]}: ours {ours.nmae:.4f} at {(ours.q, ours.p)} (velocity {v:.4f}, "
               f"angle {a:.4f}); author's code {author['nmae']:.4f} at {(author['q'], author['p'])} ({av:.4f} / "
-              f"{aa:.4f}); ratios {ours['nmae'] / author['nmae']:.3f} ({v / av:.3f} / {a / aa:.3f})")
+              f"{aa:.4f}); ratios {ours.nmae / author['nmae']:.3f} ({v / av:.3f} / {a / aa:.3f})")
     for path in (p for p in paths if two_axis(p)):
         _, both = fit_both_axes([read_log(path)], "dmdc")
-        for axis, s in both["axes"].items():
-            per = ", ".join(f"{x:.4f}" for x in s["nmae_outputs"])
-            print(f"two-axis {path.name[:32]} {axis}: 60/40 {s['nmae']:.4f} ({per}) at {(s['q'], s['p'])}, horizon "
-                  f"{s.get('horizon_nmae', float('nan')):.4f}, gate {gate(s)}, swing {s['swing_frequency_hz']:.3f} Hz "
-                  f"(zeta {s['swing_damping_ratio']:.3f})")
-        c = both["comparison"]
+        for axis, s in both.axes.items():
+            per = ", ".join(f"{x:.4f}" for x in s.nmae_outputs)
+            horizon = s.horizon_nmae if s.horizon_nmae is not None else float("nan")
+            print(f"two-axis {path.name[:32]} {axis}: 60/40 {s.nmae:.4f} ({per}) at {(s.q, s.p)}, horizon "
+                  f"{horizon:.4f}, gate {gate(s)}, swing {s.swing_frequency_hz:.3f} Hz "
+                  f"(zeta {s.swing_damping_ratio:.3f})")
+        c = both.comparison
         print(f"two-axis {path.name[:32]}: swing frequencies {c['swing_frequency_difference']:.1%} apart "
               f"(target <= 3 %), worse/better 60/40 nmae {c['nmae_ratio']:.2f} ({c['worse_axis']} worse; "
               f"target <= 1.5)")
     passed = [name for name, split in gates if gate(split) == "pass"]
     print(f"60/40 target {NMAE_TARGET} with the horizon <= {HORIZON_GATE} as its gate (issue 29, item 5): "
           f"{len(passed)} of {len(gates)} single-pendulum flights pass"
-          + "".join(f"; {name[:32]} nmae {split['nmae']:.4f}, horizon {split['horizon_nmae']:.4f}"
+          + "".join(f"; {name[:32]} nmae {split.nmae:.4f}, horizon {split.horizon_nmae:.4f}"
                     for name, split in gates))
     print_as_flown_replays(paths)
     print(f"{len(paths)} flights in {time.perf_counter() - t0:.0f} s")

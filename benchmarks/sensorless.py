@@ -65,10 +65,10 @@ def identification_grid() -> tuple[float, float]:
     print("sensorless identification (grey box on the accelerometer; no angles in the log):")
     for mp, l in GRID:
         _, g = fit_logs([blind(id_flight(mp, l))], "greybox")
-        imu = g["sensorless"][0]
-        el, em, er = g["cable_length"] / l - 1, g["payload_mass"] / mp - 1, imu["mass_ratio"] / (mp / mq) - 1
+        imu = g.sensorless[0]
+        el, em, er = g.cable_length / l - 1, g.payload_mass / mp - 1, imu["mass_ratio"] / (mp / mq) - 1
         worst_l, worst_m = max(worst_l, abs(el)), max(worst_m, abs(em))
-        print(f"  {mp:.1f} kg on {l:.1f} m: cable {g['cable_length']:.3f} m ({el:+.1%}), payload {g['payload_mass']:.3f} kg "
+        print(f"  {mp:.1f} kg on {l:.1f} m: cable {g.cable_length:.3f} m ({el:+.1%}), payload {g.payload_mass:.3f} kg "
               f"({em:+.1%}), m_p/m_Q from the IMU {imu['mass_ratio']:.3f} ({er:+.1%})", flush=True)
     print(f"  worst: cable {worst_l:.1%} (target 5%), payload mass {worst_m:.1%} (target 10%)", flush=True)
     return worst_l, worst_m

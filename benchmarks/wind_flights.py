@@ -108,8 +108,8 @@ def wind_figures(gust_rms_mps: float = GUST_RMS_MPS, methods=METHODS) -> list[di
                 model, s = fit_logs([log], method, disturbance=disturbance)
                 row[k] = horizon_nmae(model, data[k].test, data[k].y_range)[0]
                 row[f"{k}_known"] = horizon_nmae_known_disturbance(model, data[k].test, data[k].y_range)[0]
-                row[f"{k}_60_40"] = s["nmae"]
-                row[f"{k}_qp"] = (s.get("q"), s.get("p"))
+                row[f"{k}_60_40"] = s.nmae
+                row[f"{k}_qp"] = (s.q, s.p)
                 if k == "calm":
                     row["calm_on_gust"] = horizon_nmae(model, data["gust"].test, data["gust"].y_range)[0]
                     row["calm_on_gust_known"] = horizon_nmae_known_disturbance(

@@ -275,8 +275,8 @@ def test_the_quick_mission_on_the_ardupilot_speaking_plant_matches_the_px4_speak
     log = (tmp_path / "ardupilot" / "identification.csv").read_text()
     assert ",OFFBOARD,identification," in log  # GUIDED, by its role: the fits took its rows
     length = scenario.payload.cable_length_m
-    assert ap.fits["physical"]["cable_length"] == pytest.approx(length, rel=0.05)
-    assert ap.fits["physical"]["cable_length"] == pytest.approx(px4.fits["physical"]["cable_length"], rel=0.03)
+    assert ap.fits["physical"].cable_length == pytest.approx(length, rel=0.05)
+    assert ap.fits["physical"].cable_length == pytest.approx(px4.fits["physical"].cable_length, rel=0.03)
     periods_ap, periods_px4 = _swing_periods(ap), _swing_periods(px4)
     for name in ("LQR", "MPC"):
         mean_ap, mean_px4 = np.mean(periods_ap[name]), np.mean(periods_px4[name])

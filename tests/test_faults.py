@@ -158,7 +158,7 @@ def test_the_whole_mission_through_25_ms_jitter_and_20_percent_loss(tmp_path):
     assert np.allclose(np.diff(log["t"]), 0.03) and log["filled"].sum() > 10
     lag = log["t_meas"] - log["t"]  # the autopilot's own timestamps, kept: at or just after each tick
     assert np.all((lag >= -1e-9) & (lag < 0.1))
-    assert result.fits["delay"]["nmae"] < 0.04
+    assert result.fits["delay"].nmae < 0.04
 
 
 @pytest.fixture(scope="module")

@@ -148,12 +148,12 @@ def test_plant_identification_flights(mp, l):
     log = id_flight(mp, l)
     total = 0.796 + mp
     dmdc, s = fit_logs([log], "dmdc")
-    assert s["nmae"] <= 0.03, s
+    assert s.nmae <= 0.03, s
     _, wb = fit_logs([log], "whitebox")
-    assert wb["estimates"]["rls_total_mass_kg"] == pytest.approx(total, rel=0.05)
-    assert wb["cable_length"] == pytest.approx(l, rel=0.10)  # FFT
+    assert wb.estimates["rls_total_mass_kg"] == pytest.approx(total, rel=0.05)
+    assert wb.cable_length == pytest.approx(l, rel=0.10)  # FFT
     _, gb = fit_logs([log], "greybox")
-    assert gb["cable_length"] == pytest.approx(l, rel=0.03)
+    assert gb.cable_length == pytest.approx(l, rel=0.03)
 
 
 # Issue 5 asks for DMDc NMAE <= 0.04 on the l = 1 m flight. Measured here: 0.0499 with the (q, p)
@@ -170,12 +170,12 @@ def test_real_flights(path, limit, nominal):
     _, s = fit_logs([log], "dmdc")
     _, wb = fit_logs([log], "whitebox", payload_mass_kg=mp)
     _, gb = fit_logs([log], "greybox", payload_mass_kg=mp)
-    print(f"{path.name}: DMDc NMAE {s['nmae']:.4f} (q {s['q']}, p {s['p']}); white box l {wb['cable_length']:.3f} m "
-          f"NMAE {wb['nmae']:.4f}; grey box l {gb['cable_length']:.3f} m NMAE {gb['nmae']:.4f}; nominal l {nominal}")
-    assert gb["nmae"] < wb["nmae"]
-    assert s["nmae"] <= limit
+    print(f"{path.name}: DMDc NMAE {s.nmae:.4f} (q {s.q}, p {s.p}); white box l {wb.cable_length:.3f} m "
+          f"NMAE {wb.nmae:.4f}; grey box l {gb.cable_length:.3f} m NMAE {gb.nmae:.4f}; nominal l {nominal}")
+    assert gb.nmae < wb.nmae
+    assert s.nmae <= limit
     # the error the MPC sees (issue 14): its horizon, from its own Kalman estimate; 0.023-0.024 measured
-    assert s["horizon_nmae"] <= 0.03, s["horizon_nmae"]
+    assert s.horizon_nmae <= 0.03, s.horizon_nmae
 
 
 def test_the_mpc_horizon_metric_is_small_where_the_open_loop_one_compounds():
@@ -183,10 +183,10 @@ def test_the_mpc_horizon_metric_is_small_where_the_open_loop_one_compounds():
     runs; and they are the same numbers on a second computation (deterministic)."""
     log = id_flight(0.2, 1.0)
     _, s = fit_logs([log], "dmdc", q=20, p=30)
-    assert 0 < s["horizon_nmae"] < s["nmae"] and len(s["horizon_nmae_outputs"]) == 2
-    assert fit_logs([log], "dmdc", q=20, p=30)[1]["horizon_nmae"] == s["horizon_nmae"]
+    assert 0 < s.horizon_nmae < s.nmae and len(s.horizon_nmae_outputs) == 2
+    assert fit_logs([log], "dmdc", q=20, p=30)[1].horizon_nmae == s.horizon_nmae
     _, g = fit_logs([log], "greybox")
-    assert "horizon_nmae" not in g  # the MPC flies delay models only
+    assert g.horizon_nmae is None  # the MPC flies delay models only
 
 
 def test_gaps_of_up_to_three_ticks_are_filled_and_longer_ones_refused_naming_where(tmp_path):
@@ -196,7 +196,7 @@ def test_gaps_of_up_to_three_ticks_are_filled_and_longer_ones_refused_naming_whe
     mid = len(log) // 2
     gappy = log.select((rows < mid) | (rows >= mid + 3))  # three ticks lost in the middle
     model, summary = fit_logs([gappy], "dmdc", q=10, p=15)
-    assert summary["filled_samples"] == 3 and summary["nmae"] < 0.05
+    assert summary.filled_samples == 3 and summary.nmae < 0.05
     too_long = log.select((rows < mid) | (rows >= mid + 4))
     with pytest.raises(IdentificationError, match=rf"a gap of 0.150 s at t = {log['t'][mid - 1]:.2f} s "
                                                    r"\(4 samples missing\)"):
@@ -257,9 +257,9 @@ def test_unstable_models_are_stabilised_on_request_and_refused_by_the_mpc_otherw
 def test_real_flight_models_report_their_instability_and_the_cost_of_fixing_it():
     log = read_log(REAL_L2)
     model, s = fit_logs([log], "dmdc", stabilise=True)
-    st = s["stabilised"]
-    assert st["spectral_radius_before"] > 1.0 and s["spectral_radius"] == pytest.approx(1.0, abs=1e-9)
-    assert st["nmae_after"] > st["nmae_before"] and s["nmae"] == st["nmae_after"]
+    st = s.stabilised
+    assert st.spectral_radius_before > 1.0 and s.spectral_radius == pytest.approx(1.0, abs=1e-9)
+    assert st.nmae_after > st.nmae_before and s.nmae == st.nmae_after
 
 
 def test_logs_of_different_payloads_are_refused_with_their_swing_frequencies():
@@ -267,7 +267,7 @@ def test_logs_of_different_payloads_are_refused_with_their_swing_frequencies():
     neither, so the fit names the two swings and asks for one fit each."""
     same = [id_flight(0.2, 1.0), id_flight(0.2, 1.0, seed=7)]
     _, s = fit_logs(same, "dmdc", q=20, p=30)
-    f = s["log_swing_hz"]
+    f = s.log_swing_hz
     assert len(f) == 2 and abs(f[0] / f[1] - 1) < 0.02
     with pytest.raises(IdentificationError, match=r"different payloads: the swing is 0\.\d+ Hz in .* and 0\.\d+ Hz"):
         fit_logs([id_flight(0.2, 1.0), id_flight(0.2, 2.0)], "dmdc", q=20, p=30)

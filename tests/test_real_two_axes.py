@@ -20,10 +20,10 @@ TWO_AXIS = DATA / "2021-08-12_05_manual_xy_vel_steps_2mps.csv"
 def test_both_axes_swing_alike_and_fit_alike():
     models, s = fit_both_axes([read_log(TWO_AXIS)], "dmdc", q=20, p=12)
     assert set(models) == {"N", "E"} and models["N"].axis == "N" and models["E"].axis == "E"
-    c = s["comparison"]
+    c = s.comparison
     assert c["swing_frequency_difference"] <= BOTH_AXES_FREQUENCY_TOLERANCE
-    assert 0.45 <= s["axes"]["N"]["swing_frequency_hz"] <= 0.52  # about 1 m of effective pendulum
-    assert c["nmae_ratio"] <= BOTH_AXES_NMAE_RATIO, (s["axes"]["N"]["nmae"], s["axes"]["E"]["nmae"])
+    assert 0.45 <= s.axes["N"].swing_frequency_hz <= 0.52  # about 1 m of effective pendulum
+    assert c["nmae_ratio"] <= BOTH_AXES_NMAE_RATIO, (s.axes["N"].nmae, s.axes["E"].nmae)
     # each angle answers its own axis's acceleration with a positive gain (the sign) and barely the
     # other axis's (the frame: under 3 degrees of rotation from NED); the scales agree within 10 %
     (k_nn, k_ne), (k_en, k_ee) = c["swing_gains"]

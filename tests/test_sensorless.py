@@ -126,12 +126,12 @@ def test_sensorless_identification_finds_the_cable_from_the_accelerometer(mp, l)
     issue's targets: l within 5 %, m_p within 10 % (over the nine grid points, measured: l
     within 1.1 %, m_p within 3.3 %)."""
     _, g = fit_logs([_blind(id_flight(mp, l))], "greybox")
-    imu = g["sensorless"][0]
+    imu = g.sensorless[0]
     assert abs(imu["cable_length"] / l - 1) <= 0.05, imu
-    assert abs(g["cable_length"] / l - 1) <= 0.05, g["cable_length"]
+    assert abs(g.cable_length / l - 1) <= 0.05, g.cable_length
     assert abs(imu["mass_ratio"] / (mp / 0.796) - 1) <= 0.10, imu
-    assert abs(g["payload_mass"] / mp - 1) <= 0.10, g["payload_mass"]
-    assert g["mass_ratio_source"] == "the accelerometer" and g["accelerometer"]["from"] == "the accelerometer alone"
+    assert abs(g.payload_mass / mp - 1) <= 0.10, g.payload_mass
+    assert g.mass_ratio_source == "the accelerometer" and g.accelerometer["from"] == "the accelerometer alone"
 
 
 def test_with_the_sensor_the_accelerometer_is_calibrated_on_its_angles():
@@ -139,7 +139,7 @@ def test_with_the_sensor_the_accelerometer_is_calibrated_on_its_angles():
     m_p / m_Q within 3 % of the plant's, the drag mostly quadratic (the plant's body drag is)."""
     model, g = fit_logs([id_flight(0.2, 1.0)], "greybox")
     cal = model.params["accelerometer"]
-    assert cal["from"] == "swing angles" and cal == g["accelerometer"]
+    assert cal["from"] == "swing angles" and cal == g.accelerometer
     assert abs(cal["mass_ratio"] / (0.2 / 0.796) - 1) <= 0.03, cal
     assert cal["quadratic_drag_per_g"] > 3 * cal["drag_per_g"] > 0, cal
     assert model.params["hover_thrust"] == pytest.approx(0.357, rel=0.05)
@@ -211,7 +211,7 @@ def test_the_whole_mission_without_a_sensor(tmp_path):
     assert result.status is MissionStatus.OK, result.status_text
     assert not np.isfinite(read_log(tmp_path / "identification.csv")["theta_n"]).any()
     phys = result.fits["physical"]
-    assert abs(phys["cable_length"] - 1.0) <= 0.05 and "sensorless" in phys
+    assert abs(phys.cable_length - 1.0) <= 0.05 and phys.sensorless is not None
     for name in ("LQR", "MPC"):
         assert result.controllers[name]["swing_periods"] <= 2.0, (name, result.controllers[name])
     assert result.controllers["PID"]["swing_periods"] >= 2 * result.controllers["LQR"]["swing_periods"]

@@ -60,8 +60,8 @@ def test_the_thesis_protocol_tests_inside_its_training_data():
     assert data.train_full[0] is data.train[0]  # the final fit: the whole log, once
     _, split = fit_logs([log], "dmdc", q=20, p=30)
     _, thesis = fit_logs([log], "dmdc", q=20, p=30, protocol="thesis")
-    assert split["protocol"] == "split" and thesis["protocol"] == "thesis"
-    assert thesis["nmae"] != split["nmae"]
+    assert split.protocol == "split" and thesis.protocol == "thesis"
+    assert thesis.nmae != split.nmae
     with pytest.raises(IdentificationError, match="unknown protocol"):
         fit_logs([log], "dmdc", protocol="insample")
 
@@ -70,4 +70,4 @@ def test_the_thesis_protocol_tests_inside_its_training_data():
 def test_the_thesis_protocol_on_the_real_2_m_flight_is_at_or_below_the_authors_figure():
     """The author's pipeline gives 0.043 on this flight under its own protocol; ours 0.031."""
     _, s = fit_logs([read_log(DATA / "2021-08-20_02_l-2_mp-0.3-wind-0.5.csv")], "dmdc", protocol="thesis")
-    assert s["nmae"] <= 0.043, s["nmae"]
+    assert s.nmae <= 0.043, s.nmae

@@ -28,12 +28,12 @@ def test_the_thesis_protocol_reproduces_the_authors_figures(name):
     ref = thesis.author_figure(name)
     log = read_log(DATA / name)
     model, s = fit_logs([log], "dmdc", q=ref["q"], p=ref["p"], protocol="thesis")
-    assert s["nmae"] == pytest.approx(ref["nmae"], rel=TOLERANCE)
-    assert s["nmae_outputs"] == pytest.approx(ref["nmae_outputs"], rel=TOLERANCE)
+    assert s.nmae == pytest.approx(ref["nmae"], rel=TOLERANCE)
+    assert s.nmae_outputs == pytest.approx(ref["nmae_outputs"], rel=TOLERANCE)
     # the model handed back in SI predicts what the fit in his units did
     score, _ = thesis.model_nmae(model, prepare_thesis([log]).thesis)
-    assert score == pytest.approx(s["nmae"], rel=1e-9)
-    options = s["protocol_options"]
+    assert score == pytest.approx(s.nmae, rel=1e-9)
+    options = s.protocol_options
     assert options["train_s"] == 120.0 and options["output_window"] == 20 and options["input_window"] == 8
     assert "deg" in options["angle_unit"] and "full record" in options["input_offset"]
 

@@ -32,8 +32,8 @@ def test_each_axis_gets_its_own_models(flight):
     assert result.status is MissionStatus.OK, result.status_text
     assert set(result.fits) == {"delay", "physical", "delay/E", "physical/E"}
     for key in ("physical", "physical/E"):
-        assert abs(result.fits[key]["cable_length"] - 1.0) <= 0.05, (key, result.fits[key])
-        assert abs(result.fits[key]["payload_mass"] - 0.2) <= 0.02, (key, result.fits[key])
+        assert abs(result.fits[key].cable_length - 1.0) <= 0.05, (key, result.fits[key])
+        assert abs(result.fits[key].payload_mass - 0.2) <= 0.02, (key, result.fits[key])
     assert (out / "model-dmdc-E.json").is_file() and (out / "model-greybox-E.json").is_file()
 
 

@@ -1,4 +1,7 @@
-"""The typed results of the pipeline: the controllers' spec registry (swingdamp.control.kinds)."""
+"""The typed results of the pipeline: the controllers' spec registry (swingdamp.control.kinds), the
+model set, the designs, the log stages, the estimators and the fit's summary (swingdamp.fit.summary)."""
+
+import dataclasses
 
 import pytest
 
@@ -117,3 +120,28 @@ def test_the_estimators_are_a_registry():
     assert DISTURBANCE_FIT["havok"] == "(q, p) by the MPC's horizon NMAE on the validation data"
     with pytest.raises(IdentificationError, match="unknown method 'era'; choose one of dmdc, havok, whitebox, greybox"):
         fit_logs([], "era")
+
+
+def test_a_fit_summary_is_its_json_with_the_fields_that_apply_in_order():
+    from swingdamp.fit.summary import BothAxesSummary, FitSummary, Stabilised
+    common = dict(method="dmdc", axis="N", protocol="split", filled_samples=0, truncated_rows=0, nmae=0.05,
+                  nmae_outputs=[0.06, 0.04], freerun_mae=[0.2, 0.03], spectral_radius=1.0)
+    delay = FitSummary(**common, q=20, p=30, stabilised=Stabilised(1.002, 0.04, 0.05), horizon_nmae=0.02,
+                       horizon_nmae_outputs=[0.03, 0.01])
+    assert list(delay.as_dict()) == ["method", "axis", "protocol", "filled_samples", "truncated_rows", "q", "p",
+                                     "stabilised", "horizon_nmae", "horizon_nmae_outputs", "nmae", "nmae_outputs",
+                                     "freerun_mae", "spectral_radius"]
+    assert delay.as_dict()["stabilised"] == {"spectral_radius_before": 1.002, "nmae_before": 0.04, "nmae_after": 0.05,
+                                             "how": "every eigenvalue scaled by one factor, the largest onto the "
+                                                    "unit circle (companion form kept)"}
+    assert not delay.physical and not hasattr(delay, "__getitem__")
+    both = dataclasses.replace(delay, swing_frequency_hz=0.49, swing_damping_ratio=0.02, warning="diverges")
+    assert list(both.as_dict())[-3:] == ["warning", "swing_frequency_hz", "swing_damping_ratio"]  # measured per axis
+    grey = FitSummary(**{**common, "method": "greybox"}, vehicle_mass=0.8, configured_vehicle_mass=0.796,
+                      mass_warning="m_Q", payload_mass=0.2, cable_length=1.0, swing_frequency_hz=0.5,
+                      swing_damping_ratio=0.02)
+    assert grey.physical and list(grey.as_dict())[5:] == [
+        "vehicle_mass", "configured_vehicle_mass", "mass_warning", "payload_mass", "cable_length",
+        "swing_frequency_hz", "nmae", "nmae_outputs", "freerun_mae", "spectral_radius", "swing_damping_ratio"]
+    assert BothAxesSummary("dmdc", {"N": delay}, {"nmae_ratio": 1.1}).as_dict() == {
+        "method": "dmdc", "axis": "both", "axes": {"N": delay.as_dict()}, "comparison": {"nmae_ratio": 1.1}}

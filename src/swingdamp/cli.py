@@ -318,13 +318,10 @@ def _cmd_fit(args: argparse.Namespace) -> int:
         except OSError as exc:
             print(f"swingdamp fit: --out {args.out}: cannot write the model: {exc.strerror}", file=sys.stderr)
             return EXIT_BAD_INPUT
-        summary["model"] = str(args.out)
-    _print_fit(summary)
+    path = str(args.out) if args.out else None
+    _print_fit(summary, path)
     if args.json:
-        summary["status"] = "ok"
-        if not args.table:
-            summary.pop("search", None)
-        print(json.dumps(json_clean(summary), default=float))
+        print(json.dumps(json_clean({**_fit_json(summary, path, args.table), "status": "ok"}), default=float))
     return EXIT_OK
 
 
@@ -335,8 +332,9 @@ def _fit_both(args: argparse.Namespace, logs: list, kw: dict) -> int:
     from swingdamp.mission import json_clean
 
     models, summary = fit_both_axes(logs, args.method, **kw)
+    paths = {}
     for axis, model in models.items():
-        s = summary["axes"][axis]
+        s = summary.axes[axis]
         if args.out:
             out = Path(args.out)
             path = out.with_name(f"{out.stem}_{axis}{out.suffix or '.json'}")
@@ -345,77 +343,83 @@ def _fit_both(args: argparse.Namespace, logs: list, kw: dict) -> int:
             except OSError as exc:
                 print(f"swingdamp fit: --out {path}: cannot write the model: {exc.strerror}", file=sys.stderr)
                 return EXIT_BAD_INPUT
-            s["model"] = str(path)
-        _print_fit(s)
-        print(f"swing mode   : {s['swing_frequency_hz']:.3f} Hz, damping ratio {s['swing_damping_ratio']:.3f}")
+            paths[axis] = str(path)
+        _print_fit(s, paths.get(axis))
+        print(f"swing mode   : {s.swing_frequency_hz:.3f} Hz, damping ratio {s.swing_damping_ratio:.3f}")
         print()
-    c = summary["comparison"]
+    c = summary.comparison
     print(f"both axes    : swing frequencies {c['swing_frequency_difference']:.1%} apart (target <= "
           f"{c['targets']['swing_frequency_difference']:.0%}); NMAE {c['worse_axis']} / other "
           f"{c['nmae_ratio']:.2f} (target <= {c['targets']['nmae_ratio']:g})")
     if args.json:
-        summary["status"] = "ok"
-        if not args.table:
-            for s in summary["axes"].values():
-                s.pop("search", None)
-        print(json.dumps(json_clean(summary), default=float))
+        axes = {a: _fit_json(s, paths.get(a), args.table) for a, s in summary.axes.items()}
+        out = {**summary.as_dict(), "axes": axes, "status": "ok"}
+        print(json.dumps(json_clean(out), default=float))
     return EXIT_OK
 
 
-def _print_fit(s: dict) -> None:
-    print(f"method       : {s['method']} (axis {s['axis']})")
-    if s.get("filled_samples"):
-        print(f"gaps         : {s['filled_samples']} missing samples interpolated")
-    if s.get("truncated_rows"):
-        print(f"truncated    : {s['truncated_rows']} row cut mid-way (the log was not closed) was dropped")
-    for imu in s.get("sensorless", []):
+def _fit_json(s, model: str | None, table: bool) -> dict:
+    """A fit's summary in ``fit --json``: with the model file written, the search's table only with ``--table``."""
+    out = (s if table else dataclasses.replace(s, search=None)).as_dict()
+    if model is not None:
+        out["model"] = model
+    return out
+
+
+def _print_fit(s, model: str | None = None) -> None:
+    """A :class:`swingdamp.fit.summary.FitSummary` as ``swingdamp fit`` prints it, and the model file written."""
+    print(f"method       : {s.method} (axis {s.axis})")
+    if s.filled_samples:
+        print(f"gaps         : {s.filled_samples} missing samples interpolated")
+    if s.truncated_rows:
+        print(f"truncated    : {s.truncated_rows} row cut mid-way (the log was not closed) was dropped")
+    for imu in s.sensorless or []:
         print(f"no angles    : swing angles estimated from the accelerometer: cable {imu['cable_length']:.3f} m "
               f"(swing {imu['swing_frequency_hz']:.3f} Hz), m_p/m_Q {imu['mass_ratio']:.3f}")
-    if s.get("log_swing_hz"):
-        print("logs' swing  : " + ", ".join(f"{f:.3f} Hz" for f in s["log_swing_hz"]) + " (one payload)")
-    if "q" in s:
-        print(f"delays q     : {s['q']}, rank p: {s['p']}")
-    if "search" in s:
-        srch = s["search"]
+    if s.log_swing_hz:
+        print("logs' swing  : " + ", ".join(f"{f:.3f} Hz" for f in s.log_swing_hz) + " (one payload)")
+    if s.q is not None:
+        print(f"delays q     : {s.q}, rank p: {s.p}")
+    if s.search is not None:
+        srch = s.search
         note = "" if srch["complete"] else " (stopped by --search-points)"
         print(f"search       : {len(srch['table'])} (q, p) pairs in {srch['seconds']:.1f} s{note}; best validation "
               f"NMAE {srch['validation_nmae']:.4f}")
-    if "cable_length" in s:
-        ratio = (f", m_p/m_Q {s['mass_ratio']:.3f} from {s.get('mass_ratio_source', 'the swing')}"
-                 if "mass_ratio" in s else "")
-        print(f"vehicle mass : {s['vehicle_mass']:.3f} kg (configured {s['configured_vehicle_mass']:g}{ratio})")
-        print(f"payload mass : {s['payload_mass']:.3f} kg")
-        for key in ("mass_warning", "mode_warning"):
-            if key in s:
-                print(f"warning      : {s[key]}")
-        print(f"cable length : {s['cable_length']:.3f} m (swing {s['swing_frequency_hz']:.3f} Hz)")
-    per = ", ".join(f"{v:.4f}" for v in s["nmae_outputs"])
+    if s.physical:
+        ratio = (f", m_p/m_Q {s.mass_ratio:.3f} from {s.mass_ratio_source or 'the swing'}"
+                 if s.mass_ratio is not None else "")
+        print(f"vehicle mass : {s.vehicle_mass:.3f} kg (configured {s.configured_vehicle_mass:g}{ratio})")
+        print(f"payload mass : {s.payload_mass:.3f} kg")
+        for warning in (s.mass_warning, s.mode_warning):
+            if warning is not None:
+                print(f"warning      : {warning}")
+        print(f"cable length : {s.cable_length:.3f} m (swing {s.swing_frequency_hz:.3f} Hz)")
+    per = ", ".join(f"{v:.4f}" for v in s.nmae_outputs)
     where = ("in sample: the first 50 s of the training data (the thesis author's protocol and error)"
-             if s.get("protocol") == "thesis" else "held out: the last 40 % of each log")
-    if "protocol_options" in s:
-        o = s["protocol_options"]
+             if s.protocol == "thesis" else "held out: the last 40 % of each log")
+    if s.protocol_options is not None:
+        o = s.protocol_options
         print(f"protocol     : thesis (its author's code): angle {o['angle_unit']}; smoothing {o['smoothing']}; "
               f"train {o['training']}; test {o['test']}; input offset {o['input_offset']}; output offset "
               f"{o['output_offset']}; normaliser {o['normaliser']}; {o['regressor']}; error {o['error']}; "
               f"{o['selection']}")
-    if "disturbance_fit" in s:
-        print(f"disturbance  : {s['disturbance_fit']}")
-    print(f"test NMAE    : {s['nmae']:.4f} (per output: {per}; {where})")
-    if "horizon_nmae" in s:
-        per = ", ".join(f"{v:.4f}" for v in s["horizon_nmae_outputs"])
-        print(f"MPC-horizon  : {s['horizon_nmae']:.4f} (per output: {per}; predictions over the MPC's horizon "
+    if s.disturbance_fit is not None:
+        print(f"disturbance  : {s.disturbance_fit}")
+    print(f"test NMAE    : {s.nmae:.4f} (per output: {per}; {where})")
+    if s.horizon_nmae is not None:
+        per = ", ".join(f"{v:.4f}" for v in s.horizon_nmae_outputs)
+        print(f"MPC-horizon  : {s.horizon_nmae:.4f} (per output: {per}; predictions over the MPC's horizon "
               f"from its Kalman filter's estimate of state and disturbance)")
-    print(f"free-run MAE : {', '.join(f'{v:.4f}' for v in s['freerun_mae'])} (v m/s, theta rad)")
-    rho = s.get("spectral_radius")
-    if rho is not None:
-        print(f"spectral rad.: {rho:.4f}" + ("  (above 1: the model is unstable; the MPC refuses it: fit with "
-                                             "--stabilise)" if rho > 1.0 else ""))
-    if "stabilised" in s:
-        st = s["stabilised"]
-        print(f"stabilised   : spectral radius {st['spectral_radius_before']:.4f} -> {rho:.4f}, test NMAE "
-              f"{st['nmae_before']:.4f} -> {st['nmae_after']:.4f} ({st['how']})")
-    if "model" in s:
-        print(f"model        : {s['model']}")
+    print(f"free-run MAE : {', '.join(f'{v:.4f}' for v in s.freerun_mae)} (v m/s, theta rad)")
+    rho = s.spectral_radius
+    print(f"spectral rad.: {rho:.4f}" + ("  (above 1: the model is unstable; the MPC refuses it: fit with "
+                                         "--stabilise)" if rho > 1.0 else ""))
+    if s.stabilised is not None:
+        st = s.stabilised
+        print(f"stabilised   : spectral radius {st.spectral_radius_before:.4f} -> {rho:.4f}, test NMAE "
+              f"{st.nmae_before:.4f} -> {st.nmae_after:.4f} ({st.how})")
+    if model is not None:
+        print(f"model        : {model}")
 
 
 def _cmd_report(args: argparse.Namespace) -> int:

@@ -19,6 +19,7 @@ from pathlib import Path
 from swingdamp.control.kinds import models_needed, refit_name, spec_of
 from swingdamp.events import MissionObserver, Observers
 from swingdamp.fit.model_set import ModelSet
+from swingdamp.fit.summary import FitSummary
 from swingdamp.plan.flight_plan import FlightPlan, needs_models as plan_needs_models, not_flyable
 from swingdamp.flights.common import ControllerFailure, SafetyAbort, UserAbort
 from swingdamp.flights.damping import ControllerRun, fly_damping
@@ -52,7 +53,7 @@ class MissionResult:
     log: str | None = None  # the identification log
     rows: int = 0
     identification: IdentificationResult | None = None
-    fits: dict[str, dict] = field(default_factory=dict)  # model kind -> fit summary
+    fits: dict[str, FitSummary] = field(default_factory=dict)  # ModelSet label -> its fit
     damping: list[ControllerRun] = field(default_factory=list)
     warnings: list[str] = field(default_factory=list)
     loop_latency_s: float = math.nan  # measured one way, vehicle time
@@ -95,7 +96,7 @@ class MissionResult:
             i = self.identification
             out.update(steps=i.steps, planned_s=i.planned_s, flown_s=i.flown_s, peak_swing_deg=i.peak_swing_deg)
         if self.fits:
-            out["fits"] = self.fits
+            out["fits"] = {label: fit.as_dict() for label, fit in self.fits.items()}
         if self.reidentifications:
             out["reidentifications"] = self.reidentifications
         if self.loop:
@@ -115,7 +116,8 @@ def identified_axes(plan: FlightPlan) -> tuple[str, ...]:
     return ("N", "E") if axis == "both" else (axis,)
 
 
-def fit_for_damping(plan: FlightPlan, id_log_path: Path, out_dir: Path, say) -> tuple[dict, dict]:
+def fit_for_damping(plan: FlightPlan, id_log_path: Path, out_dir: Path,
+                    say) -> tuple[ModelSet, dict[str, FitSummary]]:
     """Fit the models the plan's controllers need from the identification log, on every axis it
     excited; returns (a :class:`swingdamp.fit.model_set.ModelSet`, the fit summaries by
     :meth:`ModelSet.label <swingdamp.fit.model_set.ModelSet.label>`). A re-identification segment is
@@ -137,29 +139,28 @@ def fit_for_damping(plan: FlightPlan, id_log_path: Path, out_dir: Path, say) -> 
         for kind, method, stabilise in wanted:
             m, s = fit_logs([log], method, axis, stabilise=stabilise)
             models.add(m, first=i == 0)
-            fits[models.label(kind, axis)] = s
+            fits[models.label(kind, axis)] = dataclasses.replace(s, search=None)  # no search table in summary.json
             m.save(out_dir / (f"model-{method}.json" if i == 0 else f"model-{method}-{axis}.json"))
             on = f" ({axis})" if len(axes) > 1 else ""
-            if "stabilised" in s:
-                st = s["stabilised"]
-                say(f"the {method} model{on} was unstable (spectral radius {st['spectral_radius_before']:.4f}); "
-                    f"contracted onto the unit circle for the MPC: test NMAE {st['nmae_before']:.4f} -> "
-                    f"{st['nmae_after']:.4f}")
+            if s.stabilised is not None:
+                st = s.stabilised
+                say(f"the {method} model{on} was unstable (spectral radius {st.spectral_radius_before:.4f}); "
+                    f"contracted onto the unit circle for the MPC: test NMAE {st.nmae_before:.4f} -> "
+                    f"{st.nmae_after:.4f}")
             if kind is ModelKind.DELAY:
-                say(f"fitted {method}{on}: q = {s['q']}, p = {s['p']}, test NMAE {s['nmae']:.4f}, "
-                    f"spectral radius {s['spectral_radius']:.4f}")
+                say(f"fitted {method}{on}: q = {s.q}, p = {s.p}, test NMAE {s.nmae:.4f}, "
+                    f"spectral radius {s.spectral_radius:.4f}")
             else:
-                say(f"fitted {method}{on}: m_Q = {s['vehicle_mass']:.3f} kg, m_p = {s['payload_mass']:.3f} kg, "
-                    f"l = {s['cable_length']:.3f} m, test NMAE {s['nmae']:.4f}")
-                for w in ("mass_warning", "mode_warning"):
-                    if w in s:
-                        say(f"warning: {s[w]}")
-    for s in fits.values():
-        s.pop("search", None)
+                say(f"fitted {method}{on}: m_Q = {s.vehicle_mass:.3f} kg, m_p = {s.payload_mass:.3f} kg, "
+                    f"l = {s.cable_length:.3f} m, test NMAE {s.nmae:.4f}")
+                for w in (s.mass_warning, s.mode_warning):
+                    if w is not None:
+                        say(f"warning: {w}")
     return models, fits
 
 
-def fit_collecting(plan: FlightPlan, log_path: Path, out_dir: Path) -> tuple[dict, dict, list[str]]:
+def fit_collecting(plan: FlightPlan, log_path: Path,
+                   out_dir: Path) -> tuple[ModelSet, dict[str, FitSummary], list[str]]:
     """:func:`fit_for_damping` with what it says collected (for a worker process)."""
     said: list[str] = []
     models, fits = fit_for_damping(plan, log_path, out_dir, said.append)
@@ -194,13 +195,13 @@ def report_in_worker(out_dir: str) -> str:
     return str(write_report(out_dir))
 
 
-def reidentification_summary(change, n: int, log_path: Path, fits: dict) -> dict:
+def reidentification_summary(change, n: int, log_path: Path, fits: dict[str, FitSummary]) -> dict:
     """What a re-identification saw and fitted, for the summary."""
     out = {"n": n, "t_s": change.t_s, "mass_ratio": change.ratio, "reason": change.describe(),
-           "log": str(log_path), "fits": fits}
+           "log": str(log_path), "fits": {label: fit.as_dict() for label, fit in fits.items()}}
     phys = fits.get("physical")
     if phys is not None:
-        out.update(payload_mass=phys["payload_mass"], cable_length=phys["cable_length"])
+        out.update(payload_mass=phys.payload_mass, cable_length=phys.cable_length)
     return out
 
 
@@ -295,8 +296,8 @@ async def run_mission(vehicle, plan: FlightPlan, out_dir: Path, *, models: Model
                                                                       out_dir)
                         for line in said:
                             say(line)
-                        result.warnings += [f[k] for f in result.fits.values() for k in ("mass_warning", "mode_warning")
-                                            if k in f]
+                        result.warnings += [w for f in result.fits.values() for w in (f.mass_warning, f.mode_warning)
+                                            if w is not None]
                         write_summary(result)
                     rtt = _design_rtt(session, rtt_rest, say)
                     result.loop_latency_s = rtt / 2.0  # NaN (null in the summary) when none was measured

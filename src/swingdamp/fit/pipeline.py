@@ -22,6 +22,7 @@ from swingdamp.fit.online import hover_thrust_of
 from swingdamp.fit.physical import Airframe
 from swingdamp.fit.search import search
 from swingdamp.fit.signals import PROTOCOLS, IdData, IdentificationError, prepare, prepare_thesis
+from swingdamp.fit.summary import BothAxesSummary, FitSummary, Stabilised
 from swingdamp.fit.whitebox import fit_whitebox
 from swingdamp.logs import FlightLog
 
@@ -51,7 +52,7 @@ class Estimator:
 
     method: str
     kind: ModelKind
-    disturbance_fit: str  # what the disturbance-aware fit does for it (summary["disturbance_fit"])
+    disturbance_fit: str  # what the disturbance-aware fit does for it (FitSummary.disturbance_fit)
     make: Callable | None = None  # DELAY: (q, p, offset_window) -> an estimator with fit(segments).to_model(ts, ...)
     offset_window: bool = False  # DELAY: the disturbance-aware fit eliminates an input offset per window
     thesis: bool = False  # the thesis author's own protocol exists for it (swingdamp.fit.thesis)
@@ -168,18 +169,18 @@ def accelerometer_calibration(calibrations: list[dict]) -> dict | None:
 def fit_logs(logs: list[FlightLog], method: str = "dmdc", axis: str = "N", q: int | None = None,
              p: int | None = None, payload_mass_kg: float | None = None, airframe: Airframe = Airframe(),
              max_points: int | None = None, stabilise: bool = False,
-             protocol: str = "split", disturbance: bool = False) -> tuple[LinearModel, dict]:
+             protocol: str = "split", disturbance: bool = False) -> tuple[LinearModel, FitSummary]:
     """Fit ``method`` to the logs and validate. ``protocol`` "split" (the default): train on the
     first 60 % of each log, test on the rest; "thesis": the thesis author's in-sample protocol on
     one log as his code executes it (:mod:`swingdamp.fit.thesis`: for DMDc his units, error and
     (q, p) sweep; the other methods get his data preparation and our error), for comparison
-    with his figures; ``summary["protocol_options"]`` names what distinguishes it.
+    with his figures; the summary's ``protocol_options`` name what distinguishes it.
     ``stabilise``: a DMDc/HAVOK model with eigenvalues outside the unit circle is contracted
     onto the unit circle (:meth:`LinearModel.contracted`); the summary gives the NMAE before
     and after (the cost of doing it). ``disturbance``: the fit for flights in wind
     (DISTURBANCE_FIT): DMDc with an input offset per DISTURBANCE_WINDOW_S and (q, p) chosen by
     the MPC's horizon NMAE, HAVOK chosen by it, the grey box with an input offset per shooting
-    window; ``summary["disturbance_fit"]`` says which."""
+    window; the summary's ``disturbance_fit`` says which."""
     est_spec = ESTIMATORS.get(method)
     if est_spec is None:
         raise IdentificationError(f"unknown method {method!r}; choose one of {', '.join(METHODS)}")
@@ -188,35 +189,34 @@ def fit_logs(logs: list[FlightLog], method: str = "dmdc", axis: str = "N", q: in
     logs, sensorless, calibrations = sensorless_logs(logs, axis, calibrate=not est_spec.delay)
     data = prepare(logs, axis) if protocol == "split" else prepare_thesis(logs, axis)
     modes = same_payload(data)
-    summary: dict = {"method": method, "axis": axis, "protocol": protocol, "filled_samples": data.filled,
-                     **({"log_swing_hz": modes} if modes else {}),
-                     **({"sensorless": sensorless} if sensorless else {}),
-                     "truncated_rows": sum(int(log.meta.get("truncated_rows", 0)) for log in logs)}
+    found = dict(method=method, axis=axis, protocol=protocol, filled_samples=data.filled,  # FitSummary's fields
+                 log_swing_hz=modes or None, sensorless=sensorless or None,
+                 truncated_rows=sum(int(log.meta.get("truncated_rows", 0)) for log in logs))
     common = dict(axis=axis, u_trim=data.u_trim, y_trim=data.y_trim, output_names=(f"v_{axis.lower()}",
                                                                                    f"theta_{axis.lower()}"),
                   input_names=(f"a_{axis.lower()}_sp",), provenance=_provenance(logs))
     if protocol == "thesis":
-        summary["protocol_options"] = data.thesis.protocol.options()
+        found["protocol_options"] = data.thesis.protocol.options()
     window = None
     if disturbance:
         if protocol != "split":
             raise IdentificationError("the disturbance-aware fit is for the held-out split protocol only")
         window = int(round(DISTURBANCE_WINDOW_S / data.ts)) if est_spec.offset_window else None
-        summary["disturbance_fit"] = est_spec.disturbance_fit
+        found["disturbance_fit"] = est_spec.disturbance_fit
     if est_spec.delay:
         if (q is None or p is None) and not (data.thesis is not None and est_spec.thesis):
             result = search(data, method, max_points=max_points, criterion="horizon" if disturbance else "nmae",
                             offset_window=window)
             q = q or result.q
             p = p or result.p
-            summary["search"] = {"table": [list(r) for r in result.table], "complete": result.complete,
-                                 "seconds": result.seconds, "validation_nmae": result.validation_nmae}
+            found["search"] = {"table": [list(r) for r in result.table], "complete": result.complete,
+                               "seconds": result.seconds, "validation_nmae": result.validation_nmae}
         if data.thesis is not None and est_spec.thesis:
-            return _fit_thesis_dmdc(data, q, p, common, summary, stabilise)
+            return _fit_thesis_dmdc(data, q, p, common, found, stabilise)
         est = est_spec.make(q, p, window).fit(data.train_full)
         model = est.to_model(data.ts, **common)
         model.params["svd_rank"] = int(p)  # p: a re-fit at the same (q, p) needs it (n_states is q x outputs)
-        summary.update(q=q, p=p)
+        found.update(q=q, p=p)
     else:
         gains = velocity_gains_of(logs[0])
         cal = accelerometer_calibration(calibrations)
@@ -225,15 +225,14 @@ def fit_logs(logs: list[FlightLog], method: str = "dmdc", axis: str = "N", q: in
         ratio = cal["mass_ratio"] if cal is not None and len(sensorless) == len(logs) else None
         model, params = fit_whitebox(data, airframe, payload_mass_kg, velocity_gains=gains, mass_ratio=ratio)
         est = model.params.get("estimates", {})
-        summary.update(vehicle_mass=params.vehicle_mass_kg, configured_vehicle_mass=airframe.mass_kg)
+        found.update(vehicle_mass=params.vehicle_mass_kg, configured_vehicle_mass=airframe.mass_kg,
+                     mass_warning=est.get("warning"))
         if "mass_ratio" in est:
-            summary["mass_ratio"] = est["mass_ratio"]
-            summary["mass_ratio_source"] = est.get("mass_ratio_source", "the swing's pull")
-        if "warning" in est:
-            summary["mass_warning"] = est["warning"]
+            found["mass_ratio"] = est["mass_ratio"]
+            found["mass_ratio_source"] = est.get("mass_ratio_source", "the swing's pull")
         if "mode_warning" in est:
-            summary["swing_modes_hz"] = est["swing_modes_hz"]
-            summary["mode_warning"] = est["mode_warning"]
+            found["swing_modes_hz"] = est["swing_modes_hz"]
+            found["mode_warning"] = est["mode_warning"]
         shooting = dict(window_s=DISTURBANCE_WINDOW_S, window_offsets=True) if disturbance else {}
         if est_spec.refine:
             model, params, _ = fit_greybox(data, params, **shooting)
@@ -245,7 +244,7 @@ def fit_logs(logs: list[FlightLog], method: str = "dmdc", axis: str = "N", q: in
             if est_spec.refine:
                 _, top, _ = fit_greybox(data, top, **shooting)
             model.params["lqr_design"] = dataclasses.asdict(top)
-            summary["lqr_design_cable_length"] = top.cable_length_m
+            found["lqr_design_cable_length"] = top.cable_length_m
             if est_spec.refine:  # both modes in one grey box: MinTime's transfers (ident.double_pendulum)
                 model.params.update(double_pendulum_fit(data, params, est["swing_modes_hz"]))
         model.axis, model.u_trim, model.y_trim = axis, data.u_trim, data.y_trim
@@ -253,43 +252,44 @@ def fit_logs(logs: list[FlightLog], method: str = "dmdc", axis: str = "N", q: in
         model.provenance = common["provenance"]
         if cal is not None:  # the swing estimator's inversion (swingdamp.control.swing_estimator)
             model.params["accelerometer"] = cal
-            summary["accelerometer"] = cal
+            found["accelerometer"] = cal
         hover = [h for h in (hover_thrust_of(log) for log in logs) if math.isfinite(h)]
         if hover:  # the weight it flew with: the swing estimator's test of whether the payload is there
             model.params["hover_thrust"] = float(np.mean(hover))
-        summary.update(payload_mass=params.payload_mass_kg, cable_length=params.cable_length_m,
-                       swing_frequency_hz=params.swing_frequency_hz)
+        found.update(payload_mass=params.payload_mass_kg, cable_length=params.cable_length_m,
+                     swing_frequency_hz=params.swing_frequency_hz)
         if not est_spec.refine:  # the white box's own estimates
-            summary["estimates"] = model.params.get("estimates", {})
+            found["estimates"] = model.params.get("estimates", {})
     score, per = nmae(model, data.test, data.y_range)
     if stabilise and est_spec.delay and model.spectral_radius() > 1.0:
         before = model.spectral_radius()
         model = model.contracted()
         unstable_score = score
         score, per = nmae(model, data.test, data.y_range)
-        summary["stabilised"] = {"spectral_radius_before": before, "nmae_before": unstable_score, "nmae_after": score,
-                                 "how": "every eigenvalue scaled by one factor, the largest onto the unit "
-                                        "circle (companion form kept)"}
+        found["stabilised"] = Stabilised(before, unstable_score, score)
     free = freerun_mae(model, data.test)
     if model.kind is ModelKind.DELAY:
         try:  # the error the MPC sees: its horizon, from its own estimate of state and disturbance
             h, h_per = horizon_nmae(model, data.test, data.y_range)
-            summary.update(horizon_nmae=h, horizon_nmae_outputs=h_per.tolist())
+            found.update(horizon_nmae=h, horizon_nmae_outputs=h_per.tolist())
         except ValueError:
             pass
     model.validation = {"nmae": score, "nmae_outputs": per.tolist(), "freerun_mae": free.tolist(),
                         "test_samples": int(sum(len(s) for s in data.test)),
                         "train_samples": int(sum(len(s) for s in data.train_full)),
                         "spectral_radius": model.spectral_radius()}
-    summary.update(nmae=score, nmae_outputs=per.tolist(), freerun_mae=free.tolist(),
-                   spectral_radius=model.spectral_radius())
-    if not np.isfinite(score):
-        summary["warning"] = "the model diverges on the test data"
-    return model, summary
+    return model, _summary(found, model, score, per, free)
 
 
-def _fit_thesis_dmdc(data: IdData, q: int | None, p: int | None, common: dict, summary: dict,
-                     stabilise: bool) -> tuple[LinearModel, dict]:
+def _summary(found: dict, model: LinearModel, score: float, per: np.ndarray, free: np.ndarray) -> FitSummary:
+    """The fit's summary: what it found (``found``, FitSummary's fields) and its model's test figures."""
+    return FitSummary(**found, nmae=score, nmae_outputs=per.tolist(), freerun_mae=free.tolist(),
+                      spectral_radius=model.spectral_radius(),
+                      warning=None if np.isfinite(score) else "the model diverges on the test data")
+
+
+def _fit_thesis_dmdc(data: IdData, q: int | None, p: int | None, common: dict, found: dict,
+                     stabilise: bool) -> tuple[LinearModel, FitSummary]:
     """DMDc under the thesis author's protocol, in his units, with his error and his (q, p) sweep
     (:mod:`swingdamp.fit.thesis`); the model handed back in SI with his trims."""
     from swingdamp.fit import thesis
@@ -299,33 +299,27 @@ def _fit_thesis_dmdc(data: IdData, q: int | None, p: int | None, common: dict, s
         t0 = time.perf_counter()
         result = thesis.sweep(td, qs=[q] if q else None, ranks=[p] if p else None)
         q, p = result.q, result.p
-        summary["search"] = {"table": [list(r[:3]) for r in result.table], "complete": True,
-                             "seconds": time.perf_counter() - t0, "validation_nmae": result.nmae,
-                             "grid": "the author's: q = 50:10:120, p = 2..q, scored on the test data"}
+        found["search"] = {"table": [list(r[:3]) for r in result.table], "complete": True,
+                           "seconds": time.perf_counter() - t0, "validation_nmae": result.nmae,
+                           "grid": "the author's: q = 50:10:120, p = 2..q, scored on the test data"}
     AB = thesis.fit(td, q, p)
     kw = {k: v for k, v in common.items() if k not in ("u_trim", "y_trim")}
     model = thesis.to_model(AB, td, q, p, **kw)
     per = thesis.free_run_nmae(AB[None], td, q)[0]
     score = float(per.mean())
-    summary.update(q=q, p=p)
+    found.update(q=q, p=p)
     if stabilise and model.spectral_radius() > 1.0:
         before, unstable_score = model.spectral_radius(), score
         model = model.contracted()
         score, per = thesis.model_nmae(model, td)
-        summary["stabilised"] = {"spectral_radius_before": before, "nmae_before": unstable_score, "nmae_after": score,
-                                 "how": "every eigenvalue scaled by one factor, the largest onto the unit "
-                                        "circle (companion form kept)"}
+        found["stabilised"] = Stabilised(before, unstable_score, score)
     # no MPC-horizon error: in sample it says nothing, and its Kalman design on 2q = 100-240 states
     # costs 15 s or more
     free = freerun_mae(model, data.test)
     model.validation = {"nmae": score, "nmae_outputs": per.tolist(), "freerun_mae": free.tolist(),
                         "test_samples": len(td.y_test), "train_samples": len(td.y_train),
                         "spectral_radius": model.spectral_radius(), "metric": "the thesis author's (run_model.m)"}
-    summary.update(nmae=score, nmae_outputs=per.tolist(), freerun_mae=free.tolist(),
-                   spectral_radius=model.spectral_radius())
-    if not np.isfinite(score):
-        summary["warning"] = "the model diverges on the test data"
-    return model, summary
+    return model, _summary(found, model, score, per, free)
 
 
 # Issue 29, item 3: on a flight exciting both axes, the swing has one frequency (one cable) and the
@@ -345,11 +339,12 @@ BOTH_AXES_FREQUENCY_TOLERANCE = 0.03
 BOTH_AXES_NMAE_RATIO = 1.5
 
 
-def fit_both_axes(logs: list[FlightLog], method: str = "dmdc", **kw) -> tuple[dict[str, LinearModel], dict]:
+def fit_both_axes(logs: list[FlightLog], method: str = "dmdc",
+                  **kw) -> tuple[dict[str, LinearModel], BothAxesSummary]:
     """``fit_logs`` on North and on East (``fit --axis both``): ({"N": model, "E": model}, summary)
-    with each axis's summary under ``summary["axes"]``, the swing mode measured on each axis
+    with each axis's summary in ``summary.axes`` carrying the swing mode measured on that axis
     (:func:`swingdamp.fit.swing_mode.fit_swing_mode`, on the same data the fit prepares), and
-    ``summary["comparison"]``: the two frequencies' relative difference and the worse axis's
+    ``summary.comparison``: the two frequencies' relative difference and the worse axis's
     NMAE over the better's."""
     from swingdamp.fit.swing_mode import fit_swing_mode
 
@@ -360,24 +355,24 @@ def fit_both_axes(logs: list[FlightLog], method: str = "dmdc", **kw) -> tuple[di
         data = prepare(angled, axis)
         modes = [fit_swing_mode(seg.y[:, 1], seg.y[:, 0], data.ts) for seg in data.whole]
         w = np.array([len(seg) for seg in data.whole], dtype=float)
-        s["swing_frequency_hz"] = float(np.average([m.frequency_hz for m in modes], weights=w))
-        s["swing_damping_ratio"] = float(np.average([m.damping_ratio for m in modes], weights=w))
+        s = dataclasses.replace(s, swing_frequency_hz=float(np.average([m.frequency_hz for m in modes], weights=w)),
+                                swing_damping_ratio=float(np.average([m.damping_ratio for m in modes], weights=w)))
         models[axis], axes[axis] = model, s
     from swingdamp.fit.swing_mode import axis_coupling
 
-    f_n, f_e = axes["N"]["swing_frequency_hz"], axes["E"]["swing_frequency_hz"]
+    f_n, f_e = axes["N"].swing_frequency_hz, axes["E"].swing_frequency_hz
     # the angles' frame, sign and scale per axis: each angle's response to both axes' accelerations
     n, e = prepare(angled, "N").whole, prepare(angled, "E").whole
     mode = fit_swing_mode(n[0].y[:, 1], n[0].y[:, 0], n[0].t[1] - n[0].t[0])
     K = axis_coupling(n[0].y[:, 1], e[0].y[:, 1], n[0].y[:, 0], e[0].y[:, 0], n[0].t[1] - n[0].t[0], mode)
-    worse = max(axes, key=lambda a: axes[a]["nmae"])
+    worse = max(axes, key=lambda a: axes[a].nmae)
     better = "E" if worse == "N" else "N"
     comparison = {"swing_frequency_difference": abs(f_n - f_e) / min(f_n, f_e),
-                  "nmae_ratio": axes[worse]["nmae"] / axes[better]["nmae"], "worse_axis": worse,
+                  "nmae_ratio": axes[worse].nmae / axes[better].nmae, "worse_axis": worse,
                   "swing_gains": K.tolist(),  # rows theta_N, theta_E; columns a_N, a_E (the first log's)
                   "frame_rotation_deg": [math.degrees(math.atan2(-K[0, 1], K[0, 0])),
                                          math.degrees(math.atan2(K[1, 0], K[1, 1]))],
                   "swing_gain_ratio_e_to_n": float(K[1, 1] / K[0, 0]),
                   "targets": {"swing_frequency_difference": BOTH_AXES_FREQUENCY_TOLERANCE,
                               "nmae_ratio": BOTH_AXES_NMAE_RATIO}}
-    return models, {"method": method, "axis": "both", "axes": axes, "comparison": comparison}
+    return models, BothAxesSummary(method, axes, comparison)
