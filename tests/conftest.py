@@ -18,6 +18,7 @@ tier marker, which wins outright (as does an entry of :data:`TEST_TIERS`). Selec
 """
 
 import dis
+import importlib
 import inspect
 import os
 import shutil
@@ -169,6 +170,18 @@ def _imports(code: types.CodeType) -> list[tuple[str, str]]:
     return out
 
 
+def _module(name: str):
+    """The module a function-level import names, imported now if it is ours (the tier of a test
+    must not depend on which other test files were collected before it: a class is known by its
+    bases only once its module is loaded); None for another package's module not loaded."""
+    if name not in sys.modules and name.split(".")[0] in ("swingdamp", "tests"):
+        try:
+            importlib.import_module(name)
+        except ImportError:
+            return None
+    return sys.modules.get(name)
+
+
 def _reached(func, seen: set) -> set[str]:
     """The names of HELPER_TIERS that ``func`` reaches: what its code (and nested code) names or
     imports, and recursively the test-side functions and classes among them (of its own module
@@ -185,7 +198,7 @@ def _reached(func, seen: set) -> set[str]:
         c = stack.pop()
         stack += [k for k in c.co_consts if isinstance(k, types.CodeType)]
         objs = [(glb[name], None) for name in c.co_names if name in glb]
-        objs += [(getattr(sys.modules.get(m), n, None), f"{m}.{n}") for m, n in _imports(c)]
+        objs += [(getattr(_module(m), n, None), f"{m}.{n}") for m, n in _imports(c)]
         for obj, imported_as in objs:
             names = _names(obj, imported_as) if obj is not None else {imported_as} - {None}
             found |= names & HELPER_TIERS.keys()
