@@ -342,7 +342,9 @@ class _Mission:
         result.rows = self.writer.rows
         self.writer.close(status="ok")
         self.writer = None
+        await _yield()
         write_summary(result)
+        await _yield()
 
     async def _damp(self) -> None:
         """The fit (unless the models were given), the design, then every controller's damping
@@ -380,7 +382,9 @@ class _Mission:
         for line in said:
             self.say(line)
         result.warnings += [w for f in result.fits.values() for w in (f.mass_warning, f.mode_warning) if w is not None]
+        await _yield()
         write_summary(result)
+        await _yield()
 
     async def _design(self, rtt_rest: float):
         """The controllers for the link's round trip and the autopilot's setpoint lag, in the
@@ -399,6 +403,7 @@ class _Mission:
         result.warnings += design.refused
         for dsg in design.designs.values():
             say(dsg.describe())
+        await _yield()
         return design, reference
 
     async def _refit(self, log_path: Path, change, n: int, names: list[str]):
@@ -420,7 +425,9 @@ class _Mission:
         for c in dsg.controllers:
             c.name = refit_name(c.name, n)
         self.result.reidentifications.append(reidentification_summary(change, n, log_path, fits))
+        await _yield()
         write_summary(self.result)
+        await _yield()
         self.stage(Stage.DAMPING)
         return dsg.controllers, dsg.swing_period_s, dsg.estimator
 
@@ -503,6 +510,14 @@ def _loop_figures(monitor, session, vehicle) -> dict:
         out["overall"].update(datagrams=link.datagrams, reader_wakeups=link.wakeups, held_reads=link.held,
                               early_positions=getattr(vehicle, "early_positions", 0))
     return out
+
+
+async def _yield() -> None:
+    """Let the loop's other callbacks (the link's reader, the keep-alive, the monitor's timer) run
+    between the pieces of a hand-over between stages: a coroutine step that closes a log, writes
+    summary.json and starts the next stage at once took 20-40 ms on the slow machine
+    (PYTHONASYNCIODEBUG=1 with benchmarks/realtime.py), the loop's longest stalls."""
+    await asyncio.sleep(0)
 
 
 def write_summary(result: MissionResult) -> Path:
