@@ -30,8 +30,8 @@ demo: $(VENV)/.installed
 # Every tier, at once: the wall-clock two (udp, external) one test at a time at normal priority,
 # and beside them the CPU-bound two over the workers at the lowest priority there is (SCHED_IDLE,
 # chrt; nice 19 without it), so that they take only the CPU the paced tests leave and never
-# delay a tick of theirs (measured: the udp tier takes the same time as alone, and the two end
-# together). Their output is kept and printed when both are done (Ctrl-C stops both). Both always
+# delay a tick of theirs (measured: the udp tier takes about the same time as alone, and the
+# two end within a minute of each other). Their output is kept and printed when both are done (Ctrl-C stops both). Both always
 # run to the end; fails if either did.
 IDLE := $(shell command -v chrt >/dev/null 2>&1 && chrt --idle 0 true 2>/dev/null && echo "chrt --idle 0" || echo "nice -n 19")
 test: $(VENV)/.installed

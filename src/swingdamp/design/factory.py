@@ -227,13 +227,13 @@ def controller_design(ctl, models: ModelSet | dict, plan: FlightPlan) -> Control
     axis = getattr(ctl, "north", None)
     if isinstance(axis, AxisLQR):
         p = axis.params
-        tolerated = lqr_delay_margin_s(lambda: AxisLQR(p, ts, axis.Q, axis.R, delay_steps=axis.delay_steps), p, ts)
+        tolerated = lqr_delay_margin_s(AxisLQR(p, ts, axis.Q, axis.R, delay_steps=axis.delay_steps), p, ts)
         return ControllerDesign(ctl.name, gain=tuple(float(k) for k in axis.K), Q=tuple(axis.Q),
                                 designed_for_s=(1 + axis.delay_steps) * ts, tolerates_s=tolerated)
     if isinstance(axis, AxisMPC):
         m = ModelSet.of(models).get(ModelKind.DELAY)
         st = dataclasses.replace(axis.settings, a_max_mps2=math.inf, slew_mps3=math.inf)  # the linear law
-        tolerated = mpc_delay_margin_s(lambda: AxisMPC(m, st), m)
+        tolerated = mpc_delay_margin_s(AxisMPC(m, st), m)
         return ControllerDesign(ctl.name, gain_norm=float(np.linalg.norm(axis.gain_x)),
                                 designed_for_s=st.input_delay_steps * ts, tolerates_s=tolerated)
     return None

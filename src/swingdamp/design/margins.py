@@ -43,11 +43,10 @@ def _settles(step: Callable[[float, float, float], float], plant_step, extra: in
     return max(abs(x - 1.0) for x in tail_v) < 0.05 and max(abs(x - th_ss) for x in tail_th) < math.radians(1.0)
 
 
-def _margin(make_controller, make_plant, ts: float) -> float:
-    """Largest extra delay (s) that still settles; -ts when even the design delay does not. One
+def _margin(ctl, make_plant, ts: float) -> float:
+    """Largest extra delay (s) that still settles; -ts when even the design delay does not. The
     controller flies every delay, reset before each (the extra delay is in the pipe, not in it)."""
     last_ok = -1
-    ctl = make_controller()
     for extra in range(MAX_EXTRA + 1):
         ctl.reset()
         if not _settles(ctl.step, make_plant(), extra, ts):
@@ -56,8 +55,9 @@ def _margin(make_controller, make_plant, ts: float) -> float:
     return last_ok * ts
 
 
-def lqr_delay_margin_s(make_lqr, params: PendulumParams, ts: float) -> float:
-    """``make_lqr()`` returns an AxisLQR; its model is the planar pendulum ``params``."""
+def lqr_delay_margin_s(lqr, params: PendulumParams, ts: float) -> float:
+    """``lqr``: an AxisLQR of its own (it is reset and flown here); its model is the planar
+    pendulum ``params``."""
     A, B, _ = discrete_matrices(params, ts)
 
     def make_plant():
@@ -68,11 +68,12 @@ def lqr_delay_margin_s(make_lqr, params: PendulumParams, ts: float) -> float:
             x = A @ x + B[:, 0] * a
             return float(x[0]), float(x[1])
         return step
-    return _margin(make_lqr, make_plant, ts)
+    return _margin(lqr, make_plant, ts)
 
 
-def mpc_delay_margin_s(make_mpc, model: LinearModel) -> float:
-    """``make_mpc()`` returns an AxisMPC; its model is the delay model ``model``."""
+def mpc_delay_margin_s(mpc, model: LinearModel) -> float:
+    """``mpc``: an AxisMPC of its own (it is reset and flown here); its model is the delay model
+    ``model``."""
     u_trim, y_trim = float(model.u_trim[0]), np.asarray(model.y_trim, dtype=float)
 
     def make_plant():
@@ -84,4 +85,4 @@ def mpc_delay_margin_s(make_mpc, model: LinearModel) -> float:
             y = model.C @ x
             return float(y[0] + y_trim[0]), float(y[1] + y_trim[1])
         return step
-    return _margin(make_mpc, make_plant, model.ts)
+    return _margin(mpc, make_plant, model.ts)
