@@ -69,6 +69,11 @@ def fly_lockstep(out, client_of=None, **plan_kw):
     async def make():
         if client is not None:
             await asyncio.to_thread(client.start)
+            # start() returns once the subscription is sent: wait until the server's thread has
+            # seen it on every channel, or the first stage's message can go out before (under load)
+            live, deadline = ROW_SINK.get(), time.monotonic() + 30.0
+            while len(live.joined_s) < len(client.channels) and time.monotonic() < deadline:
+                await asyncio.sleep(0.01)
         return lockstep_vehicle(plan, Scenario(seed=SEED))
     result = asyncio.run(fly(make, plan, out, quiet=True))
     if client is not None:
