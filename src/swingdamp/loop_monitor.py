@@ -29,6 +29,15 @@ STALL_S = 0.02  # a wake-up later than this is a stall of ours (the session drop
 LAG_FLOOR_S = 0.001  # a pass's lag at or under this is the poll's own millisecond rounding, not kept
 
 
+async def yield_to_loop() -> None:
+    """Let the loop's other callbacks (the link's reader, the keep-alive, the monitor's timer) run
+    between the pieces of a hand-over (between stages, between two controllers' flights): a
+    coroutine step that closes a log, writes summary.json or a sidecar and starts the next part
+    at once took 20-48 ms on the slow machine (PYTHONASYNCIODEBUG=1 with benchmarks/realtime.py),
+    the loop's longest stalls."""
+    await asyncio.sleep(0)
+
+
 @dataclass
 class StageFigures:
     """One stage's figures. Lags and lateness in wall seconds; CPU in process seconds; ``ticks``

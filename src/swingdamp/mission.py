@@ -27,6 +27,7 @@ from swingdamp.flights.identification import IdentificationResult, fly_identific
 from swingdamp.stage_names import Stage
 from swingdamp.report.run import SUMMARY
 from swingdamp.link.session import LinkLost, TakenOver, VehicleError
+from swingdamp.loop_monitor import yield_to_loop
 
 
 class MissionStatus(enum.Enum):
@@ -342,9 +343,9 @@ class _Mission:
         result.rows = self.writer.rows
         self.writer.close(status="ok")
         self.writer = None
-        await _yield()
+        await yield_to_loop()
         write_summary(result)
-        await _yield()
+        await yield_to_loop()
 
     async def _damp(self) -> None:
         """The fit (unless the models were given), the design, then every controller's damping
@@ -382,9 +383,9 @@ class _Mission:
         for line in said:
             self.say(line)
         result.warnings += [w for f in result.fits.values() for w in (f.mass_warning, f.mode_warning) if w is not None]
-        await _yield()
+        await yield_to_loop()
         write_summary(result)
-        await _yield()
+        await yield_to_loop()
 
     async def _design(self, rtt_rest: float):
         """The controllers for the link's round trip and the autopilot's setpoint lag, in the
@@ -403,7 +404,7 @@ class _Mission:
         result.warnings += design.refused
         for dsg in design.designs.values():
             say(dsg.describe())
-        await _yield()
+        await yield_to_loop()
         return design, reference
 
     async def _refit(self, log_path: Path, change, n: int, names: list[str]):
@@ -425,9 +426,9 @@ class _Mission:
         for c in dsg.controllers:
             c.name = refit_name(c.name, n)
         self.result.reidentifications.append(reidentification_summary(change, n, log_path, fits))
-        await _yield()
+        await yield_to_loop()
         write_summary(self.result)
-        await _yield()
+        await yield_to_loop()
         self.stage(Stage.DAMPING)
         return dsg.controllers, dsg.swing_period_s, dsg.estimator
 
@@ -512,12 +513,6 @@ def _loop_figures(monitor, session, vehicle) -> dict:
     return out
 
 
-async def _yield() -> None:
-    """Let the loop's other callbacks (the link's reader, the keep-alive, the monitor's timer) run
-    between the pieces of a hand-over between stages: a coroutine step that closes a log, writes
-    summary.json and starts the next stage at once took 20-40 ms on the slow machine
-    (PYTHONASYNCIODEBUG=1 with benchmarks/realtime.py), the loop's longest stalls."""
-    await asyncio.sleep(0)
 
 
 def write_summary(result: MissionResult) -> Path:

@@ -33,6 +33,7 @@ from swingdamp.flights.identification import (IdentificationResult, fly_steps, r
                                              return_to)
 from swingdamp.stage_names import Stage
 from swingdamp.link.vehicle import Vehicle
+from swingdamp.loop_monitor import yield_to_loop
 
 
 @dataclass
@@ -132,6 +133,7 @@ async def _fly_damping(vehicle: Vehicle, plan: FlightPlan, controllers: list[Con
                     outcome = await _fly_one(vehicle, queue[i], schedule, unit, p_d, yaw, monitor, plan.safety,
                                              abort, out_dir, meta, runs, progress, report, swing_period_s, pause,
                                              watch, estimator)
+                    await yield_to_loop()  # the log just closed; the next controller's log opens next
                     if not isinstance(outcome, PayloadChange):
                         failure = outcome
                         if failure is not None:
@@ -209,6 +211,7 @@ async def _fly_one(vehicle, ctl: Controller, schedule: StepSchedule, unit: tuple
     run = ControllerRun(name, str(writer.path))
     runs.append(run)
     report(f"{name}: settling for {schedule.lead_s:g} s, then {len(schedule)} steps")
+    await yield_to_loop()
     loop = DampingLoop(ctl, schedule, unit, p_d, yaw, monitor, safety, abort, pause, watch, estimator)
     flown = loop.flown
     sink = prediction_sink()  # the live view: the controller's predictions (10 Hz), computed only for it
