@@ -24,6 +24,7 @@ import os
 import shutil
 import sys
 import tempfile
+import time
 import types
 from pathlib import Path
 
@@ -281,3 +282,24 @@ def pytest_report_collectionfinish(config, start_path, items):
         if tier is not None:  # none when the collection was stopped for a test without one
             counts[tier] += 1
     return "tiers: " + ", ".join(f"{t} {n}" for t, n in counts.items())
+
+
+# With $SWINGDAMP_TEST_CPU set to a file, every test's CPU seconds (this process's, and those of
+# the children it waited for: plants, companions, workers) and wall seconds, set-up and
+# tear-down included, are appended to it, one tab-separated line per test (nodeid, tier, cpu,
+# wall); every xdist worker appends to the same file. CPU time does not depend on the machine's
+# load the way --durations does: benchmarks/suite_time.py --cpu sums it per tier and names the
+# dearest tests.
+@pytest.hookimpl(hookwrapper=True)
+def pytest_runtest_protocol(item, nextitem):
+    path = os.environ.get("SWINGDAMP_TEST_CPU")
+    if not path:
+        yield
+        return
+    t0, w0 = os.times(), time.perf_counter()
+    yield
+    t1, w1 = os.times(), time.perf_counter()
+    cpu = sum(t1[:4]) - sum(t0[:4])
+    line = f"{item.nodeid}\t{dict(item.user_properties).get('tier', '?')}\t{cpu:.3f}\t{w1 - w0:.3f}\n"
+    with open(path, "a") as f:  # one write per line: the workers' lines do not interleave
+        f.write(line)

@@ -28,12 +28,12 @@ def open_loop_errors(model: LinearModel, seg: Segment, n_runs: int = 10, run_s: 
     """Absolute errors (length, ny) of each open-loop run on one segment."""
     h = model.history_needed
     length = min(int(round(run_s / model.ts)), len(seg) - h - 1)
-    errs = []
-    for k in run_starts(len(seg), h, length, n_runs):
-        x0 = model.state_from_history(seg.y[k - h + 1:k + 1], seg.u[k - h + 1:k + 1])
-        pred = model.simulate(x0, seg.u[k:k + length])
-        errs.append(np.abs(pred - seg.y[k + 1:k + 1 + length]))
-    return errs
+    starts = run_starts(len(seg), h, length, n_runs)
+    if len(starts) == 0:
+        return []
+    x0 = np.array([model.state_from_history(seg.y[k - h + 1:k + 1], seg.u[k - h + 1:k + 1]) for k in starts])
+    pred = model.simulate_runs(x0, np.array([seg.u[k:k + length] for k in starts]))
+    return [np.abs(p - seg.y[k + 1:k + 1 + length]) for p, k in zip(pred, starts)]
 
 
 def nmae(model: LinearModel, segments: list[Segment], y_range: np.ndarray, n_runs: int = 10,

@@ -82,13 +82,41 @@ class LinearModel:
 
     def simulate(self, x0: np.ndarray, u: np.ndarray) -> np.ndarray:
         """Outputs y_1..y_N (N, ny) for inputs u_0..u_{N-1} (N, nu) from x0 (deviations)."""
-        A, B, C = self.A, self.B, self.C
+        return self.simulate_runs(np.asarray(x0, dtype=float)[None], np.asarray(u, dtype=float)[None])[0]
+
+    def simulate_runs(self, x0: np.ndarray, u: np.ndarray) -> np.ndarray:
+        """:meth:`simulate` of R runs side by side: x0 (R, n_states), u (R, N, nu) -> (R, N, ny),
+        one pass over the N steps for all of them. A delay model in companion form (the state is
+        the last d outputs, newest first: A shifts them and computes only the newest, B and C
+        touch only it) steps as its recurrence, y_{k+1} = sum_i A_i y_{k-i} + B_0 u_k: ny of the
+        n_states rows of A per step (1/25 of the products on the demo's 50-state model)."""
         x = np.array(x0, dtype=float)
-        out = np.empty((len(u), C.shape[0]))
-        for k in range(len(u)):
-            x = A @ x + B @ u[k]
-            out[k] = C @ x
+        bu = np.asarray(u, dtype=float) @ self.B.T  # (R, N, n): every step's input term at once
+        runs, steps = bu.shape[:2]
+        ny, n = self.C.shape
+        if self._companion():
+            d = n // ny
+            # the outputs oldest first, and A's newest rows with their column blocks in that order
+            y = np.empty((runs, d + steps, ny))
+            y[:, :d] = x.reshape(runs, d, ny)[:, ::-1]
+            a = self.A[:ny].reshape(ny, d, ny)[:, ::-1].reshape(ny, n).T
+            for k in range(steps):
+                y[:, d + k] = y[:, k:k + d].reshape(runs, n) @ a + bu[:, k, :ny]
+            return y[:, d:].copy()
+        At, Ct = self.A.T, self.C.T
+        out = np.empty((runs, steps, ny))
+        for k in range(steps):
+            x = x @ At + bu[:, k]
+            out[:, k] = x @ Ct
         return out
+
+    def _companion(self) -> bool:
+        """Whether A, B, C have the companion form of delay coordinates (see simulate_runs)."""
+        ny, n = self.C.shape
+        if self.kind is not ModelKind.DELAY or n % ny or n == ny:
+            return False
+        return (np.array_equal(self.A[ny:], np.eye(n - ny, n)) and not np.any(self.B[ny:])
+                and np.array_equal(self.C, np.eye(ny, n)))
 
     def spectral_radius(self) -> float:
         return float(np.max(np.abs(np.linalg.eigvals(self.A))))
