@@ -264,8 +264,9 @@ class AttitudeControl:
     def update(self, q, q_sp):
         qe = quat_mul(quat_conj(q), q_sp)
         s = 1.0 if qe[0] >= 0.0 else -1.0
-        return tuple(min(max(2.0 * self.kp[i] * s * qe[i + 1], -self.rate_max[i]), self.rate_max[i])
-                     for i in range(3))
+        kp, m = self.kp, self.rate_max
+        return (min(max(2.0 * kp[0] * s * qe[1], -m[0]), m[0]), min(max(2.0 * kp[1] * s * qe[2], -m[1]), m[1]),
+                min(max(2.0 * kp[2] * s * qe[3], -m[2]), m[2]))
 
 
 class LowPass2p:
@@ -295,11 +296,12 @@ class LowPass2p:
         if dt_s != self._dt:
             self._design(dt_s)
         if self._d is None:
-            self._d = [sample / (4.0 * self._b0)] * 2  # b0 + b1 + b2 = 4 b0
-        d0 = sample - self._d[0] * self._a1 - self._d[1] * self._a2
-        out = self._b0 * (d0 + 2.0 * self._d[0] + self._d[1])
-        self._d = [d0, self._d[0]]
-        return out
+            self._d = sample / (4.0 * self._b0)  # b0 + b1 + b2 = 4 b0
+            self._d2 = self._d
+        d1, d2 = self._d, self._d2
+        d0 = sample - d1 * self._a1 - d2 * self._a2
+        self._d, self._d2 = d0, d1
+        return self._b0 * (d0 + 2.0 * d1 + d2)
 
 
 # PX4's IMU_GYRO_CUTOFF default in v1.12 (the release the shared ULog was flown with logs 30.0):
@@ -338,24 +340,38 @@ class RateControl:
             f.reset()
 
     def update(self, rate_sp, rate, dt: float, landed: bool):
-        if self.rate_prev is None:
-            self.rate_prev = rate
+        # at 500 Hz the plant's hottest function: per-axis loop on locals, the same arithmetic
+        prev = self.rate_prev
+        if prev is None:
+            prev = rate
         alpha = dt / (dt + 1.0 / (2.0 * math.pi * self.cutoff_hz)) if self.cutoff_hz > 0 else 1.0
         out = [0.0, 0.0, 0.0]
+        dgyro, integral, lp = self.dgyro, self.integral, self.gyro_lp
+        kp, ki, kd, int_lim = self.kp, self.ki, self.kd, self.int_lim
         for i in range(3):
-            raw = (rate[i] - self.rate_prev[i]) / dt
-            self.dgyro[i] += alpha * (raw - self.dgyro[i])
-            err = rate_sp[i] - self.gyro_lp[i].apply(rate[i], dt)
-            u = self.kp[i] * err + self.integral[i] - self.kd[i] * self.dgyro[i]
-            out[i] = min(max(u, -1.0), 1.0)
+            r = rate[i]
+            d = dgyro[i]
+            d += alpha * ((r - prev[i]) / dt - d)
+            dgyro[i] = d
+            err = rate_sp[i] - lp[i].apply(r, dt)
+            # min(max(u, -1), 1) and max(0, f) written out: the builtins' calls were a third of this
+            u = kp[i] * err + integral[i] - kd[i] * d
+            u = -1.0 if -1.0 > u else u
+            out[i] = 1.0 if 1.0 < u else u
             if not landed:
-                f = max(0.0, 1.0 - (err / math.radians(400.0)) ** 2)
-                lim = self.int_lim[i]
-                self.integral[i] = min(max(self.integral[i] + f * self.ki[i] * err * dt, -lim), lim)
+                f = 1.0 - (err / _INTEGRATOR_ERR_SCALE) ** 2
+                f = f if f > 0.0 else 0.0
+                lim = int_lim[i]
+                v = integral[i] + f * ki[i] * err * dt
+                v = -lim if -lim > v else v
+                integral[i] = lim if lim < v else v
             else:
-                self.integral[i] = 0.0
+                integral[i] = 0.0
         self.rate_prev = rate
         return out
+
+
+_INTEGRATOR_ERR_SCALE = math.radians(400.0)  # PX4: the integrator's gain shrinks as (err / 400 deg/s)^2
 
 
 class Mixer:
@@ -382,14 +398,18 @@ class Mixer:
 
     def mix_normalized(self, torque_norm, collective: float):
         """As :meth:`mix` for PX4's normalised torques (the rate controller's outputs, [-1, 1])."""
-        return self.mix(tuple(u * k for u, k in zip(torque_norm, self.unit_torque)), collective)
+        k = self.unit_torque
+        return self.mix((torque_norm[0] * k[0], torque_norm[1] * k[1], torque_norm[2] * k[2]), collective)
 
     def mix(self, torque, collective: float):
         tm = self.tmax
         base = collective * tm
-        rp = [self.roll[i] * torque[0] + self.pitch[i] * torque[1] for i in range(4)]
-        yw = [self.yaw[i] * torque[2] for i in range(4)]
-        exact = [base + rp[i] + yw[i] for i in range(4)]
+        t0, t1, t2 = torque[0], torque[1], torque[2]
+        roll, pitch, yaw = self.roll, self.pitch, self.yaw
+        rp = [roll[0] * t0 + pitch[0] * t1, roll[1] * t0 + pitch[1] * t1,
+              roll[2] * t0 + pitch[2] * t1, roll[3] * t0 + pitch[3] * t1]
+        yw = [yaw[0] * t2, yaw[1] * t2, yaw[2] * t2, yaw[3] * t2]
+        exact = [base + rp[0] + yw[0], base + rp[1] + yw[1], base + rp[2] + yw[2], base + rp[3] + yw[3]]
         if min(exact) >= 0.0 and max(exact) <= tm:
             return exact  # no saturation: the demanded torques and thrust exactly
         lo, hi = min(rp), max(rp)
