@@ -33,8 +33,13 @@ demo: $(VENV)/.installed
 # delay a tick of theirs (measured: the udp tier takes about the same time as alone, and the
 # two end within a minute of each other). Their output is kept and printed when both are done (Ctrl-C stops both). Both always
 # run to the end; fails if either did.
+# The plant's numba kernels compiled into their cache once, before the tiers start: on a fresh
+# checkout every process that flies the plant would otherwise compile them at once (3.5 s of CPU
+# each here, and a plant subprocess seconds late to its first tick); 1 s when the cache is warm.
+WARM := $(BIN)/python -c "from swingdamp.sim.params import Scenario; from swingdamp.sim.plant import Plant; Plant(Scenario()).warm_up()"
 IDLE := $(shell command -v chrt >/dev/null 2>&1 && chrt --idle 0 true 2>/dev/null && echo "chrt --idle 0" || echo "nice -n 19")
 test: $(VENV)/.installed
+	@$(WARM)
 	@status=0; out=$$(mktemp); \
 	echo "make test: the unit and lockstep tiers run beside the udp and external tiers, at idle priority; their output follows these"; \
 	$(IDLE) $(PYTEST) -m "unit or lockstep" $(PARALLEL) > $$out 2>&1 & cpu=$$!; \
@@ -50,9 +55,11 @@ test-unit: $(VENV)/.installed
 	$(PYTEST) -m unit $(PARALLEL) || [ $$? -eq 5 ]
 
 test-lockstep: $(VENV)/.installed
+	@$(WARM)
 	$(PYTEST) -m lockstep $(PARALLEL) || [ $$? -eq 5 ]
 
 test-udp: $(VENV)/.installed
+	@$(WARM)
 	$(PYTEST) -m udp || [ $$? -eq 5 ]
 
 test-external: $(VENV)/.installed

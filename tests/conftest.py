@@ -18,6 +18,7 @@ tier marker, which wins outright (as does an entry of :data:`TEST_TIERS`). Selec
 """
 
 import dis
+import functools
 import importlib
 import inspect
 import os
@@ -160,8 +161,11 @@ def _names(obj, imported_as: str | None = None) -> set[str]:
     return out
 
 
+@functools.lru_cache(maxsize=None)
 def _imports(code: types.CodeType) -> list[tuple[str, str]]:
-    """(module, name) of each ``from module import name`` inside ``code`` (not nested code)."""
+    """(module, name) of each ``from module import name`` inside ``code`` (not nested code); once
+    per code object (disassembling it for each of the tests that reach it was most of the
+    collection's time)."""
     out, module = [], None
     for ins in dis.get_instructions(code):
         if ins.opname == "IMPORT_NAME":
