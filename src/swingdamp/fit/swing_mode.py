@@ -15,6 +15,7 @@ on theta does not bias the damping (an equation-error ARX on the same data gave 
 
 from __future__ import annotations
 
+import functools
 import math
 from dataclasses import dataclass
 
@@ -39,12 +40,21 @@ def pendulum_length_m(frequency_hz: float) -> float:
     return G / (2 * math.pi * frequency_hz) ** 2
 
 
+@functools.lru_cache(maxsize=256)
+def _swing_filter(ts: float, omega: float, zeta: float) -> tuple[np.ndarray, np.ndarray]:
+    """The zero-order-hold discretisation (numerator, denominator) of -1 / (s^2 + 2 zeta omega s
+    + omega^2) at ts; once per (omega, zeta): the sensorless fit asks for it in every window."""
+    b, d, _ = cont2discrete(([-1.0], [1.0, 2 * zeta * omega, omega * omega]), ts, method="zoh")
+    b, d = np.ravel(b), np.ravel(d)
+    b.flags.writeable = d.flags.writeable = False  # shared by every caller
+    return b, d
+
+
 def response_basis(a: np.ndarray, ts: float, omega: float, zeta: float) -> np.ndarray:
     """Columns: the response of theta'' + 2 zeta omega theta' + omega^2 theta = -a (zero start),
     a constant, and the free response's two components (exp(-zeta omega t) cos / sin)."""
-    num, den = [-1.0], [1.0, 2 * zeta * omega, omega * omega]
-    b, d, _ = cont2discrete((num, den), ts, method="zoh")
-    forced = lfilter(np.ravel(b), np.ravel(d), a)
+    b, d = _swing_filter(ts, omega, zeta)
+    forced = lfilter(b, d, a)
     t = np.arange(len(a)) * ts
     wd = omega * math.sqrt(max(1.0 - zeta * zeta, 1e-9))
     env = np.exp(-zeta * omega * t)
