@@ -57,7 +57,12 @@ def remove_window_means(omega: np.ndarray, y_next: np.ndarray, window: int) -> t
 
 def dmdc_regression(omega: np.ndarray, y_next: np.ndarray, rank: int | None = None) -> np.ndarray:
     """G = Y' V_p S_p^-1 U_p^T (rank-p truncated SVD of Omega; full rank if None)."""
-    U, s, Vt = np.linalg.svd(omega, full_matrices=False)
+    return truncated_regression(np.linalg.svd(omega, full_matrices=False), y_next, rank)
+
+
+def truncated_regression(svd, y_next: np.ndarray, rank: int | None = None) -> np.ndarray:
+    """:func:`dmdc_regression` from Omega's thin SVD (U, s, Vt), which every rank of one q shares."""
+    U, s, Vt = svd
     p = len(s) if rank is None else int(rank)
     if not 1 <= p <= len(s):
         raise IdentificationError(f"rank p = {rank} must be between 1 and {len(s)} (the regressor's size)")
@@ -96,15 +101,25 @@ class DMDc:
         self.input_delay = input_delay
         self.offset_window = offset_window
 
-    def fit(self, segments: list[Segment]) -> "DMDc":
+    def fit(self, segments: list[Segment], factors: dict | None = None) -> "DMDc":
+        """``factors``: a dict the caller keeps over fits of the same segments (the search's
+        grid), in which each (q, d, window)'s regressors and their SVD are kept, so that the
+        ranks of one q share one factorisation (the same G as computing it again)."""
         if self.n_delays < 1:
             raise IdentificationError(f"n_delays must be >= 1, got {self.n_delays}")
-        omega, y_next = delay_regressors(segments, self.n_delays, self.input_delay, self.offset_window)
-        if omega.shape[1] < omega.shape[0] * 3:
-            raise IdentificationError(f"{omega.shape[1]} samples are too few for {self.n_delays} delays "
-                                      f"(need at least {omega.shape[0] * 3})")
-        self.singular_values_ = np.linalg.svd(omega, compute_uv=False)
-        self.G_ = dmdc_regression(omega, y_next, self.rank)
+        key = (self.n_delays, self.input_delay, self.offset_window)
+        if factors is not None and key in factors:
+            y_next, svd = factors[key]
+        else:
+            omega, y_next = delay_regressors(segments, self.n_delays, self.input_delay, self.offset_window)
+            if omega.shape[1] < omega.shape[0] * 3:
+                raise IdentificationError(f"{omega.shape[1]} samples are too few for {self.n_delays} delays "
+                                          f"(need at least {omega.shape[0] * 3})")
+            svd = np.linalg.svd(omega, full_matrices=False)
+            if factors is not None:
+                factors[key] = y_next, svd
+        self.singular_values_ = svd[1]
+        self.G_ = truncated_regression(svd, y_next, self.rank)
         ny = y_next.shape[0]
         self.A_, self.B_, self.C_ = companion_form(self.G_, ny, self.n_delays)
         return self

@@ -46,10 +46,11 @@ def search(data: IdData, method: str = "dmdc", grid=None, max_points: int | None
     window of that many samples (:class:`DMDc`)."""
     if criterion not in ("nmae", "horizon"):
         raise IdentificationError(f"unknown selection criterion {criterion!r}; choose nmae or horizon")
+    factors: dict = {}  # DMDc: each q's regressors and SVD, shared by its ranks
     if method == "dmdc":
-        cls = lambda q, p: DMDc(q, p, offset_window=offset_window)  # noqa: E731
+        fit = lambda q, p: DMDc(q, p, offset_window=offset_window).fit(data.train, factors)  # noqa: E731
     else:
-        cls = HAVOK
+        fit = lambda q, p: HAVOK(q, p).fit(data.train)  # noqa: E731
     score_of = nmae if criterion == "nmae" else horizon_nmae
     grid = list(grid or default_grid())
     complete = max_points is None or max_points >= len(grid)
@@ -59,7 +60,7 @@ def search(data: IdData, method: str = "dmdc", grid=None, max_points: int | None
     table = []
     for q, p in grid:
         try:
-            model = cls(q, p).fit(data.train).to_model(data.ts)
+            model = fit(q, p).to_model(data.ts)
             score, _ = score_of(model, data.validation, data.y_range)
         except (IdentificationError, ValueError, FloatingPointError, OverflowError, np.linalg.LinAlgError):
             continue
