@@ -12,7 +12,7 @@ from pydmd import DMDc as PyDMDc
 
 from swingdamp.fit.dmdc import DMDc, delay_regressors, dmdc_regression
 from swingdamp.fit.havok import HAVOK, stabilise
-from swingdamp.fit.model import LinearModel, ModelFileError
+from swingdamp.fit.model import LinearModel, ModelFileError, ModelKind
 from swingdamp.fit.pipeline import fit_logs
 from swingdamp.fit.signals import IdentificationError, Segment, prepare
 from swingdamp.logs import read_log
@@ -297,3 +297,33 @@ def test_fit_disturbance_on_the_command_line_says_what_it_did_and_refuses_the_th
                        capture_output=True, text=True, timeout=300)
     assert r.returncode == 2 and r.stderr.strip().splitlines()[-1].startswith("swingdamp fit: ")
     assert "Traceback" not in r.stderr
+
+
+@given(st.integers(1, 6), st.integers(1, 2), st.integers(0, 2**31 - 1))
+def test_simulate_steps_a_companion_model_as_its_recurrence_like_the_whole_state_space(q, ny, seed):
+    """LinearModel.simulate_runs: a delay model in companion form stepped as its recurrence
+    gives what stepping the whole state space gives (the path every other model takes), and R
+    runs side by side give what R calls of simulate give."""
+    rng = np.random.default_rng(seed)
+    n = q * ny
+    G = rng.normal(scale=0.4 / max(1, n) ** 0.5, size=(ny, n + 1))
+    A = np.zeros((n, n))
+    A[:ny] = G[:, :n]
+    A[ny:, :-ny] = np.eye(n - ny)
+    B = np.zeros((n, 1))
+    B[:ny, 0] = G[:, n]
+    C = np.eye(ny, n)
+    model = LinearModel(A, B, C, 0.03, ModelKind.DELAY, "dmdc", n_delays=q)
+    assert model._companion() == (q > 1)
+    generic = dataclasses.replace(model, kind=ModelKind.PHYSICAL)  # the same matrices, stepped whole
+    x0, u = rng.normal(size=(3, n)), rng.normal(size=(3, 40, 1))
+    runs = model.simulate_runs(x0, u)
+    for x, uu, got in zip(x0, u, runs):
+        want = np.empty((40, ny))
+        state = x.copy()
+        for k in range(40):
+            state = A @ state + B @ uu[k]
+            want[k] = C @ state
+        assert np.allclose(got, want, rtol=1e-10, atol=1e-10)
+        assert np.allclose(model.simulate(x, uu), got, rtol=0, atol=1e-12)
+        assert np.allclose(generic.simulate(x, uu), want, rtol=1e-10, atol=1e-10)
