@@ -74,6 +74,27 @@ line 0.89/1.75 (own 1.79/2.32). 0.3 kg/1 m flown again: MPC 1.39/1.47 (own 1.32/
 
 The own swing's return steps are held out of the 1 deg band by the EKF's 0-2 cm wander near
 hover (0.65 deg on 2 m), which no offset removes.
+
+Later on 2026-12-18 (branch h30): ``--plant`` and ``--plant-only`` grade our plant as SITL is graded, on
+its true swing (the plant's own state every 10 ms, as SITL's SLUP log is the simulator's), the
+companion's own figure beside it; before, SITL's true swing was compared with our plant's *own*
+swing. That was the "slow drag equilibrium" of 0.3 kg / 1 m MPC (5.98 periods on step 1): it is
+neither the settling metric nor a drag equilibrium (the payload's drag at 1 m/s is 0.84 deg on
+0.3 kg; theta_ss, the mean of the step's last 2 s, holds it), nor the controller's swing (the
+plant's true swing settles in 1.18 periods). It is the companion's position-derived swing: the
+plant's vehicle position carries 2 cm of white noise, which through ``position:2`` on a 1 m line
+is a swing error of 0.39 deg rms with peaks of 0.94 deg (slow: autocorrelation 0.37 after 1.5 s),
+and 10.4 s into the step one such peak on top of the MPC's own slow true wander (+-0.5 deg, its
+velocity wandering 0.93-1.07 m/s) crossed the 1 deg band. ``--grid --plant-only`` (lockstep,
+seed 11, deterministic), periods per step on the plant's true swing, own in brackets:
+
+    0.3 kg / 1 m  l 1.000 m  LQR 0.89/0.93 (0.85/0.86)  MPC 1.18/1.37 (5.98/1.80)  err rms 0.39 deg
+    0.5 kg / 1 m  l 1.001 m  LQR 0.92/0.94 (0.86/0.89)  MPC 1.29/1.42 (1.15/1.27)  err rms 0.36-0.38
+    0.3 kg / 2 m  l 2.013 m  LQR 0.83/0.85 (0.77/0.84)  MPC 1.04/1.22 (0.94/1.13)  err rms 0.17-0.19
+    0.5 kg / 2 m  l 2.006 m  LQR 0.87/0.87 (0.81/0.84)  MPC 1.14/1.23 (1.01/1.13)  err rms 0.18-0.19
+
+last lines ``on the companion's own swing: 0.84/1.80``, ``our plant like SITL's vehicle, true swing
+periods LQR/MPC: 0.89/1.23``.
 """
 
 from __future__ import annotations
@@ -330,16 +351,37 @@ def sitl_like_scenario(length_m: float, mass_kg: float, seed: int = 11):
 
 
 def run_plant(plan, length_m: float, mass_kg: float, out_root: Path) -> dict:
-    """The same mission in lockstep on our plant speaking ArduPilot, configured like SITL's vehicle."""
-    from swingdamp.sim.lockstep import run_lockstep
+    """The same mission in lockstep on our plant speaking ArduPilot, configured like SITL's vehicle,
+    graded like SITL: on the plant's true swing (its own state, every 10 ms, as SITL's SLUP log is
+    the simulator's), the companion's own figure beside it."""
+    import numpy as np
+
+    from swingdamp.mission import run_mission
+    from swingdamp.sim.lockstep import lockstep_vehicle
 
     t0 = time.time()
-    result = run_lockstep(plan, sitl_like_scenario(length_m, mass_kg), out_root / f"plant-l{length_m:g}-m{mass_kg:g}",
-                          autopilot="ardupilot")
+    out = out_root / f"plant-l{length_m:g}-m{mass_kg:g}"
+    scenario = sitl_like_scenario(length_m, mass_kg)
+    vehicle = lockstep_vehicle(plan, scenario, autopilot="ardupilot")
+    plant, rows = vehicle.plant, []
+    step = plant.step
+
+    def step_and_record():  # the plant's truth at 100 Hz (SITL's SLUP: 10 Hz), on the vehicle's clock
+        step()
+        if plant.tick % 5 == 0:
+            tr = plant.truth()
+            rows.append((plant.time_s, *tr.payload_angles_rad))
+
+    plant.step = step_and_record
+    result = asyncio.run(run_mission(vehicle, plan, out, meta={"plant": "lockstep", "scenario": scenario},
+                                     report=False))
+    arr = np.array(rows) if rows else np.empty((0, 3))
+    ok = np.isfinite(arr).all(axis=1)
+    truth = (arr[ok, 0], arr[ok, 1], arr[ok, 2])
     periods = {r.name: [s.get("swing_periods", math.inf) for s in r.steps] for r in result.damping}
     fit = result.fits.get("physical")
     return {"status": result.status_text, "l_fit": fit.cable_length if fit else None, "periods": periods,
-            "wall_s": time.time() - t0}
+            "truth": truth_figures(plan, out, truth, length_m), "wall_s": time.time() - t0}
 
 
 def mean(values) -> float:
@@ -407,23 +449,29 @@ def main(argv=None) -> int:
     print(f"on the companion's own swing (the payload's position against the EKF's): {own[0]:.2f}/{own[1]:.2f}")
     true = [mean(mean(r["truth"].get(n, {}).get("periods", [math.nan])) for r in rows) for n in ("LQR", "MPC")]
     if args.plant:
-        on_plant = [mean(mean(r["plant"]["periods"].get(n, [])) for r in rows) for n in ("LQR", "MPC")]
-        print(f"on our plant configured like SITL's vehicle: {on_plant[0]:.2f}/{on_plant[1]:.2f} "
+        on_plant = [mean(mean(r["plant"]["truth"].get(n, {}).get("periods", [math.nan])) for r in rows)
+                    for n in ("LQR", "MPC")]
+        print(f"on our plant configured like SITL's vehicle (its true swing): {on_plant[0]:.2f}/{on_plant[1]:.2f} "
               f"(SITL's true swing over it: {true[0] / on_plant[0]:.2f}/{true[1] / on_plant[1]:.2f})")
     print(f"{LAST}: {true[0]:.2f}/{true[1]:.2f}")
     return 0
 
 
 def print_plant(plant: dict, truth: dict | None = None) -> None:
+    """Our plant's figures: the companion's own swing, then (as for SITL) the plant's true swing,
+    and with ``truth`` (SITL's) the ratio of SITL's true swing over the plant's true swing."""
     print(f"  our plant like SITL's vehicle: status {plant['status']}; fitted l = "
           f"{plant['l_fit'] if plant['l_fit'] is None else round(plant['l_fit'], 3)} m; swing periods " + ", ".join(
               f"{n} {'/'.join(f'{p:.2f}' for p in ps)}" for n, ps in plant["periods"].items())
           + f"; {plant['wall_s']:.0f} s", flush=True)
-    for n, ps in plant["periods"].items():
+    for n, tf in plant.get("truth", {}).items():
+        print(f"  {n} on our plant's true swing: periods {'/'.join(f'{p:.2f}' for p in tf['periods'])}; the "
+              f"companion's swing against it: rms {tf['err_rms_deg']:.2f} deg, mean {tf['err_bias_deg']:+.2f} deg",
+              flush=True)
         sitl = (truth or {}).get(n, {}).get("periods")
         if sitl:
-            print(f"  {n}: SITL's true swing over our plant's: {mean(sitl) / mean(ps):.2f} (target within 30 %)",
-                  flush=True)
+            print(f"  {n}: SITL's true swing over our plant's: {mean(sitl) / mean(tf['periods']):.2f} "
+                  f"(target within 30 %)", flush=True)
 
 
 def plant_only(args) -> int:
@@ -438,9 +486,11 @@ def plant_only(args) -> int:
               flush=True)
         rows.append(run_plant(plan, length, mass, out_root))
         print_plant(rows[-1])
-    lqr, mpc = (mean(mean(r["periods"].get(n, [])) for r in rows) for n in ("LQR", "MPC"))
+    lqr, mpc = (mean(mean(r["truth"].get(n, {}).get("periods", [math.nan])) for r in rows) for n in ("LQR", "MPC"))
+    own = [mean(mean(r["periods"].get(n, [])) for r in rows) for n in ("LQR", "MPC")]
     print(f"run folders: {out_root}")
-    print(f"our plant like SITL's vehicle, swing periods LQR/MPC: {lqr:.2f}/{mpc:.2f}")
+    print(f"on the companion's own swing: {own[0]:.2f}/{own[1]:.2f}")
+    print(f"our plant like SITL's vehicle, true swing periods LQR/MPC: {lqr:.2f}/{mpc:.2f}")
     return 0
 
 
