@@ -14,6 +14,8 @@ permission to make a namespace.
     python benchmarks/ardupilot_sitl_payload.py --grid             # 1 m and 2 m x 0.3 kg and 0.5 kg
     python benchmarks/ardupilot_sitl_payload.py --grid --plant     # each also on our plant like SITL's vehicle
     python benchmarks/ardupilot_sitl_payload.py --grid --plant-only  # our plant alone (no SITL needed)
+    python benchmarks/ardupilot_sitl_payload.py --script           # also ArduPilot's own copter-slung-payload.lua
+    python benchmarks/ardupilot_sitl_payload.py --script-only --script-off  # the script, and the flight without it
 
 Prints per payload the mission's status, the fitted line length against SIM_SLUP_LINELEN and each
 controller's swing settling in periods per step, as the companion measured it and on the true
@@ -84,7 +86,7 @@ neither the settling metric nor a drag equilibrium (the payload's drag at 1 m/s 
 plant's true swing settles in 1.18 periods). It is the companion's position-derived swing: the
 plant's vehicle position carries 2 cm of white noise, which through ``position:2`` on a 1 m line
 is a swing error of 0.39 deg rms with peaks of 0.94 deg (slow: autocorrelation 0.37 after 1.5 s),
-and 10.4 s into the step one such peak on top of the MPC's own slow true wander (+-0.5 deg, its
+and 11.4 s into the step one such peak on top of the MPC's own slow true wander (+-0.5 deg, its
 velocity wandering 0.93-1.07 m/s) crossed the 1 deg band. ``--grid --plant-only`` (lockstep,
 seed 11, deterministic), periods per step on the plant's true swing, own in brackets:
 
@@ -217,13 +219,13 @@ async def relay(say) -> asyncio.AbstractServer:
 
 # ---------------------------------------------------------------------- one payload
 
-def start_sitl(workdir: Path, length_m: float, mass_kg: float, speedup: int) -> subprocess.Popen:
+def start_sitl(workdir: Path, length_m: float, mass_kg: float, speedup: int, extra: str = "") -> subprocess.Popen:
     workdir.mkdir(parents=True, exist_ok=True)
-    extra = workdir / "slung.parm"
-    extra.write_text(f"SIM_SLUP_ENABLE 1\nSIM_SLUP_WEIGHT {mass_kg}\nSIM_SLUP_LINELEN {length_m}\n"
-                     f"SIM_SLUP_DRAG 1\nSIM_SLUP_SYSID 2\n")
+    parm = workdir / "slung.parm"
+    parm.write_text(f"SIM_SLUP_ENABLE 1\nSIM_SLUP_WEIGHT {mass_kg}\nSIM_SLUP_LINELEN {length_m}\n"
+                    f"SIM_SLUP_DRAG 1\nSIM_SLUP_SYSID 2\n{extra}")
     cmd = ["nice", "-n", "10", str(BINARY), "--model", "quad", "--speedup", str(speedup),
-           "--defaults", f"{COPTER_PARM},{extra}", "-I0", "--wipe"]
+           "--defaults", f"{COPTER_PARM},{parm}", "-I0", "--wipe"]
     return subprocess.Popen(cmd, cwd=workdir, stdout=open(workdir / "arducopter.log", "w"), stderr=subprocess.STDOUT)
 
 
@@ -322,6 +324,243 @@ def run_payload(plan, length_m: float, mass_kg: float, speedup: int, out_root: P
             "truth": truth_figures(plan, out, truth, length_m), "wall_s": time.time() - t0}
 
 
+# ---------------------------------------------------------------------- ArduPilot's own script
+
+SCRIPT = Path("libraries") / "AP_Scripting" / "applets" / "copter-slung-payload.lua"
+SCRIPT_MODULES = Path("libraries") / "AP_Scripting" / "modules" / "MAVLink"
+MAV_CMD_NAV_SCRIPT_TIME = 42702
+COPTER_AUTO, COPTER_GUIDED, COPTER_LAND = 3, 4, 9
+VELOCITY_MASK = 0x0DC7  # N/E/D velocities only (position, acceleration, yaw and yaw rate ignored)
+
+
+def script_swing_period_s(length_m: float, mass_kg: float) -> float:
+    """The free swing's period of SITL's quad (3.0 kg) and payload: the pendulum our fits identify,
+    2 pi sqrt(m_Q l / (g (m_Q + m_p)))."""
+    return 2 * math.pi * math.sqrt(SITL_VEHICLE_KG * length_m / (9.80665 * (SITL_VEHICLE_KG + mass_kg)))
+
+
+async def fly_script(plan, say, enabled: bool = True, params: dict | None = None) -> dict:
+    """ArduPilot's own slung-payload damping (``copter-slung-payload.lua``, in SITL's scripts/):
+    GUIDED, arm, NAV_TAKEOFF to the plan's altitude, a mission of one NAV_SCRIPT_TIME item (the
+    script acts only in AUTO while the current nav command is SCRIPT_TIME or PAYLOAD_PLACE, its .md
+    and :375-380), AUTO, then the damping schedule's velocity steps streamed as GUIDED velocity
+    setpoints (SCRIPT_TIME runs Guided, so SET_POSITION_TARGET_LOCAL_NED is taken: docs fact 4)
+    with a D velocity from our altitude hold; the script adds its velocity offsets on top
+    (AC_PosControl's scripted offsets). ``enabled`` False sets SLUP_ENABLE 0: the same flight on
+    the autopilot's velocity loop alone. Returns the flight's samples (vehicle time of the
+    schedule's start, LOCAL_POSITION_NED rows) and what the script said."""
+    from pymavlink.dialects.v20 import ardupilotmega as apm
+
+    reader, writer = await asyncio.open_connection("127.0.0.1", RELAY_PORT)
+    mav = apm.MAVLink(None, srcSystem=255, srcComponent=190)
+    parser = apm.MAVLink(None)
+    parser.robust_parsing = True
+    st = {"mode": None, "armed": False, "boot_ms": 0, "lpos": None, "acks": {}, "texts": [], "req": None,
+          "mission_ack": None, "params": {}, "rows": []}
+
+    def send(msg):
+        writer.write(msg.pack(mav))
+
+    async def rx():
+        while data := await reader.read(65536):
+            for m in parser.parse_buffer(data) or []:
+                t, src = m.get_type(), m.get_srcSystem()
+                if src != 1:
+                    continue
+                if t == "HEARTBEAT" and m.autopilot == apm.MAV_AUTOPILOT_ARDUPILOTMEGA:
+                    st["mode"], st["armed"] = m.custom_mode, bool(m.base_mode & apm.MAV_MODE_FLAG_SAFETY_ARMED)
+                elif t == "LOCAL_POSITION_NED":
+                    st["boot_ms"], st["lpos"] = m.time_boot_ms, m
+                    st["rows"].append((m.time_boot_ms * 1e-3, m.x, m.y, m.z, m.vx, m.vy, m.vz))
+                elif t == "COMMAND_ACK":
+                    st["acks"][m.command] = m.result
+                elif t in ("MISSION_REQUEST_INT", "MISSION_REQUEST"):
+                    st["req"] = m.seq
+                elif t == "MISSION_ACK":
+                    st["mission_ack"] = m.type
+                elif t == "PARAM_VALUE":
+                    st["params"][m.param_id] = m.param_value
+                elif t == "STATUSTEXT":
+                    st["texts"].append(m.text)
+                    if "slung" in m.text.lower() or "SlungPayload" in m.text or "script" in m.text.lower():
+                        say(f"SITL: {m.text}")
+
+    async def heartbeat():
+        while True:
+            send(mav.heartbeat_encode(apm.MAV_TYPE_GCS, apm.MAV_AUTOPILOT_INVALID, 0, 0, apm.MAV_STATE_ACTIVE))
+            await asyncio.sleep(1.0)
+
+    async def until(pred, timeout_s, what):
+        end = time.time() + timeout_s
+        while not pred():
+            if time.time() > end:
+                raise TimeoutError(f"timed out after {timeout_s:g} s waiting for {what}")
+            await asyncio.sleep(0.05)
+
+    async def command(cmd, *params, timeout_s=3.0, retries=1):
+        for _ in range(retries):
+            st["acks"].pop(cmd, None)
+            send(mav.command_long_encode(1, 1, cmd, 0, *(list(params) + [0] * (7 - len(params)))))
+            try:
+                await until(lambda: cmd in st["acks"], timeout_s, f"COMMAND_ACK {cmd}")
+            except TimeoutError:
+                continue
+            if st["acks"][cmd] == apm.MAV_RESULT_ACCEPTED:
+                return True
+            await asyncio.sleep(1.0)
+        return False
+
+    async def set_param(name, value):
+        st["params"].pop(name, None)
+        for _ in range(5):
+            send(mav.param_set_encode(1, 1, name.encode(), float(value), apm.MAV_PARAM_TYPE_REAL32))
+            try:
+                await until(lambda: name in st["params"], 2.0, f"PARAM_VALUE {name}")
+                return st["params"][name]
+            except TimeoutError:
+                pass
+        raise TimeoutError(f"no PARAM_VALUE for {name}")
+
+    tasks = [asyncio.create_task(rx()), asyncio.create_task(heartbeat())]
+    try:
+        await until(lambda: st["mode"] is not None, 60, "the autopilot's HEARTBEAT")
+        try:  # scripting starts a few seconds after boot; the script's SLUP_ parameters exist only then
+            await until(lambda: any("copter-slung-payload script loaded" in t for t in st["texts"]), 60,
+                        "the script's 'loaded'")
+        except TimeoutError:
+            say("no 'copter-slung-payload script loaded' in 60 s")
+        send(mav.command_long_encode(1, 1, apm.MAV_CMD_SET_MESSAGE_INTERVAL, 0, apm.MAVLINK_MSG_ID_LOCAL_POSITION_NED,
+                                     20_000, 0, 0, 0, 0, 0))
+        await set_param("SLUP_ENABLE", 1 if enabled else 0)  # the script's own parameter (it is loaded)
+        await set_param("SLUP_SYSID", 2)
+        for name, value in (params or {}).items():
+            say(f"{name} = {await set_param(name, value):g}")
+        say("GUIDED and arming (refused until the EKF uses GPS)")
+        for _ in range(60):  # SITL's RC mode switch puts it back in STABILIZE once, when RC input starts
+            if st["mode"] != COPTER_GUIDED:
+                await command(apm.MAV_CMD_DO_SET_MODE, apm.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, COPTER_GUIDED)
+                await asyncio.sleep(0.5)
+            if st["mode"] == COPTER_GUIDED and await command(apm.MAV_CMD_COMPONENT_ARM_DISARM, 1, timeout_s=3.0):
+                break
+            await asyncio.sleep(1.0)
+        else:
+            raise RuntimeError("GUIDED and arming refused for 2 minutes")
+        alt = plan.takeoff_altitude_m
+        if not await command(apm.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, 0, 0, 0, alt):
+            raise RuntimeError("NAV_TAKEOFF refused")
+        await until(lambda: st["lpos"] is not None and -st["lpos"].z > 0.95 * alt, 60, "the takeoff altitude")
+        await asyncio.sleep(3.0)
+        # the mission: home (seq 0, overwritten by Copter) and one NAV_SCRIPT_TIME (timeout 255 s, its most: a uint8)
+        items = [(apm.MAV_CMD_NAV_WAYPOINT, apm.MAV_FRAME_GLOBAL, (0, 0, 0, 0)),
+                 (MAV_CMD_NAV_SCRIPT_TIME, apm.MAV_FRAME_MISSION, (0, 255, 0, 0))]
+        st["req"], st["mission_ack"] = None, None
+        send(mav.mission_count_encode(1, 1, len(items), apm.MAV_MISSION_TYPE_MISSION))
+        while st["mission_ack"] is None:
+            await until(lambda: st["req"] is not None or st["mission_ack"] is not None, 10, "MISSION_REQUEST")
+            if st["req"] is not None:
+                seq, st["req"] = st["req"], None
+                cmd, frame, (p1, p2, p3, p4) = items[seq]
+                send(mav.mission_item_int_encode(1, 1, seq, frame, cmd, 0, 1, p1, p2, p3, p4, 0, 0, 0.0,
+                                                 apm.MAV_MISSION_TYPE_MISSION))
+        if st["mission_ack"] != apm.MAV_MISSION_ACCEPTED:
+            raise RuntimeError(f"mission refused ({st['mission_ack']})")
+        z_ref = st["lpos"].z
+        if not await command(apm.MAV_CMD_DO_SET_MODE, apm.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, COPTER_AUTO):
+            raise RuntimeError("AUTO refused")
+        say(f"AUTO, NAV_SCRIPT_TIME (SLUP_ENABLE {int(enabled)}); the damping schedule's steps as velocities")
+        schedule, unit = damping_schedule_of(plan), plan.damping.unit
+        t0 = st["boot_ms"] * 1e-3
+        end = t0 + schedule.windows[-1].t1_s
+        while st["boot_ms"] * 1e-3 < end:
+            tv = st["boot_ms"] * 1e-3 - t0
+            v_n = v_e = 0.0
+            for w in schedule.windows:
+                if w.t0_s <= tv:
+                    v_n, v_e = w.v_to
+            vz = max(-1.0, min(1.0, 1.0 * (z_ref - st["lpos"].z)))
+            send(mav.set_position_target_local_ned_encode(st["boot_ms"], 1, 1, apm.MAV_FRAME_LOCAL_NED, VELOCITY_MASK,
+                                                          0, 0, 0, v_n, v_e, vz, 0, 0, 0, 0, 0))
+            await asyncio.sleep(0.05)
+        await command(apm.MAV_CMD_DO_SET_MODE, apm.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, COPTER_LAND)
+        await until(lambda: not st["armed"], 60, "the landing")
+        return {"t0": t0, "rows": st["rows"], "texts": st["texts"], "unit": unit}
+    finally:
+        for t in tasks:
+            t.cancel()
+        writer.close()
+
+
+def damping_schedule_of(plan):
+    from swingdamp.flights.damping import damping_schedule
+
+    return damping_schedule(plan)
+
+
+def script_figures(plan, flight: dict, truth, length_m: float, mass_kg: float) -> list[dict]:
+    """The script flight's swing settling per step (periods of the free swing), on SITL's true
+    swing, read by the same metric as ours (report.metrics.schedule_metrics) on the plan's Ts grid."""
+    import numpy as np
+
+    from swingdamp.frames import along
+    from swingdamp.report.metrics import schedule_metrics
+
+    t_true, th_n, th_e = truth
+    rows = np.array(flight["rows"])
+    if len(t_true) < 10 or len(rows) < 10:
+        return []
+    schedule, unit, ts = damping_schedule_of(plan), flight["unit"], plan.sample_time_s
+    t = np.arange(flight["t0"], flight["t0"] + schedule.windows[-1].t1_s, ts)
+    v = along(np.interp(t, rows[:, 0], rows[:, 4]), np.interp(t, rows[:, 0], rows[:, 5]), unit)
+    theta = along(np.interp(t, t_true, th_n), np.interp(t, t_true, th_e), unit)
+    cross = along(np.interp(t, t_true, th_n), np.interp(t, t_true, th_e), (-unit[1], unit[0]))
+    return schedule_metrics(t - flight["t0"] - schedule.lead_s, v, theta, np.zeros_like(t), schedule.windows,
+                            schedule.lead_s, unit, script_swing_period_s(length_m, mass_kg), theta_cross=cross)
+
+
+def run_script(plan, length_m: float, mass_kg: float, speedup: int, out_root: Path, enabled: bool = True,
+               keep: bool = False, params: dict | None = None) -> dict:
+    """SITL with ArduPilot's script in its scripts/ (SCR_ENABLE 1), one flight of :func:`fly_script`."""
+    work = Path(tempfile.mkdtemp(prefix="swingdamp-ap-script-"))
+    (work / "scripts" / "modules" / "MAVLink").mkdir(parents=True)
+    shutil.copy(TREE / SCRIPT, work / "scripts")
+    for f in (TREE / SCRIPT_MODULES).glob("*.lua"):
+        shutil.copy(f, work / "scripts" / "modules" / "MAVLink")
+    proc = start_sitl(work, length_m, mass_kg, speedup, extra="SCR_ENABLE 1\n")
+    t0 = time.time()
+    say = lambda m: print(f"  [{time.time() - t0:6.1f} s] {m}", flush=True)  # noqa: E731
+    say(f"arducopter pid {proc.pid} in {work} with {SCRIPT.name} (SLUP_ENABLE {int(enabled)})")
+    out = out_root / f"script{int(enabled)}-l{length_m:g}-m{mass_kg:g}"
+    flight, error = None, None
+
+    async def both():
+        server = await relay(say)
+        try:
+            return await fly_script(plan, say, enabled, params)
+        finally:
+            server.close()
+
+    try:
+        flight = asyncio.run(both())
+    except Exception as exc:  # noqa: BLE001 - the figure is then missing, and why is printed
+        error = f"{type(exc).__name__}: {exc}"
+    finally:
+        proc.terminate()
+        try:
+            proc.wait(10)
+        except subprocess.TimeoutExpired:
+            proc.kill()
+        truth = true_swing(work, out)
+        if keep:
+            say(f"SITL's working directory (its dataflash logs) kept: {work}")
+        else:
+            shutil.rmtree(work, ignore_errors=True)
+    steps = script_figures(plan, flight, truth, length_m, mass_kg) if flight else []
+    said = [t for t in (flight or {}).get("texts", []) if "slung-payload" in t.lower()]
+    return {"periods": [s_.get("swing_periods", math.inf) for s_ in steps], "error": error, "said": said,
+            "peak_deg": [s_["peak_theta_deg"] for s_ in steps], "cross_deg": [s_["cross_peak_theta_deg"] for s_ in steps],
+            "residual_deg": [s_["residual_swing_rms_deg"] for s_ in steps], "wall_s": time.time() - t0}
+
+
 # SITL's quad (libraries/SITL/SIM_Frame.h:85-114, SIM_Frame.cpp:603-607): 3.0 kg, 0.35 m diagonal,
 # 15.08 m/s at 45 degrees of tilt (its drag), hovering at about 0.42 of full thrust with the payload
 # (ATTITUDE_TARGET's thrust on these flights); SIM_SLUP_DRAG's 0.07 m^2 sphere for the payload
@@ -404,6 +643,14 @@ def main(argv=None) -> int:
     ap.add_argument("--payload-offset", type=float, default=SITL_EKF_LAG_S,
                     help="the plan's flight.payload_position_offset_s (s): how far the EKF's position lags the "
                          "payload's (default SITL's measured 0.026; 0 for none)")
+    ap.add_argument("--script", action="store_true",
+                    help="also fly ArduPilot's own copter-slung-payload.lua on each payload (AUTO, NAV_SCRIPT_TIME, "
+                         "the same steps as velocity setpoints) and grade SITL's true swing the same way")
+    ap.add_argument("--script-only", action="store_true", help="only ArduPilot's script (no flight of ours)")
+    ap.add_argument("--script-off", action="store_true",
+                    help="with --script-only: also the same flight with the script disabled (SLUP_ENABLE 0)")
+    ap.add_argument("--script-param", action="append", metavar="NAME=VALUE",
+                    help="a parameter of the script's (e.g. SLUP_VEL_P=0.2; default: the script's own defaults)")
     ap.add_argument("--inside", action="store_true", help=argparse.SUPPRESS)
     args = ap.parse_args(argv)
     if args.plant_only:
@@ -425,6 +672,8 @@ def main(argv=None) -> int:
                                connection=f"tcpout://127.0.0.1:{RELAY_PORT}", heartbeat_timeout_s=60.0)
     out_root = Path(args.out or tempfile.mkdtemp(prefix="swingdamp-ap-runs-"))
     payloads = [(l, m) for l in (1.0, 2.0) for m in (0.3, 0.5)] if args.grid else [(args.length, args.mass)]
+    if args.script_only:
+        return script_only(args, plan, payloads, out_root)
     rows = []
     for length, mass in payloads:
         print(f"payload {mass:g} kg on {length:g} m: flying {Path(args.plan).name} against ArduPilot SITL", flush=True)
@@ -444,6 +693,10 @@ def main(argv=None) -> int:
         if args.plant:
             row["plant"] = run_plant(plan, length, mass, out_root)
             print_plant(row["plant"], row["truth"])
+        if args.script:
+            row["script"] = run_script(plan, length, mass, args.speedup, out_root, True, args.keep_sitl,
+                                       script_params(args))
+            print_script(row["script"], row["truth"])
     print(f"run folders: {out_root}")
     own = [mean(mean(r["periods"].get(n, [])) for r in rows) for n in ("LQR", "MPC")]
     print(f"on the companion's own swing (the payload's position against the EKF's): {own[0]:.2f}/{own[1]:.2f}")
@@ -453,7 +706,50 @@ def main(argv=None) -> int:
                     for n in ("LQR", "MPC")]
         print(f"on our plant configured like SITL's vehicle (its true swing): {on_plant[0]:.2f}/{on_plant[1]:.2f} "
               f"(SITL's true swing over it: {true[0] / on_plant[0]:.2f}/{true[1] / on_plant[1]:.2f})")
+    if args.script:
+        scr = mean(mean(r["script"]["periods"]) if r["script"]["periods"] else None for r in rows)
+        print(f"ArduPilot's copter-slung-payload.lua on SITL's true swing: {scr:.2f} periods (ours LQR/MPC "
+              f"{true[0]:.2f}/{true[1]:.2f})")
     print(f"{LAST}: {true[0]:.2f}/{true[1]:.2f}")
+    return 0
+
+
+def print_script(script: dict, truth: dict | None = None) -> None:
+    if script["error"]:
+        print(f"  ArduPilot's script: the flight failed: {script['error']}", flush=True)
+    fmt = lambda key, f: "/".join(f.format(p) for p in script.get(key, [])) or "-"  # noqa: E731
+    print(f"  ArduPilot's copter-slung-payload.lua on the true swing: periods {fmt('periods', '{:.2f}')}; peak "
+          f"{fmt('peak_deg', '{:.1f}')} deg along the steps, {fmt('cross_deg', '{:.1f}')} across; residual swing "
+          f"(last 2 s, rms) {fmt('residual_deg', '{:.2f}')} deg; it said: {'; '.join(script['said']) or '-'}; "
+          f"{script['wall_s']:.0f} s" + "".join(
+              f"; ours {n} {'/'.join(f'{p:.2f}' for p in tf['periods'])}" for n, tf in (truth or {}).items()),
+          flush=True)
+
+
+def script_params(args) -> dict:
+    """``--script-param NAME=VALUE`` (repeatable): the script's SLUP_* parameters, set after it loaded."""
+    out = {}
+    for item in args.script_param or []:
+        name, _, value = item.partition("=")
+        out[name.strip().upper()] = float(value)
+    return out
+
+
+def script_only(args, plan, payloads, out_root: Path) -> int:
+    """ArduPilot's script alone (and with ``--script-off`` the same flight without it)."""
+    figs = {True: [], False: []}
+    for length, mass in payloads:
+        for enabled in (True, False) if args.script_off else (True,):
+            print(f"payload {mass:g} kg on {length:g} m: ArduPilot's copter-slung-payload.lua "
+                  f"{'enabled' if enabled else 'disabled (SLUP_ENABLE 0)'}", flush=True)
+            r = run_script(plan, length, mass, args.speedup, out_root, enabled, args.keep_sitl, script_params(args))
+            print_script(r)
+            figs[enabled].append(mean(r["periods"]) if r["periods"] else None)
+    print(f"run folders: {out_root}")
+    line = f"ArduPilot's copter-slung-payload.lua on SITL's true swing: {mean(figs[True]):.2f} periods"
+    if args.script_off:
+        line += f" (the same flight with the script disabled: {mean(figs[False]):.2f})"
+    print(line)
     return 0
 
 
