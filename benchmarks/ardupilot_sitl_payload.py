@@ -691,7 +691,9 @@ def main(argv=None) -> int:
                   f"{tf['err_bias_deg']:+.2f} deg, position offset left in it {1000 * tf['offset_left_s']:+.0f} ms",
                   flush=True)
         if args.plant:
-            row["plant"] = run_plant(plan, length, mass, out_root)
+            # the plant's vehicle position has no lag behind its payload's: SITL's 0.026 s offset there
+            # is a false swing of 0.026 v / l (on 1 m: -0.65 deg mean, and status "degraded")
+            row["plant"] = run_plant(dataclasses.replace(plan, payload_position_offset_s=0.0), length, mass, out_root)
             print_plant(row["plant"], row["truth"])
         if args.script:
             row["script"] = run_script(plan, length, mass, args.speedup, out_root, True, args.keep_sitl,
