@@ -74,3 +74,27 @@ def test_the_factory_designs_on_the_identified_swing():
     assert not np.allclose(lqr.Q, as_flown(plan.damping.lqr.Q))  # rescaled indeed
     fixed = dataclasses.replace(plan, damping=dataclasses.replace(plan.damping, reference_swing_hz=0.0))
     assert build_controller("LQR", models, fixed).north.Q == as_flown(plan.damping.lqr.Q)
+
+
+def test_a_swing_from_the_payloads_position_gives_the_mpc_a_wandering_bias_scaled_by_the_line():
+    """With ``position:SYSID`` the MPC's swing bias is a random walk of POSITION_WANDER metres per
+    sqrt(s) over the identified line (the two positions' difference wanders: a slow false swing the
+    MPC would otherwise fly); with a sensor it keeps the sensor's constant-offset setting."""
+    import dataclasses
+
+    from swingdamp.control import mpc_settings
+    from swingdamp.design.factory import _mpc_bias_noise, line_length_of
+
+    plan = load_plan(ROOT / "flightplans" / "quick_id_then_damp.toml")
+    sensor = mpc_settings.MPCSettings().bias_noise
+    by_position = dataclasses.replace(plan, payload_angles="position:2")
+    w = mpc_settings.POSITION_WANDER_M_PER_SQRT_S
+    for length in (1.0, 2.0):
+        models = {ModelKind.PHYSICAL: physical_model(PendulumParams(3.0, 0.3, length, 0.001, 0.01), 0.03, "greybox")}
+        assert math.isclose(line_length_of(models), length)
+        assert _mpc_bias_noise(models, "N", plan, sensor) == sensor
+        assert math.isclose(_mpc_bias_noise(models, "N", by_position, sensor), w ** 2 * plan.sample_time_s / length ** 2)
+    assert _mpc_bias_noise({}, "N", by_position, sensor) == sensor  # no model: no line to scale by
+    assert math.isclose(_mpc_bias_noise(models, "N", by_position, sensor) * 4,
+                        _mpc_bias_noise({ModelKind.PHYSICAL: physical_model(
+                            PendulumParams(3.0, 0.3, 1.0, 0.001, 0.01), 0.03, "greybox")}, "N", by_position, sensor))

@@ -43,6 +43,17 @@ PREVIEW_MODEL = "greybox"  # the model the transfers are planned on: "greybox" (
 PREVIEW_OUTPUT_WEIGHT_SCALE = 0.1
 # a plan's slew bound when it gives none (the bare controller's is inf: no bound)
 PLAN_DEFAULTS = {"slew_mps3": defaults.MPC_SLEW_MPS3}
+# A swing from the payload's own position (``position:SYSID``) is the difference of two position
+# estimates over the line length, and that difference wanders: ArduPilot SITL's EKF against the
+# simulator's truth by 0-2 cm over seconds (docs/ardupilot-sitl.md, fact 15 and after), our plant's
+# vehicle position carries 2 cm of white noise that the payload-position filter turns into a slow
+# error (autocorrelation 0.37 after 1.5 s). Taken for swing, a slow false swing of half a degree
+# moves the MPC's velocity by 0.1 m/s over seconds (the return step on 0.3 kg / 1 m: SITL's true
+# swing 4.55 periods, ours on the plant 5.98 on the companion's swing). So for a position source
+# the swing's bias (the estimator's d_theta) is a random walk of this many metres per sqrt(s) over
+# the line length l: per tick bias_noise = POSITION_WANDER ** 2 * Ts / l ** 2 (1.1e-6 on 1 m at
+# 0.03 s; 1.8 cm in 10 s, SITL's wander), never below the sensor's 1e-8
+POSITION_WANDER_M_PER_SQRT_S = 0.006
 
 
 @dataclass(frozen=True)

@@ -22,7 +22,7 @@ from swingdamp.control.shaping import ShapedPID
 from swingdamp.control.mpc import AxisMPC, PreviewTransfers
 from swingdamp.fit.model import LinearModel, ModelKind
 from swingdamp.fit.model_set import ModelSet
-from swingdamp.fit.physical import PendulumParams, discrete_matrices, params_from_model
+from swingdamp.fit.physical import G as GRAVITY, PendulumParams, discrete_matrices, params_from_model
 from swingdamp.plan.flight_plan import FlightPlan
 
 
@@ -180,12 +180,36 @@ def build_controller(name: str, models: ModelSet | dict, plan: FlightPlan,
             preview = _mpc_preview(models, m, plan, axis) if s.preview and previewable else None
             if preview is not None:
                 w_y = tuple(w * mpc_settings.PREVIEW_OUTPUT_WEIGHT_SCALE for w in w_y)
-            st = dataclasses.replace(settings, w_y=w_y, w_du=w_du)
+            st = dataclasses.replace(settings, w_y=w_y, w_du=w_du,
+                                     bias_noise=_mpc_bias_noise(models, axis, plan, settings.bias_noise))
             return AxisMPC(m, st, preview=preview) if own else AxisMPC(m, st, u_trim=0.0, y_trim=np.zeros(2),
                                                                         preview=preview)
 
         return TwoAxis("MPC", axis_mpc("N"), axis_mpc("E"), max_acc_mps2=amax)
     raise ValueError(f"unknown controller {name!r}")
+
+
+def line_length_of(models: ModelSet | dict, axis: str = "N") -> float | None:
+    """The line length (m) on ``axis``: the physical model's, else the pendulum length of the delay
+    model's swing frequency, g / (2 pi f)^2 (None without either)."""
+    m, _ = ModelSet.of(models).for_axis(ModelKind.PHYSICAL, axis)
+    if m is not None:
+        return params_from_model(m).cable_length_m
+    f = swing_frequency_of(models, axis)
+    return None if not f else GRAVITY / (2 * math.pi * f) ** 2
+
+
+def _mpc_bias_noise(models: ModelSet | dict, axis: str, plan: FlightPlan, default: float) -> float:
+    """The MPC estimator's swing-bias random walk (per tick): the sensor's ``default``, or for a
+    swing from the payload's own position the wander of the two positions' difference over the
+    line (:data:`swingdamp.control.mpc_settings.POSITION_WANDER_M_PER_SQRT_S`)."""
+    if plan.payload_angles.sysid is None:
+        return default
+    length = line_length_of(models, axis)
+    if not length or length <= 0:
+        return default
+    wander = mpc_settings.POSITION_WANDER_M_PER_SQRT_S
+    return max(default, wander ** 2 * plan.sample_time_s / length ** 2)
 
 
 def _mpc_preview(models: ModelSet, m: LinearModel, plan: FlightPlan, axis: str) -> PreviewTransfers | None:
