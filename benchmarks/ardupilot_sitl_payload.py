@@ -97,6 +97,54 @@ seed 11, deterministic), periods per step on the plant's true swing, own in brac
 
 last lines ``on the companion's own swing: 0.84/1.80``, ``our plant like SITL's vehicle, true swing
 periods LQR/MPC: 0.89/1.23``.
+
+SITL rebuilt 2026-12-18 (same sources, docs/ardupilot-sitl.md), --speedup 1, every flight ok.
+Default payload (2 m / 0.5 kg), before the MPC's position bias below: l 1.989 m (-0.5 %); true
+swing LQR 0.85/0.87, MPC 1.29/1.19 (own 0.77/0.87, 1.27/1.07); err rms 0.37 deg, offset left
+-2/-5 ms; last line ``ardupilot sitl swing periods LQR/MPC: 0.86/1.24``.
+
+``--grid --plant --script`` (before the MPC's position bias; true swing, own in brackets; the
+plant's true swing; ArduPilot's script on the same payload and steps):
+
+    0.3 kg / 1 m  l 0.992 m  LQR 0.91/0.95 (0.88/4.22)  MPC 1.28/4.55 (1.21/5.18)  plant 0.89/0.93, 1.18/1.37
+    0.5 kg / 1 m  l 0.990 m  LQR 0.94/0.94 (0.94/4.72)  MPC 1.38/1.54 (2.71/4.98)  plant 0.92/0.94, 1.29/1.42
+    0.3 kg / 2 m  l 1.997 m  LQR 0.82/0.87 (0.75/0.83)  MPC 1.11/1.28 (0.95/1.24)  plant 0.83/0.85, 1.04/1.22
+    0.5 kg / 2 m  l 1.993 m  LQR 0.85/0.87 (0.78/0.84)  MPC 1.22/1.22 (1.18/3.02)  plant 0.87/0.87, 1.14/1.23
+    script (copter-slung-payload.lua, its defaults): never/never on all four, peaks 34-46 deg along
+    and 5-45 across, residual 17.6-29.4 deg rms (a conical +-40 deg limit cycle)
+
+SITL over our plant LQR 0.99-1.02, MPC 2.29 (the 4.55), 1.08, 1.06, 1.03; last lines ``on our plant
+configured like SITL's vehicle (its true swing): 0.89/1.23 (SITL's true swing over it: 1.01/1.38)``,
+``ArduPilot's copter-slung-payload.lua on SITL's true swing: inf periods (ours LQR/MPC 0.89/1.70)``,
+``ardupilot sitl swing periods LQR/MPC: 0.89/1.70``. The 4.55 (and session 17's 4.94) is the MPC's
+velocity oscillating +-0.1 m/s over 5-6 s at hover, with a quasi-static true swing of +-0.7 deg:
+its estimator flew the EKF's slow position wander (the companion's swing read +-1.5 deg) as swing;
+the MPC's velocity never settled on 1 m (14.8/11.6 s and never/never, 0.02-0.06 m/s off).
+``--script-only --script-off`` on 2 m / 0.5 kg: the script never/never (peaks 40.5/38.0 deg), the
+same flight without it (SLUP_ENABLE 0) 3.20/never (peaks 10.0/9.6 deg, residual 0.14/0.66 deg);
+``--script-param SLUP_VEL_P=0.2`` 4.25/never (peaks 9.0/8.2, residual 0.47/1.32). Why the script
+pumps the swing: docs/ardupilot-sitl.md, "ArduPilot's own script" (its velocity offset reaches the
+vehicle 0.9-1.0 s late through AC_PosControl's offset shaping: 113 deg of the 2 m period).
+
+With the MPC's wandering swing bias for position sources (mpc_settings.POSITION_WANDER_M_PER_SQRT_S),
+``--grid --plant`` (true swing, own in brackets; the plant's true swing):
+
+    0.3 kg / 1 m  l 0.988 m  LQR 0.92/0.95 (0.88/4.54)  MPC 1.42/1.45 (1.23/3.22)  plant 0.89/0.93, 1.22/1.38
+    0.5 kg / 1 m  l 0.990 m  LQR 0.94/0.96 (0.94/4.28)  MPC 1.46/1.48 (1.36/3.37)  plant 0.92/0.94, 1.32/1.44
+    0.3 kg / 2 m  l 1.997 m  LQR 0.81/0.87 (0.75/0.83)  MPC 1.09/1.27 (0.98/3.04)  plant 0.83/0.85, 1.06/1.20
+    0.5 kg / 2 m  l 1.990 m  LQR 0.84/0.88 (0.78/1.63)  MPC 1.25/1.31 (1.23/1.29)  plant 0.87/0.87, 1.15/1.25
+
+SITL over our plant LQR 0.99-1.02, MPC 1.04-1.10 (every pair within 10 %); every step within 2
+periods (at most 1.48); lines within 1.2 %; err rms 0.89-1.09 deg on 1 m, 0.37-0.48 on 2 m; the
+MPC's velocity on 1 m now settles in 4.8-5.1 s (0.001-0.002 m/s off), on 2 m still 8-11.5 s and
+once never. Last lines ``on the companion's own swing (the payload's position against the EKF's):
+1.83/1.97``, ``on our plant configured like SITL's vehicle (its true swing): 0.89/1.25 (SITL's true
+swing over it: 1.01/1.07)``, ``ardupilot sitl swing periods LQR/MPC: 0.89/1.34``.
+Default payload with it: l 1.991 m (-0.4 %), true LQR 0.85/0.88, MPC 1.30/1.27 (own 0.77/0.88,
+1.21/2.90), err rms 0.42 deg, last line ``ardupilot sitl swing periods LQR/MPC: 0.86/1.29``.
+0.3 kg / 1 m flown again: MPC 1.28/1.40 (own 2.89/3.06), LQR 0.90/0.95, MPC velocity 5.2/11.4 s,
+last line 0.92/1.34: over the two flights with the bias the MPC's return step read 1.45 and 1.40,
+against 4.55, 1.54 (today) and 4.94, 1.47 (session 17) without it.
 """
 
 from __future__ import annotations
