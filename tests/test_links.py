@@ -706,7 +706,10 @@ def test_identification_over_a_pty_at_921600_baud(tmp_path):
 
 
 def test_identification_over_a_pty_at_57600_baud_flies_what_fits_or_refuses(tmp_path):
-    with LinkPlant("--no-udp", "--serial", "pty:57600", speed=5.0) as plant:
+    # at 2x, as the 921600-baud flight: at 5x a wall-clock hiccup of either process costs five
+    # times the vehicle time on the serial pacing's queue (make test, 2026-12-18: 6.3 % of the
+    # ticks missed against the 5 % bound, with the lockstep tier busy on the other core)
+    with LinkPlant("--no-udp", "--serial", "pty:57600", speed=2.0) as plant:
         conn = f"serial://{plant.serial_path}:57600"
 
         async def go(plan, out):
