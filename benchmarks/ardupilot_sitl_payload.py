@@ -345,6 +345,22 @@ async def fly_one(plan, out: Path, say):
         server.close()
 
 
+def stop_sitl(proc, work: Path, out: Path, keep: bool, say):
+    """Stop SITL, read its true swing (:func:`true_swing`) from its working directory, then remove
+    that directory unless ``keep``; returns the true swing."""
+    proc.terminate()
+    try:
+        proc.wait(10)
+    except subprocess.TimeoutExpired:
+        proc.kill()
+    truth = true_swing(work, out)
+    if keep:
+        say(f"SITL's working directory (its dataflash logs) kept: {work}")
+    else:
+        shutil.rmtree(work, ignore_errors=True)
+    return truth
+
+
 def run_payload(plan, length_m: float, mass_kg: float, speedup: int, out_root: Path, keep: bool = False) -> dict:
     work = Path(tempfile.mkdtemp(prefix="swingdamp-ap-sitl-"))
     proc = start_sitl(work, length_m, mass_kg, speedup)
@@ -355,16 +371,7 @@ def run_payload(plan, length_m: float, mass_kg: float, speedup: int, out_root: P
     try:
         result = asyncio.run(fly_one(plan, out, say))
     finally:
-        proc.terminate()
-        try:
-            proc.wait(10)
-        except subprocess.TimeoutExpired:
-            proc.kill()
-        truth = true_swing(work, out)
-        if keep:
-            say(f"SITL's working directory (its dataflash logs) kept: {work}")
-        else:
-            shutil.rmtree(work, ignore_errors=True)
+        truth = stop_sitl(proc, work, out, keep, say)
     periods = {r.name: [s.get("swing_periods", math.inf) for s in r.steps] for r in result.damping}
     fit = result.fits.get("physical")
     return {"length": length_m, "mass": mass_kg, "status": result.status_text,
@@ -592,16 +599,7 @@ def run_script(plan, length_m: float, mass_kg: float, speedup: int, out_root: Pa
     except Exception as exc:  # noqa: BLE001 - the figure is then missing, and why is printed
         error = f"{type(exc).__name__}: {exc}"
     finally:
-        proc.terminate()
-        try:
-            proc.wait(10)
-        except subprocess.TimeoutExpired:
-            proc.kill()
-        truth = true_swing(work, out)
-        if keep:
-            say(f"SITL's working directory (its dataflash logs) kept: {work}")
-        else:
-            shutil.rmtree(work, ignore_errors=True)
+        truth = stop_sitl(proc, work, out, keep, say)
     steps = script_figures(plan, flight, truth, length_m, mass_kg) if flight else []
     said = [t for t in (flight or {}).get("texts", []) if "slung-payload" in t.lower()]
     return {"periods": [s_.get("swing_periods", math.inf) for s_ in steps], "error": error, "said": said,
