@@ -22,7 +22,8 @@ from swingdamp.control.shaping import ShapedPID
 from swingdamp.control.mpc import AxisMPC, PreviewTransfers
 from swingdamp.fit.model import LinearModel, ModelKind
 from swingdamp.fit.model_set import ModelSet
-from swingdamp.fit.physical import G as GRAVITY, PendulumParams, discrete_matrices, params_from_model
+from swingdamp.fit.physical import PendulumParams, discrete_matrices, params_from_model
+from swingdamp.fit.swing_mode import pendulum_length_m
 from swingdamp.plan.flight_plan import FlightPlan
 
 
@@ -196,7 +197,7 @@ def line_length_of(models: ModelSet | dict, axis: str = "N") -> float | None:
     if m is not None:
         return params_from_model(m).cable_length_m
     f = swing_frequency_of(models, axis)
-    return None if not f else GRAVITY / (2 * math.pi * f) ** 2
+    return pendulum_length_m(f) if f else None
 
 
 def _mpc_bias_noise(models: ModelSet | dict, axis: str, plan: FlightPlan, default: float) -> float:
