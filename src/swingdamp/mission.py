@@ -343,9 +343,7 @@ class _Mission:
         result.rows = self.writer.rows
         self.writer.close(status="ok")
         self.writer = None
-        await yield_to_loop()
-        write_summary(result)
-        await yield_to_loop()
+        await _write_summary_apart(result)
 
     async def _damp(self) -> None:
         """The fit (unless the models were given), the design, then every controller's damping
@@ -383,9 +381,7 @@ class _Mission:
         for line in said:
             self.say(line)
         result.warnings += [w for f in result.fits.values() for w in (f.mass_warning, f.mode_warning) if w is not None]
-        await yield_to_loop()
-        write_summary(result)
-        await yield_to_loop()
+        await _write_summary_apart(result)
 
     async def _design(self, rtt_rest: float):
         """The controllers for the link's round trip and the autopilot's setpoint lag, in the
@@ -426,9 +422,7 @@ class _Mission:
         for c in dsg.controllers:
             c.name = refit_name(c.name, n)
         self.result.reidentifications.append(reidentification_summary(change, n, log_path, fits))
-        await yield_to_loop()
-        write_summary(self.result)
-        await yield_to_loop()
+        await _write_summary_apart(self.result)
         self.stage(Stage.DAMPING)
         return dsg.controllers, dsg.swing_period_s, dsg.estimator
 
@@ -513,6 +507,12 @@ def _loop_figures(monitor, session, vehicle) -> dict:
     return out
 
 
+async def _write_summary_apart(result: "MissionResult") -> None:
+    """:func:`write_summary` in a coroutine step of its own (the loop's other callbacks run before
+    and after it), at a stage hand-over: see :func:`swingdamp.loop_monitor.yield_to_loop`."""
+    await yield_to_loop()
+    write_summary(result)
+    await yield_to_loop()
 
 
 def write_summary(result: MissionResult) -> Path:
