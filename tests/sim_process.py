@@ -28,11 +28,29 @@ def sustained_speed() -> float:
     return choice.speed if choice.feasible else 1.0
 
 
+STALL_SAFE_SPEED = 5.0  # PX4's offboard timeout (1 s) in wall time stays twice the longest stall seen under load
+
+
 def flight_speed(wanted: float) -> float:
     """The speed to fly a udp test's plant at: ``wanted``, or what the machine sustains when
     that is less (a test whose subject is not the speed factor itself: under load a flight at 10x
-    misses PX4's deadlines and the heartbeat that a quiet machine meets)."""
-    return min(wanted, sustained_speed())
+    misses PX4's deadlines and the heartbeat that a quiet machine meets), and at most
+    STALL_SAFE_SPEED. At N x, PX4's COM_OF_LOSS_T (1 s) is 1/N s of wall time. Beside the test
+    tiers this machine stalls the companion's loop now and then for up to 105 ms with the loop
+    thread using 0.1-8 ms of CPU in it (seen in 3 of 29 runs of the live-view flight: the process
+    not running, not our work). At 10x one such stall is PX4's failsafe (a CI run failed so:
+    'offboard signal lost', RTL); at 5x it is half the deadline. The probes behind
+    :func:`sustained_speed` see load when they run, not a stall that comes later."""
+    return min(wanted, sustained_speed(), STALL_SAFE_SPEED)
+
+
+def mission_why(result) -> str:
+    """A mission result's status line and its loop's longest stalls (wall ms, with the loop
+    thread's CPU in them, at vehicle time t_s): what a udp test says when its flight failed."""
+    overall = (result.loop or {}).get("overall", {})
+    stalls = ", ".join(f"{s['ms']:.0f} ms ({s['cpu_ms'] or 0:.1f} ms CPU) at t={s['t_s']:.2f} s in {s['stage']}"
+                       for s in overall.get("worst_stalls", []))
+    return f"{result.status_text}; longest loop stalls: {stalls or 'none over 20 ms'}"
 
 
 SO_RCVBUFFORCE = 33  # Linux (asm-generic/socket.h); Python's socket module does not name it

@@ -36,7 +36,7 @@ from swingdamp.sim.lockstep import lockstep_vehicle
 from swingdamp.plan.flight_plan import PlanError, plan_from_mapping
 from swingdamp.sim.params import Scenario
 from swingdamp.sim.process import ROOT, SimProcess, free_udp_port
-from tests.sim_process import flight_speed
+from tests.sim_process import flight_speed, mission_why
 from tests.foxglove_client import FoxgloveClient
 from tests.id_flights import short_id_plan
 
@@ -356,7 +356,7 @@ def test_a_udp_flight_live_equals_its_csv(tmp_path):
     with SimProcess(udp, "--seed", str(SEED), speed=flight_speed(10.0)):
         result = asyncio.run(fly(make, plan, tmp_path, quiet=True))
     client.stop()
-    assert result.status is MissionStatus.OK, result.status_text
+    assert result.status is MissionStatus.OK, mission_why(result)
     assert client.error is None and {c["topic"] for c in client.channels.values()} == TOPICS
     check_rows_equal_csv({t: client.of(t) for t in TOPICS}, csv_rows(tmp_path))
     assert dataclasses.asdict(result.live.settings)["port"] == port

@@ -22,7 +22,7 @@ from swingdamp.plan.flight_plan import PlanError, plan_from_mapping
 from swingdamp.flights.common import AbortRequest, Progress
 from swingdamp.sim.params import Scenario
 from swingdamp.sim.process import ROOT, SimProcess, free_udp_port
-from tests.sim_process import flight_speed
+from tests.sim_process import flight_speed, mission_why
 from tests.id_flights import short_id_plan
 from tests.mqtt_broker import OPENSSL, Broker, free_tcp_port, needs_mosquitto
 
@@ -212,7 +212,7 @@ def test_abort_over_mqtt_lands_the_vehicle_over_udp(tmp_path):
             await sub.client.publish("swingdamp/1/cmd", b"abort", qos=1)
     result, sub = fly_over_udp(broker, plan, port, tmp_path / "run", on_message)
     assert sent, "the flight never reached step 2"
-    assert result.status is MissionStatus.INTERRUPTED and "aborted over MQTT" in result.reason
+    assert result.status is MissionStatus.INTERRUPTED and "aborted over MQTT" in result.reason, mission_why(result)
     assert result.identification is None or result.identification.flown_s < 40.0
     texts = [json.loads(p)["text"] for p in sub.of("events")]
     assert any("abort" in x for x in texts) and any("landed and disarmed" in x for x in texts), texts
@@ -326,7 +326,7 @@ def test_pause_and_resume_over_mqtt_hold_the_step_schedule(tmp_path):
             marks["resume"] = d["t_s"]
             await sub.client.publish("swingdamp/1/cmd", json.dumps({"command": "resume"}).encode(), qos=1)
     result, sub = fly_over_udp(broker, plan, port, tmp_path / "run", on_message)
-    assert result.status is MissionStatus.OK and result.mqtt.commands == ["pause", "resume"], result.status_text
+    assert result.status is MissionStatus.OK and result.mqtt.commands == ["pause", "resume"], mission_why(result)
     paused = [json.loads(p) for p in sub.of("telemetry") if json.loads(p)["stage"].endswith("(paused)")]
     assert paused and all(d["v_sp_mps"] == [0.0, 0.0] for d in paused)  # hovering while paused
     held = paused[-1]["t_s"] - paused[0]["t_s"]
