@@ -60,14 +60,20 @@ class CommandRefused(VehicleError):
 
 # ---------------------------------------------------------------------- the mirror
 
-def prestream_ok(times_s: list[float], now_s: float) -> bool:
+def prestream_ok(times_s: list[float], now_s: float, clock_gaps_s: list[float] | None = None) -> bool:
     """True when the setpoints sent at ``times_s`` (vehicle time) cover the last PRESTREAM_S
-    seconds at >= PRESTREAM_MIN_HZ (no gap longer than 1/PRESTREAM_MIN_HZ)."""
-    recent = [t for t in times_s if t >= now_s - PRESTREAM_S - 1e-9]
-    if not recent or recent[0] > now_s - PRESTREAM_S + 1.0 / PRESTREAM_MIN_HZ:
+    seconds at >= PRESTREAM_MIN_HZ (no gap longer than 1/PRESTREAM_MIN_HZ). ``clock_gaps_s``:
+    each send's gap after the one before on the sender's own clock, in vehicle seconds; a gap
+    between two sends counts as the shorter of the two measures (an estimate of vehicle time
+    that snaps to each position as it arrives opens gaps in a steady stream over a queued link)."""
+    first = next((i for i, t in enumerate(times_s) if t >= now_s - PRESTREAM_S - 1e-9), None)
+    if first is None or times_s[first] > now_s - PRESTREAM_S + 1.0 / PRESTREAM_MIN_HZ:
         return False
-    gaps = [b - a for a, b in zip(recent, recent[1:])] + [now_s - recent[-1]]
-    return max(gaps) <= 1.0 / PRESTREAM_MIN_HZ + 1e-9
+    recent = times_s[first:]
+    gaps = [b - a for a, b in zip(recent, recent[1:])]
+    if clock_gaps_s is not None:
+        gaps = [min(g, c) for g, c in zip(gaps, clock_gaps_s[first + 1:])]
+    return max(gaps + [now_s - recent[-1]]) <= 1.0 / PRESTREAM_MIN_HZ + 1e-9
 
 
 @dataclass
@@ -586,7 +592,8 @@ class Px4Session:
         self._out: list = []
         self._next_heartbeat = -math.inf
         self._stream: Setpoint | None = None
-        self._stream_times: list[float] = []
+        self._stream_times: list[float] = []  # vehicle_now() at each setpoint sent
+        self._stream_clocks: list[float] = []  # ... and the session's clock then
         self._last_sent_t = -math.inf
         self._keep_alive_s = 0.0  # vehicle seconds after the last setpoint that the keep-alive resends it
         self.timesync_period_s = 0.2
@@ -878,7 +885,8 @@ class Px4Session:
         self._out.append(self.dialect.setpoint_message(self._stream, self.target, int(t * 1000), self.state))
         self._last_sent_t = t
         self._stream_times.append(t)
-        del self._stream_times[:-200]
+        self._stream_clocks.append(self._clock)
+        del self._stream_times[:-200], self._stream_clocks[:-200]
 
     def send_setpoint(self, sp: Setpoint) -> None:
         """Send ``sp`` now and keep it alive (once per Ts) until replaced or stopped."""
@@ -895,15 +903,22 @@ class Px4Session:
 
     def start_stream(self, sp: Setpoint) -> None:
         """Begin an offboard stream: forget the previous pre-stream history."""
-        self._stream_times = []
+        self._stream_times, self._stream_clocks = [], []
         self.send_setpoint(sp)
 
     def stop_stream(self) -> None:
         self._stream = None
 
     def prestream_ok(self) -> bool:
-        """PX4's pre-stream rule is met (always, for a dialect without one: ArduPilot's GUIDED)."""
-        return not self.dialect.prestream or prestream_ok(self._stream_times, self.vehicle_now())
+        """PX4's pre-stream rule is met (always, for a dialect without one: ArduPilot's GUIDED).
+        A gap between two sends is also timed on the session's clock (at the clock rate):
+        :meth:`vehicle_now` snaps to each position as it arrives, and over a 57600-baud link's
+        queue the snaps put 57-59 ms gaps into a steady 32 Hz stream (the rule failed for 10 s)."""
+        if not self.dialect.prestream:
+            return True
+        rate, c = self.state.time_rate, self._stream_clocks
+        clock_gaps = [math.inf] + [(b - a) * rate for a, b in zip(c, c[1:])]
+        return prestream_ok(self._stream_times, self.vehicle_now(), clock_gaps)
 
 
 __all__ = ["COMPANION_IDS", "CommandOp", "CommandRefused", "CommandTracker", "LinkLost", "ModeOp", "NoHeartbeat",
