@@ -34,8 +34,8 @@ def test_demo_runs_the_whole_job(tmp_path):
             assert figures[key] is not None and math.isfinite(figures[key]), (name, key)
         # DESIGN.md section 8: LQR and MPC stop the swing within two or three cycles where PID does not. Not
         # a lower peak: the MPC's transfer swings the payload on purpose and stops it on arrival (its peaks
-        # 8.3, 9.1 and 9.8 deg against PID's 9.9, 11.4 and 9.6 in three runs over UDP; periods 0.6-1.2 against
-        # PID's 3.8-6.3)
+        # 8.3-9.8 deg against PID's 9.2-11.4 in five runs over UDP, once above PID's; periods 0.6-1.2 against
+        # PID's 3.7-6.3)
         assert figures["swing_periods"] <= 3.0 and figures["swing_periods"] < c["PID"]["swing_periods"], name
     assert c["LQR"]["peak_theta_deg"] < c["PID"]["peak_theta_deg"]  # the LQR damps through the transfer too
     for f in ("identification.csv", "model-dmdc.json", "model-greybox.json", "damping-PID.csv", "damping-LQR.csv",

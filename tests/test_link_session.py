@@ -63,10 +63,11 @@ def test_prestream_rule():
     # a steady 33 Hz on the sender's clock, timed by a vehicle-time estimate that snaps to each
     # position as it arrives over a queued link (57600 baud): 58 ms and 2 ms in turn
     snapped = [i * 0.03 + (0.014 if i % 2 else -0.014) for i in range(40)]
-    steady = [math.inf] + [0.03] * 39
+    steady = [i * 0.03 for i in range(40)]
     assert not prestream_ok(snapped, snapped[-1]) and prestream_ok(snapped, snapped[-1], steady)
     paused = snapped[:20] + [t + 0.09 for t in snapped[20:]]  # a real pause of the sender: on both clocks
-    assert not prestream_ok(paused, paused[-1], [math.inf] + [0.03] * 19 + [0.12] + [0.03] * 19)
+    assert not prestream_ok(paused, paused[-1], steady[:20] + [t + 0.09 for t in steady[20:]])
+    assert prestream_ok(snapped, snapped[-1], [t / 2 for t in steady], rate=2.0)  # a SITL at 2x
     assert not prestream_ok(snapped, snapped[-1] + 0.2, steady)  # the stream stopped
 
 

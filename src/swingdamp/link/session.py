@@ -60,19 +60,21 @@ class CommandRefused(VehicleError):
 
 # ---------------------------------------------------------------------- the mirror
 
-def prestream_ok(times_s: list[float], now_s: float, clock_gaps_s: list[float] | None = None) -> bool:
+def prestream_ok(times_s: list[float], now_s: float, clocks_s: list[float] | None = None,
+                 rate: float = 1.0) -> bool:
     """True when the setpoints sent at ``times_s`` (vehicle time) cover the last PRESTREAM_S
-    seconds at >= PRESTREAM_MIN_HZ (no gap longer than 1/PRESTREAM_MIN_HZ). ``clock_gaps_s``:
-    each send's gap after the one before on the sender's own clock, in vehicle seconds; a gap
-    between two sends counts as the shorter of the two measures (an estimate of vehicle time
-    that snaps to each position as it arrives opens gaps in a steady stream over a queued link)."""
+    seconds at >= PRESTREAM_MIN_HZ (no gap longer than 1/PRESTREAM_MIN_HZ). ``clocks_s``: the
+    sender's own clock at each send, ``rate`` vehicle seconds per second of it; a gap between two
+    sends counts as the shorter of the two measures (an estimate of vehicle time that snaps to
+    each position as it arrives opens gaps in a steady stream over a queued link)."""
     first = next((i for i, t in enumerate(times_s) if t >= now_s - PRESTREAM_S - 1e-9), None)
     if first is None or times_s[first] > now_s - PRESTREAM_S + 1.0 / PRESTREAM_MIN_HZ:
         return False
     recent = times_s[first:]
     gaps = [b - a for a, b in zip(recent, recent[1:])]
-    if clock_gaps_s is not None:
-        gaps = [min(g, c) for g, c in zip(gaps, clock_gaps_s[first + 1:])]
+    if clocks_s is not None:
+        c = clocks_s[first:]
+        gaps = [min(g, (cb - ca) * rate) for g, ca, cb in zip(gaps, c, c[1:])]
     return max(gaps + [now_s - recent[-1]]) <= 1.0 / PRESTREAM_MIN_HZ + 1e-9
 
 
@@ -914,11 +916,8 @@ class Px4Session:
         A gap between two sends is also timed on the session's clock (at the clock rate):
         :meth:`vehicle_now` snaps to each position as it arrives, and over a 57600-baud link's
         queue the snaps put 57-59 ms gaps into a steady 32 Hz stream (the rule failed for 10 s)."""
-        if not self.dialect.prestream:
-            return True
-        rate, c = self.state.time_rate, self._stream_clocks
-        clock_gaps = [math.inf] + [(b - a) * rate for a, b in zip(c, c[1:])]
-        return prestream_ok(self._stream_times, self.vehicle_now(), clock_gaps)
+        return not self.dialect.prestream or prestream_ok(self._stream_times, self.vehicle_now(),
+                                                          self._stream_clocks, self.state.time_rate)
 
 
 __all__ = ["COMPANION_IDS", "CommandOp", "CommandRefused", "CommandTracker", "LinkLost", "ModeOp", "NoHeartbeat",
